@@ -1,0 +1,30 @@
+# Two commands do everything on a fresh Debian/Ubuntu machine:
+#   make demo   installs what is missing and runs `hwdisplay demo` on the built-in scene
+#   make test   installs what is missing (with the test tools) and runs the whole suite
+# and `make bench` prints the benchmark tables.
+PYTHON ?= python3
+VENV := .venv
+STAMP := $(VENV)/.installed
+
+.PHONY: install demo test bench clean
+
+install: $(STAMP)
+
+$(STAMP): pyproject.toml scripts/system-packages.sh
+	./scripts/system-packages.sh
+	test -x $(VENV)/bin/python || $(PYTHON) -m venv $(VENV)
+	$(VENV)/bin/python -m pip install -q --upgrade pip
+	$(VENV)/bin/python -m pip install -q -e '.[test]'
+	touch $(STAMP)
+
+demo: $(STAMP)
+	$(VENV)/bin/hwdisplay demo
+
+test: $(STAMP)
+	$(VENV)/bin/python -m pytest
+
+bench: $(STAMP)
+	$(VENV)/bin/python -m benchmarks
+
+clean:
+	rm -rf $(VENV) hwdisplay-demo .pytest_cache

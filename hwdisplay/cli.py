@@ -1,0 +1,226 @@
+"""The ``hwdisplay`` command line.
+
+Every error caused by input (a file, a value, an option) is printed as one line naming what is wrong and
+exits with status 2; ``--debug`` shows the traceback instead.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from hwdisplay.errors import InputError
+
+DEMO_SCENE = "builtin:planes?views_y=15&views_x=15&height=96&width=128"
+
+
+def _depths(text: str) -> tuple[float, float]:
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected two numbers D1,D2, got {text!r}") from None
+    if len(values) != 2 or not all(np.isfinite(values)):
+        raise argparse.ArgumentTypeError(f"expected two finite numbers D1,D2, got {text!r}")
+    return values  # type: ignore[return-value]
+
+
+def _sigma(text: str) -> float | tuple[float, ...]:
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number or 5 comma-separated numbers, got {text!r}") from None
+    if len(values) not in (1, 5):
+        raise argparse.ArgumentTypeError(f"expected 1 or 5 values (frame,view_y,view_x,y,x), got {text!r}")
+    return values[0] if len(values) == 1 else values
+
+
+def _add_synthesis_options(p: argparse.ArgumentParser) -> None:
+    from hwdisplay.synthesis import SynthesisOptions
+
+    d = SynthesisOptions()
+    g = p.add_argument_group("display (dual-layer, Eq. 8)")
+    g.add_argument("--rank", type=int, default=3, metavar="M",
+                   help="time-multiplexed subframes M (default 3)")
+    g.add_argument("--layer-depths", type=_depths, default=(0.5, -0.5), metavar="D1,D2",
+                   help="front and back layer disparities in target pixels per view step "
+                        "(default 0.5,-0.5; write --layer-depths=-1,1 when D1 is negative)")
+    g.add_argument("--layer-scale", type=float, default=1.0, metavar="S",
+                   help="layer pixels per target pixel: the layers' resolution relative to the target "
+                        "(default 1)")
+    g.add_argument("--regularization", type=float, default=1e-4, metavar="LAMBDA",
+                   help="Tikhonov weight λ of Γ = λ(‖F‖² + ‖G‖²) (default 1e-4)")
+    g.add_argument("--dtype", choices=("float32", "float64"), default="float32",
+                   help="floating type of the solver (default float32)")
+    g = p.add_argument_group("synthesis loop (Algorithms 1–3)")
+    g.add_argument("--method", choices=("adaptive", "uniform", "full"), default=d.method,
+                   help="adaptive: Algorithm 2 with Metropolis–Hastings chains; uniform: the same loop with "
+                        "uniform samples; full: Algorithm 1, every ray (default adaptive)")
+    g.add_argument("--samples-per-iteration", type=int, default=d.samples_per_iteration, metavar="N",
+                   help=f"rays proposed and rendered per iteration (default {d.samples_per_iteration})")
+    g.add_argument("--chain-length", type=int, default=d.chain_length, metavar="I",
+                   help=f"proposals per Markov chain per iteration, I of Algorithm 3 (default {d.chain_length}); "
+                        "chains = samples-per-iteration / I")
+    g.add_argument("--solver-iterations", type=int, default=d.solver_iterations, metavar="N",
+                   help=f"multiplicative-update iterations per step (default {d.solver_iterations})")
+    g.add_argument("--max-iterations", type=int, default=d.max_iterations, metavar="K",
+                   help=f"iterations K of Algorithm 2 (default {d.max_iterations})")
+    g.add_argument("--target-psnr", type=float, default=None, metavar="DB",
+                   help="stop when the PSNR estimated on the validation rays reaches DB")
+    g.add_argument("--ray-budget", type=float, default=None, metavar="FRACTION",
+                   help="stop when this fraction of all rays has been rendered, e.g. 0.1")
+    g.add_argument("--time-budget", type=float, default=None, metavar="SECONDS",
+                   help="stop after this many seconds")
+    g.add_argument("--epsilon", type=float, default=d.epsilon, metavar="EPS",
+                   help=f"residual threshold ε below which proposals are not kept (default {d.epsilon})")
+    g.add_argument("--sigma", type=_sigma, default=d.sigma, metavar="S",
+                   help="σ of the Gaussian proposal in lattice units, one value or frame,view_y,view_x,y,x "
+                        f"(default {d.sigma})")
+    g.add_argument("--validation-rays", type=int, default=None, metavar="N",
+                   help="uniform rays held out to estimate PSNR (default 1%% of the rays, 256–16384)")
+    g.add_argument("--seed", type=int, default=0, help="seed of every random process (default 0)")
+    g.add_argument("--evaluate", nargs="?", const="every", default="none", choices=("none", "final", "every"),
+                   help="also measure PSNR against the whole target (rendered in chunks, not counted): at "
+                        "every iteration (the flag alone) or only at the end (--evaluate final)")
+    g.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of every subcommand."""
+    parser = argparse.ArgumentParser(
+        prog="hwdisplay",
+        description="Adaptive image synthesis for compressive displays (Heide et al. 2013) and their drivers.")
+    parser.add_argument("--debug", action="store_true", help="show tracebacks instead of one-line errors")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+
+    p = sub.add_parser("synth", help="compute display parameters for a target (light field)",
+                       description="Synthesize display parameters for a target and write a result directory "
+                                   "(layers as 16-bit PNG and EXR, perceived views, sample density, "
+                                   "convergence plot, result.json).")
+    p.add_argument("--display", choices=("dual-layer",), default="dual-layer",
+                   help="display family (default dual-layer)")
+    p.add_argument("--scene", required=True, metavar="SPEC",
+                   help="builtin:NAME[?key=value&...] (builtin:planes, builtin:slice2d) or a path: an HCI "
+                        "light-field folder, an image pattern with {y} and {x}, or a tiled EXR "
+                        "(path?views_y=N&views_x=N)")
+    p.add_argument("--out", required=True, type=Path, metavar="DIR", help="result directory (replaced)")
+    _add_synthesis_options(p)
+
+    p = sub.add_parser("demo", help="dual-layer synthesis on the built-in 4D scene, adaptive vs uniform",
+                       description="Run adaptive synthesis on the built-in 4D scene, then uniform sampling at "
+                                   "the same ray budget, and print a summary table.")
+    p.add_argument("--out", type=Path, default=Path("hwdisplay-demo"), metavar="DIR",
+                   help="where the two result directories go (default ./hwdisplay-demo)")
+    p.add_argument("--scene", default=DEMO_SCENE, metavar="SPEC", help=f"scene (default {DEMO_SCENE})")
+    p.add_argument("--seed", type=int, default=0, help="seed (default 0)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    return parser
+
+
+def _make_display(args: argparse.Namespace, lattice):
+    from hwdisplay.displays.dual_layer import DualLayerDisplay
+
+    return DualLayerDisplay(lattice, rank=args.rank, depths=args.layer_depths, layer_scale=args.layer_scale,
+                            regularization=args.regularization, dtype=np.dtype(args.dtype), seed=args.seed)
+
+
+def _options(args: argparse.Namespace, **overrides):
+    from hwdisplay.synthesis import SynthesisOptions
+
+    fields = ("method", "samples_per_iteration", "chain_length", "solver_iterations", "max_iterations",
+              "target_psnr", "ray_budget", "time_budget", "epsilon", "sigma", "validation_rays", "evaluate",
+              "seed")
+    values = {name: getattr(args, name) for name in fields}
+    values.update(overrides)
+    options = SynthesisOptions(**values)
+    options.check()
+    return options
+
+
+def _check_out(out: Path) -> None:
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out {out}: exists and is not a directory")
+    if not out.resolve().parent.is_dir():
+        raise InputError(f"--out {out}: parent directory does not exist")
+
+
+def cmd_synth(args: argparse.Namespace) -> int:
+    """``hwdisplay synth``: one synthesis run, one result directory."""
+    from hwdisplay.io.results import write_result
+    from hwdisplay.scenes import open_scene
+    from hwdisplay.synthesis import synthesize
+
+    _check_out(args.out)
+    options = _options(args)
+    scene = open_scene(args.scene)
+    display = _make_display(args, scene.lattice)
+    result = synthesize(scene, display, options, progress=not args.quiet)
+    write_result(result, args.out)
+    s = result.summary()
+    psnr = "not evaluated" if s["psnr_db"] is None else f"{s['psnr_db']:.2f} dB"
+    print(f"{s['method']}: PSNR {psnr} (estimate {s['psnr_estimate_db']:.2f} dB), "
+          f"{100 * s['rays_rendered_fraction']:.2f}% of {s['rays_total']} rays rendered, "
+          f"{s['rays_used']} used, {s['iterations']} iterations, {s['wall_s']:.1f} s "
+          f"(stop: {s['stop_reason']}) -> {args.out}")
+    return 0
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    """``hwdisplay demo``: adaptive, then uniform at the same ray budget, on the built-in 4D scene."""
+    from hwdisplay.displays.dual_layer import DualLayerDisplay
+    from hwdisplay.io.results import write_result
+    from hwdisplay.scenes import open_scene
+    from hwdisplay.synthesis import SynthesisOptions, synthesize
+
+    _check_out(args.out)
+    args.out.mkdir(exist_ok=True)
+    rows = []
+    budget = None
+    for method in ("adaptive", "uniform"):
+        scene = open_scene(args.scene)
+        display = DualLayerDisplay(scene.lattice, seed=args.seed)
+        options = SynthesisOptions(method=method, samples_per_iteration=40_000, solver_iterations=20,
+                                   max_iterations=25, ray_budget=budget if budget else 0.1, evaluate="final",
+                                   seed=args.seed)
+        result = synthesize(scene, display, options, progress=not args.quiet)
+        write_result(result, args.out / method)
+        s = result.summary()
+        budget = s["rays_rendered_fraction"]
+        rows.append((method, s["psnr_db"], s["psnr_estimate_db"], 100 * s["rays_rendered_fraction"],
+                     100 * s["rays_used"] / s["rays_total"], s["wall_s"]))
+    print(f"\ndual-layer rank-3 display, scene {args.scene} ({rows[0] and scene.lattice.size} rays)")
+    print(f"{'method':<10}{'PSNR dB':>9}{'estimate':>10}{'% rendered':>12}{'% used':>8}{'time s':>8}")
+    for method, p, e, r, u, t in rows:
+        print(f"{method:<10}{p:>9.2f}{e:>10.2f}{r:>12.2f}{u:>8.2f}{t:>8.1f}")
+    print(f"adaptive - uniform at the same ray budget: {rows[0][1] - rows[1][1]:+.2f} dB; "
+          f"results in {args.out}/adaptive and {args.out}/uniform")
+    return 0
+
+
+COMMANDS = {"synth": cmd_synth, "demo": cmd_demo}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``hwdisplay`` console script; returns the exit status."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    started = time.perf_counter()
+    try:
+        return COMMANDS[args.command](args)
+    except InputError as error:
+        if args.debug:
+            raise
+        print(f"hwdisplay {args.command}: error: {error}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"hwdisplay {args.command}: interrupted after {time.perf_counter() - started:.1f} s; "
+              "nothing was written", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,65 @@
+"""The display-model protocol: parameters ξ, image formation f_ξ, penalty ρ and the solver update."""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from typing import Any
+
+import numpy as np
+
+from hwdisplay.rays import RayLattice
+
+
+class DisplayModel(ABC):
+    """A compressive display: parameters ξ and the image formation ``f_ξ`` of Eq. 1.
+
+    Subclasses hold ξ as arrays within their bounds (constraints ``c(ξ) = 0`` of Eq. 2 are kept by
+    construction), emit radiance for any batch of rays with :meth:`forward`, measure the penalty ρ of
+    Eq. 2 with :meth:`penalty`, and improve ξ on a sample set with :meth:`update` (Algorithm 2, line 8).
+    The sample set is first turned into a *design* by :meth:`prepare`: the geometry of those rays on the
+    display and the parameters they touch (Algorithm 2, line 6), computed once per sample set.
+
+    Attributes
+    ----------
+    lattice : RayLattice
+        The target's ray lattice.
+    name : str
+        The display family, as given on the command line.
+    reach : float
+        The largest radiance the display emits; the synthesis scales the target into ``[0, reach]``.
+    """
+
+    name: str = ""
+    reach: float = 1.0
+
+    def __init__(self, lattice: RayLattice) -> None:
+        self.lattice = lattice
+
+    @abstractmethod
+    def forward(self, index: np.ndarray) -> np.ndarray:
+        """Emitted radiance ``f_ξ`` of rays, shape ``(n, channels)`` (Eq. 1)."""
+
+    def penalty(self, target: np.ndarray, emitted: np.ndarray) -> np.ndarray:
+        """Penalty ρ per ray, summed over channels: the squared error ``(l - f_ξ)²`` (Eq. 2)."""
+        diff = np.asarray(target, dtype=np.float64) - emitted
+        return np.einsum("ij,ij->i", diff, diff)
+
+    @abstractmethod
+    def prepare(self, index: np.ndarray) -> Any:
+        """The design of a sample set: what :meth:`update` needs about the rays ``index``."""
+
+    @abstractmethod
+    def update(self, design: Any, target: np.ndarray, iterations: int) -> None:
+        """Improve ξ on the sample set of ``design`` with target radiance ``target`` (Eq. 5)."""
+
+    @abstractmethod
+    def objective(self, design: Any, target: np.ndarray) -> float:
+        """The sampled objective of Eq. 5, data term plus regulariser Γ(ξ), at the current ξ."""
+
+    @abstractmethod
+    def config(self) -> dict[str, object]:
+        """The display's configuration (JSON-ready), recorded in ``result.json``."""
+
+    @abstractmethod
+    def parameters(self) -> dict[str, np.ndarray]:
+        """The display parameters ξ, by name, as float arrays in the display's own layout."""

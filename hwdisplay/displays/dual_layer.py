@@ -1,0 +1,289 @@
+"""Low-rank dual-layer light-field display (Sec. 5.2, Eq. 8–9).
+
+Two attenuating layers, front (``F``) and back (``G``), at disparities ``d_1`` and ``d_2`` show ``M``
+time-multiplexed subframes that the eye averages. A ray ``(x, ν)`` crosses the front layer at
+``x + d_1 ν`` and the back layer at ``x + d_2 ν`` (in target pixels), and is seen with radiance
+
+    f(x, ν) = 1/M Σ_m F_m(x + d_1 ν) · G_m(x + d_2 ν)                                           (Eq. 8)
+
+per colour channel. ξ = (F, G) with transmittances in ``[0, 1]``, so the display reaches radiance 1.
+
+Layer geometry: the layers extend beyond the target's view by a margin of ``max_n |d_n| · max |ν|`` target
+pixels on each side, so that every ray of every view crosses both panels; ``layer_scale`` layer pixels
+span one target pixel (1: the same pitch; 0.5: half the resolution). A crossing point is rounded to the
+nearest layer pixel.
+
+The layers are stored pixel-major, ``(pixels, M, channels)``, so that the rows a batch of rays reads
+are contiguous; :meth:`DualLayerDisplay.layers` gives them as images ``(M, height, width, channels)``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+from hwdisplay.displays.base import DisplayModel
+from hwdisplay.errors import InputError
+from hwdisplay.rays import RayLattice
+
+_TINY = 1e-12
+
+
+#: Rays per chunk of a design: bounds the solver's workspace (about 150 MB at rank 3, RGB).
+CHUNK_RAYS = 1 << 20
+
+
+@dataclass
+class DesignChunk:
+    """One chunk of the rays of a sample set on the dual-layer display.
+
+    Attributes
+    ----------
+    front_of_ray, back_of_ray : ndarray of intp
+        For each ray, the position of its pixel in the design's touched ``front`` / ``back`` pixels.
+    front_sum, back_sum : scipy.sparse.csr_matrix
+        ``Aᵀ`` for each layer, ``(touched pixels, rays)``: sums per-ray values into the touched pixels
+        (the back-projection of the multiplicative update).
+    """
+
+    front_of_ray: np.ndarray
+    back_of_ray: np.ndarray
+    front_sum: sp.csr_matrix
+    back_sum: sp.csr_matrix
+
+
+@dataclass
+class DualLayerDesign:
+    """A sample set on the dual-layer display (Algorithm 2, line 6: the parameters ξ_S it touches).
+
+    Attributes
+    ----------
+    front, back : ndarray of int64
+        The flat layer pixels the sample set touches, sorted.
+    chunks : list of DesignChunk
+        The rays, in consecutive chunks of at most :data:`CHUNK_RAYS`.
+    """
+
+    front: np.ndarray
+    back: np.ndarray
+    chunks: list[DesignChunk]
+
+    @property
+    def rays(self) -> int:
+        """Number of rays in the sample set."""
+        return sum(chunk.front_of_ray.size for chunk in self.chunks)
+
+
+class DualLayerDisplay(DisplayModel):
+    """A dual-layer low-rank display solved with weighted multiplicative updates (Eq. 9).
+
+    Parameters
+    ----------
+    lattice
+        The target's ray lattice (one frame).
+    rank
+        ``M``, the number of time-multiplexed subframes.
+    depths
+        ``(d_1, d_2)``: disparities of the front and back layer, in target pixels per view step.
+    layer_scale
+        Layer pixels per target pixel (the layers' resolution relative to the target's).
+    regularization
+        λ of the Tikhonov regulariser ``Γ = λ‖F‖² + λ‖G‖²`` (per ray of the sample set, see
+        :meth:`objective`).
+    dtype
+        Floating type of the layers and of the arithmetic (float32 or float64).
+    seed
+        Seed of the random initial layers (Sec. 5.2: "initializing all pixel states with random values").
+    """
+
+    name = "dual-layer"
+
+    def __init__(
+        self,
+        lattice: RayLattice,
+        rank: int = 3,
+        depths: tuple[float, float] = (0.5, -0.5),
+        layer_scale: float = 1.0,
+        regularization: float = 1e-4,
+        dtype: type = np.float32,
+        seed: int = 0,
+    ) -> None:
+        super().__init__(lattice)
+        if lattice.frames != 1:
+            raise InputError(f"dual-layer synthesis takes one frame, the target has {lattice.frames}")
+        if not 1 <= int(rank) <= 64:
+            raise InputError(f"--rank must be between 1 and 64, got {rank}")
+        if len(depths) != 2 or not np.all(np.isfinite(depths)):
+            raise InputError(f"--layer-depths must be two finite numbers, got {depths}")
+        if regularization < 0 or not np.isfinite(regularization):
+            raise InputError(f"regularization must be finite and >= 0, got {regularization}")
+        self.rank = int(rank)
+        self.depths = (float(depths[0]), float(depths[1]))
+        if not 0 < layer_scale <= 16:
+            raise InputError(f"--layer-scale must be in (0, 16], got {layer_scale}")
+        self.layer_scale = float(layer_scale)
+        reach = max(abs(self.depths[0]), abs(self.depths[1]))
+        #: Target pixels of margin beyond the view, ``(y, x)``, so every ray crosses both layers.
+        self.margin = (
+            int(np.ceil(reach * (lattice.views_y - 1) / 2)),
+            int(np.ceil(reach * (lattice.views_x - 1) / 2)),
+        )
+        self.layer_shape = (
+            max(1, int(np.ceil((lattice.height + 2 * self.margin[0]) * self.layer_scale))),
+            max(1, int(np.ceil((lattice.width + 2 * self.margin[1]) * self.layer_scale))),
+        )
+        self.regularization = float(regularization)
+        self.dtype = np.dtype(dtype)
+        pixels = self.layer_shape[0] * self.layer_shape[1]
+        rng = np.random.default_rng(seed)
+        shape = (pixels, self.rank, lattice.channels)
+        self.front = rng.uniform(0.0, 1.0, shape).astype(self.dtype)
+        self.back = rng.uniform(0.0, 1.0, shape).astype(self.dtype)
+
+    # -- geometry ---------------------------------------------------------------------------------------
+    def layer_pixels(self, index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Flat front and back layer pixels crossed by rays (Eq. 8: ``x + d_n ν``)."""
+        lat = self.lattice
+        _, vy, vx, y, x = lat.coords(index)
+        nu_y, nu_x = lat.view_offsets(vy, vx)
+        hl, wl = self.layer_shape
+        my, mx = self.margin
+        scale = self.layer_scale
+        out = []
+        for depth in self.depths:
+            col = np.clip(np.rint((x + mx + depth * nu_x + 0.5) * scale - 0.5), 0, wl - 1).astype(np.int64)
+            row = np.clip(np.rint((y + my + depth * nu_y + 0.5) * scale - 0.5), 0, hl - 1).astype(np.int64)
+            out.append(row * wl + col)
+        return out[0], out[1]
+
+    # -- image formation --------------------------------------------------------------------------------
+    def forward(self, index: np.ndarray) -> np.ndarray:
+        """Perceived radiance of rays, Eq. 8, shape ``(n, channels)``."""
+        front, back = self.layer_pixels(index)
+        return np.einsum("nmc,nmc->nc", self.front[front], self.back[back]) / self.rank
+
+    # -- solver -----------------------------------------------------------------------------------------
+    def prepare(self, index: np.ndarray) -> DualLayerDesign:
+        """Layer pixels touched by the sample set and the back-projections onto them."""
+        front, back = self.layer_pixels(index)
+        touched_f, of_ray_f = np.unique(front, return_inverse=True)
+        touched_b, of_ray_b = np.unique(back, return_inverse=True)
+        chunks = []
+        for start in range(0, index.size, CHUNK_RAYS):
+            f = of_ray_f.ravel()[start : start + CHUNK_RAYS].astype(np.intp)
+            b = of_ray_b.ravel()[start : start + CHUNK_RAYS].astype(np.intp)
+            ones, rays = np.ones(f.size, dtype=self.dtype), np.arange(f.size)
+            chunks.append(
+                DesignChunk(
+                    f,
+                    b,
+                    sp.csr_matrix((ones, (f, rays)), shape=(touched_f.size, f.size)),
+                    sp.csr_matrix((ones, (b, rays)), shape=(touched_b.size, b.size)),
+                )
+            )
+        return DualLayerDesign(touched_f, touched_b, chunks)
+
+    def update(self, design: DualLayerDesign, target: np.ndarray, iterations: int) -> None:
+        """Weighted multiplicative updates of Eq. 9 on the touched layer pixels, then write them back.
+
+        Only the rays of the sample set enter (the mask ``W`` of Eq. 9 selects them), and only the layer
+        pixels they touch are updated (``F_S``, ``G_S``). The Tikhonov term enters the denominator
+        (``… / (W∘(FGᵀ)G + M λ F)``), the form of Lee–Seung updates that keeps ξ ≥ 0 and, for λ = 0, never
+        increases the sampled objective; the result is clipped to the bounds ``[0, 1]``, which keeps that
+        property because the majoriser of each update is separable per pixel.
+        """
+        target = np.asarray(target, dtype=self.dtype)
+        k = self.rank * self.lattice.channels
+        front = self.front[design.front].reshape(-1, k)
+        back = self.back[design.back].reshape(-1, k)
+        workspace = _Workspace(min(design.rays, CHUNK_RAYS), k, self.lattice.channels, self.dtype)
+        for _ in range(iterations):
+            front = self._step(front, back, design, target, workspace, front_layer=True)
+            back = self._step(back, front, design, target, workspace, front_layer=False)
+        self.front[design.front] = front.reshape(-1, self.rank, self.lattice.channels)
+        self.back[design.back] = back.reshape(-1, self.rank, self.lattice.channels)
+
+    def _step(
+        self,
+        layer: np.ndarray,
+        other: np.ndarray,
+        design: DualLayerDesign,
+        target: np.ndarray,
+        ws: _Workspace,
+        front_layer: bool,
+    ) -> np.ndarray:
+        """One multiplicative update of one layer (first or second line of Eq. 9), chunk by chunk."""
+        k = layer.shape[1]
+        numerator = np.zeros_like(layer)
+        denominator = np.zeros_like(layer)
+        offset = 0
+        for chunk in design.chunks:
+            mine, theirs, back_project = (
+                (chunk.front_of_ray, chunk.back_of_ray, chunk.front_sum)
+                if front_layer
+                else (chunk.back_of_ray, chunk.front_of_ray, chunk.back_sum)
+            )
+            n = mine.size
+            g, est, y = ws.other[:n], ws.estimate[:n], ws.weighted[:, :n]
+            np.take(other, theirs, axis=0, out=g)
+            np.take(layer, mine, axis=0, out=y[0])
+            np.multiply(y[0], g, out=y[0])
+            np.matmul(y[0], ws.subframe_mean, out=est)  # f of Eq. 8, repeated for each subframe
+            np.multiply(est, g, out=y[1])
+            np.matmul(target[offset : offset + n], ws.repeat, out=est)
+            np.multiply(est, g, out=y[0])
+            numerator += back_project @ y[0]
+            denominator += back_project @ y[1]
+            offset += n
+        denominator += self.rank * self.regularization * layer
+        ratio = np.divide(numerator, denominator, out=np.ones_like(layer), where=denominator > _TINY)
+        return np.clip(layer * ratio, 0.0, 1.0, out=ratio).reshape(-1, k)
+
+    def objective(self, design: DualLayerDesign, target: np.ndarray) -> float:
+        """Sampled objective of Eq. 5 in float64: ``Σ_S ‖l - f‖² + λ M (‖F_S‖² + ‖G_S‖²)``."""
+        front = self.front[design.front].astype(np.float64)
+        back = self.back[design.back].astype(np.float64)
+        data, offset = 0.0, 0
+        for chunk in design.chunks:
+            n = chunk.front_of_ray.size
+            estimate = (
+                np.einsum("nmc,nmc->nc", front[chunk.front_of_ray], back[chunk.back_of_ray]) / self.rank
+            )
+            data += float(np.sum((np.asarray(target[offset : offset + n], dtype=np.float64) - estimate) ** 2))
+            offset += n
+        return data + self.rank * self.regularization * float(np.sum(front**2) + np.sum(back**2))
+
+    # -- parameters -------------------------------------------------------------------------------------
+    def layers(self) -> dict[str, np.ndarray]:
+        """Front and back subframes as images, each ``(M, height, width, channels)``."""
+        hl, wl = self.layer_shape
+        return {
+            name: np.moveaxis(layer, 1, 0).reshape(self.rank, hl, wl, -1)
+            for name, layer in (("front", self.front), ("back", self.back))
+        }
+
+    def parameters(self) -> dict[str, np.ndarray]:
+        """ξ: the layer subframes (see :meth:`layers`)."""
+        return self.layers()
+
+    def config(self) -> dict[str, object]:
+        """The display's configuration, for ``result.json``."""
+        return {"rank": self.rank, "layer_depths": list(self.depths), "layer_shape": list(self.layer_shape),
+                "layer_scale": self.layer_scale, "margin": list(self.margin),
+                "regularization": self.regularization, "dtype": self.dtype.name}
+
+
+class _Workspace:
+    """Preallocated per-chunk buffers of the multiplicative update (allocation dominates otherwise)."""
+
+    def __init__(self, rays: int, k: int, channels: int, dtype: np.dtype) -> None:
+        rank = k // channels
+        self.other = np.empty((rays, k), dtype=dtype)
+        self.estimate = np.empty((rays, k), dtype=dtype)
+        self.weighted = np.empty((2, rays, k), dtype=dtype)
+        #: ``(k, k)``: averages the subframes of each channel and repeats the mean for every subframe.
+        self.subframe_mean = (np.kron(np.ones((rank, rank)), np.eye(channels)) / rank).astype(dtype)
+        #: ``(channels, k)``: repeats a colour for every subframe.
+        self.repeat = np.kron(np.ones((1, rank)), np.eye(channels)).astype(dtype)

@@ -1,0 +1,11 @@
+"""The one exception type the command line turns into a one-line error message."""
+
+from __future__ import annotations
+
+
+class InputError(ValueError):
+    """Bad input from the user: a file, a shape, a value or an option.
+
+    The message names the offending file or option and what is wrong with it; the command line prints it
+    on one line and exits with status 2.
+    """

@@ -1,0 +1,251 @@
+"""Image files in and out: PNG through OpenCV, OpenEXR through the OpenEXR 3.x bindings.
+
+Every array handed out or taken in is RGB (never OpenCV's BGR), ``(height, width, channels)``, with
+linear values. PNG files hold sRGB-encoded values, so :func:`read_png` decodes them; :func:`write_png`
+encodes only when asked. EXR files hold linear floats as they are.
+
+Every problem with a file raises :class:`~hwdisplay.errors.InputError` with a one-line message that starts
+with the file name.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from pathlib import Path
+
+import cv2
+import numpy as np
+import OpenEXR
+
+from hwdisplay.errors import InputError
+
+#: Header entries :func:`write_exr` sets itself; extra attributes may not replace them.
+_EXR_RESERVED = frozenset(
+    {
+        "channels",
+        "compression",
+        "dataWindow",
+        "displayWindow",
+        "lineOrder",
+        "pixelAspectRatio",
+        "screenWindowCenter",
+        "screenWindowWidth",
+        "type",
+    }
+)
+
+
+def _float(a: np.ndarray) -> np.ndarray:
+    """``a`` as a floating array (integers become float64, float types are kept)."""
+    a = np.asarray(a)
+    return a if np.issubdtype(a.dtype, np.floating) else a.astype(np.float64)
+
+
+def srgb_to_linear(a: np.ndarray) -> np.ndarray:
+    """Decode sRGB values in [0, 1] to linear values (IEC 61966-2-1).
+
+    Parameters
+    ----------
+    a
+        sRGB-encoded values, any shape.
+
+    Returns
+    -------
+    ndarray
+        Linear values, same shape; float dtype of ``a`` kept (integers give float64).
+    """
+    a = _float(a)
+    curve = ((np.maximum(a, 0.04045) + 0.055) / 1.055) ** 2.4
+    return np.where(a <= 0.04045, a / 12.92, curve).astype(a.dtype, copy=False)
+
+
+def linear_to_srgb(a: np.ndarray) -> np.ndarray:
+    """Encode linear values in [0, 1] as sRGB values (IEC 61966-2-1).
+
+    Parameters
+    ----------
+    a
+        Linear values, any shape.
+
+    Returns
+    -------
+    ndarray
+        sRGB-encoded values, same shape; float dtype of ``a`` kept (integers give float64).
+    """
+    a = _float(a)
+    curve = 1.055 * np.maximum(a, 0.0031308) ** (1.0 / 2.4) - 0.055
+    return np.where(a <= 0.0031308, a * 12.92, curve).astype(a.dtype, copy=False)
+
+
+def _require_file(path: Path) -> None:
+    if not path.is_file():
+        raise InputError(f"{path}: file not found")
+
+
+def _grey_or_rgb(image: np.ndarray, path: Path) -> np.ndarray:
+    """An image to write as (H, W) grey or (H, W, 3) RGB; (H, W, 1) is taken as grey."""
+    a = np.asarray(image)
+    if a.ndim == 3 and a.shape[2] == 1:
+        a = a[:, :, 0]
+    if not (a.ndim == 2 or (a.ndim == 3 and a.shape[2] == 3)):
+        raise InputError(f"{path}: cannot write an image of shape {a.shape} (need H×W, H×W×1 or H×W×3)")
+    return a
+
+
+def read_png(path: str | Path) -> np.ndarray:
+    """Read an 8- or 16-bit PNG as linear RGB.
+
+    Grey images are repeated to three channels, alpha is dropped, values are sRGB-decoded.
+
+    Parameters
+    ----------
+    path
+        The PNG file.
+
+    Returns
+    -------
+    ndarray of float32, shape (H, W, 3)
+        Linear RGB in [0, 1].
+
+    Raises
+    ------
+    InputError
+        If the file is missing, unreadable or not 8/16 bit.
+    """
+    path = Path(path)
+    _require_file(path)
+    raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if raw is None:
+        raise InputError(f"{path}: not a readable image file")
+    if raw.dtype not in (np.uint8, np.uint16):
+        raise InputError(f"{path}: unsupported sample type {raw.dtype} (need 8 or 16 bit)")
+    if raw.ndim == 2:
+        raw = raw[:, :, None]
+    if raw.shape[2] <= 2:  # grey, grey + alpha
+        rgb = np.repeat(raw[:, :, :1], 3, axis=2)
+    else:  # BGR, BGRA
+        rgb = raw[:, :, 2::-1]
+    return srgb_to_linear(rgb / float(np.iinfo(raw.dtype).max)).astype(np.float32)
+
+
+def write_png(path: str | Path, rgb: np.ndarray, bits: int = 16, srgb: bool = False) -> None:
+    """Write an RGB or grey image in [0, 1] as an 8- or 16-bit PNG.
+
+    Parameters
+    ----------
+    path
+        The file to write.
+    rgb
+        Values, shape (H, W, 3), (H, W) or (H, W, 1); clipped to [0, 1] (NaN written as 0).
+    bits
+        16 or 8.
+    srgb
+        Encode with :func:`linear_to_srgb` before quantising (for linear input); otherwise the values
+        are written as they are.
+
+    Raises
+    ------
+    InputError
+        If the image has an unsupported shape or the file cannot be written.
+    """
+    if bits not in (8, 16):
+        raise ValueError(f"PNG bit depth must be 8 or 16, got {bits}")
+    path = Path(path)
+    a = np.clip(np.nan_to_num(_float(_grey_or_rgb(rgb, path)), nan=0.0), 0.0, 1.0)
+    if srgb:
+        a = linear_to_srgb(a)
+    dtype = np.uint8 if bits == 8 else np.uint16
+    q = np.rint(a * np.iinfo(dtype).max).astype(dtype)
+    if q.ndim == 3:
+        q = np.ascontiguousarray(q[:, :, ::-1])
+    if not cv2.imwrite(str(path), q):
+        raise InputError(f"{path}: cannot write PNG file")
+
+
+def read_exr_with_attributes(path: str | Path) -> tuple[np.ndarray, dict[str, str]]:
+    """Read an OpenEXR image and its string-valued header attributes.
+
+    Parameters
+    ----------
+    path
+        The EXR file.
+
+    Returns
+    -------
+    image : ndarray of float32, shape (H, W, 3) or (H, W, 1)
+        The ``R``, ``G``, ``B`` channels (alpha and other channels ignored), or the ``Y`` channel of a
+        luminance image. Values are not checked (see :func:`check_finite_nonnegative`).
+    attributes : dict of str to str
+        The header attributes whose value is a string.
+
+    Raises
+    ------
+    InputError
+        If the file is missing, corrupt or has neither R, G, B nor Y channels.
+    """
+    path = Path(path)
+    _require_file(path)
+    try:
+        with OpenEXR.File(str(path), separate_channels=True) as f:
+            # the File's header and channel dicts are emptied when it closes: take what is needed now
+            channels = {name: channel.pixels for name, channel in f.channels().items()}
+            attributes = {key: value for key, value in f.header().items() if isinstance(value, str)}
+    except RuntimeError as error:
+        raise InputError(f"{path}: not a readable OpenEXR file") from error
+    if {"R", "G", "B"} <= channels.keys():
+        image = np.stack([channels[c] for c in "RGB"], axis=2)
+    elif "Y" in channels:
+        image = channels["Y"][:, :, None]
+    else:
+        raise InputError(f"{path}: no R, G, B or Y channels (has {', '.join(sorted(channels)) or 'none'})")
+    return image.astype(np.float32), attributes
+
+
+def read_exr(path: str | Path) -> np.ndarray:
+    """Read an OpenEXR image as float32, shape (H, W, 3) for RGB or (H, W, 1) for luminance (Y).
+
+    See :func:`read_exr_with_attributes`; values are not checked.
+    """
+    return read_exr_with_attributes(path)[0]
+
+
+def check_finite_nonnegative(array: np.ndarray, path: str | Path) -> None:
+    """Raise ``InputError`` naming ``path`` if ``array`` holds NaN, infinite or negative values."""
+    array = np.asarray(array)
+    bad = np.count_nonzero(~np.isfinite(array))
+    if bad:
+        raise InputError(f"{path}: {bad} NaN/Inf values")
+    negative = np.count_nonzero(array < 0)
+    if negative:
+        raise InputError(f"{path}: {negative} negative values (min {array.min():g})")
+
+
+def write_exr(path: str | Path, rgb: np.ndarray, attributes: Mapping[str, str | int] | None = None) -> None:
+    """Write a float32 OpenEXR image (ZIP compressed scanlines).
+
+    Parameters
+    ----------
+    path
+        The file to write.
+    rgb
+        Values, shape (H, W, 3) (written as channels R, G, B) or (H, W) / (H, W, 1) (channel Y).
+    attributes
+        Extra header attributes, written as strings (e.g. ``{"views_y": "9"}``).
+
+    Raises
+    ------
+    InputError
+        If the image has an unsupported shape or the file cannot be written.
+    """
+    path = Path(path)
+    a = np.ascontiguousarray(_grey_or_rgb(rgb, path), dtype=np.float32)
+    channels = {"Y" if a.ndim == 2 else "RGB": a}
+    extra = {str(key): str(value) for key, value in (attributes or {}).items()}
+    clash = _EXR_RESERVED & extra.keys()
+    if clash:
+        raise ValueError(f"EXR attributes {sorted(clash)} are set by write_exr itself")
+    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage, **extra}
+    try:
+        OpenEXR.File(header, channels).write(str(path))
+    except RuntimeError as error:
+        raise InputError(f"{path}: cannot write OpenEXR file") from error

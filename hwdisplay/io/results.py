@@ -1,0 +1,111 @@
+"""The result directory of a synthesis run, written atomically.
+
+Layout::
+
+    result.json              the record (SynthesisResult.summary)
+    layers/front_MM.png      subframe MM of each layer: 16-bit PNG, linear transmittance in [0, 1]
+    layers/front_MM.exr      the same as float32 EXR (back_MM.* likewise)
+    views/perceived_*.png    simulated perceived views (8-bit sRGB), beside target_*.png
+    density.png              where the solver's samples fell
+    convergence.png          PSNR vs rays rendered and vs time
+
+Everything is written into a hidden sibling directory that is renamed onto ``out`` at the end, so an
+error or an interrupt never leaves a partial result behind (an older result at ``out`` is replaced only
+once the new one is complete).
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import tempfile
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+import numpy as np
+
+from hwdisplay.errors import InputError
+from hwdisplay.io.images import write_exr, write_png
+from hwdisplay.plots import convergence_plot, density_plot
+from hwdisplay.synthesis import SynthesisResult
+
+
+@contextmanager
+def atomic_directory(out: str | Path) -> Iterator[Path]:
+    """Yield a temporary directory that replaces ``out`` when the block completes without error."""
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out {out}: exists and is not a directory")
+    parent = out.resolve().parent
+    if not parent.is_dir():
+        raise InputError(f"--out {out}: parent directory {parent} does not exist")
+    work = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=parent))
+    try:
+        yield work
+        if out.exists():
+            old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=parent))
+            out.rename(old / "result")
+            work.rename(out)
+            shutil.rmtree(old)
+        else:
+            work.rename(out)
+    finally:
+        if work.exists():
+            shutil.rmtree(work)
+
+
+def preview_views(result: SynthesisResult) -> list[tuple[int, int]]:
+    """The views worth showing: the centre and the four corners (fewer for small view grids)."""
+    lat = result.scene.lattice
+    ys = sorted({0, (lat.views_y - 1) // 2, lat.views_y - 1})
+    xs = sorted({0, (lat.views_x - 1) // 2, lat.views_x - 1})
+    centre = ((lat.views_y - 1) // 2, (lat.views_x - 1) // 2)
+    corners = [(y, x) for y in (ys[0], ys[-1]) for x in (xs[0], xs[-1])]
+    return list(dict.fromkeys([centre, *corners]))
+
+
+def _image(lat_shape: tuple[int, int], index: np.ndarray, radiance: Callable[[np.ndarray], np.ndarray]):
+    values = radiance(index)
+    return values.reshape(*lat_shape, values.shape[-1])
+
+
+def write_result(result: SynthesisResult, out: str | Path) -> Path:
+    """Write the result directory of a synthesis run (see the module docstring); return its path."""
+    out = Path(out)
+    lat = result.scene.lattice
+    display = result.display
+    target = (lambda i: result.scene.reference(i) * result.scale)
+    with atomic_directory(out) as work:
+        (work / "layers").mkdir()
+        (work / "views").mkdir()
+        for name, frames in display.parameters().items():
+            for m, frame in enumerate(frames):
+                write_png(work / "layers" / f"{name}_{m:02d}.png", frame, bits=16)
+                write_exr(work / "layers" / f"{name}_{m:02d}.exr", frame.astype(np.float32))
+        if lat.height == 1:  # a 2D slice: show the epipolar image, views × pixels
+            vx, x = np.mgrid[0 : lat.views_x, 0 : lat.width]
+            index = lat.index(0, 0, vx.ravel(), 0, x.ravel())
+            for label, fn in (("perceived", display.forward), ("target", target)):
+                write_png(work / "views" / f"{label}_epi.png", _image((lat.views_x, lat.width), index, fn),
+                          bits=8, srgb=True)
+        else:
+            for vy, vx in preview_views(result):
+                index = lat.view_indices(0, vy, vx)
+                for label, fn in (("perceived", display.forward), ("target", target)):
+                    write_png(work / "views" / f"{label}_{vy:02d}_{vx:02d}.png",
+                              _image((lat.height, lat.width), index, fn), bits=8, srgb=True)
+        _, _, svx, sy, sx = lat.coords(result.sample_index)
+        if lat.height == 1:
+            density = np.bincount(svx * lat.width + sx, minlength=lat.views_x * lat.width)
+            density_plot(work / "density.png", density.reshape(lat.views_x, lat.width), "x (pixel)",
+                         "view", f"samples used by the solver ({result.sample_index.size} rays)")
+        else:
+            density = np.bincount(sy * lat.width + sx, minlength=lat.height * lat.width)
+            density_plot(work / "density.png", density.reshape(lat.height, lat.width), "x (pixel)",
+                         "y (pixel)", f"samples per pixel, all views ({result.sample_index.size} rays)")
+        summary = result.summary()
+        convergence_plot(work / "convergence.png", [(result.options.method, summary["history"])],
+                         lat.size, f"{display.name} on {result.scene.name}")
+        (work / "result.json").write_text(json.dumps(summary, indent=2) + "\n")
+    return out

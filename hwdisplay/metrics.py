@@ -1,0 +1,34 @@
+"""Image-quality metrics on rays."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable
+
+import numpy as np
+
+
+def mse(estimate: np.ndarray, target: np.ndarray) -> float:
+    """Mean squared error over rays and channels, in float64."""
+    diff = np.asarray(estimate, dtype=np.float64) - np.asarray(target, dtype=np.float64)
+    return float(np.mean(diff * diff)) if diff.size else 0.0
+
+
+def psnr_from_mse(error: float, peak: float = 1.0) -> float:
+    """PSNR in dB, ``10 log10(peak² / MSE)``; ``inf`` for a perfect match."""
+    return float("inf") if error <= 0 else float(10.0 * np.log10(peak * peak / error))
+
+
+def psnr(estimate: np.ndarray, target: np.ndarray, peak: float = 1.0) -> float:
+    """PSNR in dB of ``estimate`` against ``target`` (same shape)."""
+    return psnr_from_mse(mse(estimate, target), peak)
+
+
+def chunked_psnr(chunks: Iterable[np.ndarray], estimate: Callable[[np.ndarray], np.ndarray],
+                 target: Callable[[np.ndarray], np.ndarray], peak: float = 1.0) -> float:
+    """PSNR over all rays given in chunks, never holding more than one chunk (for huge lattices)."""
+    total, count = 0.0, 0
+    for index in chunks:
+        diff = np.asarray(estimate(index), dtype=np.float64) - target(index)
+        total += float(np.sum(diff * diff))
+        count += diff.size
+    return psnr_from_mse(total / max(count, 1), peak)

@@ -1,0 +1,63 @@
+"""Figures a person would rather look at than read: convergence curves and sample-density maps."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+
+def convergence_plot(path: str | Path, runs: Sequence[tuple[str, list[dict]]], rays_total: int,
+                     title: str = "") -> None:
+    """PSNR against the fraction of rays rendered and against wall time (the paper's Fig. 4).
+
+    Parameters
+    ----------
+    path
+        PNG file to write.
+    runs
+        ``(label, history)`` pairs; a history is a list of ``result.json`` history entries.
+    rays_total
+        Rays in the target lattice (for the percentage axis).
+    title
+        Figure title.
+    """
+    fig, (ax_rays, ax_time) = plt.subplots(1, 2, figsize=(10, 4), constrained_layout=True)
+    for label, history in runs:
+        rays = [100.0 * h["rays_rendered"] / rays_total for h in history]
+        seconds = [h["elapsed_s"] for h in history]
+        for key, style in (("psnr_db", "-"), ("psnr_estimate_db", ":")):
+            values = [np.nan if h.get(key) is None else h[key] for h in history]
+            if np.all(np.isnan(values)):
+                continue
+            name = f"{label} ({'full target' if key == 'psnr_db' else 'validation estimate'})"
+            ax_rays.plot(rays, values, style, marker=".", label=name)
+            ax_time.plot(seconds, values, style, marker=".", label=name)
+    ax_rays.set_xlabel("rays rendered (% of the light field)")
+    ax_time.set_xlabel("wall time (s)")
+    for ax in (ax_rays, ax_time):
+        ax.set_ylabel("PSNR (dB)")
+        ax.grid(alpha=0.3)
+    ax_rays.legend(fontsize=7, loc="lower right")
+    if title:
+        fig.suptitle(title)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def density_plot(path: str | Path, density: np.ndarray, xlabel: str, ylabel: str, title: str) -> None:
+    """A map of how many samples fell on each cell, with a colour bar."""
+    fig, ax = plt.subplots(figsize=(7, 7 * density.shape[0] / max(density.shape[1], 1) + 1.2),
+                           constrained_layout=True)
+    image = ax.imshow(density, cmap="magma", interpolation="nearest", aspect="auto")
+    fig.colorbar(image, ax=ax, label="samples")
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

@@ -1,0 +1,29 @@
+"""Renderers behind one protocol (:class:`~hwdisplay.scenes.base.Scene`) and the scene specification.
+
+A specification is ``builtin:NAME[?key=value&…]`` for a procedural scene or a path (with optional
+``?key=value`` options) for a light field on disk.
+"""
+
+from __future__ import annotations
+
+from urllib.parse import parse_qsl
+
+from hwdisplay.errors import InputError
+from hwdisplay.scenes.base import Scene
+from hwdisplay.scenes.procedural import BUILTIN, open_builtin
+
+__all__ = ["BUILTIN", "Scene", "open_scene"]
+
+
+def open_scene(spec: str) -> Scene:
+    """Open the scene named by a specification string (see the module docstring)."""
+    path, _, query = spec.partition("?")
+    try:
+        options = dict(parse_qsl(query, keep_blank_values=True, strict_parsing=bool(query)))
+    except ValueError:
+        raise InputError(f"--scene {spec}: malformed options {query!r} (expected key=value&…)") from None
+    if path.startswith("builtin:"):
+        return open_builtin(path[len("builtin:"):], options, spec)
+    from hwdisplay.scenes.lightfield import open_lightfield
+
+    return open_lightfield(path, options)

@@ -1,0 +1,70 @@
+"""The renderer protocol: radiance of a batch of rays, every call counted, no ray rendered twice."""
+
+from __future__ import annotations
+
+import time
+from abc import ABC, abstractmethod
+
+import numpy as np
+
+from hwdisplay.rays import RayLattice, RayStore
+
+
+class Scene(ABC):
+    """A target light field that can be rendered ray by ray.
+
+    Subclasses implement :meth:`_radiance`. Callers use :meth:`render`, which renders each ray at most once
+    (a :class:`~hwdisplay.rays.RayStore` keeps what was rendered), counts rendered rays and calls, and
+    times the work; :meth:`reference` renders without counting or caching, for evaluation against the
+    ground truth only.
+
+    Attributes
+    ----------
+    lattice : RayLattice
+        The ray lattice of the target.
+    name : str
+        The scene specification it was made from.
+    rays_rendered : int
+        Distinct rays rendered through :meth:`render`.
+    render_calls : int
+        Calls of :meth:`render`.
+    render_s : float
+        Seconds spent rendering (cache look-ups included).
+    """
+
+    def __init__(self, lattice: RayLattice, name: str) -> None:
+        self.lattice = lattice
+        self.name = name
+        self.cache = RayStore(lattice.channels)
+        self.rays_rendered = 0
+        self.render_calls = 0
+        self.render_s = 0.0
+
+    @abstractmethod
+    def _radiance(self, index: np.ndarray) -> np.ndarray:
+        """Linear radiance, shape ``(n, channels)``, of the unique flat ray indices ``index``."""
+
+    def render(self, index: np.ndarray) -> np.ndarray:
+        """Radiance of rays, shape ``(n, channels)`` float32, rendering only rays not rendered before."""
+        start = time.perf_counter()
+        index = self.lattice.check(index)
+        self.render_calls += 1
+        unique, inverse = np.unique(index, return_inverse=True)
+        found, values = self.cache.lookup(unique)
+        missing = unique[~found]
+        if missing.size:
+            fresh = np.asarray(self._radiance(missing), dtype=np.float32).reshape(missing.size, -1)
+            values[~found] = fresh
+            self.cache.add(missing, fresh)
+            self.rays_rendered += missing.size
+        self.render_s += time.perf_counter() - start
+        return values[inverse.ravel()]
+
+    def reference(self, index: np.ndarray) -> np.ndarray:
+        """Ground-truth radiance of rays, neither cached nor counted (for evaluation only)."""
+        index = self.lattice.check(index)
+        return np.asarray(self._radiance(index), dtype=np.float32).reshape(index.size, -1)
+
+    def peak(self) -> float | None:
+        """The largest radiance of the target if known without rendering it, else ``None``."""
+        return None

@@ -1,0 +1,296 @@
+"""Light fields captured or rendered in advance: a dense array of views, loaded from image files.
+
+Three layouts are read:
+
+* an HCI 4D light-field benchmark folder (``input_Cam000.png`` … plus ``parameters.cfg``), :func:`load_hci`;
+* a grid of image files named by a pattern with ``{y}`` and ``{x}`` fields, :func:`load_grid`;
+* one EXR with the views tiled row-major, :func:`load_exr_tiled`.
+
+:func:`open_lightfield` picks the layout from the path. PNG values are sRGB-decoded to linear radiance,
+EXR values are taken as linear radiance and must be finite and non-negative.
+"""
+
+from __future__ import annotations
+
+import configparser
+import re
+from collections.abc import Callable, Sequence
+from itertools import count
+from pathlib import Path
+
+import numpy as np
+
+from hwdisplay.errors import InputError
+from hwdisplay.io.images import check_finite_nonnegative, read_exr, read_exr_with_attributes, read_png
+from hwdisplay.rays import RayLattice
+from hwdisplay.scenes.base import Scene
+
+_HCI_VIEW = re.compile(r"input_Cam(\d+)\.png")
+_OPTIONS = ("views_x", "views_y")
+
+
+class LightFieldScene(Scene):
+    """A still light field held in memory as a dense array of views.
+
+    Parameters
+    ----------
+    views
+        Linear radiance, shape ``(views_y, views_x, height, width, channels)``.
+    name
+        The scene specification it was made from (a path or pattern).
+    """
+
+    def __init__(self, views: np.ndarray, name: str) -> None:
+        views = np.ascontiguousarray(views, dtype=np.float32)
+        if views.ndim != 5:
+            raise InputError(f"{name}: light field must be (views_y, views_x, H, W, C), got {views.shape}")
+        views_y, views_x, height, width, channels = views.shape
+        super().__init__(RayLattice(views_y, views_x, height, width, frames=1, channels=channels), name)
+        self.views = views
+
+    def _radiance(self, index: np.ndarray) -> np.ndarray:
+        _, view_y, view_x, y, x = self.lattice.coords(index)
+        return self.views[view_y, view_x, y, x]
+
+    def peak(self) -> float:
+        """The largest radiance of the light field."""
+        return float(self.views.max())
+
+
+def _read_view(path: Path) -> np.ndarray:
+    """One view: PNG sRGB-decoded, EXR checked to be finite and non-negative."""
+    if path.suffix.lower() == ".exr":
+        image = read_exr(path)
+        check_finite_nonnegative(image, path)
+        return image
+    return read_png(path)
+
+
+def _stack_views(
+    files: Sequence[Path], views_y: int, views_x: int, reader: Callable[[Path], np.ndarray]
+) -> np.ndarray:
+    """Read ``views_y × views_x`` files (row-major) into one array, all the size of the first."""
+    first = reader(files[0])
+    views = np.empty((views_y, views_x, *first.shape), dtype=np.float32)
+    views[0, 0] = first
+    for i, path in enumerate(files[1:], start=1):
+        image = reader(path)
+        if image.shape != first.shape:
+            raise InputError(f"{path}: view is {_size(image)} but {files[0].name} is {_size(first)}")
+        views[divmod(i, views_x)] = image
+    return views
+
+
+def _size(image: np.ndarray) -> str:
+    height, width, channels = image.shape
+    return f"{width}×{height} pixels × {channels} channels"
+
+
+def _positive_int(value: object, what: str) -> int:
+    """``value`` (an int or a string of one) as a positive int, else ``InputError`` naming ``what``."""
+    try:
+        number = int(str(value).strip())
+    except ValueError:
+        number = 0
+    if number < 1:
+        raise InputError(f"{what} must be a positive integer, got {value!r}")
+    return number
+
+
+def _hci_grid(config_path: Path) -> tuple[int, int]:
+    """``(num_cams_y, num_cams_x)`` from an HCI ``parameters.cfg``, from whichever section has them."""
+    if not config_path.is_file():
+        raise InputError(f"{config_path}: file not found (an HCI light-field folder needs one)")
+    parser = configparser.ConfigParser(strict=False, interpolation=None, inline_comment_prefixes=("#", ";"))
+    try:  # a dummy first section makes keys above the first section header legal
+        parser.read_string("[top]\n" + config_path.read_text(errors="replace"), source=str(config_path))
+    except configparser.Error as error:
+        raise InputError(f"{config_path}: cannot parse: {' '.join(str(error).split())}") from error
+    found = {}
+    for key in ("num_cams_y", "num_cams_x"):
+        section = next((s for s in parser.sections() if parser.has_option(s, key)), None)
+        if section is None:
+            raise InputError(f"{config_path}: no {key} entry")
+        found[key] = _positive_int(parser.get(section, key), f"{config_path}: {key}")
+    return found["num_cams_y"], found["num_cams_x"]
+
+
+def load_hci(folder: str | Path) -> LightFieldScene:
+    """Load a light field in the layout of the HCI 4D light-field benchmark.
+
+    Parameters
+    ----------
+    folder
+        A folder with ``input_Cam000.png`` … ``input_CamNNN.png`` (row-major, view x fastest) and a
+        ``parameters.cfg`` giving ``num_cams_x`` and ``num_cams_y``.
+
+    Returns
+    -------
+    LightFieldScene
+        The views, sRGB-decoded to linear RGB.
+
+    Raises
+    ------
+    InputError
+        If the folder or ``parameters.cfg`` is missing, a view is missing or extra, or views differ in size.
+    """
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise InputError(f"{folder}: no such folder")
+    found = {
+        int(m.group(1)): folder / m.group(0)
+        for m in (_HCI_VIEW.fullmatch(p.name) for p in folder.iterdir())
+        if m
+    }
+    if not found:
+        raise InputError(f"{folder}: no input_Cam*.png views in the folder")
+    views_y, views_x = _hci_grid(folder / "parameters.cfg")
+    n_views = views_y * views_x
+    grid = f"parameters.cfg gives {views_y} × {views_x} = {n_views} views"
+    missing = sorted(set(range(n_views)) - found.keys())
+    if missing:
+        absent = folder / f"input_Cam{missing[0]:03d}.png"
+        raise InputError(f"{absent}: missing ({grid}, {len(missing)} missing)")
+    extra = sorted(found.keys() - set(range(n_views)))
+    if extra:
+        raise InputError(f"{found[extra[0]]}: view index {extra[0]} beyond the grid ({grid})")
+    views = _stack_views([found[i] for i in range(n_views)], views_y, views_x, read_png)
+    return LightFieldScene(views, str(folder))
+
+
+def _grid_path(pattern: str, y: int, x: int) -> Path:
+    return Path(pattern.format(y=y, x=x))
+
+
+def load_grid(pattern: str, views_y: int | None = None, views_x: int | None = None) -> LightFieldScene:
+    """Load a light field from a grid of image files named by a pattern.
+
+    Parameters
+    ----------
+    pattern
+        A path with ``{y}`` (view row) and ``{x}`` (view column) format fields, both counted from 0,
+        e.g. ``"lf/view_{y:02d}_{x:02d}.png"``. ``.exr`` files are read as linear radiance (which must be
+        finite and non-negative), other files as sRGB PNG.
+    views_y, views_x
+        Grid size; where not given, the files ``y = 0, 1, …`` (at ``x = 0``) and ``x = 0, 1, …`` (at
+        ``y = 0``) that exist are counted.
+
+    Returns
+    -------
+    LightFieldScene
+        The views in linear radiance.
+
+    Raises
+    ------
+    InputError
+        If the pattern is malformed, a file of the grid is missing or bad, or views differ in size.
+    """
+    try:
+        names = {_grid_path(pattern, y, x) for y, x in ((0, 0), (1, 0), (0, 1))}
+    except (KeyError, IndexError, ValueError) as error:
+        raise InputError(f"{pattern}: bad image pattern ({error!r}); use {{y}} and {{x}} fields") from error
+    if len(names) != 3:
+        raise InputError(f"{pattern}: image pattern must use both a {{y}} and an {{x}} field")
+    first = _grid_path(pattern, 0, 0)
+    if not first.is_file():
+        raise InputError(f"{first}: missing view file (pattern {pattern})")
+    if views_y is None:
+        views_y = next(y for y in count(1) if not _grid_path(pattern, y, 0).is_file())
+    if views_x is None:
+        views_x = next(x for x in count(1) if not _grid_path(pattern, 0, x).is_file())
+    views_y = _positive_int(views_y, f"{pattern}: views_y")
+    views_x = _positive_int(views_x, f"{pattern}: views_x")
+    files = [_grid_path(pattern, y, x) for y in range(views_y) for x in range(views_x)]
+    absent = next((path for path in files if not path.is_file()), None)
+    if absent is not None:
+        raise InputError(f"{absent}: missing view file (pattern {pattern}, {views_y} × {views_x} views)")
+    return LightFieldScene(_stack_views(files, views_y, views_x, _read_view), pattern)
+
+
+def load_exr_tiled(
+    path: str | Path, views_y: int | None = None, views_x: int | None = None
+) -> LightFieldScene:
+    """Load a light field from one EXR image with the views tiled row-major.
+
+    View ``(vy, vx)`` occupies rows ``vy·H … (vy+1)·H`` and columns ``vx·W … (vx+1)·W``.
+
+    Parameters
+    ----------
+    path
+        The EXR file.
+    views_y, views_x
+        Grid size; where not given, read from the string header attributes ``views_y`` / ``views_x``
+        (as :func:`~hwdisplay.io.images.write_exr` writes them).
+
+    Returns
+    -------
+    LightFieldScene
+        The views in linear radiance.
+
+    Raises
+    ------
+    InputError
+        If the file is bad, holds NaN/Inf or negative values, the grid size is unknown, or the image size
+        is not divisible by it.
+    """
+    path = Path(path)
+    image, attributes = read_exr_with_attributes(path)
+    check_finite_nonnegative(image, path)
+    grid = {}
+    for key, given in (("views_y", views_y), ("views_x", views_x)):
+        if given is None:
+            if key not in attributes:
+                raise InputError(f"{path}: {key} not given and no {key!r} header attribute")
+            given = attributes[key]
+        grid[key] = _positive_int(given, f"{path}: {key}")
+    views_y, views_x = grid["views_y"], grid["views_x"]
+    rows, cols, channels = image.shape
+    if rows % views_y or cols % views_x:
+        raise InputError(
+            f"{path}: image of {cols}×{rows} pixels does not split into {views_y} × {views_x} views"
+        )
+    height, width = rows // views_y, cols // views_x
+    views = image.reshape(views_y, height, views_x, width, channels).transpose(0, 2, 1, 3, 4)
+    return LightFieldScene(views, str(path))
+
+
+def open_lightfield(path: str, options: dict[str, str]) -> LightFieldScene:
+    """Open a light field, choosing the loader from the path.
+
+    Parameters
+    ----------
+    path
+        A folder with ``parameters.cfg`` or ``input_Cam*.png`` (HCI layout, :func:`load_hci`); a pattern
+        containing ``{`` (:func:`load_grid`); or an ``.exr`` file of tiled views (:func:`load_exr_tiled`).
+    options
+        ``views_y`` and ``views_x``, positive integers as strings, for the grid and EXR layouts.
+
+    Returns
+    -------
+    LightFieldScene
+        The light field.
+
+    Raises
+    ------
+    InputError
+        For an unknown option, a bad option value, a path of none of the layouts, or a bad file.
+    """
+    unknown = sorted(set(options) - set(_OPTIONS))
+    if unknown:
+        raise InputError(
+            f"{path}: unknown light-field option(s) {', '.join(unknown)}; accepted: {', '.join(_OPTIONS)}"
+        )
+    grid = {key: _positive_int(value, f"{path}: option {key}") for key, value in options.items()}
+    folder = Path(path)
+    if "{" in path:
+        return load_grid(path, **grid)
+    if folder.is_dir() and ((folder / "parameters.cfg").exists() or any(folder.glob("input_Cam*.png"))):
+        if grid:
+            raise InputError(
+                f"{path}: options {', '.join(sorted(grid))} do not apply to an HCI folder "
+                "(its parameters.cfg gives the grid)"
+            )
+        return load_hci(folder)
+    if folder.suffix.lower() == ".exr":
+        return load_exr_tiled(folder, **grid)
+    raise InputError(f"{path}: not a light-field folder, image pattern or EXR file")

@@ -1,0 +1,314 @@
+"""The synthesis loop: Algorithm 2 (adaptive or uniform sampling) and Algorithm 1 (every ray).
+
+Algorithm 2 alternates sampling new rays (line 4; :mod:`hwdisplay.sampling`), finding the display
+parameters they touch (line 6; ``DisplayModel.prepare``) and solving the small problem of Eq. 5 on all rays
+sampled so far (line 8; ``DisplayModel.update``). Algorithm 1 renders every ray first and then solves.
+Both are measured the same way: rays rendered (the validation rays included), rays used by the solver,
+a PSNR estimated on a small uniform validation set held out of the solve, and optionally the PSNR
+against the whole target. The target is scaled into the display's range first (the scale is reported).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+from hwdisplay.displays.base import DisplayModel
+from hwdisplay.errors import InputError
+from hwdisplay.metrics import chunked_psnr, psnr
+from hwdisplay.progress import Progress
+from hwdisplay.rays import RayStore
+from hwdisplay.sampling import MetropolisSampler, Sampler, UniformSampler
+from hwdisplay.scenes.base import Scene
+
+METHODS = ("adaptive", "uniform", "full")
+EVALUATE = ("none", "final", "every")
+
+
+@dataclass
+class SynthesisOptions:
+    """Knobs of the synthesis loop; each trades speed for accuracy.
+
+    Parameters
+    ----------
+    method
+        ``adaptive`` (Algorithm 2 with Metropolis–Hastings chains), ``uniform`` (Algorithm 2 with uniform
+        samples: the ablation) or ``full`` (Algorithm 1: every ray).
+    samples_per_iteration
+        Rays proposed (and rendered) per iteration: chains × chain length for ``adaptive``.
+    chain_length
+        ``I`` of Algorithm 3: proposals per chain per iteration.
+    solver_iterations
+        Multiplicative-update (or other solver) iterations per iteration of Algorithm 2 (line 8).
+    max_iterations
+        ``K`` of Algorithm 2.
+    target_psnr
+        Stop once the validation estimate reaches this PSNR (dB).
+    ray_budget
+        Stop once this fraction of the lattice's rays has been rendered (proposals are capped so the
+        budget is not exceeded).
+    time_budget
+        Stop after this many seconds.
+    epsilon
+        ``ε`` of Algorithm 3: residual threshold below which proposals are not recorded.
+    sigma
+        σ of the Gaussian proposal, lattice units (one value or one per dimension).
+    restart_below
+        A chain whose acceptance over an iteration is below this is re-seeded uniformly.
+    validation_rays
+        Size of the held-out uniform validation set; ``None`` picks 1 % of the lattice, 256 to 16384.
+    evaluate
+        PSNR against the whole target: ``none``, ``final`` or ``every`` iteration (chunked; not counted as
+        rendering).
+    seed
+        Seed of every random process (chains, uniform samples, validation set, initial layers).
+    """
+
+    method: str = "adaptive"
+    samples_per_iteration: int = 20_000
+    chain_length: int = 20
+    solver_iterations: int = 20
+    max_iterations: int = 30
+    target_psnr: float | None = None
+    ray_budget: float | None = None
+    time_budget: float | None = None
+    epsilon: float = 1e-4
+    sigma: float | tuple[float, ...] = 3.0
+    restart_below: float = 0.1
+    validation_rays: int | None = None
+    evaluate: str = "none"
+    seed: int = 0
+
+    def check(self) -> None:
+        """Raise ``InputError`` naming the option that makes no sense."""
+        if self.method not in METHODS:
+            raise InputError(f"--method must be one of {', '.join(METHODS)}, got {self.method!r}")
+        if self.evaluate not in EVALUATE:
+            raise InputError(f"evaluate must be one of {', '.join(EVALUATE)}, got {self.evaluate!r}")
+        for name in ("samples_per_iteration", "chain_length", "solver_iterations", "max_iterations"):
+            value = getattr(self, name)
+            if not isinstance(value, (int, np.integer)) or value < 1:
+                raise InputError(f"--{name.replace('_', '-')} must be a positive integer, got {value!r}")
+        if self.target_psnr is not None and not np.isfinite(self.target_psnr):
+            raise InputError(f"--target-psnr must be a finite number of dB, got {self.target_psnr}")
+        if self.ray_budget is not None and not 0 < self.ray_budget <= 1:
+            raise InputError(f"--ray-budget is a fraction of the rays in (0, 1], got {self.ray_budget}")
+        if self.time_budget is not None and not self.time_budget > 0:
+            raise InputError(f"--time-budget must be > 0 seconds, got {self.time_budget}")
+        if self.validation_rays is not None and self.validation_rays < 0:
+            raise InputError(f"validation rays must be >= 0, got {self.validation_rays}")
+
+
+@dataclass
+class Iteration:
+    """One iteration of the loop, as recorded in ``result.json``'s ``history``."""
+
+    iteration: int
+    rays_rendered: int
+    rays_used: int
+    psnr_estimate_db: float
+    psnr_db: float | None
+    elapsed_s: float
+    acceptance: float
+    restarts: int
+
+
+@dataclass
+class SynthesisResult:
+    """What a synthesis run produced and measured.
+
+    ``display`` holds the final parameters ξ; ``sample_index`` the rays the solver used; the rest is
+    the record written to ``result.json`` by :meth:`summary`.
+    """
+
+    display: DisplayModel
+    scene: Scene
+    options: SynthesisOptions
+    scale: float
+    sample_index: np.ndarray
+    validation_index: np.ndarray
+    history: list[Iteration] = field(default_factory=list)
+    psnr_db: float | None = None
+    wall_s: float = 0.0
+    render_s: float = 0.0
+    sample_s: float = 0.0
+    optimize_s: float = 0.0
+    stop_reason: str = ""
+
+    @property
+    def rays_total(self) -> int:
+        """Rays in the target's lattice."""
+        return self.scene.lattice.size
+
+    @property
+    def psnr_estimate_db(self) -> float:
+        """The last PSNR estimate on the validation set."""
+        return self.history[-1].psnr_estimate_db if self.history else float("nan")
+
+    def summary(self) -> dict[str, Any]:
+        """The ``result.json`` record (JSON-ready)."""
+        options = asdict(self.options)
+        return _finite({
+            "display": self.display.name,
+            "method": self.options.method,
+            "scene": self.scene.name,
+            "seed": self.options.seed,
+            "rays_total": self.rays_total,
+            "rays_rendered": self.scene.rays_rendered,
+            "rays_used": int(self.sample_index.size),
+            "rays_rendered_fraction": self.scene.rays_rendered / self.rays_total,
+            "validation_rays": int(self.validation_index.size),
+            "psnr_db": self.psnr_db,
+            "psnr_estimate_db": self.psnr_estimate_db,
+            "target_scale": self.scale,
+            "wall_s": self.wall_s,
+            "render_s": self.render_s,
+            "sample_s": self.sample_s,
+            "optimize_s": self.optimize_s,
+            "iterations": len(self.history),
+            "stop_reason": self.stop_reason,
+            "lattice": {"frames": self.scene.lattice.frames, "views_y": self.scene.lattice.views_y,
+                        "views_x": self.scene.lattice.views_x, "height": self.scene.lattice.height,
+                        "width": self.scene.lattice.width, "channels": self.scene.lattice.channels},
+            "display_config": self.display.config(),
+            "options": options,
+            "history": [asdict(it) for it in self.history],
+        })
+
+
+def _finite(value: Any) -> Any:
+    """Replace non-finite floats by ``None`` (JSON has no NaN/inf), recursively."""
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite(v) for v in value]
+    if isinstance(value, (float, np.floating)):
+        return float(value) if np.isfinite(value) else None
+    if isinstance(value, np.integer):
+        return int(value)
+    return value
+
+
+def _validation_size(options: SynthesisOptions, total: int) -> int:
+    if options.validation_rays is not None:
+        return min(options.validation_rays, total)
+    return int(min(max(total // 100, min(256, total // 4)), 16384))
+
+
+def make_sampler(options: SynthesisOptions, scene: Scene) -> Sampler:
+    """The sampler of ``options.method`` (uniform for ``full``, which takes every ray anyway)."""
+    if options.method == "adaptive":
+        chains = max(1, options.samples_per_iteration // options.chain_length)
+        return MetropolisSampler(scene.lattice, chains, options.chain_length, options.epsilon, options.sigma,
+                                 options.restart_below, seed=options.seed)
+    return UniformSampler(scene.lattice, options.samples_per_iteration, scene.cache.contains,
+                          seed=options.seed)
+
+
+def synthesize(scene: Scene, display: DisplayModel, options: SynthesisOptions,
+               progress: bool = False) -> SynthesisResult:
+    """Run Algorithm 2 (``adaptive``/``uniform``) or Algorithm 1 (``full``) until a stopping rule fires.
+
+    Parameters
+    ----------
+    scene
+        The target (its render counters start from its current state).
+    display
+        The display model; its parameters are improved in place.
+    options
+        The loop's knobs and stopping rules.
+    progress
+        Draw a progress bar on standard error.
+
+    Returns
+    -------
+    SynthesisResult
+    """
+    options.check()
+    if display.lattice != scene.lattice:
+        raise InputError("the display model was made for another lattice than the scene's")
+    start = time.perf_counter()
+    lattice = scene.lattice
+    total = lattice.size
+    budget = total if options.ray_budget is None else int(np.floor(options.ray_budget * total))
+
+    validation = UniformSampler(lattice, 1, scene.cache.contains, seed=options.seed + 1).draw(
+        _validation_size(options, total))
+    validation_raw = scene.render(validation)
+    peak = scene.peak()
+    if peak is None:
+        peak = float(np.quantile(validation_raw, 0.999)) if validation_raw.size else 1.0
+    scale = min(1.0, display.reach / peak) if peak > 0 else 1.0
+    validation_target = validation_raw * scale
+
+    def residual(index: np.ndarray) -> np.ndarray:
+        return display.penalty(scene.render(index) * scale, display.forward(index))
+
+    def full_psnr() -> float:
+        return chunked_psnr(lattice.chunks(), display.forward, lambda i: scene.reference(i) * scale,
+                            display.reach)
+
+    sampler = make_sampler(options, scene)
+    samples = RayStore(lattice.channels)
+    result = SynthesisResult(display, scene, options, scale, samples.keys, validation)
+    bar = Progress(options.max_iterations, f"{display.name}/{options.method}", enabled=progress)
+    sample_s = optimize_s = 0.0
+    try:
+        for k in range(1, options.max_iterations + 1):
+            # Algorithm 2, line 4 (or Algorithm 1, line 2): new samples, rendered and added to the set
+            tick, render_before = time.perf_counter(), scene.render_s
+            acceptance, restarts = 1.0, 0
+            if options.method == "full":
+                if k == 1:
+                    for index in lattice.chunks():
+                        samples.add(index, scene.render(index) * scale)
+            else:
+                batch = sampler.sample(residual, budget - scene.rays_rendered)
+                new = batch.index[~np.isin(batch.index, validation) & ~samples.contains(batch.index)]
+                samples.add(new, scene.render(new) * scale)
+                acceptance, restarts = batch.acceptance, batch.restarts
+            samples.flush()
+            sample_s += time.perf_counter() - tick - (scene.render_s - render_before)
+
+            # lines 6 and 8: the parameters the set touches, and the small solve on them
+            tick = time.perf_counter()
+            if samples.keys.size:
+                display.update(display.prepare(samples.keys), samples.values, options.solver_iterations)
+            optimize_s += time.perf_counter() - tick
+
+            estimate = psnr(display.forward(validation), validation_target, display.reach)
+            true_psnr = full_psnr() if options.evaluate == "every" else None
+            result.history.append(Iteration(k, scene.rays_rendered, samples.keys.size, estimate, true_psnr,
+                                            time.perf_counter() - start, acceptance, restarts))
+            bar.update(k, f"rays {100 * scene.rays_rendered / total:5.2f}%  PSNR~ {estimate:6.2f} dB")
+            reason = _stop_reason(options, estimate, scene.rays_rendered, budget, total,
+                                  time.perf_counter() - start)
+            if reason:
+                result.stop_reason = reason
+                break
+        else:
+            result.stop_reason = "max-iterations"
+    finally:
+        bar.close()
+    result.sample_index = samples.keys
+    result.sample_s, result.optimize_s, result.render_s = sample_s, optimize_s, scene.render_s
+    if options.evaluate == "every" and result.history:
+        result.psnr_db = result.history[-1].psnr_db
+    elif options.evaluate == "final":
+        result.psnr_db = full_psnr()
+    result.wall_s = time.perf_counter() - start
+    return result
+
+
+def _stop_reason(options: SynthesisOptions, estimate: float, rendered: int, budget: int, total: int,
+                 elapsed: float) -> str:
+    if options.target_psnr is not None and estimate >= options.target_psnr:
+        return "target-psnr"
+    if options.method != "full" and rendered >= min(budget, total):
+        return "ray-budget"
+    if options.time_budget is not None and elapsed >= options.time_budget:
+        return "time-budget"
+    return ""

@@ -1,0 +1,26 @@
+#!/usr/bin/env bash
+# Install the Debian/Ubuntu packages hwdisplay needs, only those missing. As root it runs apt-get itself;
+# otherwise it uses sudo when available, or prints the exact command to run and fails.
+set -euo pipefail
+packages=(python3-venv libosmesa6 libgl1 libegl1)
+missing=()
+for p in "${packages[@]}"; do
+  dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
+done
+# a pyenv or other non-Debian Python has venv built in; python3-venv only matters for Debian's python3
+if python3 -c 'import venv, ensurepip' 2>/dev/null; then
+  missing=("${missing[@]/python3-venv/}")
+fi
+missing=($(printf '%s\n' "${missing[@]}" | grep -v '^$' || true))
+[ ${#missing[@]} -eq 0 ] && exit 0
+if ! command -v apt-get >/dev/null; then
+  echo "hwdisplay needs these system packages (no apt-get here, install them yourself): ${missing[*]}" >&2
+  exit 1
+fi
+if [ "$(id -u)" -eq 0 ]; then sudo=(); elif command -v sudo >/dev/null; then sudo=(sudo); else
+  echo "hwdisplay needs system packages; run as root: apt-get update && apt-get install -y ${missing[*]}" >&2
+  exit 1
+fi
+echo "installing system packages: ${missing[*]}"
+"${sudo[@]}" apt-get update -qq
+DEBIAN_FRONTEND=noninteractive "${sudo[@]}" apt-get install -y -qq --no-install-recommends "${missing[@]}"
