@@ -172,10 +172,11 @@ class MetropolisSampler(Sampler):
         """Advance every chain by up to ``I`` proposals; return the recorded new samples."""
         if self.positions is None:
             self.positions = self._uniform_positions(self.chains)
+        # the chains' current rays count against the budget too: re-seeded chains start on new rays
         active = self.positions
-        steps = min(self.chain_length, max_proposals // self.chains)
-        if steps == 0:  # the budget affords less than one step of every chain: one step of some
-            active = self.positions[: max(max_proposals, 0)]
+        steps = min(self.chain_length, (max_proposals - self.chains) // self.chains)
+        if steps <= 0:  # the budget affords less than one step of every chain: one step of some
+            active = self.positions[: max(max_proposals // 2, 0)]
             steps = 1 if active.shape[0] else 0
         if steps == 0:
             return SampleBatch(np.empty(0, dtype=np.int64), 0, 0.0)

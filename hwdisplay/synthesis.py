@@ -260,7 +260,7 @@ def synthesize(scene: Scene, display: DisplayModel, options: SynthesisOptions,
         for k in range(1, options.max_iterations + 1):
             # Algorithm 2, line 4 (or Algorithm 1, line 2): new samples, rendered and added to the set
             tick, render_before = time.perf_counter(), scene.render_s
-            acceptance, restarts = 1.0, 0
+            acceptance, restarts, exhausted = 1.0, 0, False
             if options.method == "full":
                 if k == 1:
                     for index in lattice.chunks():
@@ -270,6 +270,7 @@ def synthesize(scene: Scene, display: DisplayModel, options: SynthesisOptions,
                 new = batch.index[~np.isin(batch.index, validation) & ~samples.contains(batch.index)]
                 samples.add(new, scene.render(new) * scale)
                 acceptance, restarts = batch.acceptance, batch.restarts
+                exhausted = batch.proposals == 0  # the budget affords no further proposal
             samples.flush()
             sample_s += time.perf_counter() - tick - (scene.render_s - render_before)
 
@@ -284,8 +285,8 @@ def synthesize(scene: Scene, display: DisplayModel, options: SynthesisOptions,
             result.history.append(Iteration(k, scene.rays_rendered, samples.keys.size, estimate, true_psnr,
                                             time.perf_counter() - start, acceptance, restarts))
             bar.update(k, f"rays {100 * scene.rays_rendered / total:5.2f}%  PSNR~ {estimate:6.2f} dB")
-            reason = _stop_reason(options, estimate, scene.rays_rendered, budget, total,
-                                  time.perf_counter() - start)
+            reason = "ray-budget" if exhausted else _stop_reason(
+                options, estimate, scene.rays_rendered, budget, total, time.perf_counter() - start)
             if reason:
                 result.stop_reason = reason
                 break

@@ -51,8 +51,8 @@ def test_black_white_and_constant_targets(value):
 
 
 @pytest.mark.parametrize("rank", [1, 16])
-def test_rank_extremes_are_finite_bounded_and_fit(rank, rng=np.random.default_rng(3)):
-    target = rng.uniform(0, 1, (LATTICE.size, 3)).astype(np.float32)
+def test_rank_extremes_are_finite_bounded_and_fit(rank):
+    target = np.random.default_rng(3).uniform(0, 1, (LATTICE.size, 3)).astype(np.float32)
     display = solve(target, rank=rank, iterations=50)
     assert_valid(display)
     assert display.layers()["front"].shape == (rank, *display.layer_shape, 3)

@@ -60,7 +60,7 @@ def test_proposals_stay_in_the_lattice_and_respect_the_budget():
         seen.append(index)
         return np.ones(index.size)
     batch = sampler.sample(residual, max_proposals=120)
-    assert batch.proposals == 100  # 2 steps of 50 chains fit in 120
+    assert batch.proposals == 50  # the 50 current rays and 1 step of 50 chains fit in 120
     allp = np.concatenate(seen)
     assert allp.min() >= 0 and allp.max() < lattice.size
     assert sampler.sample(residual, max_proposals=0).index.size == 0

@@ -75,7 +75,10 @@ def write_result(result: SynthesisResult, out: str | Path) -> Path:
     out = Path(out)
     lat = result.scene.lattice
     display = result.display
-    target = (lambda i: result.scene.reference(i) * result.scale)
+
+    def target(index: np.ndarray) -> np.ndarray:
+        return result.scene.reference(index) * result.scale
+
     with atomic_directory(out) as work:
         (work / "layers").mkdir()
         (work / "views").mkdir()

@@ -1,0 +1,116 @@
+"""The ``hwdisplay`` command: outputs of a run, help texts, and one-line errors for bad input."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hwdisplay.cli import main
+from hwdisplay.io.images import read_exr, read_png, write_exr
+
+HISTORY_KEYS = {"iteration", "rays_rendered", "rays_used", "psnr_estimate_db", "psnr_db", "elapsed_s"}
+SCENE = "builtin:planes?views_y=3&views_x=3&height=16&width=20"
+
+
+def synth(tmp_path, *extra, scene=SCENE):
+    out = tmp_path / "result"
+    code = main(["synth", "--scene", scene, "--out", str(out), "--quiet", "--samples-per-iteration", "300",
+                 "--max-iterations", "3", *extra])
+    return code, out
+
+
+def test_synth_writes_a_complete_result(tmp_path):
+    code, out = synth(tmp_path, "--evaluate", "--rank", "2")
+    assert code == 0
+    result = json.loads((out / "result.json").read_text())
+    for key in ("display", "method", "scene", "seed", "rays_total", "rays_rendered", "rays_used", "psnr_db",
+                "psnr_estimate_db", "wall_s", "render_s", "sample_s", "optimize_s", "iterations", "history"):
+        assert key in result
+    assert result["display"] == "dual-layer" and result["method"] == "adaptive" and result["scene"] == SCENE
+    assert len(result["history"]) == result["iterations"] == 3
+    assert all(HISTORY_KEYS <= set(h) for h in result["history"])
+    assert result["psnr_db"] > 5
+    layers = {p.name for p in (out / "layers").iterdir()}
+    assert layers == {f"{n}_{m:02d}.{e}" for n in ("front", "back") for m in range(2) for e in ("png", "exr")}
+    png, exr = read_png(out / "layers" / "front_01.png"), read_exr(out / "layers" / "front_01.exr")
+    h, w = result["display_config"]["layer_shape"]
+    assert exr.shape == (h, w, 3) and exr.min() >= 0 and exr.max() <= 1
+    import cv2
+    raw = cv2.imread(str(out / "layers" / "front_01.png"), cv2.IMREAD_UNCHANGED)
+    assert raw.dtype == np.uint16 and png.shape == exr.shape
+    assert np.abs(raw[..., ::-1] / 65535.0 - exr).max() <= 0.5 / 65535 + 1e-6  # linear values, 16 bits
+    assert len(list((out / "views").glob("perceived_*.png"))) == 5
+    assert len(list((out / "views").glob("target_*.png"))) == 5
+    for plot in ("density.png", "convergence.png"):
+        assert cv2.imread(str(out / plot)).shape[0] > 100
+    assert not list(tmp_path.glob(".result.*"))  # no temporary directories left
+
+
+def test_rerun_replaces_a_result_atomically(tmp_path):
+    synth(tmp_path)
+    code, out = synth(tmp_path, "--method", "uniform")
+    assert code == 0 and json.loads((out / "result.json").read_text())["method"] == "uniform"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["result"]
+
+
+def test_2d_slice_writes_epipolar_images(tmp_path):
+    code, out = synth(tmp_path, scene="builtin:slice2d?views=16&width=40")
+    assert code == 0
+    assert read_png(out / "views" / "perceived_epi.png").shape == (16, 40, 3)
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--scene", "builtin:nope"], "unknown built-in scene"),
+    (["--scene", "builtin:planes?bogus=1"], "unknown option 'bogus'"),
+    (["--scene", "/no/such/folder"], "/no/such/folder"),
+    (["--ray-budget", "3"], "--ray-budget"),
+    (["--rank", "0"], "--rank"),
+    (["--samples-per-iteration", "0"], "--samples-per-iteration"),
+    (["--layer-scale", "-1"], "--layer-scale"),
+    (["--epsilon", "-1"], "--epsilon"),
+])
+def test_bad_input_is_one_line_exit_2_and_nothing_written(tmp_path, capsys, args, message):
+    out = tmp_path / "out"
+    argv = ["synth", "--scene", SCENE, "--out", str(out), "--quiet", *args]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and len(err.splitlines()) == 1 and "Traceback" not in err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_bad_exr_target(tmp_path, capsys):
+    views = np.full((2 * 4, 3 * 5, 3), 0.5, dtype=np.float32)
+    views[3, 4, 1] = np.nan
+    path = tmp_path / "lf.exr"
+    write_exr(path, views, {"views_y": 2, "views_x": 3})
+    assert main(["synth", "--scene", str(path), "--out", str(tmp_path / "out"), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "lf.exr" in err and "NaN" in err
+    assert not (tmp_path / "out").exists()
+
+
+def test_bad_layer_depths_and_unknown_choices_exit_2(tmp_path):
+    for args in (["--layer-depths", "1"], ["--layer-depths", "a,b"], ["--method", "magic"]):
+        with pytest.raises(SystemExit) as info:
+            main(["synth", "--scene", SCENE, "--out", str(tmp_path / "o"), *args])
+        assert info.value.code == 2
+    assert not (tmp_path / "o").exists()
+
+
+def test_console_script_help_and_error_without_traceback(tmp_path):
+    exe = Path(sys.executable).with_name("hwdisplay")
+    top = subprocess.run([exe, "--help"], capture_output=True, text=True)
+    assert top.returncode == 0 and "synth" in top.stdout and "demo" in top.stdout
+    helptext = subprocess.run([exe, "synth", "--help"], capture_output=True, text=True).stdout
+    for option in ("--scene", "--method", "--rank", "--layer-depths", "--target-psnr", "--ray-budget",
+                   "--max-iterations", "--samples-per-iteration", "--solver-iterations", "--seed", "--evaluate"):
+        assert option in helptext
+    bad = subprocess.run([exe, "synth", "--scene", str(tmp_path / "empty"), "--out", str(tmp_path / "o")],
+                         capture_output=True, text=True)
+    assert bad.returncode == 2 and "Traceback" not in bad.stderr and str(tmp_path / "empty") in bad.stderr
+    debug = subprocess.run([exe, "--debug", "synth", "--scene", "builtin:nope", "--out", str(tmp_path / "o")],
+                           capture_output=True, text=True)
+    assert debug.returncode != 0 and "Traceback" in debug.stderr

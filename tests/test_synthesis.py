@@ -1,0 +1,102 @@
+"""The synthesis loop: stopping rules, accounting, memory, and the result it reports."""
+
+import tracemalloc
+
+import numpy as np
+import pytest
+
+from hwdisplay.displays.dual_layer import DualLayerDisplay
+from hwdisplay.errors import InputError
+from hwdisplay.scenes import open_scene
+from hwdisplay.synthesis import SynthesisOptions, synthesize
+
+SMALL = "builtin:planes?views_y=5&views_x=5&height=24&width=32"
+
+
+def run(spec=SMALL, **options):
+    scene = open_scene(spec)
+    display = DualLayerDisplay(scene.lattice)
+    return synthesize(scene, display, SynthesisOptions(**options))
+
+
+def test_accounting_rendered_used_and_validation():
+    result = run(method="adaptive", samples_per_iteration=1000, chain_length=10, max_iterations=4,
+                 evaluate="every")
+    s = result.summary()
+    assert s["rays_rendered"] == result.scene.rays_rendered
+    assert s["rays_used"] == result.sample_index.size <= s["rays_rendered"] - s["validation_rays"]
+    assert not np.isin(result.sample_index, result.validation_index).any()  # held out of the solve
+    assert [h["iteration"] for h in s["history"]] == [1, 2, 3, 4]
+    rendered = [h["rays_rendered"] for h in s["history"]]
+    assert rendered == sorted(rendered) and rendered[0] > s["validation_rays"]
+    assert all(h["psnr_db"] is not None for h in s["history"])
+    assert s["psnr_db"] == s["history"][-1]["psnr_db"]
+    for key in ("display", "method", "scene", "seed", "rays_total", "psnr_estimate_db", "wall_s", "render_s",
+                "sample_s", "optimize_s", "iterations"):
+        assert key in s
+
+
+def test_ray_budget_is_never_exceeded():
+    result = run(method="adaptive", samples_per_iteration=2000, max_iterations=50, ray_budget=0.2)
+    assert result.stop_reason == "ray-budget"
+    assert result.scene.rays_rendered <= 0.2 * result.rays_total
+
+
+def test_target_psnr_stops_early():
+    result = run(method="uniform", samples_per_iteration=2000, max_iterations=50, target_psnr=15.0)
+    assert result.stop_reason == "target-psnr" and result.psnr_estimate_db >= 15.0
+    assert len(result.history) < 50
+
+
+def test_iteration_limit():
+    result = run(method="uniform", samples_per_iteration=100, max_iterations=3)
+    assert result.stop_reason == "max-iterations" and len(result.history) == 3
+
+
+def test_full_renders_every_ray_once():
+    result = run(method="full", solver_iterations=10, max_iterations=2, evaluate="final")
+    assert result.scene.rays_rendered == result.rays_total
+    assert result.sample_index.size == result.rays_total
+    assert abs(result.psnr_db - result.psnr_estimate_db) < 1.0
+
+
+def test_seeded_runs_are_identical():
+    a = run(method="adaptive", samples_per_iteration=500, max_iterations=3, seed=5)
+    b = run(method="adaptive", samples_per_iteration=500, max_iterations=3, seed=5)
+    assert np.array_equal(a.sample_index, b.sample_index)
+    assert np.array_equal(a.display.front, b.display.front)
+
+
+def test_epsilon_zero_and_a_single_ray_budget():
+    result = run(method="adaptive", samples_per_iteration=200, max_iterations=2, epsilon=0.0)
+    assert result.sample_index.size > 0
+    tiny = run("builtin:slice2d?views=2&width=2", method="adaptive", samples_per_iteration=1,
+               chain_length=1, max_iterations=3, validation_rays=1)
+    assert tiny.rays_total == 4 and np.isfinite(tiny.psnr_estimate_db)
+    for layer in tiny.display.parameters().values():
+        assert np.all(np.isfinite(layer)) and layer.min() >= 0 and layer.max() <= 1
+
+
+def test_adaptive_path_memory_scales_with_samples_not_the_lattice():
+    """85 × 21 views of 840 × 525 pixels (787 M rays, 9.4 GB as dense RGB float32) in a few MB."""
+    scene = open_scene("builtin:planes?views_y=21&views_x=85&height=525&width=840")
+    display = DualLayerDisplay(scene.lattice)
+    tracemalloc.start()
+    result = synthesize(scene, display, SynthesisOptions(method="adaptive", samples_per_iteration=20_000,
+                                                         max_iterations=2, solver_iterations=2))
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    assert result.rays_total == 787_185_000
+    assert peak < 200 * 2**20  # the layers (2 × 17 MB) and the samples, never the lattice
+    assert result.scene.rays_rendered < 100_000
+
+
+@pytest.mark.parametrize("options, message", [
+    ({"method": "magic"}, "--method"), ({"samples_per_iteration": 0}, "--samples-per-iteration"),
+    ({"ray_budget": 1.5}, "--ray-budget"), ({"ray_budget": 0}, "--ray-budget"),
+    ({"max_iterations": -2}, "--max-iterations"), ({"target_psnr": float("nan")}, "--target-psnr"),
+    ({"time_budget": 0}, "--time-budget"),
+])
+def test_nonsensical_options(options, message):
+    with pytest.raises(InputError, match=message):
+        SynthesisOptions(**options).check()
