@@ -16,7 +16,7 @@ import numpy as np
 
 from hwdisplay.errors import InputError
 
-DEMO_SCENE = "builtin:planes?views_y=15&views_x=15&height=96&width=128"
+DEMO_SCENE = "builtin:planes"
 
 
 def _depths(text: str) -> tuple[float, float]:
@@ -46,9 +46,10 @@ def _add_synthesis_options(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("display (dual-layer, Eq. 8)")
     g.add_argument("--rank", type=int, default=3, metavar="M",
                    help="time-multiplexed subframes M (default 3)")
-    g.add_argument("--layer-depths", type=_depths, default=(0.5, -0.5), metavar="D1,D2",
-                   help="front and back layer disparities in target pixels per view step "
-                        "(default 0.5,-0.5; write --layer-depths=-1,1 when D1 is negative)")
+    g.add_argument("--layer-depths", type=_depths, default=None, metavar="D1,D2",
+                   help="front and back layer disparities in target pixels per view step (default: the "
+                        "nearest and farthest depth of a built-in scene, else 0.5,-0.5; write "
+                        "--layer-depths=-1,1 when D1 is negative)")
     g.add_argument("--layer-scale", type=float, default=1.0, metavar="S",
                    help="layer pixels per target pixel: the layers' resolution relative to the target "
                         "(default 1)")
@@ -80,6 +81,11 @@ def _add_synthesis_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--sigma", type=_sigma, default=d.sigma, metavar="S",
                    help="σ of the Gaussian proposal in lattice units, one value or frame,view_y,view_x,y,x "
                         f"(default {d.sigma})")
+    g.add_argument("--temper", type=float, default=d.temper, metavar="BETA",
+                   help=f"chains target residual^BETA; 1 is the paper's Eq. 4 (default {d.temper})")
+    g.add_argument("--accepted-only", dest="record_rejected", action="store_false",
+                   help="solve only on accepted chain moves (Algorithm 3, line 10) instead of every "
+                        "rendered ray")
     g.add_argument("--validation-rays", type=int, default=None, metavar="N",
                    help="uniform rays held out to estimate PSNR (default 1%% of the rays, 256–16384)")
     g.add_argument("--seed", type=int, default=0, help="seed of every random process (default 0)")
@@ -121,10 +127,10 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _make_display(args: argparse.Namespace, lattice):
+def _make_display(args: argparse.Namespace, scene):
     from hwdisplay.displays.dual_layer import DualLayerDisplay
 
-    return DualLayerDisplay(lattice, rank=args.rank, depths=args.layer_depths, layer_scale=args.layer_scale,
+    return DualLayerDisplay.for_scene(scene, args.layer_depths, rank=args.rank, layer_scale=args.layer_scale,
                             regularization=args.regularization, dtype=np.dtype(args.dtype), seed=args.seed)
 
 
@@ -132,8 +138,8 @@ def _options(args: argparse.Namespace, **overrides):
     from hwdisplay.synthesis import SynthesisOptions
 
     fields = ("method", "samples_per_iteration", "chain_length", "solver_iterations", "max_iterations",
-              "target_psnr", "ray_budget", "time_budget", "epsilon", "sigma", "validation_rays", "evaluate",
-              "seed")
+              "target_psnr", "ray_budget", "time_budget", "epsilon", "sigma", "temper", "record_rejected",
+              "validation_rays", "evaluate", "seed")
     values = {name: getattr(args, name) for name in fields}
     values.update(overrides)
     options = SynthesisOptions(**values)
@@ -157,7 +163,7 @@ def cmd_synth(args: argparse.Namespace) -> int:
     _check_out(args.out)
     options = _options(args)
     scene = open_scene(args.scene)
-    display = _make_display(args, scene.lattice)
+    display = _make_display(args, scene)
     result = synthesize(scene, display, options, progress=not args.quiet)
     write_result(result, args.out)
     s = result.summary()
@@ -182,7 +188,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     budget = None
     for method in ("adaptive", "uniform"):
         scene = open_scene(args.scene)
-        display = DualLayerDisplay(scene.lattice, seed=args.seed)
+        display = DualLayerDisplay.for_scene(scene, seed=args.seed)
         options = SynthesisOptions(method=method, samples_per_iteration=40_000, solver_iterations=20,
                                    max_iterations=25, ray_budget=budget if budget else 0.1, evaluate="final",
                                    seed=args.seed)

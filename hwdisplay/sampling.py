@@ -106,13 +106,25 @@ class UniformSampler(Sampler):
 
 
 class MetropolisSampler(Sampler):
-    """Many parallel Metropolis–Hastings chains whose stationary density is ∝ the residual (Alg. 3).
+    """Many parallel Metropolis–Hastings chains whose stationary density follows the residual (Alg. 3).
 
     Each chain proposes ``p* = p + N(0, σ)`` (rounded to the lattice, reflected at its borders; symmetric,
-    so the acceptance of Eq. 4 is ``min(1, P(p*) / P(p))``), renders it (line 5), and records and moves to
-    it if accepted and ``P(p*) > ε`` (line 8). Chains persist across iterations of Algorithm 2; one whose
+    so the acceptance of Eq. 4 is ``min(1, (P(p*) / P(p))^β)``), renders it (line 5), and moves to it if
+    accepted and ``P(p*) > ε`` (lines 7–8). Chains persist across iterations of Algorithm 2; one whose
     acceptance over a call falls below ``restart_below`` is re-seeded uniformly (Sec. 4.2). All chains
     advance together, vectorised.
+
+    Two measured departures from the paper, each with its paper setting one argument away:
+
+    - ``temper`` β: the chains target ``b ∝ P^β``; β = 1 is Eq. 4. β = 0.5 spreads the samples over the
+      whole residual rather than piling them on its peaks, which with short chains far from their
+      stationary state gave 0.5–3 dB more at the same ray budget (``benchmarks/compare.py``).
+    - ``record_rejected``: every rendered ray (chain seeds and rejected proposals too) joins the sample
+      set, and ε then only stops chains from moving onto low residual; ``False`` records only accepted
+      moves (line 10). Rejected proposals have been rendered anyway
+      (line 5); the paper is itself of two minds (Sec. 5.1 counts 40 % of rendered rays as rejected,
+      Sec. 5.2 calls rejected samples "not rendered"). Keeping them doubles to triples the rays the
+      solver sees for the same rendering cost.
 
     Parameters
     ----------
@@ -129,12 +141,17 @@ class MetropolisSampler(Sampler):
         dimension of :data:`~hwdisplay.rays.DIMENSIONS`.
     restart_below
         Acceptance rate under which a chain is re-seeded.
+    temper
+        β, the exponent of the target density ``b ∝ P^β`` (1: Eq. 4).
+    record_rejected
+        Also record chain seeds and rejected proposals (they are rendered anyway).
     seed
         Seed of the random generator.
     """
 
     def __init__(self, lattice: RayLattice, chains: int, chain_length: int = 20, epsilon: float = 1e-4,
-                 sigma: float | tuple[float, ...] = 3.0, restart_below: float = 0.1, seed: int = 0) -> None:
+                 sigma: float | tuple[float, ...] = 3.0, restart_below: float = 0.3, temper: float = 0.5,
+                 record_rejected: bool = True, seed: int = 0) -> None:
         super().__init__(lattice, seed)
         if chains < 1 or chain_length < 1:
             raise InputError(f"need at least one chain of length >= 1, got {chains} chains of {chain_length}")
@@ -145,6 +162,10 @@ class MetropolisSampler(Sampler):
             raise InputError(f"--sigma must be finite and >= 0, got {sigma}")
         if not 0 <= restart_below <= 1:
             raise InputError(f"restart threshold must be in [0, 1], got {restart_below}")
+        if not 0 < temper <= 4:
+            raise InputError(f"--temper must be in (0, 4], got {temper}")
+        self.temper = float(temper)
+        self.record_rejected = bool(record_rejected)
         self.chains = int(chains)
         self.chain_length = int(chain_length)
         self.epsilon = float(epsilon)
@@ -180,17 +201,18 @@ class MetropolisSampler(Sampler):
             steps = 1 if active.shape[0] else 0
         if steps == 0:
             return SampleBatch(np.empty(0, dtype=np.int64), 0, 0.0)
-        current = residual(self._index(active))  # line 2, with the parameters of the last iteration
+        seeds = self._index(active)
+        current = residual(seeds)  # line 2, with the parameters of the last iteration
         accepted = np.zeros(active.shape[0], dtype=np.int64)
-        recorded = []
+        recorded = [seeds] if self.record_rejected else []
         for _ in range(steps):  # lines 3–14, for all chains at once
             proposal = self._propose(active)
             index = self._index(proposal)
             value = residual(index)  # lines 5–6: render p*, evaluate its residual
             with np.errstate(divide="ignore", invalid="ignore"):
-                ratio = np.where(current > 0, value / current, 1.0)
+                ratio = np.where(current > 0, (value / current) ** self.temper, 1.0)
             accept = (self.rng.random(active.shape[0]) <= ratio) & (value > self.epsilon)  # lines 7–8
-            recorded.append(index[accept])
+            recorded.append(index if self.record_rejected else index[accept])
             active[accept] = proposal[accept]
             current[accept] = value[accept]
             accepted += accept

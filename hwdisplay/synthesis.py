@@ -58,6 +58,11 @@ class SynthesisOptions:
         σ of the Gaussian proposal, lattice units (one value or one per dimension).
     restart_below
         A chain whose acceptance over an iteration is below this is re-seeded uniformly.
+    temper
+        β: the chains target ``b ∝ ρ^β`` (1 is Eq. 4; see :class:`~hwdisplay.sampling.MetropolisSampler`).
+    record_rejected
+        Solve on every rendered ray, rejected proposals included (``False``: accepted moves only, as in
+        Algorithm 3, line 10).
     validation_rays
         Size of the held-out uniform validation set; ``None`` picks 1 % of the lattice, 256 to 16384.
     evaluate
@@ -69,7 +74,7 @@ class SynthesisOptions:
 
     method: str = "adaptive"
     samples_per_iteration: int = 20_000
-    chain_length: int = 20
+    chain_length: int = 5
     solver_iterations: int = 20
     max_iterations: int = 30
     target_psnr: float | None = None
@@ -77,7 +82,9 @@ class SynthesisOptions:
     time_budget: float | None = None
     epsilon: float = 1e-4
     sigma: float | tuple[float, ...] = 3.0
-    restart_below: float = 0.1
+    restart_below: float = 0.3
+    temper: float = 0.5
+    record_rejected: bool = True
     validation_rays: int | None = None
     evaluate: str = "none"
     seed: int = 0
@@ -203,7 +210,8 @@ def make_sampler(options: SynthesisOptions, scene: Scene) -> Sampler:
     if options.method == "adaptive":
         chains = max(1, options.samples_per_iteration // options.chain_length)
         return MetropolisSampler(scene.lattice, chains, options.chain_length, options.epsilon, options.sigma,
-                                 options.restart_below, seed=options.seed)
+                                 options.restart_below, options.temper, options.record_rejected,
+                                 seed=options.seed)
     return UniformSampler(scene.lattice, options.samples_per_iteration, scene.cache.contains,
                           seed=options.seed)
 

@@ -15,7 +15,7 @@ SMALL = "builtin:planes?views_y=5&views_x=5&height=24&width=32"
 
 def run(spec=SMALL, **options):
     scene = open_scene(spec)
-    display = DualLayerDisplay(scene.lattice)
+    display = DualLayerDisplay.for_scene(scene)
     return synthesize(scene, display, SynthesisOptions(**options))
 
 
@@ -54,7 +54,7 @@ def test_iteration_limit():
 
 
 def test_full_renders_every_ray_once():
-    result = run(method="full", solver_iterations=10, max_iterations=2, evaluate="final")
+    result = run(method="full", solver_iterations=10, max_iterations=2, evaluate="final", validation_rays=4000)
     assert result.scene.rays_rendered == result.rays_total
     assert result.sample_index.size == result.rays_total
     assert abs(result.psnr_db - result.psnr_estimate_db) < 1.0
@@ -80,7 +80,7 @@ def test_epsilon_zero_and_a_single_ray_budget():
 def test_adaptive_path_memory_scales_with_samples_not_the_lattice():
     """85 × 21 views of 840 × 525 pixels (787 M rays, 9.4 GB as dense RGB float32) in a few MB."""
     scene = open_scene("builtin:planes?views_y=21&views_x=85&height=525&width=840")
-    display = DualLayerDisplay(scene.lattice)
+    display = DualLayerDisplay.for_scene(scene)
     tracemalloc.start()
     result = synthesize(scene, display, SynthesisOptions(method="adaptive", samples_per_iteration=20_000,
                                                          max_iterations=2, solver_iterations=2))

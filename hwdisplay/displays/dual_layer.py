@@ -142,6 +142,12 @@ class DualLayerDisplay(DisplayModel):
         self.front = rng.uniform(0.0, 1.0, shape).astype(self.dtype)
         self.back = rng.uniform(0.0, 1.0, shape).astype(self.dtype)
 
+    @classmethod
+    def for_scene(cls, scene, depths: tuple[float, float] | None = None, **kwargs) -> DualLayerDisplay:
+        """A display for ``scene``'s lattice with layers at ``depths``, by default at the nearest and
+        farthest depth of the scene's content where the scene knows it (else ±0.5 px per view)."""
+        return cls(scene.lattice, depths=depths or scene.depth_range() or (0.5, -0.5), **kwargs)
+
     # -- geometry ---------------------------------------------------------------------------------------
     def layer_pixels(self, index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Flat front and back layer pixels crossed by rays (Eq. 8: ``x + d_n ν``)."""

@@ -68,3 +68,7 @@ class Scene(ABC):
     def peak(self) -> float | None:
         """The largest radiance of the target if known without rendering it, else ``None``."""
         return None
+
+    def depth_range(self) -> tuple[float, float] | None:
+        """``(nearest, farthest)`` disparity of the content in pixels per view step, if known."""
+        return None

@@ -116,8 +116,13 @@ class PlanesScene(Scene):
         """Textures are bounded by 1."""
         return 1.0
 
+    def depth_range(self) -> tuple[float, float]:
+        """``(nearest, farthest)`` plane disparity."""
+        disparities = [plane.disparity for plane in self.planes]
+        return max(disparities), min(disparities)
 
-def planes4d(views_y: int = 9, views_x: int = 9, height: int = 96, width: int = 128, depth: float = 0.5,
+
+def planes4d(views_y: int = 21, views_x: int = 21, height: int = 48, width: int = 64, depth: float = 0.15,
              channels: int = 3, name: str = "builtin:planes") -> PlanesScene:
     """The default 4D scene: a textured background, a textured card and an occluder.
 
@@ -134,7 +139,7 @@ def planes4d(views_y: int = 9, views_x: int = 9, height: int = 96, width: int = 
     return PlanesScene(lattice, planes, name)
 
 
-def slice2d(views: int = 64, width: int = 256, depth: float = 0.5, channels: int = 3,
+def slice2d(views: int = 256, width: int = 256, depth: float = 0.05, channels: int = 3,
             name: str = "builtin:slice2d") -> PlanesScene:
     """A 2D spatio-angular slice (one row of pixels, one row of views): the experiment of Fig. 3/4.
 

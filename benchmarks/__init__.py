@@ -1,0 +1,1 @@
+"""Benchmarks: measured speed/accuracy trades, printed as tables (``make bench``)."""

@@ -1,0 +1,6 @@
+"""``python -m benchmarks``: the comparison of methods and Table 1 (the paper-scale run is separate)."""
+
+from benchmarks import compare, table1
+
+compare.main()
+table1.main()

@@ -1,0 +1,44 @@
+"""Shared helpers of the benchmarks: run one configuration, print a table."""
+
+from __future__ import annotations
+
+import os
+import platform
+from collections.abc import Sequence
+from pathlib import Path
+
+from hwdisplay.displays.dual_layer import DualLayerDisplay
+from hwdisplay.scenes import open_scene
+from hwdisplay.synthesis import SynthesisOptions, SynthesisResult, synthesize
+
+OUT = Path(__file__).resolve().parent / "out"
+
+
+def machine() -> str:
+    """One line describing the machine the numbers come from."""
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}"
+
+
+def run(spec: str, rank: int = 3, **options) -> SynthesisResult:
+    """One dual-layer synthesis of ``spec`` with the given :class:`SynthesisOptions` fields."""
+    scene = open_scene(spec)
+    display = DualLayerDisplay.for_scene(scene, rank=rank, seed=options.get("seed", 0))
+    return synthesize(scene, display, SynthesisOptions(**options))
+
+
+def table(header: Sequence[str], rows: Sequence[Sequence[object]]) -> str:
+    """A plain-text table with right-aligned columns."""
+    cells = [[str(h) for h in header]] + [[f"{c:.2f}" if isinstance(c, float) else str(c) for c in r]
+                                          for r in rows]
+    widths = [max(len(r[i]) for r in cells) for i in range(len(header))]
+    lines = ["  ".join(c.rjust(w) for c, w in zip(r, widths, strict=True)) for r in cells]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    return "\n".join(lines)

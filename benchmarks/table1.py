@@ -1,0 +1,38 @@
+"""The paper's Table 1 for our implementation: seconds to a target PSNR on the 2D slice (Fig. 3).
+
+Rows: solver (multiplicative-update) iterations per step of Algorithm 2 (line 8); columns: new samples
+per iteration (rays proposed and rendered by Algorithm 3); cells: wall seconds of ``adaptive`` until its
+validation estimate reaches the target PSNR, ``-`` where it did not within 300 iterations.
+``python -m benchmarks.table1 [--target-psnr DB]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from benchmarks.common import machine, run, table
+
+SOLVER_ITERATIONS = (5, 10, 30, 100, 300)
+SAMPLES = (100, 250, 500, 1000, 2000, 5000)
+SCENE = "builtin:slice2d"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--target-psnr", type=float, default=27.5)
+    args = parser.parse_args()
+    rows = []
+    for iterations in SOLVER_ITERATIONS:
+        row: list[object] = [iterations]
+        for samples in SAMPLES:
+            r = run(SCENE, method="adaptive", samples_per_iteration=samples, solver_iterations=iterations,
+                    max_iterations=300, sigma=8.0, target_psnr=args.target_psnr)
+            row.append(f"{r.wall_s:.2f}" if r.stop_reason == "target-psnr" else "-")
+        rows.append(row)
+    print(f"machine: {machine()}")
+    print(f"seconds to {args.target_psnr} dB (validation estimate) on {SCENE}, dual-layer rank 3")
+    print(table(["solver iters \\ samples/iter", *SAMPLES], rows))
+
+
+if __name__ == "__main__":
+    main()
