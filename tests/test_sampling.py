@@ -20,7 +20,8 @@ def bump_residual(lattice, centre_x=200, width=6.0):
 
 def test_chains_concentrate_where_the_residual_is():
     # ε above the flat floor: chains that find nothing are stuck, re-seeded, and eventually hit the bump
-    sampler = MetropolisSampler(LATTICE, chains=500, chain_length=20, epsilon=0.01, seed=1)
+    sampler = MetropolisSampler(LATTICE, chains=500, chain_length=20, epsilon=0.01, temper=1.0,
+                                record_rejected=False, seed=1)  # exactly Algorithm 3
     residual = bump_residual(LATTICE)
     batches = [sampler.sample(residual, max_proposals=10**6) for _ in range(5)]
     x = LATTICE.coords(np.unique(np.concatenate([b.index for b in batches])))[4]
@@ -31,10 +32,20 @@ def test_chains_concentrate_where_the_residual_is():
 
 
 def test_epsilon_drops_low_residual_samples():
-    sampler = MetropolisSampler(LATTICE, chains=200, chain_length=10, epsilon=0.5, seed=2)
+    sampler = MetropolisSampler(LATTICE, chains=200, chain_length=10, epsilon=0.5, record_rejected=False, seed=2)
     batch = sampler.sample(bump_residual(LATTICE), max_proposals=10**6)
     x = LATTICE.coords(batch.index)[4]
     assert batch.index.size > 0 and np.all(np.abs(x - 200) < 6 * np.sqrt(2 * np.log(2)) + 1)
+
+
+def test_record_rejected_keeps_every_rendered_ray():
+    rendered = []
+    def residual(index):
+        rendered.append(index)
+        return bump_residual(LATTICE)(index)
+    sampler = MetropolisSampler(LATTICE, chains=100, chain_length=5, seed=9)
+    batch = sampler.sample(residual, max_proposals=10**6)
+    assert np.array_equal(batch.index, np.unique(np.concatenate(rendered)))
 
 
 def test_seeded_runs_repeat_and_different_seeds_differ():
