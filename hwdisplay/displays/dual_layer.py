@@ -95,7 +95,8 @@ class DualLayerDisplay(DisplayModel):
     dtype
         Floating type of the layers and of the arithmetic (float32 or float64).
     seed
-        Seed of the random initial layers (Sec. 5.2: "initializing all pixel states with random values").
+        Seed of the random initial layers (Sec. 5.2: "initializing all pixel states with random values";
+        here 0.5 plus N(0, 0.01) noise).
     """
 
     name = "dual-layer"
@@ -139,8 +140,10 @@ class DualLayerDisplay(DisplayModel):
         pixels = self.layer_shape[0] * self.layer_shape[1]
         rng = np.random.default_rng(seed)
         shape = (pixels, self.rank, lattice.channels)
-        self.front = rng.uniform(0.0, 1.0, shape).astype(self.dtype)
-        self.back = rng.uniform(0.0, 1.0, shape).astype(self.dtype)
+        # half-open layers with a little noise to break the symmetry between subframes: pixels that no
+        # sample touches yet show mid grey instead of noise
+        self.front = np.clip(0.5 + 0.01 * rng.standard_normal(shape), 0, 1).astype(self.dtype)
+        self.back = np.clip(0.5 + 0.01 * rng.standard_normal(shape), 0, 1).astype(self.dtype)
 
     @classmethod
     def for_scene(cls, scene, depths: tuple[float, float] | None = None, **kwargs) -> DualLayerDisplay:
