@@ -2,7 +2,7 @@
 
 Rows: solver (multiplicative-update) iterations per step of Algorithm 2 (line 8); columns: new samples
 per iteration (rays proposed and rendered by Algorithm 3); cells: wall seconds of ``adaptive`` until its
-validation estimate reaches the target PSNR, ``-`` where it did not within 300 iterations.
+validation estimate reaches the target PSNR, ``-`` where it did not within 10 s or 100 iterations.
 ``python -m benchmarks.table1 [--target-psnr DB]``.
 """
 
@@ -12,8 +12,10 @@ import argparse
 
 from benchmarks.common import machine, run, table
 
-SOLVER_ITERATIONS = (5, 10, 30, 100, 300)
-SAMPLES = (100, 250, 500, 1000, 2000, 5000)
+SOLVER_ITERATIONS = (5, 10, 30, 100)
+SAMPLES = (100, 250, 500, 1000, 2000)
+#: A cell that takes longer than this is shown as ``-``.
+CELL_SECONDS = 10.0
 SCENE = "builtin:slice2d"
 
 
@@ -26,7 +28,7 @@ def main() -> None:
         row: list[object] = [iterations]
         for samples in SAMPLES:
             r = run(SCENE, method="adaptive", samples_per_iteration=samples, solver_iterations=iterations,
-                    max_iterations=300, sigma=8.0, target_psnr=args.target_psnr)
+                    max_iterations=100, sigma=8.0, target_psnr=args.target_psnr, time_budget=CELL_SECONDS)
             row.append(f"{r.wall_s:.2f}" if r.stop_reason == "target-psnr" else "-")
         rows.append(row)
     print(f"machine: {machine()}")
