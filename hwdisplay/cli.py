@@ -189,16 +189,16 @@ def cmd_demo(args: argparse.Namespace) -> int:
     for method in ("adaptive", "uniform"):
         scene = open_scene(args.scene)
         display = DualLayerDisplay.for_scene(scene, seed=args.seed)
-        options = SynthesisOptions(method=method, samples_per_iteration=40_000, solver_iterations=20,
-                                   max_iterations=25, ray_budget=budget if budget else 0.1, evaluate="final",
-                                   seed=args.seed)
+        options = SynthesisOptions(method=method, samples_per_iteration=max(1000, scene.lattice.size // 140),
+                                   solver_iterations=30, max_iterations=200, ray_budget=budget if budget else 0.1,
+                                   evaluate="final", seed=args.seed)
         result = synthesize(scene, display, options, progress=not args.quiet)
         write_result(result, args.out / method)
         s = result.summary()
         budget = s["rays_rendered_fraction"]
         rows.append((method, s["psnr_db"], s["psnr_estimate_db"], 100 * s["rays_rendered_fraction"],
                      100 * s["rays_used"] / s["rays_total"], s["wall_s"]))
-    print(f"\ndual-layer rank-3 display, scene {args.scene} ({rows[0] and scene.lattice.size} rays)")
+    print(f"\ndual-layer rank-3 display, scene {args.scene} ({scene.lattice.size} rays)")
     print(f"{'method':<10}{'PSNR dB':>9}{'estimate':>10}{'% rendered':>12}{'% used':>8}{'time s':>8}")
     for method, p, e, r, u, t in rows:
         print(f"{method:<10}{p:>9.2f}{e:>10.2f}{r:>12.2f}{u:>8.2f}{t:>8.1f}")
