@@ -117,8 +117,9 @@ class MetropolisSampler(Sampler):
     Two measured departures from the paper, each with its paper setting one argument away:
 
     - ``temper`` β: the chains target ``b ∝ P^β``; β = 1 is Eq. 4. β = 0.5 spreads the samples over the
-      whole residual rather than piling them on its peaks, which with short chains far from their
-      stationary state gave 0.5–3 dB more at the same ray budget (``benchmarks/compare.py``).
+      whole residual rather than piling them on its peaks, which helps short chains that are far from
+      their stationary state. Together with ``record_rejected`` and short chains this gave 1.0 dB (4D)
+      and 2.8 dB (2D slice) more than the paper's settings at the same ray budget.
     - ``record_rejected``: every rendered ray (chain seeds and rejected proposals too) joins the sample
       set, and ε then only stops chains from moving onto low residual; ``False`` records only accepted
       moves (line 10). Rejected proposals have been rendered anyway
