@@ -147,20 +147,13 @@ def _options(args: argparse.Namespace, **overrides):
     return options
 
 
-def _check_out(out: Path) -> None:
-    if out.exists() and not out.is_dir():
-        raise InputError(f"--out {out}: exists and is not a directory")
-    if not out.resolve().parent.is_dir():
-        raise InputError(f"--out {out}: parent directory does not exist")
-
-
 def cmd_synth(args: argparse.Namespace) -> int:
     """``hwdisplay synth``: one synthesis run, one result directory."""
-    from hwdisplay.io.results import write_result
+    from hwdisplay.io.results import check_output_path, write_result
     from hwdisplay.scenes import open_scene
     from hwdisplay.synthesis import synthesize
 
-    _check_out(args.out)
+    check_output_path(args.out)
     options = _options(args)
     scene = open_scene(args.scene)
     display = _make_display(args, scene)
@@ -178,11 +171,11 @@ def cmd_synth(args: argparse.Namespace) -> int:
 def cmd_demo(args: argparse.Namespace) -> int:
     """``hwdisplay demo``: adaptive, then uniform at the same ray budget, on the built-in 4D scene."""
     from hwdisplay.displays.dual_layer import DualLayerDisplay
-    from hwdisplay.io.results import write_result
+    from hwdisplay.io.results import check_output_path, write_result
     from hwdisplay.scenes import open_scene
     from hwdisplay.synthesis import SynthesisOptions, synthesize
 
-    _check_out(args.out)
+    check_output_path(args.out)
     args.out.mkdir(exist_ok=True)
     rows = []
     budget = None

@@ -122,10 +122,9 @@ class MetropolisSampler(Sampler):
       and 2.8 dB (2D slice) more than the paper's settings at the same ray budget.
     - ``record_rejected``: every rendered ray (chain seeds and rejected proposals too) joins the sample
       set, and ε then only stops chains from moving onto low residual; ``False`` records only accepted
-      moves (line 10). Rejected proposals have been rendered anyway
-      (line 5); the paper is itself of two minds (Sec. 5.1 counts 40 % of rendered rays as rejected,
-      Sec. 5.2 calls rejected samples "not rendered"). Keeping them doubles to triples the rays the
-      solver sees for the same rendering cost.
+      moves (line 10). Rejected proposals have been rendered anyway (line 5); the paper is itself of two
+      minds (Sec. 5.1 counts 40 % of rendered rays as rejected, Sec. 5.2 calls rejected samples "not
+      rendered"). Keeping them doubles to triples the rays the solver sees for the same rendering cost.
 
     Parameters
     ----------

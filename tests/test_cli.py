@@ -5,6 +5,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 
@@ -38,7 +39,6 @@ def test_synth_writes_a_complete_result(tmp_path):
     png, exr = read_png(out / "layers" / "front_01.png"), read_exr(out / "layers" / "front_01.exr")
     h, w = result["display_config"]["layer_shape"]
     assert exr.shape == (h, w, 3) and exr.min() >= 0 and exr.max() <= 1
-    import cv2
     raw = cv2.imread(str(out / "layers" / "front_01.png"), cv2.IMREAD_UNCHANGED)
     assert raw.dtype == np.uint16 and png.shape == exr.shape
     assert np.abs(raw[..., ::-1] / 65535.0 - exr).max() <= 0.5 / 65535 + 1e-6  # linear values, 16 bits

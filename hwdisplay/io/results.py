@@ -31,15 +31,21 @@ from hwdisplay.plots import convergence_plot, density_plot
 from hwdisplay.synthesis import SynthesisResult
 
 
+def check_output_path(out: str | Path) -> None:
+    """Raise ``InputError`` unless ``out`` can become a result directory (checked before any work)."""
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out {out}: exists and is not a directory")
+    if not out.resolve().parent.is_dir():
+        raise InputError(f"--out {out}: parent directory {out.resolve().parent} does not exist")
+
+
 @contextmanager
 def atomic_directory(out: str | Path) -> Iterator[Path]:
     """Yield a temporary directory that replaces ``out`` when the block completes without error."""
     out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise InputError(f"--out {out}: exists and is not a directory")
+    check_output_path(out)
     parent = out.resolve().parent
-    if not parent.is_dir():
-        raise InputError(f"--out {out}: parent directory {parent} does not exist")
     work = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=parent))
     try:
         yield work
