@@ -92,6 +92,34 @@ def _grey_or_rgb(image: np.ndarray, path: Path) -> np.ndarray:
     return a
 
 
+def read_png_levels(path: str | Path) -> np.ndarray:
+    """Read an 8- or 16-bit PNG as its integer levels, RGB, without any decoding.
+
+    Grey images are repeated to three channels, alpha is dropped.
+
+    Returns
+    -------
+    ndarray of uint8 or uint16, shape (H, W, 3)
+
+    Raises
+    ------
+    InputError
+        If the file is missing, unreadable or not 8/16 bit.
+    """
+    path = Path(path)
+    _require_file(path)
+    raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if raw is None:
+        raise InputError(f"{path}: not a readable image file")
+    if raw.dtype not in (np.uint8, np.uint16):
+        raise InputError(f"{path}: unsupported sample type {raw.dtype} (need 8 or 16 bit)")
+    if raw.ndim == 2:
+        raw = raw[:, :, None]
+    if raw.shape[2] <= 2:  # grey, grey + alpha
+        return np.repeat(raw[:, :, :1], 3, axis=2)
+    return np.ascontiguousarray(raw[:, :, 2::-1])  # BGR, BGRA
+
+
 def read_png(path: str | Path) -> np.ndarray:
     """Read an 8- or 16-bit PNG as linear RGB.
 
@@ -112,20 +140,8 @@ def read_png(path: str | Path) -> np.ndarray:
     InputError
         If the file is missing, unreadable or not 8/16 bit.
     """
-    path = Path(path)
-    _require_file(path)
-    raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if raw is None:
-        raise InputError(f"{path}: not a readable image file")
-    if raw.dtype not in (np.uint8, np.uint16):
-        raise InputError(f"{path}: unsupported sample type {raw.dtype} (need 8 or 16 bit)")
-    if raw.ndim == 2:
-        raw = raw[:, :, None]
-    if raw.shape[2] <= 2:  # grey, grey + alpha
-        rgb = np.repeat(raw[:, :, :1], 3, axis=2)
-    else:  # BGR, BGRA
-        rgb = raw[:, :, 2::-1]
-    return srgb_to_linear(rgb / float(np.iinfo(raw.dtype).max)).astype(np.float32)
+    rgb = read_png_levels(path)
+    return srgb_to_linear(rgb / float(np.iinfo(rgb.dtype).max)).astype(np.float32)
 
 
 def write_png(path: str | Path, rgb: np.ndarray, bits: int = 16, srgb: bool = False) -> None:

@@ -1,0 +1,125 @@
+"""The output loop: cycle the M subframes of each perceived frame on every panel at the refresh rate.
+
+At every refresh the loop shows one position ``k`` of the subframe sequence (frame ``f = k // M``,
+subframe ``m = k mod M``, looping over the frames) on all panels at once, presents it, and stamps the flip
+in a :class:`~drivers.timing.TimingRecord`. Subframes are made resident one frame ahead, in two banks of
+M texture slots, so a frame change never uploads more than one subframe per refresh and pausing on a
+subframe never overwrites it.
+
+Keys: Esc or Q quits (always), Space pauses on the current subframe (the panels keep refreshing it, e.g.
+to photograph it), Right or N steps one subframe while paused.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import moderngl
+import numpy as np
+
+from drivers.panels import PanelOutput
+from drivers.sequence import SubframeSequence
+from drivers.timing import TimingRecord
+from hwdisplay.errors import DeviceError, InputError
+
+
+@dataclass
+class Flip:
+    """One presented refresh.
+
+    Attributes
+    ----------
+    index
+        Flip number, from 0.
+    position
+        Position ``k`` in the subframe sequence (not wrapped; pausing repeats it).
+    frame, subframe
+        What every panel showed.
+    timestamp
+        When it was presented (seconds).
+    scanned
+        On the virtual panel: the 8-bit images read back from each panel; else ``None``.
+    """
+
+    index: int
+    position: int
+    frame: int
+    subframe: int
+    timestamp: float
+    scanned: dict[str, np.ndarray] | None
+
+
+def check_sequence(output: PanelOutput, sequence: SubframeSequence) -> None:
+    """Raise ``InputError`` unless every panel of ``output`` has a layer of its resolution in ``sequence``."""
+    output.prototype.check_layers(sequence.shapes)
+
+
+def play(output: PanelOutput, sequence: SubframeSequence, frames: int | None = None,
+         on_flip: Callable[[Flip], None] | None = None) -> TimingRecord:
+    """Present ``sequence`` on ``output`` until ``frames`` perceived frames were shown (``None``: until
+    quit), looping over the sequence's frames.
+
+    Parameters
+    ----------
+    output
+        The panels (live or virtual), already open.
+    sequence
+        The subframes, one layer per panel name.
+    frames
+        Perceived frames to show, i.e. ``frames × M`` subframe positions.
+    on_flip
+        Called after every flip (recording, observers, fault injection).
+
+    Returns
+    -------
+    TimingRecord
+        The timestamps of all flips.
+
+    Raises
+    ------
+    DeviceError
+        If the GL output fails mid-run (the caller's ``with output`` then restores the desktop).
+    """
+    check_sequence(output, sequence)
+    if frames is not None and frames < 1:
+        raise InputError(f"--frames must be at least 1, got {frames}")
+    rank = sequence.rank
+    if 2 * rank > output.slots:
+        raise ValueError(f"output has {output.slots} slots, the loop needs 2 M = {2 * rank}")
+    total = None if frames is None else frames * rank
+    record = TimingRecord(output.refresh_hz)
+
+    def slot(k: int) -> int:
+        return (k // rank) % 2 * rank + k % rank
+
+    def upload(k: int) -> None:
+        f, m = sequence.position(k)
+        output.upload(slot(k), (f, m), {name: sequence.get(name, f, m) for name in sequence.names})
+
+    try:
+        for k in range(rank):
+            upload(k)
+        k, flips, paused = 0, 0, False
+        while total is None or k < total:
+            step = False
+            for key in output.keys():
+                if key in ("escape", "q"):
+                    return record
+                if key == "space":
+                    paused = not paused
+                elif key in ("right", "n") and paused:
+                    step = True
+            output.show(slot(k))
+            presented = output.flip()
+            record.flip(presented.timestamp)
+            f, m = sequence.position(k)
+            if on_flip is not None:
+                on_flip(Flip(flips, k, f, m, presented.timestamp, presented.scanned))
+            flips += 1
+            upload(k + rank)  # the same subframe of the next frame, into the other bank
+            if not paused or step:
+                k += 1
+        return record
+    except moderngl.Error as error:
+        raise DeviceError(f"panel output failed at flip {len(record.timestamps)}: {error}") from None

@@ -1,0 +1,96 @@
+"""The subframes a result shows, per panel: frames × M images of 16-bit levels."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from hwdisplay.errors import InputError
+from hwdisplay.io.images import read_png_levels
+
+
+class SubframeSequence:
+    """Time-multiplexed subframes of every layer: frame ``f``, subframe ``m`` of layer ``name``.
+
+    Parameters
+    ----------
+    layers
+        Per layer name, uint16 levels of shape ``(frames, M, height, width, 3)``; all layers share
+        ``frames`` and ``M``.
+    """
+
+    def __init__(self, layers: dict[str, np.ndarray]) -> None:
+        if not layers:
+            raise InputError("a subframe sequence needs at least one layer")
+        shapes = {name: np.shape(a) for name, a in layers.items()}
+        for name, shape in shapes.items():
+            if len(shape) != 5 or shape[-1] != 3:
+                raise InputError(f"layer {name!r}: expected (frames, M, height, width, 3), got {shape}")
+        if len({shape[:2] for shape in shapes.values()}) != 1:
+            raise InputError(f"layers disagree on frames × subframes: {shapes}")
+        self.layers = {name: np.asarray(a, dtype=np.uint16) for name, a in layers.items()}
+        self.frames, self.rank = next(iter(shapes.values()))[:2]
+
+    @property
+    def names(self) -> list[str]:
+        """The layer names, in the order given."""
+        return list(self.layers)
+
+    @property
+    def shapes(self) -> dict[str, tuple[int, int]]:
+        """``(height, width)`` of each layer."""
+        return {name: a.shape[2:4] for name, a in self.layers.items()}
+
+    def position(self, k: int) -> tuple[int, int]:
+        """Frame and subframe shown at position ``k`` of the (looping) sequence."""
+        return divmod(k % (self.frames * self.rank), self.rank)
+
+    def get(self, name: str, frame: int, subframe: int) -> np.ndarray:
+        """The 16-bit image ``(height, width, 3)`` of subframe ``subframe`` of frame ``frame``."""
+        return self.layers[name][frame, subframe]
+
+    @classmethod
+    def from_transmittance(cls, layers: dict[str, np.ndarray]) -> SubframeSequence:
+        """From float layers in [0, 1], ``(M, h, w, 3)`` (one frame), quantised to 16 bits as the result
+        files are."""
+        return cls({name: np.rint(np.clip(a, 0, 1) * 65535).astype(np.uint16)[None] for name, a in layers.items()})
+
+
+def read_result_layers(result_dir: str | Path) -> SubframeSequence:
+    """The subframes of a result directory (``layers/NAME_MM.png``, M from ``result.json``).
+
+    Raises
+    ------
+    InputError
+        If the directory, its ``result.json`` or any subframe file is missing, or the files disagree.
+    """
+    result_dir = Path(result_dir)
+    record = result_dir / "result.json"
+    if not result_dir.is_dir():
+        raise InputError(f"{result_dir}: result directory not found")
+    if not record.is_file():
+        raise InputError(f"{result_dir}: not a result directory (no result.json)")
+    try:
+        summary = json.loads(record.read_text())
+        rank = int(summary["display_config"]["rank"])
+    except (ValueError, KeyError, TypeError) as error:
+        raise InputError(f"{record}: unreadable result record ({error!r})") from None
+    names = sorted({p.name.rsplit("_", 1)[0] for p in (result_dir / "layers").glob("*_[0-9][0-9].png")},
+                   key=lambda n: (n != "front", n != "back", n))
+    if not names:
+        raise InputError(f"{result_dir}/layers: no subframe images (NAME_MM.png)")
+    layers = {}
+    for name in names:
+        frames = []
+        for m in range(rank):
+            path = result_dir / "layers" / f"{name}_{m:02d}.png"
+            if not path.is_file():
+                raise InputError(f"{path}: subframe {m} of layer {name!r} is missing (result.json says M = {rank})")
+            levels = read_png_levels(path)
+            frames.append(levels.astype(np.uint16) * 257 if levels.dtype == np.uint8 else levels)
+        if len({f.shape for f in frames}) != 1:
+            raise InputError(f"{result_dir}/layers: the subframes of {name!r} differ in size")
+        layers[name] = np.stack(frames)[None]
+    return SubframeSequence(layers)
