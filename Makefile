@@ -5,6 +5,7 @@
 PYTHON ?= python3
 VENV := .venv
 STAMP := $(VENV)/.installed
+TEST_STAMP := $(VENV)/.installed-test
 
 .PHONY: install demo test bench clean
 
@@ -20,7 +21,11 @@ $(STAMP): pyproject.toml scripts/system-packages.sh
 demo: $(STAMP)
 	$(VENV)/bin/hwdisplay demo
 
-test: $(STAMP)
+$(TEST_STAMP): $(STAMP)
+	./scripts/system-packages.sh test
+	touch $(TEST_STAMP)
+
+test: $(TEST_STAMP)
 	$(VENV)/bin/python -m pytest
 
 bench: $(STAMP)

@@ -364,7 +364,7 @@ class LiveOutput(PanelOutput):
         glfw.swap_interval(1)
         surface = _Surface(ctx, window)
         self.surfaces.append(surface)
-        for (spec, _), (x, y, w, h) in zip(placed, rects, strict=True):
+        for (spec, _), (x, y, _, h) in zip(placed, rects, strict=True):
             surface.add(spec, self.slots, ctx.screen, (x - x0, (y1 - y0) - (y - y0) - h))  # GL origin: lower left
 
     def _open_windows(self, placed: list) -> None:

@@ -1,7 +1,8 @@
 """The ``hwdisplay`` command line.
 
 Every error caused by input (a file, a value, an option) is printed as one line naming what is wrong and
-exits with status 2; ``--debug`` shows the traceback instead.
+exits with status 2; a device that is missing or fails (no GL, no display, a window failing mid-run) is one
+line and status 1, after the device was put back in a safe state. ``--debug`` shows the traceback instead.
 """
 
 from __future__ import annotations
@@ -14,9 +15,10 @@ from pathlib import Path
 
 import numpy as np
 
-from hwdisplay.errors import InputError
+from hwdisplay.errors import DeviceError, InputError
 
 DEMO_SCENE = "builtin:planes"
+CLOCKS = ("realtime", "simulated")
 
 
 def _depths(text: str) -> tuple[float, float]:
@@ -95,6 +97,26 @@ def _add_synthesis_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
+def _add_playback_options(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("output")
+    g.add_argument("--prototype", type=Path, metavar="FILE",
+                   help="the prototype description (TOML, see calibration/example-prototype.toml); live "
+                        "panels unless --virtual")
+    g.add_argument("--virtual", action="store_true",
+                   help="play on the headless virtual panel (the prototype's panels, or one 60 Hz 8-bit panel "
+                        "per layer without --prototype)")
+    g.add_argument("--frames", type=int, default=None, metavar="N",
+                   help="perceived frames to show (N × M flips); default: until quit when live, 10 virtual")
+    g.add_argument("--record", type=Path, metavar="DIR",
+                   help="with --virtual: write every presented subframe of every panel as 8-bit PNGs "
+                        "(PANEL_FLIP.png) and index.json")
+    g.add_argument("--clock", choices=CLOCKS, default="realtime",
+                   help="with --virtual: realtime (follows the wall clock, slow work drops frames) or "
+                        "simulated (reproducible, as fast as possible); default realtime")
+    g.add_argument("--timing", type=Path, metavar="FILE",
+                   help="where to write the timing record (default RESULT_DIR/timing.json)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of every subcommand."""
     parser = argparse.ArgumentParser(
@@ -116,9 +138,44 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, type=Path, metavar="DIR", help="result directory (replaced)")
     _add_synthesis_options(p)
 
+    p = sub.add_parser("play", help="play a result on the panels of a prototype, or on the virtual panel",
+                       description="Stream a result's time-multiplexed subframes to stacked panels in lock-step "
+                                   "(subframe m on every panel at once, M subframes per perceived frame at the "
+                                   "panels' refresh rate). Live keys: Esc or Q quits (always), Space pauses on "
+                                   "the current subframe, Right or N steps one subframe while paused. Writes the "
+                                   "timing record as timing.json.")
+    p.add_argument("result", type=Path, metavar="RESULT_DIR", help="a result directory of hwdisplay synth")
+    _add_playback_options(p)
+    p.add_argument("--observe", action="store_true",
+                   help="with --virtual: reopen the result's scene and report the perceived PSNR of every view "
+                        "(virtual observer on the read-back panels)")
+
+    p = sub.add_parser("dryrun", help="synthesis, then virtual playback, then a report",
+                       description="Synthesize display parameters (as hwdisplay synth), play them on the virtual "
+                                   "panel (the live code path on a headless GL context), and report the perceived "
+                                   "PSNR of every view as the virtual observer sees the read-back 8-bit panels "
+                                   "(DIR/observer.json, DIR/view_psnr.png) and the timing record "
+                                   "(DIR/timing.json).")
+    p.add_argument("--scene", required=True, metavar="SPEC", help="as for synth")
+    p.add_argument("--out", required=True, type=Path, metavar="DIR", help="result directory (replaced)")
+    p.add_argument("--prototype", type=Path, metavar="FILE",
+                   help="simulate these panels (default: one 60 Hz 8-bit panel per layer)")
+    p.add_argument("--frames", type=int, default=10, metavar="N", help="perceived frames to play (default 10)")
+    p.add_argument("--record", type=Path, metavar="DIR", help="record every presented subframe as 8-bit PNGs")
+    p.add_argument("--clock", choices=CLOCKS, default="realtime",
+                   help="virtual vblank clock: realtime (follows the wall clock, slow work drops frames) or "
+                        "simulated (reproducible, as fast as possible); default realtime")
+    _add_synthesis_options(p)
+
+    p = sub.add_parser("monitors", help="list monitors and their modes, serial ports and USB devices",
+                       description="List the connected monitors with their modes (names and indices for the "
+                                   "prototype file's `monitor`), and the serial ports and USB devices a "
+                                   "backlight could use.")
+
     p = sub.add_parser("demo", help="dual-layer synthesis on the built-in 4D scene, adaptive vs uniform",
                        description="Run adaptive synthesis on the built-in 4D scene, then uniform sampling at "
-                                   "the same ray budget, and print a summary table.")
+                                   "the same ray budget, print a summary table, and play the adaptive result "
+                                   "briefly on the virtual panel.")
     p.add_argument("--out", type=Path, default=Path("hwdisplay-demo"), metavar="DIR",
                    help="where the two result directories go (default ./hwdisplay-demo)")
     p.add_argument("--scene", default=DEMO_SCENE, metavar="SPEC", help=f"scene (default {DEMO_SCENE})")
@@ -168,6 +225,95 @@ def cmd_synth(args: argparse.Namespace) -> int:
     return 0
 
 
+def _print_playback(report, quality, numpy_psnr: float | None) -> None:
+    print(f"virtual panel ({report.backend}): {report.timing.text()}")
+    if quality is not None:
+        s = quality.summary()
+        against = "" if numpy_psnr is None else f" (numpy forward model on the float layers: {numpy_psnr:.2f} dB)"
+        print(f"virtual observer on the 8-bit panels: PSNR {s['psnr_db']:.2f} dB over all views{against}; "
+              f"views {s['view_psnr_min_db']:.2f}-{s['view_psnr_max_db']:.2f} dB, centre "
+              f"{s['view_psnr_centre_db']:.2f} dB")
+
+
+def cmd_play(args: argparse.Namespace) -> int:
+    """``hwdisplay play``: a result on live panels or on the virtual panel."""
+    from drivers.prototype import Prototype, load_prototype
+    from drivers.sequence import read_result_layers
+    from hwdisplay.playback import check_record_dir, play_live, play_virtual, virtual_report
+
+    if args.prototype is None and not args.virtual:
+        raise InputError("give --prototype FILE to drive live panels, or --virtual for the virtual panel")
+    if not args.virtual and (args.record or args.observe or args.clock != "realtime"):
+        raise InputError("--record, --observe and --clock need --virtual")
+    if args.frames is not None and args.frames < 1:
+        raise InputError(f"--frames must be at least 1, got {args.frames}")
+    if args.record is not None:
+        check_record_dir(args.record)
+    sequence = read_result_layers(args.result)
+    prototype = load_prototype(args.prototype) if args.prototype else Prototype.virtual(sequence.shapes)
+    prototype.check_layers(sequence.shapes)
+    timing_path = args.timing or args.result / "timing.json"
+    if args.virtual:
+        if args.observe:
+            report, quality, numpy_psnr = virtual_report(args.result, sequence, prototype, args.frames or 10,
+                                                         args.clock, args.record)
+            _print_playback(report, quality, numpy_psnr)
+        else:
+            report = play_virtual(sequence, prototype, args.frames or 10, args.clock, args.record)
+            _print_playback(report, None, None)
+        report.timing.write(timing_path)
+    else:
+        record = play_live(sequence, prototype, args.frames)
+        record.write(timing_path)
+        print(f"{prototype.name}: {record.text()}")
+    print(f"timing record -> {timing_path}")
+    return 0
+
+
+def cmd_dryrun(args: argparse.Namespace) -> int:
+    """``hwdisplay dryrun``: synthesis, virtual playback of the written result, observer report."""
+    from drivers.prototype import Prototype, load_prototype
+    from drivers.sequence import read_result_layers
+    from hwdisplay.io.results import check_output_path, write_result
+    from hwdisplay.playback import check_record_dir, virtual_report
+    from hwdisplay.scenes import open_scene
+    from hwdisplay.synthesis import synthesize
+
+    check_output_path(args.out)
+    if args.frames < 1:
+        raise InputError(f"--frames must be at least 1, got {args.frames}")
+    if args.record is not None:
+        check_record_dir(args.record)
+    options = _options(args, evaluate="final" if args.evaluate == "none" else args.evaluate)
+    prototype = load_prototype(args.prototype) if args.prototype else None
+    scene = open_scene(args.scene)
+    display = _make_display(args, scene)
+    shapes = {name: layers.shape[1:3] for name, layers in display.parameters().items()}
+    if prototype is not None:
+        prototype.check_layers(shapes)  # before any work
+    result = synthesize(scene, display, options, progress=not args.quiet)
+    write_result(result, args.out)
+    sequence = read_result_layers(args.out)  # play exactly what was written
+    prototype = prototype or Prototype.virtual(sequence.shapes)
+    report, quality, numpy_psnr = virtual_report(args.out, sequence, prototype, args.frames, args.clock,
+                                                 args.record, scene=scene)
+    report.timing.write(args.out / "timing.json")
+    s = result.summary()
+    print(f"{s['method']}: {100 * s['rays_rendered_fraction']:.2f}% of {s['rays_total']} rays rendered, "
+          f"{s['iterations']} iterations, {s['wall_s']:.1f} s -> {args.out}")
+    _print_playback(report, quality, numpy_psnr)
+    print(f"report: {args.out}/observer.json, {args.out}/view_psnr.png, {args.out}/timing.json")
+    return 0
+
+
+def cmd_monitors(args: argparse.Namespace) -> int:
+    """``hwdisplay monitors``: what a prototype can be connected to."""
+    from drivers.devices import report
+
+    print(report())
+    return 0
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     """``hwdisplay demo``: adaptive, then uniform at the same ray budget, on the built-in 4D scene."""
     from hwdisplay.displays.dual_layer import DualLayerDisplay
@@ -197,10 +343,20 @@ def cmd_demo(args: argparse.Namespace) -> int:
         print(f"{method:<10}{p:>9.2f}{e:>10.2f}{r:>12.2f}{u:>8.2f}{t:>8.1f}")
     print(f"adaptive - uniform at the same ray budget: {rows[0][1] - rows[1][1]:+.2f} dB; "
           f"results in {args.out}/adaptive and {args.out}/uniform")
+    from drivers.prototype import Prototype
+    from drivers.sequence import read_result_layers
+    from hwdisplay.playback import virtual_report
+
+    sequence = read_result_layers(args.out / "adaptive")
+    print(f"\nplaying {args.out}/adaptive on the virtual panel (2 panels, 60 Hz, 8 bit):")
+    report, quality, numpy_psnr = virtual_report(args.out / "adaptive", sequence, Prototype.virtual(sequence.shapes),
+                                                 frames=10, clock="realtime")
+    report.timing.write(args.out / "adaptive" / "timing.json")
+    _print_playback(report, quality, numpy_psnr)
     return 0
 
 
-COMMANDS = {"synth": cmd_synth, "demo": cmd_demo}
+COMMANDS = {"synth": cmd_synth, "play": cmd_play, "dryrun": cmd_dryrun, "monitors": cmd_monitors, "demo": cmd_demo}
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -215,6 +371,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise
         print(f"hwdisplay {args.command}: error: {error}", file=sys.stderr)
         return 2
+    except DeviceError as error:
+        if args.debug:
+            raise
+        print(f"hwdisplay {args.command}: device error: {error}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print(f"hwdisplay {args.command}: interrupted after {time.perf_counter() - started:.1f} s; "
               "nothing was written", file=sys.stderr)

@@ -50,12 +50,13 @@ def convergence_plot(path: str | Path, runs: Sequence[tuple[str, list[dict]]], r
     plt.close(fig)
 
 
-def density_plot(path: str | Path, density: np.ndarray, xlabel: str, ylabel: str, title: str) -> None:
-    """A map of how many samples fell on each cell, with a colour bar."""
-    fig, ax = plt.subplots(figsize=(7, 7 * density.shape[0] / max(density.shape[1], 1) + 1.2),
+def grid_plot(path: str | Path, values: np.ndarray, xlabel: str, ylabel: str, title: str,
+              label: str = "samples", cmap: str = "magma") -> None:
+    """A map of one value per cell (sample density, PSNR per view), with a colour bar."""
+    fig, ax = plt.subplots(figsize=(7, 7 * values.shape[0] / max(values.shape[1], 1) + 1.2),
                            constrained_layout=True)
-    image = ax.imshow(density, cmap="magma", interpolation="nearest", aspect="auto")
-    fig.colorbar(image, ax=ax, label="samples")
+    image = ax.imshow(values, cmap=cmap, interpolation="nearest", aspect="auto")
+    fig.colorbar(image, ax=ax, label=label)
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
     ax.set_title(title)

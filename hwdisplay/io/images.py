@@ -265,3 +265,15 @@ def write_exr(path: str | Path, rgb: np.ndarray, attributes: Mapping[str, str | 
         OpenEXR.File(header, channels).write(str(path))
     except RuntimeError as error:
         raise InputError(f"{path}: cannot write OpenEXR file") from error
+
+
+def write_png_levels(path: str | Path, levels: np.ndarray) -> None:
+    """Write integer levels (uint8 or uint16, H×W×3 RGB or H×W grey) as a PNG, unchanged."""
+    path = Path(path)
+    a = _grey_or_rgb(levels, path)
+    if a.dtype not in (np.uint8, np.uint16):
+        raise ValueError(f"PNG levels must be uint8 or uint16, got {a.dtype}")
+    if a.ndim == 3:
+        a = np.ascontiguousarray(a[:, :, ::-1])
+    if not cv2.imwrite(str(path), a):
+        raise InputError(f"{path}: cannot write PNG file")

@@ -27,7 +27,7 @@ import numpy as np
 
 from hwdisplay.errors import InputError
 from hwdisplay.io.images import write_exr, write_png
-from hwdisplay.plots import convergence_plot, density_plot
+from hwdisplay.plots import convergence_plot, grid_plot
 from hwdisplay.synthesis import SynthesisResult
 
 
@@ -107,11 +107,11 @@ def write_result(result: SynthesisResult, out: str | Path) -> Path:
         _, _, svx, sy, sx = lat.coords(result.sample_index)
         if lat.height == 1:
             density = np.bincount(svx * lat.width + sx, minlength=lat.views_x * lat.width)
-            density_plot(work / "density.png", density.reshape(lat.views_x, lat.width), "x (pixel)",
+            grid_plot(work / "density.png", density.reshape(lat.views_x, lat.width), "x (pixel)",
                          "view", f"samples used by the solver ({result.sample_index.size} rays)")
         else:
             density = np.bincount(sy * lat.width + sx, minlength=lat.height * lat.width)
-            density_plot(work / "density.png", density.reshape(lat.height, lat.width), "x (pixel)",
+            grid_plot(work / "density.png", density.reshape(lat.height, lat.width), "x (pixel)",
                          "y (pixel)", f"samples per pixel, all views ({result.sample_index.size} rays)")
         summary = result.summary()
         convergence_plot(work / "convergence.png", [(result.options.method, summary["history"])],

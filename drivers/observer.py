@@ -1,0 +1,170 @@
+"""The virtual observer: what an eye sees through the stacked layers, integrated over the M subframes.
+
+It runs ``shaders/observer.frag`` on a headless context, on the layers as the panels show them (decode the
+virtual panel's read-back with :meth:`drivers.calibration.PanelCalibration.transmittance`), so a dry run
+measures what the quantised, calibrated output looks like, not the solver's floating-point layers. An eye
+is orthographic, like the views of the target light field; a fractional view position is an eye between
+two views.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass
+
+import moderngl
+import numpy as np
+
+import shaders
+from drivers.gl import virtual_context
+from hwdisplay.errors import InputError
+from hwdisplay.metrics import psnr_from_mse
+from hwdisplay.rays import RayLattice
+
+MAX_LAYERS = 8
+
+
+@dataclass(frozen=True)
+class LayerGeometry:
+    """Where the layers sit relative to the target's views (the dual-layer model's ``config()``).
+
+    Attributes
+    ----------
+    depths
+        ``d_n`` per layer, front first, in target pixels per view step.
+    margin
+        ``(y, x)`` target pixels by which the layers extend beyond the view.
+    layer_scale
+        Layer pixels per target pixel.
+    """
+
+    depths: tuple[float, ...]
+    margin: tuple[int, int]
+    layer_scale: float = 1.0
+
+    @classmethod
+    def from_config(cls, config: dict) -> LayerGeometry:
+        """From a result's ``display_config``."""
+        try:
+            return cls(tuple(float(d) for d in config["layer_depths"]), tuple(int(m) for m in config["margin"]),
+                       float(config.get("layer_scale", 1.0)))
+        except (KeyError, TypeError, ValueError) as error:
+            raise InputError(f"result display_config lacks the layer geometry ({error!r})") from None
+
+
+class Observer:
+    """Perceived views of a layer stack, rendered in GL.
+
+    Parameters
+    ----------
+    lattice
+        The target's lattice (one frame): which views and pixels to render.
+    geometry
+        The layers' depths, margin and scale.
+    layers
+        Transmittance per layer, front first, each ``(M, layer_height, layer_width, 3)`` in [0, 1].
+    ctx
+        A GL context to use; by default a virtual (headless) one is opened and closed with the observer.
+    """
+
+    def __init__(self, lattice: RayLattice, geometry: LayerGeometry, layers: Sequence[np.ndarray],
+                 ctx: moderngl.Context | None = None) -> None:
+        if len(layers) != len(geometry.depths) or not 1 <= len(layers) <= MAX_LAYERS:
+            raise InputError(f"observer: {len(layers)} layers for {len(geometry.depths)} depths (1-{MAX_LAYERS})")
+        if len({np.shape(a) for a in layers}) != 1 or np.ndim(layers[0]) != 4 or np.shape(layers[0])[-1] != 3:
+            raise InputError(f"observer: layers must share one shape (M, h, w, 3), got "
+                             f"{[np.shape(a) for a in layers]}")
+        self.lattice, self.geometry = lattice, geometry
+        self.rank, lh, lw = np.shape(layers[0])[:3]
+        self._gl = None if ctx is not None else virtual_context()
+        self.ctx = ctx if ctx is not None else self._gl.ctx
+        stack = np.ascontiguousarray(np.concatenate([np.asarray(a, dtype=np.float32) for a in layers]))
+        self.texture = self.ctx.texture_array((lw, lh, stack.shape[0]), 3, stack.tobytes(), dtype="f4")
+        self.texture.filter = (moderngl.NEAREST, moderngl.NEAREST)
+        self.program = self.ctx.program(vertex_shader=shaders.source("panel.vert"),
+                                        fragment_shader=shaders.source("observer.frag"))
+        self.vao = self.ctx.vertex_array(self.program, [])
+        p = self.program
+        p["layers"], p["rank"], p["layer_count"] = 0, self.rank, len(layers)
+        p["depths"] = tuple(geometry.depths) + (0.0,) * (MAX_LAYERS - len(layers))
+        p["margin"] = (geometry.margin[1], geometry.margin[0])
+        p["layer_scale"], p["height"], p["views_x"] = geometry.layer_scale, lattice.height, lattice.views_x
+        p["centre"] = ((lattice.views_x - 1) / 2, (lattice.views_y - 1) / 2)
+        max_rows = min(self.ctx.info["GL_MAX_TEXTURE_SIZE"], 8192)
+        pixels = lattice.height * lattice.width
+        self.batch = max(1, min(lattice.views, max_rows // lattice.height, (1 << 26) // pixels))
+        self.fbo = self.ctx.framebuffer(color_attachments=[
+            self.ctx.texture((lattice.width, lattice.height * self.batch), 4, dtype="f4")])
+
+    def _render(self, first: int, count: int, eye: tuple[float, float]) -> np.ndarray:
+        lat = self.lattice
+        self.fbo.use()
+        self.fbo.viewport = (0, 0, lat.width, lat.height * count)
+        self.texture.use(0)
+        self.program["first_view"], self.program["eye"] = first, (eye[1], eye[0])
+        self.vao.render(moderngl.TRIANGLES, vertices=3)
+        data = self.fbo.read(viewport=(0, 0, lat.width, lat.height * count), components=3, dtype="f4",
+                             alignment=1)
+        return np.frombuffer(data, dtype=np.float32).reshape(count, lat.height, lat.width, 3)
+
+    def views(self) -> Iterator[tuple[int, np.ndarray]]:
+        """All views of the lattice in row-major batches: ``(first flat view, images (B, h, w, 3))``."""
+        for first in range(0, self.lattice.views, self.batch):
+            yield first, self._render(first, min(self.batch, self.lattice.views - first), (0.0, 0.0))
+
+    def view(self, view_y: float, view_x: float) -> np.ndarray:
+        """What an eye at (fractional) view position ``(view_y, view_x)`` sees, ``(h, w, 3)``."""
+        return self._render(0, 1, (float(view_y), float(view_x)))[0]
+
+    def close(self) -> None:
+        """Free the GL objects (and the context the observer opened)."""
+        for obj in (self.fbo, self.vao, self.program, self.texture):
+            obj.release()
+        if self._gl is not None:
+            self._gl.close()
+
+    def __enter__(self) -> Observer:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+@dataclass
+class PerceivedQuality:
+    """How the perceived views compare with the target.
+
+    Attributes
+    ----------
+    view_psnr_db
+        PSNR of each view, ``(views_y, views_x)``.
+    psnr_db
+        PSNR over all views together (the same definition as ``psnr_db`` of a result).
+    """
+
+    view_psnr_db: np.ndarray
+    psnr_db: float
+
+    def summary(self) -> dict[str, object]:
+        """JSON-ready: overall, worst, best and central-view PSNR and every view's."""
+        v = self.view_psnr_db
+        centre = v[(v.shape[0] - 1) // 2, (v.shape[1] - 1) // 2]
+        finite = lambda x: float(x) if np.isfinite(x) else None  # noqa: E731
+        return {"psnr_db": finite(self.psnr_db), "view_psnr_min_db": finite(v.min()),
+                "view_psnr_max_db": finite(v.max()), "view_psnr_centre_db": finite(centre),
+                "view_psnr_db": [[finite(x) for x in row] for row in v]}
+
+
+def perceived_quality(observer: Observer, target: Callable[[np.ndarray], np.ndarray]) -> PerceivedQuality:
+    """Render every view with ``observer`` and compare it with ``target(ray_indices) -> radiance``."""
+    lat = observer.lattice
+    errors = np.zeros(lat.views, dtype=np.float64)
+    y, x = np.mgrid[0 : lat.height, 0 : lat.width]
+    for first, images in observer.views():
+        flat = np.arange(first, first + images.shape[0])
+        index = lat.index(0, (flat // lat.views_x)[:, None, None], (flat % lat.views_x)[:, None, None], y, x)
+        diff = images.reshape(-1, 3).astype(np.float64) - target(index.ravel())
+        errors[flat] = np.sum((diff * diff).reshape(flat.size, -1), axis=1)
+    per_view = errors / (lat.height * lat.width * lat.channels)
+    return PerceivedQuality(np.array([psnr_from_mse(e) for e in per_view]).reshape(lat.views_y, lat.views_x),
+                            psnr_from_mse(float(per_view.mean())))
