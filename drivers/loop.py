@@ -6,7 +6,7 @@ in a :class:`~drivers.timing.TimingRecord`. Subframes are made resident one fram
 M texture slots, so a frame change never uploads more than one subframe per refresh and pausing on a
 subframe never overwrites it.
 
-Keys: Esc or Q quits (always), Space pauses on the current subframe (the panels keep refreshing it, e.g.
+Keys: Esc or Q quits (always, as do Ctrl-C and SIGTERM), Space pauses on the current subframe (the panels keep refreshing it, e.g.
 to photograph it), Right or N steps one subframe while paused.
 """
 
@@ -120,6 +120,8 @@ def play(output: PanelOutput, sequence: SubframeSequence, frames: int | None = N
             upload(k + rank)  # the same subframe of the next frame, into the other bank
             if not paused or step:
                 k += 1
+        return record
+    except KeyboardInterrupt:  # Ctrl-C (or SIGTERM, see hwdisplay.cli) quits like Esc
         return record
     except moderngl.Error as error:
         raise DeviceError(f"panel output failed at flip {len(record.timestamps)}: {error}") from None

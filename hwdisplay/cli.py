@@ -8,6 +8,7 @@ line and status 1, after the device was put back in a safe state. ``--debug`` sh
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 import time
 from collections.abc import Sequence
@@ -359,11 +360,17 @@ def cmd_demo(args: argparse.Namespace) -> int:
 COMMANDS = {"synth": cmd_synth, "play": cmd_play, "dryrun": cmd_dryrun, "monitors": cmd_monitors, "demo": cmd_demo}
 
 
+def _interrupt(signum: int, frame) -> None:
+    raise KeyboardInterrupt
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``hwdisplay`` console script; returns the exit status."""
     parser = build_parser()
     args = parser.parse_args(argv)
     started = time.perf_counter()
+    if args.command == "play":  # a window manager or a test stopping playback gets the desktop restored
+        signal.signal(signal.SIGTERM, _interrupt)
     try:
         return COMMANDS[args.command](args)
     except InputError as error:
