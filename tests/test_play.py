@@ -1,0 +1,143 @@
+"""``hwdisplay play``, ``dryrun`` and ``demo`` on the virtual panel: what was recorded is what was sent."""
+
+import json
+import shutil
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from drivers.calibration import PanelCalibration
+from drivers.sequence import read_result_layers
+from hwdisplay.cli import main
+from hwdisplay.io.images import read_png_levels
+
+SCENE = "builtin:planes?views_y=5&views_x=5&height=24&width=32"
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def result(tmp_path_factory):
+    out = tmp_path_factory.mktemp("play") / "result"
+    assert main(["synth", "--scene", SCENE, "--out", str(out), "--quiet", "--rank", "3",
+                 "--samples-per-iteration", "600", "--max-iterations", "4", "--evaluate", "final"]) == 0
+    return out
+
+
+def test_play_virtual_records_exactly_the_sent_subframes(result, tmp_path, capsys):
+    record = tmp_path / "record"
+    assert main(["play", str(result), "--virtual", "--frames", "3", "--record", str(record),
+                 "--clock", "simulated", "--timing", str(tmp_path / "timing.json")]) == 0
+    index = json.loads((record / "index.json").read_text())
+    assert [(e["frame"], e["subframe"]) for e in index] == [(0, m) for _ in range(3) for m in range(3)]
+    sequence = read_result_layers(result)
+    identity = PanelCalibration()
+    for entry in index:
+        for name in ("front", "back"):
+            shown = read_png_levels(record / f"{name}_{entry['flip']:06d}.png")
+            sent = sequence.get(name, entry["frame"], entry["subframe"])
+            np.testing.assert_array_equal(shown, identity.scanout(sent, sent.shape[:2]))
+    timing = json.loads((tmp_path / "timing.json").read_text())
+    assert timing["frames"] == 9 and timing["dropped"] == 0 and timing["refresh_hz"] == 60
+    assert "9 flips at 60 Hz, 0 dropped" in capsys.readouterr().out
+
+
+def test_play_virtual_observe_reports_perceived_psnr(result, capsys):
+    assert main(["play", str(result), "--virtual", "--frames", "1", "--observe", "--clock", "simulated"]) == 0
+    observed = json.loads((result / "observer.json").read_text())
+    expected = json.loads((result / "result.json").read_text())["psnr_db"]
+    assert abs(observed["psnr_db"] - expected) < 0.1
+    assert np.shape(observed["view_psnr_db"]) == (5, 5)
+    assert (result / "view_psnr.png").is_file() and (result / "timing.json").is_file()
+    assert "virtual observer on the 8-bit panels" in capsys.readouterr().out
+
+
+def test_play_with_a_prototype_on_the_virtual_panel(result, tmp_path):
+    h, w = json.loads((result / "result.json").read_text())["display_config"]["layer_shape"]
+    proto = tmp_path / "p.toml"
+    proto.write_text("".join(f"[[panels]]\nname = '{n}'\nresolution = [{w}, {h}]\nrefresh_hz = 120\nbit_depth = 6\n"
+                             for n in ("front", "back")))
+    assert main(["play", str(result), "--virtual", "--prototype", str(proto), "--frames", "2",
+                 "--clock", "simulated", "--timing", str(tmp_path / "t.json")]) == 0
+    assert json.loads((tmp_path / "t.json").read_text())["refresh_hz"] == 120
+
+
+def run_bad(capsys, args):
+    code = main(args)
+    err = capsys.readouterr().err.strip()
+    return code, err
+
+
+def test_bad_playback_input_is_one_line_before_any_output(result, tmp_path, capsys):
+    broken = tmp_path / "broken"
+    broken.mkdir()
+    (broken / "result.json").write_text((result / "result.json").read_text())
+    (broken / "layers").mkdir()
+    for p in (result / "layers").glob("*.png"):
+        if p.name != "back_02.png":
+            (broken / "layers" / p.name).write_bytes(p.read_bytes())
+    record = tmp_path / "rec"
+    code, err = run_bad(capsys, ["play", str(broken), "--virtual", "--record", str(record)])
+    assert code == 2 and "back_02.png: subframe 2 of layer 'back' is missing" in err and "\n" not in err
+    assert not record.exists()
+
+    proto = tmp_path / "p.toml"
+    proto.write_text("[[panels]]\nname = 'front'\nresolution = [10, 10]\n")
+    code, err = run_bad(capsys, ["play", str(result), "--virtual", "--prototype", str(proto)])
+    assert code == 2 and "'front' is 10x10 but the result's front layer is" in err
+
+    code, err = run_bad(capsys, ["play", str(result)])
+    assert code == 2 and "--prototype FILE" in err and "--virtual" in err
+    code, err = run_bad(capsys, ["play", str(tmp_path / "nothing"), "--virtual"])
+    assert code == 2 and "result directory not found" in err
+    (tmp_path / "full").mkdir()
+    (tmp_path / "full" / "x").write_text("")
+    code, err = run_bad(capsys, ["play", str(result), "--virtual", "--record", str(tmp_path / "full")])
+    assert code == 2 and "not an empty directory" in err
+    code, err = run_bad(capsys, ["play", str(result), "--virtual", "--frames", "0"])
+    assert code == 2 and "--frames must be at least 1" in err
+
+
+def test_dryrun_reports_and_checks_the_prototype_before_work(tmp_path, capsys):
+    out = tmp_path / "dry"
+    assert main(["dryrun", "--scene", SCENE, "--out", str(out), "--quiet", "--samples-per-iteration", "600",
+                 "--max-iterations", "3", "--frames", "2", "--clock", "simulated"]) == 0
+    observed = json.loads((out / "observer.json").read_text())
+    assert abs(observed["psnr_db"] - observed["numpy_psnr_db"]) < 0.1
+    assert json.loads((out / "timing.json").read_text())["frames"] == 6
+    proto = tmp_path / "p.toml"
+    proto.write_text("[[panels]]\nname = 'front'\nresolution = [10, 10]\n")
+    capsys.readouterr()
+    code, err = run_bad(capsys, ["dryrun", "--scene", SCENE, "--out", str(tmp_path / "dry2"), "--quiet",
+                                 "--prototype", str(proto)])
+    assert code == 2 and "10x10" in err and not (tmp_path / "dry2").exists()
+
+
+def test_demo_ends_with_a_virtual_playback(tmp_path, capsys):
+    assert main(["demo", "--scene", SCENE, "--out", str(tmp_path / "demo"), "--quiet"]) == 0
+    out = capsys.readouterr().out
+    assert "virtual panel (" in out and "virtual observer on the 8-bit panels" in out
+    assert json.loads((tmp_path / "demo" / "adaptive" / "timing.json").read_text())["frames"] == 30
+
+
+def test_shaders_ship_in_a_non_editable_install(tmp_path):
+    """Build the wheel, install it into a bare directory and load every shader from there."""
+    wheel_dir, target, source = tmp_path / "wheel", tmp_path / "site", tmp_path / "source"
+    shutil.copytree(ROOT, source, ignore=shutil.ignore_patterns(".venv", ".git", "build", "*.egg-info", "__pycache__",
+                                                                 "hwdisplay-demo", "benchmarks"))
+    subprocess.run([sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "--no-build-isolation", "-w",
+                    str(wheel_dir), str(source)], check=True, capture_output=True)
+    wheel = next(wheel_dir.glob("hwdisplay-*.whl"))
+    names = zipfile.ZipFile(wheel).namelist()
+    assert {"shaders/panel.vert", "shaders/panel.frag", "shaders/observer.frag"} <= set(names)
+    subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--target", str(target), str(wheel)],
+                   check=True, capture_output=True)
+    code = "import shaders, sys; assert shaders.__file__.startswith(sys.argv[1]); " \
+           "print(sum(len(shaders.source(n)) for n in shaders.SOURCES))"
+    done = subprocess.run([sys.executable, "-c", code, str(target)], cwd=tmp_path, capture_output=True, text=True,
+                          env={"PYTHONPATH": str(target), "PATH": "/usr/bin:/bin"})
+    assert done.returncode == 0, done.stderr
+    assert int(done.stdout) > 2000
