@@ -113,6 +113,10 @@ class _Surface:
 
     def draw(self, slot: int) -> None:
         self.current()
+        if self.window is not None:  # a span window's gaps between panels: black, not stale memory
+            self.ctx.screen.use()
+            self.ctx.screen.viewport = (0, 0, *self.ctx.screen.size)
+            self.ctx.screen.clear(0.0, 0.0, 0.0, 1.0)
         for t in self.targets:
             t.framebuffer.use()
             t.framebuffer.viewport = (*t.origin, t.renderer.spec.width, t.renderer.spec.height)
@@ -398,7 +402,9 @@ class LiveOutput(PanelOutput):
         return Presented(time.perf_counter(), None)
 
     def _close_platform(self) -> None:
-        for window in self.windows:
-            glfw.destroy_window(window)
-        self.windows = []
-        glfw.terminate()
+        try:
+            for window in self.windows:
+                glfw.destroy_window(window)
+        finally:
+            self.windows = []
+            glfw.terminate()

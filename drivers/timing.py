@@ -17,6 +17,9 @@ import numpy as np
 
 #: An interval longer than this many refresh periods is a dropped frame.
 DROP_FACTOR = 1.2
+#: An interval shorter than this many periods: the swap did not wait for a vblank (vsync not in effect,
+#: e.g. forced off by the driver or a compositor, or a virtual X server), so subframes tear.
+EARLY_FACTOR = 0.5
 
 
 class TimingRecord:
@@ -53,13 +56,19 @@ class TimingRecord:
         """Indices of the flips that came late: an interval over ``DROP_FACTOR`` periods before them."""
         return np.flatnonzero(self.intervals > DROP_FACTOR * self.period) + 1
 
+    @property
+    def early_at(self) -> np.ndarray:
+        """Indices of flips that came too soon after the previous one (under ``EARLY_FACTOR`` periods)."""
+        return np.flatnonzero(self.intervals < EARLY_FACTOR * self.period) + 1
+
     def summary(self) -> dict[str, float | int | list[int]]:
         """``frames, dropped, interval_mean_s, interval_std_s, refresh_hz`` (the ``timing.json`` record),
-        plus ``dropped_at`` and the run's ``duration_s``."""
+        plus ``dropped_at``, ``early`` (flips that did not wait for a vblank) and the run's ``duration_s``."""
         iv = self.intervals
         return {
             "frames": len(self.timestamps),
             "dropped": int(self.dropped_at.size),
+            "early": int(self.early_at.size),
             "interval_mean_s": float(iv.mean()) if iv.size else 0.0,
             "interval_std_s": float(iv.std()) if iv.size else 0.0,
             "refresh_hz": self.refresh_hz,
@@ -70,7 +79,8 @@ class TimingRecord:
     def text(self) -> str:
         """The summary as one line for the terminal."""
         s = self.summary()
-        return (f"{s['frames']} flips at {self.refresh_hz:g} Hz, {s['dropped']} dropped, interval "
+        early = f", {s['early']} early (vsync not in effect?)" if s["early"] else ""
+        return (f"{s['frames']} flips at {self.refresh_hz:g} Hz, {s['dropped']} dropped{early}, interval "
                 f"{1e3 * s['interval_mean_s']:.3f} ± {1e3 * s['interval_std_s']:.3f} ms "
                 f"(nominal {1e3 * self.period:.3f} ms)")
 

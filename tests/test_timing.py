@@ -45,6 +45,14 @@ def test_drop_threshold_is_1_2_periods():
     assert list(record.dropped_at) == [3]
 
 
+def test_flips_that_do_not_wait_for_vblank_are_flagged():
+    record = TimingRecord(60)
+    for t in (0.0, 1 / 60, 1 / 60 + 0.001, 2 / 60 + 0.001):
+        record.flip(t)
+    assert list(record.early_at) == [2] and record.summary()["dropped"] == 0
+    assert "1 early (vsync not in effect?)" in record.text()
+
+
 def test_timing_json_has_the_listed_keys(tmp_path):
     record = run_at_120hz({})
     record.write(tmp_path / "timing.json")
