@@ -1,6 +1,7 @@
 """``python -m benchmarks``: the comparison of methods and Table 1 (the paper-scale run is separate)."""
 
-from benchmarks import compare, table1
+from benchmarks import compare, panel_loop, table1
 
 compare.main()
 table1.main()
+panel_loop.main()

@@ -6,8 +6,8 @@ in a :class:`~drivers.timing.TimingRecord`. Subframes are made resident one fram
 M texture slots, so a frame change never uploads more than one subframe per refresh and pausing on a
 subframe never overwrites it.
 
-Keys: Esc or Q quits (always, as do Ctrl-C and SIGTERM), Space pauses on the current subframe (the panels keep refreshing it, e.g.
-to photograph it), Right or N steps one subframe while paused.
+Keys: Esc or Q quits (always, as do Ctrl-C and SIGTERM), Space pauses on the current subframe (the panels
+keep refreshing it, e.g. to photograph it), Right or N steps one subframe while paused.
 """
 
 from __future__ import annotations

@@ -14,7 +14,7 @@ from drivers.panels import VirtualOutput
 from drivers.prototype import PanelSpec, Prototype
 from drivers.sequence import SubframeSequence
 from drivers.timing import VblankClock
-from hwdisplay.errors import DeviceError, InputError
+from hwdisplay.errors import InputError
 
 RNG = np.random.default_rng(7)
 
