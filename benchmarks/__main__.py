@@ -1,4 +1,5 @@
-"""``python -m benchmarks``: the comparison of methods and Table 1 (the paper-scale run is separate)."""
+"""``python -m benchmarks``: the comparison of methods, Table 1 and the panel output loop (the paper-scale
+run is separate)."""
 
 from benchmarks import compare, panel_loop, table1
 

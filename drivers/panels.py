@@ -39,7 +39,8 @@ class PanelRenderer:
     Parameters
     ----------
     ctx, program, vao
-        The context, the ``panel.vert``/``panel.frag`` program and an attribute-less vertex array.
+        The context, the ``panel.vert``/``panel.frag`` program compiled for this panel's calibration (see
+        :meth:`_Surface.program_for`) and an attribute-less vertex array.
     spec
         The panel.
     slots
@@ -64,19 +65,21 @@ class PanelRenderer:
         if image.shape != (self.spec.height, self.spec.width, 3):
             raise InputError(f"panel {self.spec.name!r} is {self.spec.width}x{self.spec.height}, got a "
                              f"subframe of {image.shape[1]}x{image.shape[0]}")
-        self.texture.write(np.ascontiguousarray(image, dtype=np.uint16).tobytes(),
+        self.texture.write(np.ascontiguousarray(image, dtype=np.uint16),
                            viewport=(0, 0, slot, self.spec.width, self.spec.height, 1))
         self.resident[slot] = key
 
     def draw(self, slot: int, origin: tuple[int, int]) -> None:
         """Draw resident ``slot`` into the bound framebuffer's viewport at ``origin`` (lower left)."""
-        cal, p = self.spec.calibration, self.program
+        cal = self.spec.calibration
         self.texture.use(0)
         self.lut.use(1)
-        p["subframes"], p["lut"], p["slot"] = 0, 1, slot
-        p["origin"], p["panel_size"] = origin, self.spec.resolution
-        p["warp"] = tuple(cal.homography.T.ravel())  # GLSL matrices are column-major
-        p["warp_identity"], p["levels"], p["ordered_dither"] = cal.identity_warp, cal.levels, cal.dither == "ordered"
+        uniforms = {"subframes": 0, "lut": 1, "slot": slot, "origin": origin, "panel_size": self.spec.resolution,
+                    "warp": tuple(cal.homography.T.ravel()),  # GLSL matrices are column-major
+                    "levels": cal.levels, "ordered_dither": cal.dither == "ordered"}
+        for name, value in uniforms.items():
+            if name in self.program:  # a specialised program lacks the uniforms of what it compiled out
+                self.program[name] = value
         self.vao.render(moderngl.TRIANGLES, vertices=3)
 
     def release(self) -> None:
@@ -99,13 +102,21 @@ class _Surface:
 
     def __init__(self, ctx: moderngl.Context, window=None) -> None:
         self.ctx, self.window = ctx, window
-        self.program = ctx.program(vertex_shader=shaders.source("panel.vert"),
-                                   fragment_shader=shaders.source("panel.frag"))
-        self.vao = ctx.vertex_array(self.program, [])
+        self.programs: dict[tuple[bool, bool], tuple[moderngl.Program, moderngl.VertexArray]] = {}
         self.targets: list[_Target] = []
 
+    def program_for(self, spec: PanelSpec) -> tuple[moderngl.Program, moderngl.VertexArray]:
+        """The output program specialised for the panel's calibration (identity warp / LUT compiled out)."""
+        key = (not spec.calibration.identity_warp, not spec.calibration.identity_lut)
+        if key not in self.programs:
+            program = self.ctx.program(vertex_shader=shaders.source("panel.vert"),
+                                       fragment_shader=shaders.source("panel.frag", {"WARP": key[0], "LUT": key[1]}))
+            self.programs[key] = (program, self.ctx.vertex_array(program, []))
+        return self.programs[key]
+
     def add(self, spec: PanelSpec, slots: int, framebuffer: moderngl.Framebuffer, origin: tuple[int, int]) -> None:
-        self.targets.append(_Target(PanelRenderer(self.ctx, self.program, self.vao, spec, slots), framebuffer, origin))
+        program, vao = self.program_for(spec)
+        self.targets.append(_Target(PanelRenderer(self.ctx, program, vao, spec, slots), framebuffer, origin))
 
     def current(self) -> None:
         if self.window is not None:
@@ -126,8 +137,9 @@ class _Surface:
         self.current()
         for t in self.targets:
             t.renderer.release()
-        self.vao.release()
-        self.program.release()
+        for program, vao in self.programs.values():
+            vao.release()
+            program.release()
 
 
 @dataclass
@@ -249,12 +261,15 @@ class VirtualOutput(PanelOutput):
         return self.gl.backend
 
     def scanout(self) -> dict[str, np.ndarray]:
-        """Read back every panel: 8-bit RGB, rows from the top, as the panel would scan it out."""
+        """Read back every panel: 8-bit RGB, rows from the top, as the panel would scan it out.
+
+        Each image is a read-only view into the RGBA read buffer (reading RGBA and not copying is 3-10x
+        faster than an RGB read or a contiguous copy on llvmpipe)."""
         out = {}
         for name, fbo in self.framebuffers.items():
             w, h = fbo.size
-            data = np.frombuffer(fbo.read(components=3, alignment=1), dtype=np.uint8).reshape(h, w, 3)
-            out[name] = np.ascontiguousarray(data[::-1])
+            data = np.frombuffer(fbo.read(components=4), dtype=np.uint8).reshape(h, w, 4)  # RGBA reads fastest
+            out[name] = data[::-1, :, :3]
         return out
 
     def flip(self) -> Presented:

@@ -14,8 +14,13 @@ from importlib import resources
 SOURCES = ("panel.vert", "panel.frag", "observer.frag")
 
 
-def source(name: str) -> str:
-    """The text of the shader ``name`` (one of :data:`SOURCES`)."""
+def source(name: str, defines: dict[str, int] | None = None) -> str:
+    """The text of the shader ``name`` (one of :data:`SOURCES`), with ``#define KEY VALUE`` lines for
+    ``defines`` inserted after its ``#version`` line (compile-time specialisation)."""
     if name not in SOURCES:
         raise KeyError(f"unknown shader {name!r}; have {', '.join(SOURCES)}")
-    return resources.files(__name__).joinpath(name).read_text(encoding="utf-8")
+    text = resources.files(__name__).joinpath(name).read_text(encoding="utf-8")
+    if not defines:
+        return text
+    version, _, rest = text.partition("\n")
+    return "\n".join([version, *(f"#define {k} {int(v)}" for k, v in defines.items()), rest])

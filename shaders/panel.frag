@@ -10,35 +10,41 @@
 //              q = min(L, floor((v L 64 + t 65535 + 32767) / (65535 64)))   (ordered)
 //              q = floor((2 v L + 65535) / (2 65535))                        (none: round to nearest)
 //   The framebuffer receives q / L.
+// The program is compiled per calibration: WARP and LUT (0 or 1) are defined by the loader
+// (drivers/panels.py), so an identity warp or LUT costs nothing (on llvmpipe they were 2/3 of the draw).
+#ifndef WARP
+#define WARP 1
+#endif
+#ifndef LUT
+#define LUT 1
+#endif
 uniform usampler2DArray subframes;   // RGB16UI, one layer per resident subframe
 uniform usampler2DArray lut;         // R16UI, 256 x 256 x 3: entry v of channel c at (v & 255, v >> 8, c)
 uniform int slot;                    // the layer of `subframes` to show
 uniform ivec2 origin;                // lower-left corner of this panel's viewport in the window
 uniform ivec2 panel_size;            // (width, height) of the panel
 uniform mat3 warp;                   // H: panel pixel -> source pixel (column-major, as GLSL)
-uniform bool warp_identity;          // skip the warp arithmetic (exactly the same result as H = I)
 uniform uint levels;                 // L = 2^bits - 1
 uniform bool ordered_dither;
 out vec4 colour;
 
-const int BAYER[64] = int[64](
-     0, 32,  8, 40,  2, 34, 10, 42,
-    48, 16, 56, 24, 50, 18, 58, 26,
-    12, 44,  4, 36, 14, 46,  6, 38,
-    60, 28, 52, 20, 62, 30, 54, 22,
-     3, 35, 11, 43,  1, 33,  9, 41,
-    51, 19, 59, 27, 49, 17, 57, 25,
-    15, 47,  7, 39, 13, 45,  5, 37,
-    63, 31, 55, 23, 61, 29, 53, 21);
+// The 8x8 Bayer index of pixel p, BAYER8 of drivers/calibration.py: with a = x ^ y and b = y (mod 8), the
+// bits of a and b interleaved in reverse order (a0 b0 a1 b1 a2 b2, most significant first).
+uint bayer(ivec2 p) {
+    uint a = uint((p.x ^ p.y) & 7), b = uint(p.y & 7);
+    return ((a & 1u) << 5) | ((b & 1u) << 4) | ((a & 2u) << 2) | ((b & 2u) << 1) | ((a & 4u) >> 1) | ((b & 4u) >> 2);
+}
 
+#if WARP
 vec3 texel(ivec2 at, ivec2 size) {
     if (any(lessThan(at, ivec2(0))) || any(greaterThanEqual(at, size))) return vec3(0.0);
     return vec3(texelFetch(subframes, ivec3(at, slot), 0).rgb);
 }
+#endif
 
 uvec3 warped(ivec2 p) {
+#if WARP
     ivec2 size = textureSize(subframes, 0).xy;
-    if (warp_identity) return texelFetch(subframes, ivec3(p, slot), 0).rgb;
     vec3 h = warp * vec3(vec2(p) + 0.5, 1.0);
     vec2 s = h.xy / h.z - 0.5;           // texel centres at integers
     vec2 base = floor(s);
@@ -47,18 +53,23 @@ uvec3 warped(ivec2 p) {
     vec3 v = mix(mix(texel(i, size), texel(i + ivec2(1, 0), size), f.x),
                  mix(texel(i + ivec2(0, 1), size), texel(i + ivec2(1, 1), size), f.x), f.y);
     return uvec3(clamp(floor(v + 0.5), 0.0, 65535.0));
+#else
+    return texelFetch(subframes, ivec3(p, slot), 0).rgb;
+#endif
 }
 
 void main() {
     ivec2 frag = ivec2(gl_FragCoord.xy) - origin;
     ivec2 p = ivec2(frag.x, panel_size.y - 1 - frag.y);   // row 0 at the top of the panel
     uvec3 v = warped(p);
+#if LUT
     v = uvec3(texelFetch(lut, ivec3(int(v.r & 255u), int(v.r >> 8), 0), 0).r,
               texelFetch(lut, ivec3(int(v.g & 255u), int(v.g >> 8), 1), 0).r,
               texelFetch(lut, ivec3(int(v.b & 255u), int(v.b >> 8), 2), 0).r);
+#endif
     uvec3 q;
     if (ordered_dither) {
-        uint t = uint(BAYER[(p.y & 7) * 8 + (p.x & 7)]);
+        uint t = bayer(p);
         q = min(uvec3(levels), (v * levels * 64u + t * 65535u + 32767u) / (65535u * 64u));
     } else {
         q = (2u * v * levels + 65535u) / (2u * 65535u);
