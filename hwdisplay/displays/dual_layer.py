@@ -121,6 +121,9 @@ class DualLayerDisplay(DisplayModel):
         if regularization < 0 or not np.isfinite(regularization):
             raise InputError(f"regularization must be finite and >= 0, got {regularization}")
         self.rank = int(rank)
+        #: ``w_m``: how much subframe m counts in what the eye sees; 1/M each for a still frame (Eq. 8),
+        #: other weights for animation frames under a temporal filter (Eq. 10, :mod:`hwdisplay.temporal`).
+        self.subframe_weights = np.full(self.rank, 1.0 / self.rank)
         self.depths = (float(depths[0]), float(depths[1]))
         if not 0 < layer_scale <= 16:
             raise InputError(f"--layer-scale must be in (0, 16], got {layer_scale}")
@@ -171,7 +174,12 @@ class DualLayerDisplay(DisplayModel):
     def forward(self, index: np.ndarray) -> np.ndarray:
         """Perceived radiance of rays, Eq. 8, shape ``(n, channels)``."""
         front, back = self.layer_pixels(index)
-        return np.einsum("nmc,nmc->nc", self.front[front], self.back[back]) / self.rank
+        return np.einsum("nmc,nmc,m->nc", self.front[front], self.back[back], self.subframe_weights.astype(self.dtype))
+
+    def subframes(self, index: np.ndarray) -> np.ndarray:
+        """Radiance of rays in each subframe, ``F_m · G_m``, shape ``(n, M, channels)``."""
+        front, back = self.layer_pixels(index)
+        return self.front[front] * self.back[back]
 
     # -- solver -----------------------------------------------------------------------------------------
     def prepare(self, index: np.ndarray) -> DualLayerDesign:
@@ -199,15 +207,18 @@ class DualLayerDisplay(DisplayModel):
 
         Only the rays of the sample set enter (the mask ``W`` of Eq. 9 selects them), and only the layer
         pixels they touch are updated (``F_S``, ``G_S``). The Tikhonov term enters the denominator
-        (``… / (W∘(FGᵀ)G + M λ F)``), the form of Lee–Seung updates that keeps ξ ≥ 0 and, for λ = 0, never
-        increases the sampled objective; the result is clipped to the bounds ``[0, 1]``, which keeps that
-        property because the majoriser of each update is separable per pixel.
+        (``… / (W∘(FGᵀ)G + λ F / w_m)``, i.e. ``M λ F`` for equal subframe weights; with weights ``w_m`` the
+        estimate is ``Σ_m w_m F_m G_m`` and ``w_m`` cancels from the data term's ratio), the form of
+        Lee–Seung updates that keeps ξ ≥ 0 and, for λ = 0, never increases the sampled objective; the
+        result is clipped to the bounds ``[0, 1]``, which keeps that property because the majoriser of each
+        update is separable per pixel.
         """
         target = np.asarray(target, dtype=self.dtype)
         k = self.rank * self.lattice.channels
         front = self.front[design.front].reshape(-1, k)
         back = self.back[design.back].reshape(-1, k)
-        workspace = _Workspace(min(design.rays, CHUNK_RAYS), k, self.lattice.channels, self.dtype)
+        workspace = _Workspace(min(design.rays, CHUNK_RAYS), self.subframe_weights, self.lattice.channels,
+                               self.dtype)
         for _ in range(iterations):
             front = self._step(front, back, design, target, workspace, front_layer=True)
             back = self._step(back, front, design, target, workspace, front_layer=False)
@@ -246,7 +257,7 @@ class DualLayerDisplay(DisplayModel):
             numerator += back_project @ y[0]
             denominator += back_project @ y[1]
             offset += n
-        denominator += self.rank * self.regularization * layer
+        denominator += self.regularization * layer * ws.inverse_weight
         ratio = np.divide(numerator, denominator, out=np.ones_like(layer), where=denominator > _TINY)
         return np.clip(layer * ratio, 0.0, 1.0, out=ratio).reshape(-1, k)
 
@@ -258,7 +269,7 @@ class DualLayerDisplay(DisplayModel):
         for chunk in design.chunks:
             n = chunk.front_of_ray.size
             estimate = (
-                np.einsum("nmc,nmc->nc", front[chunk.front_of_ray], back[chunk.back_of_ray]) / self.rank
+                np.einsum("nmc,nmc,m->nc", front[chunk.front_of_ray], back[chunk.back_of_ray], self.subframe_weights)
             )
             data += float(np.sum((np.asarray(target[offset : offset + n], dtype=np.float64) - estimate) ** 2))
             offset += n
@@ -287,12 +298,17 @@ class DualLayerDisplay(DisplayModel):
 class _Workspace:
     """Preallocated per-chunk buffers of the multiplicative update (allocation dominates otherwise)."""
 
-    def __init__(self, rays: int, k: int, channels: int, dtype: np.dtype) -> None:
-        rank = k // channels
+    def __init__(self, rays: int, weights: np.ndarray, channels: int, dtype: np.dtype) -> None:
+        rank = weights.size
+        k = rank * channels
         self.other = np.empty((rays, k), dtype=dtype)
         self.estimate = np.empty((rays, k), dtype=dtype)
         self.weighted = np.empty((2, rays, k), dtype=dtype)
-        #: ``(k, k)``: averages the subframes of each channel and repeats the mean for every subframe.
-        self.subframe_mean = (np.kron(np.ones((rank, rank)), np.eye(channels)) / rank).astype(dtype)
+        #: ``(k, k)``: the weighted sum ``Σ_m w_m`` over the subframes of each channel, repeated for every
+        #: subframe (the mean, for equal weights).
+        self.subframe_mean = np.kron(np.repeat(weights[:, None], rank, axis=1), np.eye(channels)).astype(dtype)
+        #: ``1 / w_m`` per column (M for equal weights): scales the Tikhonov term of subframe m, whose data
+        #: term carries ``w_m``.
+        self.inverse_weight = np.repeat(1.0 / weights, channels).astype(dtype)
         #: ``(channels, k)``: repeats a colour for every subframe.
         self.repeat = np.kron(np.ones((1, rank)), np.eye(channels)).astype(dtype)
