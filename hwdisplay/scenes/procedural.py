@@ -38,11 +38,15 @@ class Plane:
     mask
         ``(s, t) -> (n,) bool`` where the plane is opaque, at normalised coordinates ``s = u / width``,
         ``t = v / width``; ``None`` for an opaque infinite plane. Shapes scale with the image.
+    velocity
+        ``(s, t)`` displacement per animation frame in normalised coordinates: the plane (texture and
+        mask) moves by it from one frame to the next.
     """
 
     disparity: float
     texture: Texture
     mask: Mask | None = None
+    velocity: tuple[float, float] = (0.0, 0.0)
 
 
 def _checker(period: float, dark: np.ndarray, light: np.ndarray) -> Texture:
@@ -96,15 +100,15 @@ class PlanesScene(Scene):
         self.planes = planes
 
     def _radiance(self, index: np.ndarray) -> np.ndarray:
-        _, vy, vx, y, x = self.lattice.coords(index)
+        frame, vy, vx, y, x = self.lattice.coords(index)
         nu_y, nu_x = self.lattice.view_offsets(vy, vx)
         scale = 1.0 / self.lattice.width
         cx, cy = (self.lattice.width - 1) / 2.0, (self.lattice.height - 1) / 2.0
         out = np.zeros((index.size, 3), dtype=np.float32)
         open_ = np.ones(index.size, dtype=bool)
         for plane in self.planes:
-            s = (x - cx + plane.disparity * nu_x) * scale
-            t = (y - cy + plane.disparity * nu_y) * scale
+            s = (x - cx + plane.disparity * nu_x) * scale - plane.velocity[0] * frame
+            t = (y - cy + plane.disparity * nu_y) * scale - plane.velocity[1] * frame
             hit = open_ if plane.mask is None else open_ & plane.mask(s, t)
             out[hit] = plane.texture(s[hit] * self.lattice.width, t[hit] * self.lattice.width)
             open_ &= ~hit
@@ -139,6 +143,19 @@ def planes4d(views_y: int = 21, views_x: int = 21, height: int = 48, width: int 
     return PlanesScene(lattice, planes, name)
 
 
+def moving(frames: int = 8, speed: float = 0.02, views_y: int = 9, views_x: int = 9, height: int = 32,
+           width: int = 48, depth: float = 0.3, channels: int = 3, name: str = "builtin:moving") -> PlanesScene:
+    """The animated scene: the planes of :func:`planes4d` with the striped occluder moving to the right by
+    ``speed`` image widths per frame (``speed=0``: a static sequence), over ``frames`` frames."""
+    lattice = RayLattice(views_y, views_x, height, width, frames=frames, channels=channels)
+    planes = [
+        Plane(depth, _stripes(1 / 8, np.array([0.85, 0.35, 0.15])), _disc(0.16, (0.0, 0.05)), (speed, 0.0)),
+        Plane(0.0, _grating(1 / 24, np.array([0.2, 0.7, 0.55]), 0.7), _box(0.26, 0.2, (-0.06, 0.0))),
+        Plane(-depth, _checker(12.0, np.array([0.12, 0.1, 0.3]), np.array([0.8, 0.8, 0.65]))),
+    ]
+    return PlanesScene(lattice, planes, name)
+
+
 def slice2d(views: int = 256, width: int = 256, depth: float = 0.05, channels: int = 3,
             name: str = "builtin:slice2d") -> PlanesScene:
     """A 2D spatio-angular slice (one row of pixels, one row of views): the experiment of Fig. 3/4.
@@ -160,6 +177,8 @@ BUILTIN = {
     "planes": (planes4d, {"views_y": int, "views_x": int, "height": int, "width": int, "depth": float,
                           "channels": int}),
     "slice2d": (slice2d, {"views": int, "width": int, "depth": float, "channels": int}),
+    "moving": (moving, {"frames": int, "speed": float, "views_y": int, "views_x": int, "height": int,
+                        "width": int, "depth": float, "channels": int}),
 }
 
 

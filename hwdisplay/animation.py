@@ -1,0 +1,212 @@
+"""Light-field animations on the dual-layer display: frame by frame, independent or temporally filtered.
+
+``independent`` solves every frame as a still (Eq. 8): the eye is assumed to average exactly the M
+subframes of one frame. ``filtered`` is the backward-only smoothing of Sec. 5.3 (Eq. 10, the filter of
+:mod:`hwdisplay.temporal`): frame n is solved after frame n−1, the contribution of earlier frames'
+subframes to what the eye sees during frame n is subtracted from the target (:class:`DifferenceScene`),
+and the difference is solved with the adaptive framework with the subframes weighted as the eye weighs
+them. Every frame after the first is warm-started from the previous frame's layers. Where nothing moved
+(the frame's probe rays equal the previous frame's), the temporal model is skipped.
+
+Both are scored the same way (:func:`perceived_metrics`): the perceived image ``P(s)`` at every subframe
+time under the filter, against the target of the frame being shown.
+
+Status (measured on ``builtin:moving``, box filter, rank 3): this ``filtered`` solve fits the eye's
+*average over each frame*, which leaves the per-subframe-time error unchecked and compounds from frame to
+frame: it is worse than ``independent`` (worst transition 20.1 vs 22.7 dB over 4 frames). The next step
+is to fit ``P(s)`` at each of the frame's M subframe times (M weighted rows per sampled ray).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from hwdisplay.displays.dual_layer import DualLayerDisplay
+from hwdisplay.errors import InputError
+from hwdisplay.metrics import psnr_from_mse
+from hwdisplay.sampling import UniformSampler
+from hwdisplay.scenes.base import Scene
+from hwdisplay.synthesis import SynthesisOptions, SynthesisResult, synthesize
+from hwdisplay.temporal import TemporalFilter
+
+TEMPORAL = ("filtered", "independent")
+#: Rays (per frame) compared to decide whether anything moved, and rays the perceived metrics use at most.
+PROBE_RAYS = 1024
+METRIC_RAYS = 1 << 17
+
+
+class FrameScene(Scene):
+    """Frame ``frame`` of an animated scene, as a still scene with its own render cache and counters."""
+
+    def __init__(self, scene: Scene, frame: int) -> None:
+        super().__init__(replace(scene.lattice, frames=1), f"{scene.name}#frame={frame}")
+        self.base, self.frame = scene, frame
+        self.offset = frame * self.lattice.size
+        self.peak_override: float | None = None
+
+    def _radiance(self, index: np.ndarray) -> np.ndarray:
+        return self.base.reference(index + self.offset)
+
+    def peak(self) -> float | None:
+        """The animation's peak (all frames share one target scale)."""
+        return self.peak_override if self.peak_override is not None else self.base.peak()
+
+    def depth_range(self) -> tuple[float, float] | None:
+        """The animated scene's depth range."""
+        return self.base.depth_range()
+
+
+class DifferenceScene(Scene):
+    """A frame's target minus what earlier frames' subframes add to the eye's average over it (Sec. 5.3).
+
+    Parameters
+    ----------
+    base
+        The frame (rendering is counted there).
+    carry
+        ``C(ray indices) -> radiance`` in display units (scaled target units).
+    scale
+        The animation's target scale (display units per target unit).
+    """
+
+    def __init__(self, base: Scene, carry: Callable[[np.ndarray], np.ndarray], scale: float) -> None:
+        super().__init__(base.lattice, base.name)
+        self.base, self.carry, self.scale = base, carry, scale
+
+    def _radiance(self, index: np.ndarray) -> np.ndarray:
+        return np.maximum(self.base.render(index) - self.carry(index) / self.scale, 0.0)
+
+    def reference(self, index: np.ndarray) -> np.ndarray:
+        """The difference target from the base frame's ground truth (uncounted)."""
+        return np.maximum(self.base.reference(index) - self.carry(index) / self.scale, 0.0).astype(np.float32)
+
+    def peak(self) -> float | None:
+        """Keeps the animation's scale."""
+        return 1.0 / self.scale
+
+
+@dataclass
+class FrameRecord:
+    """One solved animation frame."""
+
+    frame: int
+    result: SynthesisResult
+    display: DualLayerDisplay
+    scene: FrameScene
+    temporal_model: bool
+
+    @property
+    def rays_rendered_fraction(self) -> float:
+        """Rays of this frame rendered (probe, validation and samples), as a fraction of its rays."""
+        return self.scene.rays_rendered / self.scene.lattice.size
+
+
+@dataclass
+class Animation:
+    """An animation solved frame by frame."""
+
+    frames: list[FrameRecord]
+    temporal: str
+    filter: TemporalFilter
+    scale: float
+    metrics: dict[str, object] = field(default_factory=dict)
+
+
+def animate(frames: list[Scene], options: SynthesisOptions, temporal: str, filt: TemporalFilter,
+            make_display: Callable[[Scene], DualLayerDisplay], progress: bool = False) -> Animation:
+    """Solve every frame of an animation (see the module docstring).
+
+    Parameters
+    ----------
+    frames
+        One still scene per frame (same lattice).
+    options
+        The synthesis loop's options for every frame.
+    temporal
+        ``filtered`` or ``independent``.
+    filt
+        The eye's temporal filter (also used by the metrics).
+    make_display
+        A fresh display for a frame's scene.
+    """
+    if temporal not in TEMPORAL:
+        raise InputError(f"--temporal must be one of {', '.join(TEMPORAL)}, got {temporal!r}")
+    if not frames:
+        raise InputError("the animation has no frames")
+    records: list[FrameRecord] = []
+    scale = 1.0
+    probe = UniformSampler(frames[0].lattice, 1, frames[0].cache.contains, seed=options.seed + 2).draw(
+        min(PROBE_RAYS, frames[0].lattice.size))
+    for n, frame in enumerate(frames):
+        if n:
+            frame.peak_override = records[0].display.reach / scale
+        display = make_display(frame)
+        if records:  # warm start
+            display.front[:] = records[-1].display.front
+            display.back[:] = records[-1].display.back
+        moved = n > 0 and not np.array_equal(frame.render(probe), records[-1].scene.render(probe))
+        target: Scene = frame
+        if temporal == "filtered" and moved:
+            display.subframe_weights = filt.own_weights(display.rank)
+            target = DifferenceScene(frame, _carry(records, filt, display.rank), scale)
+        result = synthesize(target, display, options, progress=progress)
+        if n == 0:
+            scale = result.scale
+        result.scene = frame  # outputs show the frame's own target
+        records.append(FrameRecord(n, result, display, frame, temporal == "filtered" and moved))
+    animation = Animation(records, temporal, filt, scale)
+    animation.metrics = perceived_metrics(animation, seed=options.seed)
+    return animation
+
+
+def _carry(records: list[FrameRecord], filt: TemporalFilter, rank: int) -> Callable[[np.ndarray], np.ndarray]:
+    """``C``: earlier frames' subframes weighted by how much the eye still sees them during this frame
+    (before the first frame, frame 0 cycling)."""
+    reach = filt.frames_reached(rank)
+    weights = filt.carry_weights(rank, reach)
+    n = len(records)
+    displays = [records[max(n - b, 0)].display for b in range(1, reach + 1)]
+
+    def carry(index: np.ndarray) -> np.ndarray:
+        out = np.zeros((index.size, records[0].display.lattice.channels), dtype=np.float64)
+        for b, display in enumerate(displays):
+            out += np.einsum("nmc,m->nc", display.subframes(index), weights[b])
+        return out
+
+    return carry
+
+
+def perceived_metrics(animation: Animation, seed: int = 0) -> dict[str, object]:
+    """Perceived PSNR at every subframe time under the filter, per frame and at every frame transition.
+
+    ``P(s)`` (:meth:`TemporalFilter.perceived`) is compared with the target of the frame shown at ``s``
+    on the same rays of every frame (all of them, or :data:`METRIC_RAYS` uniform ones). ``per_frame_psnr_db``
+    pools the M subframe times of a frame; ``transition_psnr_db`` is the first subframe time of frames
+    1…, where the eye mixes the two frames most.
+    """
+    records = animation.frames
+    lattice = records[0].scene.lattice
+    rank = records[0].display.rank
+    nothing = lambda index: np.zeros(np.shape(index), dtype=bool)  # noqa: E731
+    rays = UniformSampler(lattice, 1, nothing, seed=seed + 3).draw(min(METRIC_RAYS, lattice.size))
+    images = np.concatenate([r.display.subframes(rays).transpose(1, 0, 2) for r in records])  # (S, rays, C)
+    perceived = animation.filter.perceived(images.astype(np.float64), rank)
+    targets = np.stack([r.scene.reference(rays) * animation.scale for r in records]).astype(np.float64)
+    error = np.mean((perceived - np.repeat(targets, rank, axis=0)) ** 2, axis=(1, 2))  # per subframe time
+    per_frame = [psnr_from_mse(float(e)) for e in error.reshape(len(records), rank).mean(axis=1)]
+    subframe = [psnr_from_mse(float(e)) for e in error]
+    transitions = [subframe[n * rank] for n in range(1, len(records))]
+    return {
+        "subframe_psnr_db": subframe,
+        "per_frame_psnr_db": per_frame,
+        "transition_psnr_db": transitions,
+        "worst_transition_psnr_db": min(transitions) if transitions else None,
+        "worst_subframe_psnr_db": min(subframe),
+        "mean_frame_psnr_db": psnr_from_mse(float(error.mean())),
+        "rays_rendered_fraction": [r.rays_rendered_fraction for r in records],
+        "temporal_model": [r.temporal_model for r in records],
+        "metric_rays": int(rays.size),
+    }
