@@ -26,7 +26,6 @@ A profile is a TOML file with one table per panel name (see ``calibration/README
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -35,6 +34,7 @@ import cv2
 import numpy as np
 
 from hwdisplay.errors import InputError
+from hwdisplay.io.config import read_toml
 
 #: The 8×8 Bayer threshold matrix (indices 0…63), as in ``shaders/panel.frag``.
 BAYER8 = np.array(
@@ -241,13 +241,7 @@ def calibration_from_table(table: dict[str, Any], bits: int, base: Path, where: 
 
 def load_profile(path: Path) -> dict[str, dict[str, Any]]:
     """The tables of a calibration profile, by panel name."""
-    if not path.is_file():
-        raise InputError(f"{path}: calibration profile not found")
-    try:
-        with path.open("rb") as f:
-            profile = tomllib.load(f)
-    except tomllib.TOMLDecodeError as error:
-        raise InputError(f"{path}: not valid TOML ({error})") from None
+    profile = read_toml(path, f"{path}: calibration profile not found")
     bad = [k for k, v in profile.items() if not isinstance(v, dict)]
     if bad:
         raise InputError(f"{path}: expected one table per panel, got plain key(s) {', '.join(bad)}")

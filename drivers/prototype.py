@@ -27,13 +27,13 @@ All panels share one refresh rate: each presented subframe shows subframe m on e
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from drivers.calibration import PanelCalibration, calibration_from_table, load_profile
 from hwdisplay.errors import InputError
+from hwdisplay.io.config import read_toml
 
 LAYOUTS = ("span", "windows")
 _PANEL_KEYS = {"name", "monitor", "resolution", "refresh_hz", "bit_depth", "pixel_pitch_mm", "position_mm",
@@ -194,13 +194,7 @@ def _panel(table: dict[str, Any], i: int, path: Path, profile: dict[str, dict[st
 def load_prototype(path: str | Path) -> Prototype:
     """Read and check a prototype file (see the module docstring); every problem is an ``InputError``."""
     path = Path(path)
-    if not path.is_file():
-        raise InputError(f"--prototype {path}: file not found")
-    try:
-        with path.open("rb") as f:
-            data = tomllib.load(f)
-    except tomllib.TOMLDecodeError as error:
-        raise InputError(f"{path}: not valid TOML ({error})") from None
+    data = read_toml(path, f"--prototype {path}: file not found")
     unknown = set(data) - _TOP_KEYS
     if unknown:
         raise InputError(f"{path}: unknown key(s) {', '.join(sorted(unknown))}")
