@@ -59,7 +59,8 @@ class SubframeSequence:
 
 
 def read_result_layers(result_dir: str | Path) -> SubframeSequence:
-    """The subframes of a result directory (``layers/NAME_MM.png``, M from ``result.json``).
+    """The subframes of a result directory (``layers/NAME_MM.png``, M from ``result.json``), or of an
+    animation (``frames/NNN/``, one result directory per frame, played in order).
 
     Raises
     ------
@@ -77,6 +78,8 @@ def read_result_layers(result_dir: str | Path) -> SubframeSequence:
         rank = int(summary["display_config"]["rank"])
     except (ValueError, KeyError, TypeError) as error:
         raise InputError(f"{record}: unreadable result record ({error!r})") from None
+    if (result_dir / "frames").is_dir():
+        return _read_animation(result_dir)
     names = sorted({p.name.rsplit("_", 1)[0] for p in (result_dir / "layers").glob("*_[0-9][0-9].png")},
                    key=lambda n: (n != "front", n != "back", n))
     if not names:
@@ -94,3 +97,16 @@ def read_result_layers(result_dir: str | Path) -> SubframeSequence:
             raise InputError(f"{result_dir}/layers: the subframes of {name!r} differ in size")
         layers[name] = np.stack(frames)[None]
     return SubframeSequence(layers)
+
+
+def _read_animation(result_dir: Path) -> SubframeSequence:
+    frames = sorted(p for p in (result_dir / "frames").iterdir() if p.is_dir())
+    if not frames:
+        raise InputError(f"{result_dir}/frames: no frame result directories")
+    sequences = [read_result_layers(f) for f in frames]
+    first = sequences[0]
+    for path, seq in zip(frames, sequences, strict=True):
+        if seq.names != first.names or seq.shapes != first.shapes or seq.rank != first.rank:
+            raise InputError(f"{path}: its layers ({seq.names}, {seq.shapes}, M = {seq.rank}) differ from "
+                             f"{frames[0].name}'s ({first.names}, {first.shapes}, M = {first.rank})")
+    return SubframeSequence({name: np.concatenate([s.layers[name] for s in sequences]) for name in first.names})

@@ -2,19 +2,15 @@
 
 ``independent`` solves every frame as a still (Eq. 8): the eye is assumed to average exactly the M
 subframes of one frame. ``filtered`` is the backward-only smoothing of Sec. 5.3 (Eq. 10, the filter of
-:mod:`hwdisplay.temporal`): frame n is solved after frame n−1, the contribution of earlier frames'
-subframes to what the eye sees during frame n is subtracted from the target (:class:`DifferenceScene`),
-and the difference is solved with the adaptive framework with the subframes weighted as the eye weighs
-them. Every frame after the first is warm-started from the previous frame's layers. Where nothing moved
-(the frame's probe rays equal the previous frame's), the temporal model is skipped.
+:mod:`hwdisplay.temporal`): frame n is solved after frame n−1; the contribution of earlier frames'
+subframes to what the eye sees at each of frame n's subframe times is subtracted from the target there,
+and the differences are solved with the adaptive framework
+(:meth:`~hwdisplay.displays.dual_layer.DualLayerDisplay.set_temporal`). Every frame after the first is
+warm-started from the previous frame's layers. Where nothing moved (the frame's probe rays equal the
+previous frame's), the temporal model is skipped.
 
 Both are scored the same way (:func:`perceived_metrics`): the perceived image ``P(s)`` at every subframe
 time under the filter, against the target of the frame being shown.
-
-Status (measured on ``builtin:moving``, box filter, rank 3): this ``filtered`` solve fits the eye's
-*average over each frame*, which leaves the per-subframe-time error unchecked and compounds from frame to
-frame: it is worse than ``independent`` (worst transition 20.1 vs 22.7 dB over 4 frames). The next step
-is to fit ``P(s)`` at each of the frame's M subframe times (M weighted rows per sampled ray).
 """
 
 from __future__ import annotations
@@ -39,10 +35,11 @@ METRIC_RAYS = 1 << 17
 
 
 class FrameScene(Scene):
-    """Frame ``frame`` of an animated scene, as a still scene with its own render cache and counters."""
+    """Frame ``frame`` of an animated scene (or a still scene as one frame of a sequence), as a still scene
+    with its own render cache and counters, and the animation's common target scale."""
 
-    def __init__(self, scene: Scene, frame: int) -> None:
-        super().__init__(replace(scene.lattice, frames=1), f"{scene.name}#frame={frame}")
+    def __init__(self, scene: Scene, frame: int = 0, name: str | None = None) -> None:
+        super().__init__(replace(scene.lattice, frames=1), name or f"{scene.name}#frame={frame}")
         self.base, self.frame = scene, frame
         self.offset = frame * self.lattice.size
         self.peak_override: float | None = None
@@ -57,35 +54,6 @@ class FrameScene(Scene):
     def depth_range(self) -> tuple[float, float] | None:
         """The animated scene's depth range."""
         return self.base.depth_range()
-
-
-class DifferenceScene(Scene):
-    """A frame's target minus what earlier frames' subframes add to the eye's average over it (Sec. 5.3).
-
-    Parameters
-    ----------
-    base
-        The frame (rendering is counted there).
-    carry
-        ``C(ray indices) -> radiance`` in display units (scaled target units).
-    scale
-        The animation's target scale (display units per target unit).
-    """
-
-    def __init__(self, base: Scene, carry: Callable[[np.ndarray], np.ndarray], scale: float) -> None:
-        super().__init__(base.lattice, base.name)
-        self.base, self.carry, self.scale = base, carry, scale
-
-    def _radiance(self, index: np.ndarray) -> np.ndarray:
-        return np.maximum(self.base.render(index) - self.carry(index) / self.scale, 0.0)
-
-    def reference(self, index: np.ndarray) -> np.ndarray:
-        """The difference target from the base frame's ground truth (uncounted)."""
-        return np.maximum(self.base.reference(index) - self.carry(index) / self.scale, 0.0).astype(np.float32)
-
-    def peak(self) -> float | None:
-        """Keeps the animation's scale."""
-        return 1.0 / self.scale
 
 
 @dataclass
@@ -116,7 +84,8 @@ class Animation:
 
 
 def animate(frames: list[Scene], options: SynthesisOptions, temporal: str, filt: TemporalFilter,
-            make_display: Callable[[Scene], DualLayerDisplay], progress: bool = False) -> Animation:
+            make_display: Callable[[Scene], DualLayerDisplay], still_weight: float = 1.0,
+            progress: bool = False) -> Animation:
     """Solve every frame of an animation (see the module docstring).
 
     Parameters
@@ -148,32 +117,34 @@ def animate(frames: list[Scene], options: SynthesisOptions, temporal: str, filt:
             display.front[:] = records[-1].display.front
             display.back[:] = records[-1].display.back
         moved = n > 0 and not np.array_equal(frame.render(probe), records[-1].scene.render(probe))
-        target: Scene = frame
         if temporal == "filtered" and moved:
-            display.subframe_weights = filt.own_weights(display.rank)
-            target = DifferenceScene(frame, _carry(records, filt, display.rank), scale)
-        result = synthesize(target, display, options, progress=progress)
+            rank = display.rank
+            weights = np.vstack([filt.own_matrix(rank), np.full((1, rank), 1.0 / rank)])
+            display.set_temporal(weights, _carry(records, filt, rank, with_still=True),
+                                 np.r_[np.ones(rank), still_weight])
+        result = synthesize(frame, display, options, progress=progress)
         if n == 0:
             scale = result.scale
-        result.scene = frame  # outputs show the frame's own target
         records.append(FrameRecord(n, result, display, frame, temporal == "filtered" and moved))
     animation = Animation(records, temporal, filt, scale)
     animation.metrics = perceived_metrics(animation, seed=options.seed)
     return animation
 
 
-def _carry(records: list[FrameRecord], filt: TemporalFilter, rank: int) -> Callable[[np.ndarray], np.ndarray]:
-    """``C``: earlier frames' subframes weighted by how much the eye still sees them during this frame
+def _carry(records: list[FrameRecord], filt: TemporalFilter, rank: int,
+           with_still: bool) -> Callable[[np.ndarray], np.ndarray]:
+    """``C``: what earlier frames' subframes add to ``P`` at each subframe time of this frame, ``(n, M, c)``
     (before the first frame, frame 0 cycling)."""
-    reach = filt.frames_reached(rank)
-    weights = filt.carry_weights(rank, reach)
+    back = filt.frames_reached(rank)
+    weights = filt.carry_matrix(rank, back)  # (time i, frame back b - 1, subframe m')
     n = len(records)
-    displays = [records[max(n - b, 0)].display for b in range(1, reach + 1)]
+    displays = [records[max(n - b, 0)].display for b in range(1, back + 1)]
 
     def carry(index: np.ndarray) -> np.ndarray:
-        out = np.zeros((index.size, records[0].display.lattice.channels), dtype=np.float64)
-        for b, display in enumerate(displays):
-            out += np.einsum("nmc,m->nc", display.subframes(index), weights[b])
+        images = np.stack([d.subframes(index) for d in displays], axis=1)  # (rays, b, m', c)
+        out = np.einsum("nbmc,ibm->nic", images.astype(np.float64), weights)
+        if with_still:  # the still row: the frame's own average, nothing carried
+            out = np.concatenate([out, np.zeros_like(out[:, :1])], axis=1)
         return out
 
     return carry
@@ -185,7 +156,8 @@ def perceived_metrics(animation: Animation, seed: int = 0) -> dict[str, object]:
     ``P(s)`` (:meth:`TemporalFilter.perceived`) is compared with the target of the frame shown at ``s``
     on the same rays of every frame (all of them, or :data:`METRIC_RAYS` uniform ones). ``per_frame_psnr_db``
     pools the M subframe times of a frame; ``transition_psnr_db`` is the first subframe time of frames
-    1…, where the eye mixes the two frames most.
+    1…, where the eye mixes the two frames most; ``still_frame_psnr_db`` is each frame's own subframe
+    average against its target (the stop-motion view that ``independent`` optimises).
     """
     records = animation.frames
     lattice = records[0].scene.lattice
@@ -197,11 +169,14 @@ def perceived_metrics(animation: Animation, seed: int = 0) -> dict[str, object]:
     targets = np.stack([r.scene.reference(rays) * animation.scale for r in records]).astype(np.float64)
     error = np.mean((perceived - np.repeat(targets, rank, axis=0)) ** 2, axis=(1, 2))  # per subframe time
     per_frame = [psnr_from_mse(float(e)) for e in error.reshape(len(records), rank).mean(axis=1)]
+    stills = images.reshape(len(records), rank, *images.shape[1:]).mean(axis=1)  # each frame's own average
+    still = [psnr_from_mse(float(np.mean((stills[n] - targets[n]) ** 2))) for n in range(len(records))]
     subframe = [psnr_from_mse(float(e)) for e in error]
     transitions = [subframe[n * rank] for n in range(1, len(records))]
     return {
         "subframe_psnr_db": subframe,
         "per_frame_psnr_db": per_frame,
+        "still_frame_psnr_db": still,
         "transition_psnr_db": transitions,
         "worst_transition_psnr_db": min(transitions) if transitions else None,
         "worst_subframe_psnr_db": min(subframe),

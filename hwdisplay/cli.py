@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from hwdisplay.errors import DeviceError, InputError
+from hwdisplay.temporal import DEFAULT_SUBFRAME_HZ
 
 DEMO_SCENE = "builtin:planes"
 CLOCKS = ("realtime", "simulated")
@@ -98,6 +99,13 @@ def _add_synthesis_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
+def _add_target_options(p: argparse.ArgumentParser, metavar: str, scene_help: str) -> None:
+    p.add_argument("--display", choices=("dual-layer",), default="dual-layer",
+                   help="display family (default dual-layer)")
+    p.add_argument("--scene", required=True, metavar=metavar, help=scene_help)
+    p.add_argument("--out", required=True, type=Path, metavar="DIR", help="result directory (replaced)")
+
+
 def _add_playback_options(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("output")
     g.add_argument("--prototype", type=Path, metavar="FILE",
@@ -130,13 +138,30 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Synthesize display parameters for a target and write a result directory "
                                    "(layers as 16-bit PNG and EXR, perceived views, sample density, "
                                    "convergence plot, result.json).")
-    p.add_argument("--display", choices=("dual-layer",), default="dual-layer",
-                   help="display family (default dual-layer)")
-    p.add_argument("--scene", required=True, metavar="SPEC",
-                   help="builtin:NAME[?key=value&...] (builtin:planes, builtin:slice2d) or a path: an HCI "
-                        "light-field folder, an image pattern with {y} and {x}, or a tiled EXR "
-                        "(path?views_y=N&views_x=N)")
-    p.add_argument("--out", required=True, type=Path, metavar="DIR", help="result directory (replaced)")
+    _add_target_options(p, "SPEC", "builtin:NAME[?key=value&...] (builtin:planes, builtin:slice2d) or a path: an "
+                                   "HCI light-field folder, an image pattern with {y} and {x}, or a tiled EXR "
+                                   "(path?views_y=N&views_x=N)")
+    _add_synthesis_options(p)
+
+    p = sub.add_parser("animate", help="solve an animated light field frame by frame (Eq. 10)",
+                       description="Solve every frame of an animated target on the dual-layer display, each "
+                                   "warm-started from the previous one, either as independent stills or with "
+                                   "the eye's temporal filter (backward-only smoothing, Sec. 5.3), and write "
+                                   "one result per frame (DIR/frames/NNN/), the perceived PSNR at every "
+                                   "subframe time (DIR/perceived.png) and DIR/result.json with per-frame and "
+                                   "per-transition PSNR. Play it with hwdisplay play DIR.")
+    _add_target_options(p, "SEQUENCE", "builtin:moving[?frames=N&speed=S&…] or a folder of numbered light-field "
+                                       "folders (frame_00/, frame_01/, …)")
+    p.add_argument("--temporal", choices=("filtered", "independent"), default="filtered",
+                   help="filtered: Eq. 10 with backward-only smoothing; independent: every frame as a still "
+                        "(the baseline); default filtered")
+    p.add_argument("--filter", default="box", metavar="box:K|exp:TAU",
+                   help="the eye's temporal low-pass over the subframe sequence: a box over the last K "
+                        "subframes (box alone: K = M) or an exponential with time constant TAU seconds at "
+                        f"{DEFAULT_SUBFRAME_HZ:g} subframes/s (exp alone: 1/50 s); default box")
+    p.add_argument("--still-weight", type=float, default=3.0, metavar="MU",
+                   help="filtered: weight of the frame's own subframe average against its target, beside the "
+                        "M perceived subframe times (keeps the backward-only recursion stable; default 3)")
     _add_synthesis_options(p)
 
     p = sub.add_parser("play", help="play a result on the panels of a prototype, or on the virtual panel",
@@ -234,6 +259,35 @@ def _print_playback(report, quality, numpy_psnr: float | None) -> None:
         print(f"virtual observer on the 8-bit panels: PSNR {s['psnr_db']:.2f} dB over all views{against}; "
               f"views {s['view_psnr_min_db']:.2f}-{s['view_psnr_max_db']:.2f} dB, centre "
               f"{s['view_psnr_centre_db']:.2f} dB")
+
+
+def cmd_animate(args: argparse.Namespace) -> int:
+    """``hwdisplay animate``: an animation solved frame by frame, one result per frame."""
+    from hwdisplay.animation import animate
+    from hwdisplay.io.results import check_output_path, write_animation
+    from hwdisplay.scenes.sequence import open_sequence
+    from hwdisplay.temporal import TemporalFilter
+
+    check_output_path(args.out)
+    options = _options(args, evaluate="none")
+    filt = TemporalFilter.parse(args.filter, args.rank)
+    if not args.still_weight >= 0:
+        raise InputError(f"--still-weight must be >= 0, got {args.still_weight}")
+    frames = open_sequence(args.scene)
+    animation = animate(frames, options, args.temporal, filt, lambda scene: _make_display(args, scene),
+                        still_weight=args.still_weight, progress=not args.quiet)
+    write_animation(animation, args.out, args.scene)
+    m = animation.metrics
+    print(f"{args.temporal} ({filt.spec}), {len(frames)} frames -> {args.out}")
+    print(f"{'frame':>5}{'% rendered':>12}{'perceived dB':>14}{'still dB':>10}{'transition dB':>15}")
+    for n in range(len(frames)):
+        transition = f"{m['transition_psnr_db'][n - 1]:.2f}" if n else "-"
+        print(f"{n:>5}{100 * m['rays_rendered_fraction'][n]:>12.2f}{m['per_frame_psnr_db'][n]:>14.2f}"
+              f"{m['still_frame_psnr_db'][n]:>10.2f}{transition:>15}")
+    worst = m["worst_transition_psnr_db"]
+    print(f"worst transition {'-' if worst is None else f'{worst:.2f} dB'}, worst subframe time "
+          f"{m['worst_subframe_psnr_db']:.2f} dB, all subframe times {m['mean_frame_psnr_db']:.2f} dB")
+    return 0
 
 
 def cmd_play(args: argparse.Namespace) -> int:
@@ -357,7 +411,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
-COMMANDS = {"synth": cmd_synth, "play": cmd_play, "dryrun": cmd_dryrun, "monitors": cmd_monitors, "demo": cmd_demo}
+COMMANDS = {"synth": cmd_synth, "animate": cmd_animate, "play": cmd_play, "dryrun": cmd_dryrun,
+            "monitors": cmd_monitors, "demo": cmd_demo}
 
 
 def _interrupt(signum: int, frame) -> None:

@@ -62,3 +62,18 @@ def grid_plot(path: str | Path, values: np.ndarray, xlabel: str, ylabel: str, ti
     ax.set_title(title)
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def perceived_timeline_plot(path: str | Path, subframe_psnr: list[float], rank: int, title: str) -> None:
+    """Perceived PSNR at every subframe time of an animation, with the frame boundaries marked."""
+    fig, ax = plt.subplots(figsize=(8, 3.6), constrained_layout=True)
+    times = np.arange(len(subframe_psnr))
+    ax.plot(times, subframe_psnr, marker=".", color="tab:blue")
+    for boundary in range(rank, len(subframe_psnr), rank):
+        ax.axvline(boundary - 0.5, color="0.8", linewidth=0.8, zorder=0)
+    ax.set_xlabel(f"subframe time ({rank} subframes per frame; grey: frame boundaries)")
+    ax.set_ylabel("perceived PSNR (dB)")
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

@@ -158,7 +158,7 @@ class SynthesisResult:
     def summary(self) -> dict[str, Any]:
         """The ``result.json`` record (JSON-ready)."""
         options = asdict(self.options)
-        return _finite({
+        return json_ready({
             "display": self.display.name,
             "method": self.options.method,
             "scene": self.scene.name,
@@ -186,12 +186,13 @@ class SynthesisResult:
         })
 
 
-def _finite(value: Any) -> Any:
-    """Replace non-finite floats by ``None`` (JSON has no NaN/inf), recursively."""
+def json_ready(value: Any) -> Any:
+    """Replace non-finite floats by ``None`` (JSON has no NaN/inf) and NumPy scalars by Python ones,
+    recursively."""
     if isinstance(value, dict):
-        return {k: _finite(v) for k, v in value.items()}
+        return {k: json_ready(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
-        return [_finite(v) for v in value]
+        return [json_ready(v) for v in value]
     if isinstance(value, (float, np.floating)):
         return float(value) if np.isfinite(value) else None
     if isinstance(value, np.integer):

@@ -9,10 +9,10 @@ for a dual-layer display ``F_k · G_k``), the image perceived at subframe time `
 with a causal filter ``g``: ``box:K`` (the last K subframes equally) or ``exp:TAU`` (``g_j ∝ exp(-j Δ /
 τ)`` with Δ the subframe period, truncated where it falls below 1e-3 of its peak).
 
-Backward-only smoothing (Sec. 5.3): frame n is solved after frame n−1. Averaged over frame n's display
-period, the eye sees its own subframes with weights ``w_m = 1/M Σ_{i ≥ m} g_{i - m}`` (late subframes
-weigh less: they are also seen during the next frame) plus the fixed contribution ``C_n`` of earlier
-frames' subframes, which is subtracted from frame n's target before solving.
+Backward-only smoothing (Sec. 5.3): frame n is solved after frame n−1. At frame n's subframe time i the
+eye sees ``P_i = C_i + Σ_m W_im I_n(m)`` with ``W_im = g_{i-m}`` (:meth:`TemporalFilter.own_matrix`) and
+the fixed contribution ``C_i`` of earlier frames' subframes (:meth:`TemporalFilter.carry_matrix`); the
+frame is solved so that every ``P_i`` matches its target.
 """
 
 from __future__ import annotations
@@ -72,23 +72,22 @@ class TemporalFilter:
         """Number of taps."""
         return self.taps.size
 
-    def own_weights(self, rank: int) -> np.ndarray:
-        """``w_m``: how much subframe m of a frame counts in the perceived average over that frame."""
-        g = np.zeros(max(rank, self.length))
-        g[: self.length] = self.taps
-        return np.array([g[: rank - m].sum() for m in range(rank)]) / rank
+    def _tap(self, lag: np.ndarray) -> np.ndarray:
+        """``g`` at integer lags, 0 outside ``0 … length - 1``."""
+        inside = (lag >= 0) & (lag < self.length)
+        return np.where(inside, self.taps[np.clip(lag, 0, self.length - 1)], 0.0)
 
-    def carry_weights(self, rank: int, frames_back: int) -> np.ndarray:
-        """Weights ``(frames_back, M)`` of earlier frames' subframes in the perceived average over a frame:
-        row ``b - 1`` is frame ``n - b``, column its subframe ``m``."""
-        g = np.zeros(rank * (frames_back + 1) + self.length)
-        g[: self.length] = self.taps
-        out = np.zeros((frames_back, rank))
-        for b in range(1, frames_back + 1):
-            for m in range(rank):
-                # subframe m of frame n-b is seen at times i = 0..M-1 of frame n with lag b M + i - m
-                out[b - 1, m] = g[b * rank - m : b * rank - m + rank].sum() / rank
-        return out
+    def own_matrix(self, rank: int) -> np.ndarray:
+        """``W``, ``(M, M)``: the weight of a frame's subframe m in ``P`` at the frame's subframe time i,
+        ``W_im = g_{i - m}`` (lower triangular: a subframe is seen from when it is shown)."""
+        i, m = np.mgrid[0:rank, 0:rank]
+        return self._tap(i - m)
+
+    def carry_matrix(self, rank: int, frames_back: int) -> np.ndarray:
+        """``(M, frames_back, M)``: the weight of subframe m' of frame ``n - b`` (index ``b - 1``) in ``P`` at
+        subframe time i of frame n, ``g_{b M + i - m'}``."""
+        i, b, m = np.mgrid[0:rank, 1 : frames_back + 1, 0:rank]
+        return self._tap(b * rank + i - m)
 
     def frames_reached(self, rank: int) -> int:
         """How many earlier frames the filter reaches into."""

@@ -15,15 +15,16 @@ from hwdisplay.temporal import TemporalFilter
 def test_filter_weights_account_for_every_subframe(spec):
     f = TemporalFilter.parse(spec, rank=3)
     assert f.taps.sum() == pytest.approx(1) and np.all(f.taps >= 0)
-    own, carry = f.own_weights(3), f.carry_weights(3, f.frames_reached(3))
-    assert own.sum() + carry.sum() == pytest.approx(1)  # a still sequence is seen at its mean
-    assert np.all(np.diff(own) <= 1e-12)  # later subframes of a frame count less in it
+    own, carry = f.own_matrix(3), f.carry_matrix(3, f.frames_reached(3))
+    # at every subframe time the eye's weights over this frame and the earlier ones sum to 1
+    np.testing.assert_allclose(own.sum(axis=1) + carry.sum(axis=(1, 2)), 1.0)
+    assert np.all(np.triu(own, 1) == 0)  # a subframe is not seen before it is shown
 
 
 def test_box_of_m_subframes_weights():
     f = TemporalFilter.parse("box", rank=3)
-    np.testing.assert_allclose(f.own_weights(3), [1 / 3, 2 / 9, 1 / 9])
-    np.testing.assert_allclose(f.carry_weights(3, 1), [[0, 1 / 9, 2 / 9]])
+    np.testing.assert_allclose(f.own_matrix(3), np.tril(np.ones((3, 3))) / 3)
+    np.testing.assert_allclose(f.carry_matrix(3, 1)[:, 0], np.triu(np.ones((3, 3)), 1) / 3)
 
 
 def test_perceived_sequence_of_a_still_frame_is_its_mean():

@@ -19,6 +19,7 @@ are contiguous; :meth:`DualLayerDisplay.layers` gives them as images ``(M, heigh
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -64,11 +65,14 @@ class DualLayerDesign:
         The flat layer pixels the sample set touches, sorted.
     chunks : list of DesignChunk
         The rays, in consecutive chunks of at most :data:`CHUNK_RAYS`.
+    carry : ndarray or None
+        ``(rays, T, channels)``: earlier frames' contribution to each ray at each time (animations).
     """
 
     front: np.ndarray
     back: np.ndarray
     chunks: list[DesignChunk]
+    carry: np.ndarray | None = None
 
     @property
     def rays(self) -> int:
@@ -121,9 +125,14 @@ class DualLayerDisplay(DisplayModel):
         if regularization < 0 or not np.isfinite(regularization):
             raise InputError(f"regularization must be finite and >= 0, got {regularization}")
         self.rank = int(rank)
-        #: ``w_m``: how much subframe m counts in what the eye sees; 1/M each for a still frame (Eq. 8),
-        #: other weights for animation frames under a temporal filter (Eq. 10, :mod:`hwdisplay.temporal`).
-        self.subframe_weights = np.full(self.rank, 1.0 / self.rank)
+        #: ``W``, ``(T, M)``: the eye sees ``P_i = C_i + Σ_m W_im F_m G_m`` at T times. A still frame has
+        #: one time and ``W = 1/M`` (Eq. 8); an animation frame under a temporal filter has its M subframe
+        #: times (Eq. 10, :meth:`set_temporal`).
+        self.time_weights = np.full((1, self.rank), 1.0 / self.rank)
+        #: ``C``: ``ray indices -> (n, T, channels)``, what earlier frames add at each time; ``None``: nothing.
+        self.carry: Callable[[np.ndarray], np.ndarray] | None = None
+        #: ``r``, ``(T,)``: the weight of each time in the objective.
+        self.row_weights = np.ones(1)
         self.depths = (float(depths[0]), float(depths[1]))
         if not 0 < layer_scale <= 16:
             raise InputError(f"--layer-scale must be in (0, 16], got {layer_scale}")
@@ -147,6 +156,27 @@ class DualLayerDisplay(DisplayModel):
         # sample touches yet show mid grey instead of noise
         self.front = np.clip(0.5 + 0.01 * rng.standard_normal(shape), 0, 1).astype(self.dtype)
         self.back = np.clip(0.5 + 0.01 * rng.standard_normal(shape), 0, 1).astype(self.dtype)
+
+    def set_temporal(self, weights: np.ndarray, carry: Callable[[np.ndarray], np.ndarray],
+                     row_weights: np.ndarray | None = None) -> None:
+        """Solve an animation frame for what the eye sees at each of its subframe times (Eq. 10).
+
+        Parameters
+        ----------
+        weights
+            ``W``, ``(T, M)``: the weight of this frame's subframe m at time i.
+        carry
+            ``C``: ray indices -> ``(n, T, channels)``, the earlier frames' contribution at each time.
+        row_weights
+            ``r``, ``(T,)``: how much each time counts in the objective ``Σ_i r_i ‖l - P_i‖²`` (default 1).
+        """
+        weights = np.asarray(weights, dtype=np.float64)
+        if weights.ndim != 2 or weights.shape[1] != self.rank or np.any(weights < 0) or not weights.any():
+            raise InputError(f"temporal weights must be non-negative (T, {self.rank}), got {weights.shape}")
+        rows = np.ones(weights.shape[0]) if row_weights is None else np.asarray(row_weights, dtype=np.float64)
+        if rows.shape != (weights.shape[0],) or np.any(rows < 0):
+            raise InputError(f"row weights must be {weights.shape[0]} non-negative numbers, got {rows}")
+        self.time_weights, self.carry, self.row_weights = weights, carry, rows
 
     @classmethod
     def for_scene(cls, scene, depths: tuple[float, float] | None = None, **kwargs) -> DualLayerDisplay:
@@ -172,9 +202,12 @@ class DualLayerDisplay(DisplayModel):
 
     # -- image formation --------------------------------------------------------------------------------
     def forward(self, index: np.ndarray) -> np.ndarray:
-        """Perceived radiance of rays, Eq. 8, shape ``(n, channels)``."""
+        """Perceived radiance of rays, Eq. 8 (with a temporal model: its mean over the T times of
+        Eq. 10, earlier frames' contribution included), shape ``(n, channels)``."""
         front, back = self.layer_pixels(index)
-        return np.einsum("nmc,nmc,m->nc", self.front[front], self.back[back], self.subframe_weights.astype(self.dtype))
+        mean = self.time_weights.mean(axis=0).astype(self.dtype)
+        out = np.einsum("nmc,nmc,m->nc", self.front[front], self.back[back], mean)
+        return out if self.carry is None else out + self.carry(index).mean(axis=1).astype(self.dtype)
 
     def subframes(self, index: np.ndarray) -> np.ndarray:
         """Radiance of rays in each subframe, ``F_m · G_m``, shape ``(n, M, channels)``."""
@@ -200,7 +233,8 @@ class DualLayerDisplay(DisplayModel):
                     sp.csr_matrix((ones, (b, rays)), shape=(touched_b.size, b.size)),
                 )
             )
-        return DualLayerDesign(touched_f, touched_b, chunks)
+        carry = None if self.carry is None else np.asarray(self.carry(index), dtype=self.dtype)
+        return DualLayerDesign(touched_f, touched_b, chunks, carry)
 
     def update(self, design: DualLayerDesign, target: np.ndarray, iterations: int) -> None:
         """Weighted multiplicative updates of Eq. 9 on the touched layer pixels, then write them back.
@@ -217,8 +251,8 @@ class DualLayerDisplay(DisplayModel):
         k = self.rank * self.lattice.channels
         front = self.front[design.front].reshape(-1, k)
         back = self.back[design.back].reshape(-1, k)
-        workspace = _Workspace(min(design.rays, CHUNK_RAYS), self.subframe_weights, self.lattice.channels,
-                               self.dtype)
+        workspace = _Workspace(min(design.rays, CHUNK_RAYS), self.time_weights, self.row_weights,
+                               self.lattice.channels, self.dtype)
         for _ in range(iterations):
             front = self._step(front, back, design, target, workspace, front_layer=True)
             back = self._step(back, front, design, target, workspace, front_layer=False)
@@ -250,9 +284,10 @@ class DualLayerDisplay(DisplayModel):
             np.take(other, theirs, axis=0, out=g)
             np.take(layer, mine, axis=0, out=y[0])
             np.multiply(y[0], g, out=y[0])
-            np.matmul(y[0], ws.subframe_mean, out=est)  # f of Eq. 8, repeated for each subframe
+            np.matmul(y[0], ws.subframe_mean, out=est)  # f of Eq. 8 (Σ_i W_im P_i), for each subframe
             np.multiply(est, g, out=y[1])
-            np.matmul(target[offset : offset + n], ws.repeat, out=est)
+            ws.target(target[offset : offset + n], None if design.carry is None else design.carry[offset : offset + n],
+                      out=est)
             np.multiply(est, g, out=y[0])
             numerator += back_project @ y[0]
             denominator += back_project @ y[1]
@@ -262,16 +297,19 @@ class DualLayerDisplay(DisplayModel):
         return np.clip(layer * ratio, 0.0, 1.0, out=ratio).reshape(-1, k)
 
     def objective(self, design: DualLayerDesign, target: np.ndarray) -> float:
-        """Sampled objective of Eq. 5 in float64: ``Σ_S ‖l - f‖² + λ M (‖F_S‖² + ‖G_S‖²)``."""
+        """Sampled objective of Eq. 5 in float64: ``Σ_S Σ_i r_i ‖l - P_i‖² + λ M (‖F_S‖² + ‖G_S‖²)`` (one
+        time, ``P = f``, for a still frame)."""
         front = self.front[design.front].astype(np.float64)
         back = self.back[design.back].astype(np.float64)
         data, offset = 0.0, 0
         for chunk in design.chunks:
             n = chunk.front_of_ray.size
-            estimate = (
-                np.einsum("nmc,nmc,m->nc", front[chunk.front_of_ray], back[chunk.back_of_ray], self.subframe_weights)
-            )
-            data += float(np.sum((np.asarray(target[offset : offset + n], dtype=np.float64) - estimate) ** 2))
+            estimate = np.einsum("nmc,nmc,im->nic", front[chunk.front_of_ray], back[chunk.back_of_ray],
+                                 self.time_weights)
+            if design.carry is not None:
+                estimate += design.carry[offset : offset + n]
+            diff = np.asarray(target[offset : offset + n], dtype=np.float64)[:, None] - estimate
+            data += float(np.einsum("nic,nic,i->", diff, diff, self.row_weights))
             offset += n
         return data + self.rank * self.regularization * float(np.sum(front**2) + np.sum(back**2))
 
@@ -296,19 +334,34 @@ class DualLayerDisplay(DisplayModel):
 
 
 class _Workspace:
-    """Preallocated per-chunk buffers of the multiplicative update (allocation dominates otherwise)."""
+    """Preallocated per-chunk buffers of the multiplicative update (allocation dominates otherwise).
 
-    def __init__(self, rays: int, weights: np.ndarray, channels: int, dtype: np.dtype) -> None:
-        rank = weights.size
+    With ``W`` the ``(T, M)`` time weights (``1/M`` for a still frame) and ``r`` the row weights, the update
+    of subframe m compares ``Σ_i r_i W_im a_i`` with ``Σ_i r_i W_im (W I)_i``, where ``a_i = l - C_i``;
+    both are scaled by M so that a still frame gives exactly Eq. 9: the mean ``f`` against the target.
+    """
+
+    def __init__(self, rays: int, weights: np.ndarray, rows: np.ndarray, channels: int, dtype: np.dtype) -> None:
+        rank = weights.shape[1]
         k = rank * channels
         self.other = np.empty((rays, k), dtype=dtype)
         self.estimate = np.empty((rays, k), dtype=dtype)
         self.weighted = np.empty((2, rays, k), dtype=dtype)
-        #: ``(k, k)``: the weighted sum ``Σ_m w_m`` over the subframes of each channel, repeated for every
-        #: subframe (the mean, for equal weights).
-        self.subframe_mean = np.kron(np.repeat(weights[:, None], rank, axis=1), np.eye(channels)).astype(dtype)
-        #: ``1 / w_m`` per column (M for equal weights): scales the Tikhonov term of subframe m, whose data
-        #: term carries ``w_m``.
-        self.inverse_weight = np.repeat(1.0 / weights, channels).astype(dtype)
-        #: ``(channels, k)``: repeats a colour for every subframe.
+        self.channels = channels
+        #: ``(k, k)``: ``M Σ_i W_im W_im'`` per channel (the mean over subframes, repeated, for a still frame).
+        self.subframe_mean = np.kron(rank * weights.T @ (rows[:, None] * weights), np.eye(channels)).astype(dtype)
+        #: ``(T, M)``: ``M r_i W_im``, what maps the targets at T times to each subframe's target.
+        self.to_subframes = (rank * rows[:, None] * weights).astype(dtype)
+        #: ``(channels, k)``: repeats a colour for every subframe (a still frame's ``M W`` is all ones).
         self.repeat = np.kron(np.ones((1, rank)), np.eye(channels)).astype(dtype)
+        self.still = weights.shape[0] == 1 and np.allclose(weights, 1.0 / rank) and np.allclose(rows, 1.0)
+        #: Scales the Tikhonov term of subframe m (M for a still frame): ``M² Σ_i r_i W_im``.
+        self.inverse_weight = np.repeat(rank * rank * (rows @ weights), channels).astype(dtype)
+
+    def target(self, target: np.ndarray, carry: np.ndarray | None, out: np.ndarray) -> np.ndarray:
+        """Each subframe's target for a chunk of rays, ``(n, k)``: ``M Σ_i W_im (l - C_i)``, at least 0."""
+        if self.still and carry is None:
+            return np.matmul(target, self.repeat, out=out)
+        a = target[:, None, :] if carry is None else target[:, None, :] - carry
+        np.maximum(np.einsum("nic,im->nmc", a, self.to_subframes).reshape(out.shape), 0.0, out=out)
+        return out

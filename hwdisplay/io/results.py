@@ -25,10 +25,11 @@ from pathlib import Path
 
 import numpy as np
 
+from hwdisplay.animation import Animation
 from hwdisplay.errors import InputError
 from hwdisplay.io.images import write_exr, write_png
-from hwdisplay.plots import convergence_plot, grid_plot
-from hwdisplay.synthesis import SynthesisResult
+from hwdisplay.plots import convergence_plot, grid_plot, perceived_timeline_plot
+from hwdisplay.synthesis import SynthesisResult, json_ready
 
 
 def check_output_path(out: str | Path) -> None:
@@ -117,4 +118,30 @@ def write_result(result: SynthesisResult, out: str | Path) -> Path:
         convergence_plot(work / "convergence.png", [(result.options.method, summary["history"])],
                          lat.size, f"{display.name} on {result.scene.name}")
         (work / "result.json").write_text(json.dumps(summary, indent=2) + "\n")
+    return out
+
+
+def write_animation(animation: Animation, out: str | Path, scene: str) -> Path:
+    """Write an animation: ``frames/NNN/`` (one result directory per frame, see :func:`write_result`),
+    ``perceived.png`` (perceived PSNR at every subframe time) and ``result.json`` (the per-frame and
+    per-transition metrics and each frame's record), atomically."""
+    out = Path(out)
+    first = animation.frames[0]
+    with atomic_directory(out) as work:
+        (work / "frames").mkdir()
+        for record in animation.frames:
+            write_result(record.result, work / "frames" / f"{record.frame:03d}")
+        m = animation.metrics
+        perceived_timeline_plot(work / "perceived.png", m["subframe_psnr_db"], first.display.rank,
+                                f"{animation.temporal}, filter {animation.filter.spec}: worst transition "
+                                f"{m['worst_transition_psnr_db'] or float('nan'):.2f} dB")
+        summary = {
+            "display": first.display.name, "scene": scene, "frames": len(animation.frames),
+            "temporal": animation.temporal, "filter": animation.filter.spec,
+            "filter_taps": [float(g) for g in animation.filter.taps], "target_scale": animation.scale,
+            "display_config": first.display.config(), "metrics": m,
+            "frame_results": [{k: v for k, v in r.result.summary().items() if k not in ("history", "options")}
+                              for r in animation.frames],
+        }
+        (work / "result.json").write_text(json.dumps(json_ready(summary), indent=1) + "\n")
     return out

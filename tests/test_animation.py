@@ -1,0 +1,134 @@
+"""Animations (Eq. 10): filtered beats independent at frame transitions, on the built-in animated scene
+and on a folder of numbered light-field folders; playback across frame boundaries; extremes; bad input."""
+
+import json
+
+import numpy as np
+import pytest
+
+from drivers.calibration import PanelCalibration
+from drivers.sequence import read_result_layers
+from hwdisplay.animation import FrameScene, animate
+from hwdisplay.cli import main
+from hwdisplay.displays.dual_layer import DualLayerDisplay
+from hwdisplay.errors import InputError
+from hwdisplay.io.images import read_png_levels, write_png
+from hwdisplay.scenes import open_scene
+from hwdisplay.scenes.sequence import open_sequence
+from hwdisplay.synthesis import SynthesisOptions
+from hwdisplay.temporal import TemporalFilter
+
+STILL = 3.0
+OPTIONS = dict(method="adaptive", samples_per_iteration=2000, solver_iterations=20, max_iterations=40, seed=0)
+
+
+def solve(frames, temporal, target_psnr=25.0, spec="box", depths=None, max_iterations=40):
+    options = SynthesisOptions(target_psnr=target_psnr, **{**OPTIONS, "max_iterations": max_iterations})
+    return animate(frames, options, temporal, TemporalFilter.parse(spec, 3),
+                   lambda s: DualLayerDisplay.for_scene(s, depths, seed=0), still_weight=STILL).metrics
+
+
+def compare(frames_of, **kwargs):
+    independent, filtered = solve(frames_of(), "independent", **kwargs), solve(frames_of(), "filtered", **kwargs)
+    gain = filtered["worst_transition_psnr_db"] - independent["worst_transition_psnr_db"]
+    still_gap = np.mean(filtered["still_frame_psnr_db"]) - np.mean(independent["still_frame_psnr_db"])
+    return independent, filtered, gain, still_gap
+
+
+def test_filtered_beats_independent_at_transitions_on_the_builtin_scene():
+    """5 frames of builtin:moving (9x9 views of 48x32 px), box filter over M = 3: measured +0.82 dB at
+    the worst transition, stills equal (+0.01 dB)."""
+    independent, filtered, gain, still_gap = compare(lambda: open_sequence("builtin:moving?frames=5"))
+    assert gain > 0.4, (independent["transition_psnr_db"], filtered["transition_psnr_db"])
+    assert abs(still_gap) < 0.3
+    assert filtered["temporal_model"] == [False, True, True, True, True]
+    assert all(np.isfinite(filtered["subframe_psnr_db"]))
+
+
+def write_hci(folder, scene, frame, invert=False):
+    """One frame of ``scene`` as an HCI light-field folder (8-bit sRGB PNGs + parameters.cfg)."""
+    folder.mkdir(parents=True)
+    lat = FrameScene(scene, frame).lattice
+    views = FrameScene(scene, frame)
+    (folder / "parameters.cfg").write_text(f"[extrinsics]\nnum_cams_x = {lat.views_x}\nnum_cams_y = {lat.views_y}\n")
+    for v in range(lat.views):
+        image = views.reference(lat.view_indices(0, v // lat.views_x, v % lat.views_x)).reshape(lat.height,
+                                                                                                 lat.width, 3)
+        write_png(folder / f"input_Cam{v:03d}.png", 1 - image if invert else image, bits=8, srgb=True)
+
+
+@pytest.fixture(scope="module")
+def folders(tmp_path_factory):
+    root = tmp_path_factory.mktemp("sequence") / "walk"
+    scene = open_scene("builtin:moving?frames=4&views_y=7&views_x=7&height=24&width=40&speed=0.03")
+    for n in range(4):
+        write_hci(root / f"frame_{n:02d}", scene, n)
+    return root
+
+
+def test_filtered_beats_independent_on_numbered_light_field_folders(folders):
+    """4 frames of 7x7 views of 40x24 px as HCI folders (8-bit sRGB), the same work per frame (6 iterations):
+    measured +0.99 dB at the worst transition, stills -0.17 dB."""
+    # folders know no depths: the layers go where the frames' planes are (as --layer-depths would put them)
+    independent, filtered, gain, still_gap = compare(lambda: open_sequence(str(folders)), target_psnr=None,
+                                                     depths=(0.3, -0.3), max_iterations=6)
+    assert gain > 0.2, (independent["transition_psnr_db"], filtered["transition_psnr_db"])
+    assert abs(still_gap) < 0.3
+
+
+def test_one_frame_and_a_cut_are_finite_and_bounded(tmp_path):
+    single = solve(open_sequence("builtin:moving?frames=1&views_y=5&views_x=5&height=16&width=24"), "filtered")
+    assert single["transition_psnr_db"] == [] and single["worst_transition_psnr_db"] is None
+    scene = open_scene("builtin:moving?frames=2&views_y=5&views_x=5&height=16&width=24")
+    write_hci(tmp_path / "cut" / "f0", scene, 0)
+    write_hci(tmp_path / "cut" / "f1", scene, 1, invert=True)  # a frame completely unlike the previous one
+    frames = open_sequence(str(tmp_path / "cut"))
+    options = SynthesisOptions(target_psnr=22.0, **OPTIONS)
+    animation = animate(frames, options, "filtered", TemporalFilter.parse("box", 3),
+                        lambda s: DualLayerDisplay.for_scene(s, seed=0))
+    assert all(np.isfinite(animation.metrics["subframe_psnr_db"]))
+    for record in animation.frames:
+        assert all(np.all(np.isfinite(v) & (v >= 0) & (v <= 1)) for v in record.display.layers().values())
+
+
+def test_animate_writes_frames_and_plays_them_without_gaps(tmp_path, capsys):
+    out, record = tmp_path / "anim", tmp_path / "rec"
+    assert main(["animate", "--scene", "builtin:moving?frames=3&views_y=5&views_x=5&height=16&width=24",
+                 "--out", str(out), "--quiet", "--samples-per-iteration", "800", "--max-iterations", "4"]) == 0
+    summary = json.loads((out / "result.json").read_text())
+    assert summary["frames"] == 3 and summary["temporal"] == "filtered" and summary["filter"] == "box"
+    assert len(summary["metrics"]["transition_psnr_db"]) == 2 and len(summary["metrics"]["subframe_psnr_db"]) == 9
+    assert (out / "perceived.png").is_file() and sorted(p.name for p in (out / "frames").iterdir()) == \
+        ["000", "001", "002"]
+    assert "worst transition" in capsys.readouterr().out
+    assert main(["play", str(out), "--virtual", "--frames", "6", "--record", str(record), "--clock", "simulated"]) == 0
+    index = json.loads((record / "index.json").read_text())
+    assert [(e["frame"], e["subframe"]) for e in index] == [(k // 3 % 3, k % 3) for k in range(18)]
+    sequence, identity = read_result_layers(out), PanelCalibration()
+    for e in index:
+        for name in ("front", "back"):
+            sent = sequence.get(name, e["frame"], e["subframe"])
+            np.testing.assert_array_equal(read_png_levels(record / f"{name}_{e['flip']:06d}.png"),
+                                          identity.scanout(sent, sent.shape[:2]))
+    timing = json.loads((out / "timing.json").read_text())
+    assert timing["frames"] == 18 and timing["dropped"] == 0
+
+
+def test_bad_sequences_are_clear_errors_before_any_work(tmp_path, capsys):
+    small = open_scene("builtin:moving?frames=2&views_y=3&views_x=3&height=8&width=8")
+    other = open_scene("builtin:moving?frames=1&views_y=3&views_x=3&height=8&width=10")
+    fewer = open_scene("builtin:moving?frames=1&views_y=2&views_x=3&height=8&width=8")
+    cases = {"size": (other, "frame_01", "has 3x3 views of 10x8 px"), "views": (fewer, "frame_01", "2x3 views"),
+             "gap": (small, "frame_03", "gap: no frame 1")}
+    for label, (second, name, message) in cases.items():
+        root = tmp_path / label
+        write_hci(root / "frame_00", small, 0)
+        write_hci(root / name, second, 0)
+        with pytest.raises(InputError, match=message):
+            open_sequence(str(root))
+        out = tmp_path / f"out-{label}"
+        assert main(["animate", "--scene", str(root), "--out", str(out), "--quiet"]) == 2
+        assert message.split(":")[0] in capsys.readouterr().err and not out.exists()
+    with pytest.raises(InputError, match="no numbered frame folders"):
+        open_sequence(str(tmp_path))
+    assert main(["animate", "--scene", "builtin:moving", "--out", str(tmp_path / "o"), "--filter", "box:0"]) == 2
