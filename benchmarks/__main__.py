@@ -1,8 +1,9 @@
-"""``python -m benchmarks``: the comparison of methods, Table 1 and the panel output loop (the paper-scale
+"""``python -m benchmarks``: the comparison of methods, Table 1, the panel output loop and animations (the paper-scale
 run is separate)."""
 
-from benchmarks import compare, panel_loop, table1
+from benchmarks import animation, compare, panel_loop, table1
 
 compare.main()
 table1.main()
 panel_loop.main()
+animation.main()

@@ -84,7 +84,7 @@ class Animation:
 
 
 def animate(frames: list[Scene], options: SynthesisOptions, temporal: str, filt: TemporalFilter,
-            make_display: Callable[[Scene], DualLayerDisplay], still_weight: float = 1.0,
+            make_display: Callable[[Scene], DualLayerDisplay], still_weight: float = 3.0,
             progress: bool = False) -> Animation:
     """Solve every frame of an animation (see the module docstring).
 
@@ -100,6 +100,12 @@ def animate(frames: list[Scene], options: SynthesisOptions, temporal: str, filt:
         The eye's temporal filter (also used by the metrics).
     make_display
         A fresh display for a frame's scene.
+    still_weight
+        ``filtered``: the weight of the frame's own subframe average against its target, beside the M
+        subframe times. Fitting only the subframe times makes the backward-only recursion marginally
+        stable (a box filter's compensation flips sign from frame to frame and errors pile up); the still
+        term damps it. Measured on ``builtin:moving``: 1 → worst transition +0.5 dB over independent but
+        stills -0.4 dB, 3 → +1.1 dB and stills equal.
     """
     if temporal not in TEMPORAL:
         raise InputError(f"--temporal must be one of {', '.join(TEMPORAL)}, got {temporal!r}")

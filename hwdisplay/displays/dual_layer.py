@@ -202,12 +202,15 @@ class DualLayerDisplay(DisplayModel):
 
     # -- image formation --------------------------------------------------------------------------------
     def forward(self, index: np.ndarray) -> np.ndarray:
-        """Perceived radiance of rays, Eq. 8 (with a temporal model: its mean over the T times of
-        Eq. 10, earlier frames' contribution included), shape ``(n, channels)``."""
+        """Perceived radiance of rays, Eq. 8 (with a temporal model: the mean of the T rows of Eq. 10
+        weighted as in the objective, earlier frames' contribution included), shape ``(n, channels)``."""
         front, back = self.layer_pixels(index)
-        mean = self.time_weights.mean(axis=0).astype(self.dtype)
+        rows = self.row_weights / self.row_weights.sum()
+        mean = (rows @ self.time_weights).astype(self.dtype)
         out = np.einsum("nmc,nmc,m->nc", self.front[front], self.back[back], mean)
-        return out if self.carry is None else out + self.carry(index).mean(axis=1).astype(self.dtype)
+        if self.carry is None:
+            return out
+        return out + np.einsum("nic,i->nc", self.carry(index), rows).astype(self.dtype)
 
     def subframes(self, index: np.ndarray) -> np.ndarray:
         """Radiance of rays in each subframe, ``F_m · G_m``, shape ``(n, M, channels)``."""
