@@ -36,8 +36,8 @@ def compare(frames_of, **kwargs):
 
 
 def test_filtered_beats_independent_at_transitions_on_the_builtin_scene():
-    """5 frames of builtin:moving (9x9 views of 48x32 px), box filter over M = 3: measured +0.82 dB at
-    the worst transition, stills equal (+0.01 dB)."""
+    """5 frames of builtin:moving (9x9 views of 48x32 px), box filter over M = 3: measured +0.67 dB at
+    the worst transition, stills -0.09 dB."""
     independent, filtered, gain, still_gap = compare(lambda: open_sequence("builtin:moving?frames=5"))
     assert gain > 0.4, (independent["transition_psnr_db"], filtered["transition_psnr_db"])
     assert abs(still_gap) < 0.3
@@ -68,7 +68,7 @@ def folders(tmp_path_factory):
 
 def test_filtered_beats_independent_on_numbered_light_field_folders(folders):
     """4 frames of 7x7 views of 40x24 px as HCI folders (8-bit sRGB), the same work per frame (6 iterations):
-    measured +0.99 dB at the worst transition, stills -0.17 dB."""
+    measured +1.03 dB at the worst transition, stills -0.06 dB."""
     # folders know no depths: the layers go where the frames' planes are (as --layer-depths would put them)
     independent, filtered, gain, still_gap = compare(lambda: open_sequence(str(folders)), target_psnr=None,
                                                      depths=(0.3, -0.3), max_iterations=6)
