@@ -43,7 +43,7 @@ def main() -> None:
                          " ".join(f"{100 * f:.0f}" for f in m["rays_rendered_fraction"]),
                          time.perf_counter() - start])
     print(f"machine: {machine()}")
-    print(f"{args.scene}, rank 3, adaptive to a 25 dB estimate per frame, still weight 3 (filtered)")
+    print(f"{args.scene}, rank 3, adaptive to a 25 dB estimate per frame, warm prior 2, still weight 3 (filtered)")
     print(table(["filter", "method", "worst transition dB", "mean transition dB", "all subframe times dB",
                  "stills dB", "% rays rendered per frame", "time s"], rows))
 

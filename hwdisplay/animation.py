@@ -6,8 +6,9 @@ subframes of one frame. ``filtered`` is the backward-only smoothing of Sec. 5.3 
 subframes to what the eye sees at each of frame n's subframe times is subtracted from the target there,
 and the differences are solved with the adaptive framework
 (:meth:`~hwdisplay.displays.dual_layer.DualLayerDisplay.set_temporal`). Every frame after the first is
-warm-started from the previous frame's layers. Where nothing moved (the frame's probe rays equal the
-previous frame's), the temporal model is skipped.
+warm-started from the previous frame's layers, held near them where few new rays fall (a proximal
+prior). Where nothing moved (the frame's probe rays equal the previous frame's), the temporal model is
+skipped.
 
 Both are scored the same way (:func:`perceived_metrics`): the perceived image ``P(s)`` at every subframe
 time under the filter, against the target of the frame being shown.
@@ -85,7 +86,7 @@ class Animation:
 
 def animate(frames: list[Scene], options: SynthesisOptions, temporal: str, filt: TemporalFilter,
             make_display: Callable[[Scene], DualLayerDisplay], still_weight: float = 3.0,
-            progress: bool = False) -> Animation:
+            warm_prior: float = 2.0, progress: bool = False) -> Animation:
     """Solve every frame of an animation (see the module docstring).
 
     Parameters
@@ -106,6 +107,13 @@ def animate(frames: list[Scene], options: SynthesisOptions, temporal: str, filt:
         stable (a box filter's compensation flips sign from frame to frame and errors pile up); the still
         term damps it. Measured on ``builtin:moving``: 1 → worst transition +0.5 dB over independent but
         stills -0.4 dB, 3 → +1.1 dB and stills equal.
+    warm_prior
+        ``κ`` of :meth:`~hwdisplay.displays.dual_layer.DualLayerDisplay.set_prior` for frames after the
+        first: how many rays a layer pixel must be seen through before the warm start gives way. Without
+        it the first update of a warm-started frame fits the few new rays per pixel and drops the estimate
+        from the previous frame's 25 dB to 21 dB. Measured on ``builtin:moving`` (8 frames, box,
+        independent): κ = 0 → rays per frame 20, 16, 11, 14, 11, 13, 17, 26 %; κ = 2 → 20, 10, 7, 11, 8,
+        11, 11, 10 % and +0.6 dB over all subframe times; κ = 8 or more holds too hard (more rays again).
     """
     if temporal not in TEMPORAL:
         raise InputError(f"--temporal must be one of {', '.join(TEMPORAL)}, got {temporal!r}")
@@ -119,9 +127,8 @@ def animate(frames: list[Scene], options: SynthesisOptions, temporal: str, filt:
         if n:
             frame.peak_override = records[0].display.reach / scale
         display = make_display(frame)
-        if records:  # warm start
-            display.front[:] = records[-1].display.front
-            display.back[:] = records[-1].display.back
+        if records:  # warm start, held near the previous frame's layers where few new rays fall
+            display.set_prior(records[-1].display.front, records[-1].display.back, warm_prior)
         moved = n > 0 and not np.array_equal(frame.render(probe), records[-1].scene.render(probe))
         if temporal == "filtered" and moved:
             rank = display.rank

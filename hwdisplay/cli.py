@@ -162,6 +162,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--still-weight", type=float, default=3.0, metavar="MU",
                    help="filtered: weight of the frame's own subframe average against its target, beside the "
                         "M perceived subframe times (keeps the backward-only recursion stable; default 3)")
+    p.add_argument("--warm-prior", type=float, default=2.0, metavar="K",
+                   help="frames after the first start from the previous frame's layers and stay near them until "
+                        "about K rays through a layer pixel say otherwise (0: a plain warm start; default 2)")
     _add_synthesis_options(p)
 
     p = sub.add_parser("play", help="play a result on the panels of a prototype, or on the virtual panel",
@@ -271,11 +274,12 @@ def cmd_animate(args: argparse.Namespace) -> int:
     check_output_path(args.out)
     options = _options(args, evaluate="none")
     filt = TemporalFilter.parse(args.filter, args.rank)
-    if not args.still_weight >= 0:
-        raise InputError(f"--still-weight must be >= 0, got {args.still_weight}")
+    for name in ("still_weight", "warm_prior"):
+        if not getattr(args, name) >= 0:
+            raise InputError(f"--{name.replace('_', '-')} must be >= 0, got {getattr(args, name)}")
     frames = open_sequence(args.scene)
     animation = animate(frames, options, args.temporal, filt, lambda scene: _make_display(args, scene),
-                        still_weight=args.still_weight, progress=not args.quiet)
+                        still_weight=args.still_weight, warm_prior=args.warm_prior, progress=not args.quiet)
     write_animation(animation, args.out, args.scene)
     m = animation.metrics
     print(f"{args.temporal} ({filt.spec}), {len(frames)} frames -> {args.out}")

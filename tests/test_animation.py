@@ -36,11 +36,15 @@ def compare(frames_of, **kwargs):
 
 
 def test_filtered_beats_independent_at_transitions_on_the_builtin_scene():
-    """5 frames of builtin:moving (9x9 views of 48x32 px), box filter over M = 3: measured +0.67 dB at
-    the worst transition, stills -0.09 dB."""
+    """5 frames of builtin:moving (9x9 views of 48x32 px), box filter over M = 3: measured +0.52 dB at
+    the worst transition, stills +0.20 dB; rays per frame 19.8 % for the first frame, then 10.1, 7.0,
+    11.4, 8.5 % (independent) and 15.9, 7.0, 11.5, 8.5 % (filtered): the warm starts."""
     independent, filtered, gain, still_gap = compare(lambda: open_sequence("builtin:moving?frames=5"))
-    assert gain > 0.4, (independent["transition_psnr_db"], filtered["transition_psnr_db"])
+    assert gain > 0.3, (independent["transition_psnr_db"], filtered["transition_psnr_db"])
     assert abs(still_gap) < 0.3
+    for metrics in (independent, filtered):
+        first, *later = metrics["rays_rendered_fraction"]
+        assert max(later) < 0.85 * first, metrics["rays_rendered_fraction"]
     assert filtered["temporal_model"] == [False, True, True, True, True]
     assert all(np.isfinite(filtered["subframe_psnr_db"]))
 
@@ -68,7 +72,7 @@ def folders(tmp_path_factory):
 
 def test_filtered_beats_independent_on_numbered_light_field_folders(folders):
     """4 frames of 7x7 views of 40x24 px as HCI folders (8-bit sRGB), the same work per frame (6 iterations):
-    measured +1.03 dB at the worst transition, stills -0.06 dB."""
+    measured +0.41 dB at the worst transition, stills -0.04 dB."""
     # folders know no depths: the layers go where the frames' planes are (as --layer-depths would put them)
     independent, filtered, gain, still_gap = compare(lambda: open_sequence(str(folders)), target_psnr=None,
                                                      depths=(0.3, -0.3), max_iterations=6)

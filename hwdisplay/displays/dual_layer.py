@@ -133,6 +133,8 @@ class DualLayerDisplay(DisplayModel):
         self.carry: Callable[[np.ndarray], np.ndarray] | None = None
         #: ``r``, ``(T,)``: the weight of each time in the objective.
         self.row_weights = np.ones(1)
+        #: A proximal prior ``(F⁰, G⁰, κ)`` (see :meth:`set_prior`), or ``None``.
+        self.prior: tuple[np.ndarray, np.ndarray, float] | None = None
         self.depths = (float(depths[0]), float(depths[1]))
         if not 0 < layer_scale <= 16:
             raise InputError(f"--layer-scale must be in (0, 16], got {layer_scale}")
@@ -177,6 +179,19 @@ class DualLayerDisplay(DisplayModel):
         if rows.shape != (weights.shape[0],) or np.any(rows < 0):
             raise InputError(f"row weights must be {weights.shape[0]} non-negative numbers, got {rows}")
         self.time_weights, self.carry, self.row_weights = weights, carry, rows
+
+    def set_prior(self, front: np.ndarray, back: np.ndarray, strength: float) -> None:
+        """Start from layers ``(F⁰, G⁰)`` and keep pixels near them until samples say otherwise.
+
+        The regulariser ``Γ`` gains ``μ ‖ξ - ξ⁰‖²`` with ``μ`` worth ``strength`` rays per layer pixel (for each
+        subframe, ``κ`` times the mean square of the other layer over the touched pixels), so a pixel that
+        a warm-started solve sees through only a few new rays is not bent to fit them alone. For frames of
+        an animation, warm-started from the previous frame (the stored layers, pixel-major).
+        """
+        if not strength >= 0:
+            raise InputError(f"prior strength must be >= 0, got {strength}")
+        self.front[:], self.back[:] = front, back
+        self.prior = (front.copy(), back.copy(), float(strength))
 
     @classmethod
     def for_scene(cls, scene, depths: tuple[float, float] | None = None, **kwargs) -> DualLayerDisplay:
@@ -256,9 +271,13 @@ class DualLayerDisplay(DisplayModel):
         back = self.back[design.back].reshape(-1, k)
         workspace = _Workspace(min(design.rays, CHUNK_RAYS), self.time_weights, self.row_weights,
                                self.lattice.channels, self.dtype)
+        prior_front = prior_back = None
+        if self.prior is not None:
+            prior_front = self.prior[0][design.front].reshape(-1, k)
+            prior_back = self.prior[1][design.back].reshape(-1, k)
         for _ in range(iterations):
-            front = self._step(front, back, design, target, workspace, front_layer=True)
-            back = self._step(back, front, design, target, workspace, front_layer=False)
+            front = self._step(front, back, design, target, workspace, True, prior_front)
+            back = self._step(back, front, design, target, workspace, False, prior_back)
         self.front[design.front] = front.reshape(-1, self.rank, self.lattice.channels)
         self.back[design.back] = back.reshape(-1, self.rank, self.lattice.channels)
 
@@ -270,8 +289,10 @@ class DualLayerDisplay(DisplayModel):
         target: np.ndarray,
         ws: _Workspace,
         front_layer: bool,
+        prior: np.ndarray | None = None,
     ) -> np.ndarray:
-        """One multiplicative update of one layer (first or second line of Eq. 9), chunk by chunk."""
+        """One multiplicative update of one layer (first or second line of Eq. 9), chunk by chunk; with a
+        ``prior`` (its touched pixels), the proximal term of :meth:`set_prior` joins both sides."""
         k = layer.shape[1]
         numerator = np.zeros_like(layer)
         denominator = np.zeros_like(layer)
@@ -296,6 +317,10 @@ class DualLayerDisplay(DisplayModel):
             denominator += back_project @ y[1]
             offset += n
         denominator += self.regularization * layer * ws.inverse_weight
+        if prior is not None:
+            mu = self.prior[2] * np.mean(other * other, axis=0) * ws.prior_scale
+            numerator += mu * prior
+            denominator += mu * layer
         ratio = np.divide(numerator, denominator, out=np.ones_like(layer), where=denominator > _TINY)
         return np.clip(layer * ratio, 0.0, 1.0, out=ratio).reshape(-1, k)
 
@@ -358,6 +383,8 @@ class _Workspace:
         #: ``(channels, k)``: repeats a colour for every subframe (a still frame's ``M W`` is all ones).
         self.repeat = np.kron(np.ones((1, rank)), np.eye(channels)).astype(dtype)
         self.still = weights.shape[0] == 1 and np.allclose(weights, 1.0 / rank) and np.allclose(rows, 1.0)
+        #: A ray's weight in the data term relative to a still frame's (for the prior's strength in rays).
+        self.prior_scale = np.repeat(rank * rank * (rows @ (weights * weights)), channels).astype(dtype)
         #: Scales the Tikhonov term of subframe m (M for a still frame): ``M² Σ_i r_i W_im``.
         self.inverse_weight = np.repeat(rank * rank * (rows @ weights), channels).astype(dtype)
 
