@@ -8,10 +8,7 @@ time-multiplexed subframes that the eye averages. A ray ``(x, ν)`` crosses the 
 
 per colour channel. ξ = (F, G) with transmittances in ``[0, 1]``, so the display reaches radiance 1.
 
-Layer geometry: the layers extend beyond the target's view by a margin of ``max_n |d_n| · max |ν|`` target
-pixels on each side, so that every ray of every view crosses both panels; ``layer_scale`` layer pixels
-span one target pixel (1: the same pitch; 0.5: half the resolution). A crossing point is rounded to the
-nearest layer pixel.
+Layer geometry (margin, scale, rounding): :mod:`hwdisplay.displays.layers`.
 
 The layers are stored pixel-major, ``(pixels, M, channels)``, so that the rows a batch of rays reads
 are contiguous; :meth:`DualLayerDisplay.layers` gives them as images ``(M, height, width, channels)``.
@@ -26,6 +23,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from hwdisplay.displays.base import DisplayModel
+from hwdisplay.displays.layers import LayerStack
 from hwdisplay.errors import InputError
 from hwdisplay.rays import RayLattice
 
@@ -120,8 +118,8 @@ class DualLayerDisplay(DisplayModel):
             raise InputError(f"dual-layer synthesis takes one frame, the target has {lattice.frames}")
         if not 1 <= int(rank) <= 64:
             raise InputError(f"--rank must be between 1 and 64, got {rank}")
-        if len(depths) != 2 or not np.all(np.isfinite(depths)):
-            raise InputError(f"--layer-depths must be two finite numbers, got {depths}")
+        if len(depths) != 2:
+            raise InputError(f"--layer-depths must be two numbers for the dual-layer display, got {depths}")
         if regularization < 0 or not np.isfinite(regularization):
             raise InputError(f"regularization must be finite and >= 0, got {regularization}")
         self.rank = int(rank)
@@ -135,20 +133,10 @@ class DualLayerDisplay(DisplayModel):
         self.row_weights = np.ones(1)
         #: A proximal prior ``(F⁰, G⁰, κ)`` (see :meth:`set_prior`), or ``None``.
         self.prior: tuple[np.ndarray, np.ndarray, float] | None = None
-        self.depths = (float(depths[0]), float(depths[1]))
-        if not 0 < layer_scale <= 16:
-            raise InputError(f"--layer-scale must be in (0, 16], got {layer_scale}")
-        self.layer_scale = float(layer_scale)
-        reach = max(abs(self.depths[0]), abs(self.depths[1]))
-        #: Target pixels of margin beyond the view, ``(y, x)``, so every ray crosses both layers.
-        self.margin = (
-            int(np.ceil(reach * (lattice.views_y - 1) / 2)),
-            int(np.ceil(reach * (lattice.views_x - 1) / 2)),
-        )
-        self.layer_shape = (
-            max(1, int(np.ceil((lattice.height + 2 * self.margin[0]) * self.layer_scale))),
-            max(1, int(np.ceil((lattice.width + 2 * self.margin[1]) * self.layer_scale))),
-        )
+        #: The two layers' geometry (:class:`~hwdisplay.displays.layers.LayerStack`).
+        self.stack = LayerStack(lattice, depths, layer_scale)
+        self.depths, self.layer_scale = self.stack.depths, self.stack.layer_scale
+        self.margin, self.layer_shape = self.stack.margin, self.stack.shape
         self.regularization = float(regularization)
         self.dtype = np.dtype(dtype)
         pixels = self.layer_shape[0] * self.layer_shape[1]
@@ -202,18 +190,8 @@ class DualLayerDisplay(DisplayModel):
     # -- geometry ---------------------------------------------------------------------------------------
     def layer_pixels(self, index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Flat front and back layer pixels crossed by rays (Eq. 8: ``x + d_n ν``)."""
-        lat = self.lattice
-        _, vy, vx, y, x = lat.coords(index)
-        nu_y, nu_x = lat.view_offsets(vy, vx)
-        hl, wl = self.layer_shape
-        my, mx = self.margin
-        scale = self.layer_scale
-        out = []
-        for depth in self.depths:
-            col = np.clip(np.rint((x + mx + depth * nu_x + 0.5) * scale - 0.5), 0, wl - 1).astype(np.int64)
-            row = np.clip(np.rint((y + my + depth * nu_y + 0.5) * scale - 0.5), 0, hl - 1).astype(np.int64)
-            out.append(row * wl + col)
-        return out[0], out[1]
+        front, back = self.stack.crossings(index)
+        return front, back
 
     # -- image formation --------------------------------------------------------------------------------
     def forward(self, index: np.ndarray) -> np.ndarray:
@@ -356,9 +334,8 @@ class DualLayerDisplay(DisplayModel):
 
     def config(self) -> dict[str, object]:
         """The display's configuration, for ``result.json``."""
-        return {"rank": self.rank, "layer_depths": list(self.depths), "layer_shape": list(self.layer_shape),
-                "layer_scale": self.layer_scale, "margin": list(self.margin),
-                "regularization": self.regularization, "dtype": self.dtype.name}
+        return {"rank": self.rank, **self.stack.config(), "regularization": self.regularization,
+                "dtype": self.dtype.name}
 
 
 class _Workspace:
