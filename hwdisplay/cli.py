@@ -23,14 +23,14 @@ DEMO_SCENE = "builtin:planes"
 CLOCKS = ("realtime", "simulated")
 
 
-def _depths(text: str) -> tuple[float, float]:
+def _depths(text: str) -> tuple[float, ...]:
     try:
         values = tuple(float(v) for v in text.split(","))
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected two numbers D1,D2, got {text!r}") from None
-    if len(values) != 2 or not all(np.isfinite(values)):
-        raise argparse.ArgumentTypeError(f"expected two finite numbers D1,D2, got {text!r}")
-    return values  # type: ignore[return-value]
+        raise argparse.ArgumentTypeError(f"expected comma-separated numbers D1,D2,…, got {text!r}") from None
+    if not all(np.isfinite(values)):
+        raise argparse.ArgumentTypeError(f"expected finite numbers D1,D2,…, got {text!r}")
+    return values
 
 
 def _sigma(text: str) -> float | tuple[float, ...]:
@@ -51,9 +51,9 @@ def _add_synthesis_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--rank", type=int, default=3, metavar="M",
                    help="time-multiplexed subframes M (default 3)")
     g.add_argument("--layer-depths", type=_depths, default=None, metavar="D1,D2",
-                   help="front and back layer disparities in target pixels per view step (default: the "
-                        "nearest and farthest depth of a built-in scene, else 0.5,-0.5; write "
-                        "--layer-depths=-1,1 when D1 is negative)")
+                   help="layer disparities, front first, in target pixels per view step: two for dual-layer, "
+                        "--layers for multilayer (default: spread over the depth range of a built-in scene, "
+                        "else ±0.5; write --layer-depths=-1,1 when D1 is negative)")
     g.add_argument("--layer-scale", type=float, default=1.0, metavar="S",
                    help="layer pixels per target pixel: the layers' resolution relative to the target "
                         "(default 1)")
@@ -61,6 +61,18 @@ def _add_synthesis_options(p: argparse.ArgumentParser) -> None:
                    help="Tikhonov weight λ of Γ = λ(‖F‖² + ‖G‖²) (default 1e-4)")
     g.add_argument("--dtype", choices=("float32", "float64"), default="float32",
                    help="floating type of the solver (default float32)")
+    g = p.add_argument_group("display (multilayer, Eq. 6–7)")
+    g.add_argument("--layers", type=int, default=4, metavar="N", help="attenuation layers N, 1-8 (default 4)")
+    g.add_argument("--min-transmittance", type=float, default=1e-3, metavar="T",
+                   help="the darkest a layer gets and the floor of the target, so -log stays finite (default 1e-3)")
+    g.add_argument("--relaxation", type=float, default=1.0, metavar="LAMBDA",
+                   help="SART relaxation λ in (0, 2) (default 1)")
+    g.add_argument("--sart-subsets", type=int, default=16, metavar="S",
+                   help="SART ordered subsets: views dealt round-robin into S groups (default 16)")
+    g.add_argument("--print-dpi", type=float, default=600.0, metavar="DPI",
+                   help="DPI of the print-ready transparencies (default 600)")
+    g.add_argument("--print-dots", type=int, default=4, metavar="K",
+                   help="printer dots per layer pixel on the transparencies (default 4)")
     g = p.add_argument_group("synthesis loop (Algorithms 1–3)")
     g.add_argument("--method", choices=("adaptive", "uniform", "full"), default=d.method,
                    help="adaptive: Algorithm 2 with Metropolis–Hastings chains; uniform: the same loop with "
@@ -99,9 +111,11 @@ def _add_synthesis_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
-def _add_target_options(p: argparse.ArgumentParser, metavar: str, scene_help: str) -> None:
-    p.add_argument("--display", choices=("dual-layer",), default="dual-layer",
-                   help="display family (default dual-layer)")
+def _add_target_options(p: argparse.ArgumentParser, metavar: str, scene_help: str,
+                        displays: tuple[str, ...] = ("dual-layer",)) -> None:
+    p.add_argument("--display", choices=displays, default="dual-layer",
+                   help="display family: dual-layer (low rank, Eq. 8), multilayer (tomographic, Eq. 6) "
+                        "(default dual-layer)")
     p.add_argument("--scene", required=True, metavar=metavar, help=scene_help)
     p.add_argument("--out", required=True, type=Path, metavar="DIR", help="result directory (replaced)")
 
@@ -140,7 +154,7 @@ def build_parser() -> argparse.ArgumentParser:
                                    "convergence plot, result.json).")
     _add_target_options(p, "SPEC", "builtin:NAME[?key=value&...] (builtin:planes, builtin:slice2d) or a path: an "
                                    "HCI light-field folder, an image pattern with {y} and {x}, or a tiled EXR "
-                                   "(path?views_y=N&views_x=N)")
+                                   "(path?views_y=N&views_x=N)", ("dual-layer", "multilayer"))
     _add_synthesis_options(p)
 
     p = sub.add_parser("animate", help="solve an animated light field frame by frame (Eq. 10)",
@@ -215,7 +229,19 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _make_display(args: argparse.Namespace, scene):
     from hwdisplay.displays.dual_layer import DualLayerDisplay
+    from hwdisplay.displays.multilayer import MultilayerDisplay
 
+    if getattr(args, "display", "dual-layer") == "multilayer":
+        if args.layer_depths is not None and len(args.layer_depths) != args.layers:
+            raise InputError(f"--layer-depths gives {len(args.layer_depths)} depths for --layers {args.layers}")
+        if not 1 <= args.layers <= 8:
+            raise InputError(f"--layers must be 1-8, got {args.layers}")
+        if not (args.print_dpi > 0 and args.print_dots >= 1):
+            raise InputError(f"--print-dpi must be positive and --print-dots at least 1, got {args.print_dpi}, "
+                             f"{args.print_dots}")
+        return MultilayerDisplay.for_scene(scene, args.layers, args.layer_depths, layer_scale=args.layer_scale,
+                                           min_transmittance=args.min_transmittance, relaxation=args.relaxation,
+                                           subsets=args.sart_subsets)
     return DualLayerDisplay.for_scene(scene, args.layer_depths, rank=args.rank, layer_scale=args.layer_scale,
                             regularization=args.regularization, dtype=np.dtype(args.dtype), seed=args.seed)
 
@@ -244,7 +270,7 @@ def cmd_synth(args: argparse.Namespace) -> int:
     scene = open_scene(args.scene)
     display = _make_display(args, scene)
     result = synthesize(scene, display, options, progress=not args.quiet)
-    write_result(result, args.out)
+    write_result(result, args.out, args.print_dpi, args.print_dots)
     s = result.summary()
     psnr = "not evaluated" if s["psnr_db"] is None else f"{s['psnr_db']:.2f} dB"
     print(f"{s['method']}: PSNR {psnr} (estimate {s['psnr_estimate_db']:.2f} dB), "

@@ -93,10 +93,14 @@ def test_bad_exr_target(tmp_path, capsys):
 
 
 def test_bad_layer_depths_and_unknown_choices_exit_2(tmp_path):
+    # a malformed value fails in the parser (SystemExit 2), one the dual-layer display cannot take (one depth;
+    # multilayer takes any count) in the display (status 2): the same for the user
     for args in (["--layer-depths", "1"], ["--layer-depths", "a,b"], ["--method", "magic"]):
-        with pytest.raises(SystemExit) as info:
-            main(["synth", "--scene", SCENE, "--out", str(tmp_path / "o"), *args])
-        assert info.value.code == 2
+        try:
+            code = main(["synth", "--scene", SCENE, "--out", str(tmp_path / "o"), *args])
+        except SystemExit as exit_:
+            code = exit_.code
+        assert code == 2
     assert not (tmp_path / "o").exists()
 
 

@@ -6,6 +6,7 @@ Layout::
     layers/front_MM.png      subframe MM of each layer: 16-bit PNG, linear transmittance in [0, 1]
     layers/front_MM.exr      the same as float32 EXR (back_MM.* likewise)
     views/perceived_*.png    simulated perceived views (8-bit sRGB), beside target_*.png
+    transparencies/*.png     multilayer only: print-ready layers (16 bit, DPI, registration marks)
     density.png              where the solver's samples fell
     convergence.png          PSNR vs rays rendered and vs time
 
@@ -28,6 +29,7 @@ import numpy as np
 from hwdisplay.animation import Animation
 from hwdisplay.errors import InputError
 from hwdisplay.io.images import write_exr, write_png
+from hwdisplay.io.transparencies import write_transparency
 from hwdisplay.plots import convergence_plot, grid_plot, perceived_timeline_plot
 from hwdisplay.synthesis import SynthesisResult, json_ready
 
@@ -77,8 +79,12 @@ def _image(lat_shape: tuple[int, int], index: np.ndarray, radiance: Callable[[np
     return values.reshape(*lat_shape, values.shape[-1])
 
 
-def write_result(result: SynthesisResult, out: str | Path) -> Path:
-    """Write the result directory of a synthesis run (see the module docstring); return its path."""
+def write_result(result: SynthesisResult, out: str | Path, print_dpi: float = 600.0, print_dots: int = 4) -> Path:
+    """Write the result directory of a synthesis run (see the module docstring); return its path.
+
+    Multilayer results also get ``transparencies/LAYER.png``: print-ready sheets at ``print_dpi`` with
+    ``print_dots`` printer dots per layer pixel (:mod:`hwdisplay.io.transparencies`).
+    """
     out = Path(out)
     lat = result.scene.lattice
     display = result.display
@@ -93,6 +99,10 @@ def write_result(result: SynthesisResult, out: str | Path) -> Path:
             for m, frame in enumerate(frames):
                 write_png(work / "layers" / f"{name}_{m:02d}.png", frame, bits=16)
                 write_exr(work / "layers" / f"{name}_{m:02d}.exr", frame.astype(np.float32))
+        if display.name == "multilayer":  # printed and stacked: print-ready sheets with registration marks
+            (work / "transparencies").mkdir()
+            for name, frames in display.parameters().items():
+                write_transparency(work / "transparencies" / f"{name}.png", frames[0], print_dpi, print_dots)
         if lat.height == 1:  # a 2D slice: show the epipolar image, views × pixels
             vx, x = np.mgrid[0 : lat.views_x, 0 : lat.width]
             index = lat.index(0, 0, vx.ravel(), 0, x.ravel())

@@ -1,0 +1,186 @@
+"""Tomographic multilayer light-field display (Sec. 5.1, Eq. 6–7), solved with SART on the sampled rays.
+
+N attenuating layers ``Ξ^(n)`` at disparities ``d_n`` (printed transparencies or LCDs, no time
+multiplexing); a ray's transmittance is the product of the layers it crosses (Eq. 6). In the log domain
+the problem is linear (Eq. 7): with the attenuation ``a_n = -log Ξ^(n)`` (ξ → ``attenuation``) and the
+target ``b = -log l``, ``b ≈ Σ_n a_n(x + d_n ν)``, a tomography problem solved by SART with the
+constraints ``0 ≤ a_n ≤ -log t_min``. The paper's modification: projection and back-projection only over
+the samples in the set (here grouped into ordered subsets of views). The penalty ρ is the squared log
+difference; targets are floored at the minimum transmittance ``t_min`` so the logarithm stays finite.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from hwdisplay.displays.base import DisplayModel
+from hwdisplay.displays.layers import LayerStack
+from hwdisplay.errors import InputError
+from hwdisplay.rays import RayLattice
+
+
+@dataclass
+class TomographyDesign:
+    """A sample set on the layer stack, ordered by SART subset.
+
+    Attributes
+    ----------
+    touched : list of ndarray
+        Per layer, the flat layer pixels the samples cross (sorted).
+    local : ndarray of intp, ``(rays, N)``
+        For each ray (in subset order), its pixel's position in ``touched`` of each layer.
+    order : ndarray of intp
+        The permutation from the caller's ray order to subset order.
+    bounds : ndarray of intp
+        Subset ``s`` holds rays ``bounds[s]:bounds[s + 1]`` (in subset order).
+    """
+
+    touched: list[np.ndarray]
+    local: np.ndarray
+    order: np.ndarray
+    bounds: np.ndarray
+
+
+class MultilayerDisplay(DisplayModel):
+    """N attenuation layers solved in the log domain with SART (Eq. 7).
+
+    Parameters
+    ----------
+    lattice
+        The target's ray lattice (one frame).
+    depths
+        ``d_n``, front first, in target pixels per view step (N = len(depths), 1…8).
+    layer_scale
+        Layer pixels per target pixel.
+    min_transmittance
+        ``t_min``: the darkest a layer gets (and the floor of the target), so ``-log`` stays finite.
+    relaxation
+        λ of SART, in (0, 2).
+    subsets
+        SART's ordered subsets: the views are dealt round-robin into this many groups, each projected and
+        back-projected in turn (at most the number of views).
+    """
+
+    name = "multilayer"
+
+    def __init__(self, lattice: RayLattice, depths: tuple[float, ...], layer_scale: float = 1.0,
+                 min_transmittance: float = 1e-3, relaxation: float = 1.0, subsets: int = 16) -> None:
+        super().__init__(lattice)
+        if lattice.frames != 1:
+            raise InputError(f"multilayer synthesis takes one frame, the target has {lattice.frames}")
+        if not 1 <= len(depths) <= 8:
+            raise InputError(f"--layers must be 1-8, got {len(depths)} layer depths")
+        if not 0 < min_transmittance < 1:
+            raise InputError(f"--min-transmittance must be in (0, 1), got {min_transmittance}")
+        if not 0 < relaxation < 2:
+            raise InputError(f"--relaxation must be in (0, 2), got {relaxation}")
+        if subsets < 1:
+            raise InputError(f"SART subsets must be at least 1, got {subsets}")
+        self.stack = LayerStack(lattice, depths, layer_scale)
+        self.min_transmittance, self.relaxation = float(min_transmittance), float(relaxation)
+        self.subsets = min(int(subsets), lattice.views)
+        #: ``-log t_min``: the largest attenuation of one layer.
+        self.max_attenuation = -np.log(self.min_transmittance)
+        #: ``a_n``, ``(N, pixels, channels)``: attenuation per layer pixel, half-open to start (all layers
+        #: together transmit 1/2).
+        self.attenuation = np.full((len(depths), self.stack.pixels, lattice.channels), np.log(2.0) / len(depths))
+
+    @classmethod
+    def for_scene(cls, scene, layers: int = 4, depths: tuple[float, ...] | None = None, **kwargs) -> MultilayerDisplay:
+        """A display for ``scene`` with ``layers`` layers spread evenly over its depth range (if known,
+        else ±0.5 px per view), or at ``depths``."""
+        if depths is None:
+            near, far = scene.depth_range() or (0.5, -0.5)
+            depths = tuple(np.linspace(near, far, layers)) if layers > 1 else ((near + far) / 2,)
+        return cls(scene.lattice, tuple(depths), **kwargs)
+
+    @property
+    def layer_count(self) -> int:
+        """N, the number of layers."""
+        return len(self.stack.depths)
+
+    # -- image formation ----------------------------------------------------------------------------------
+    def _log_attenuation(self, index: np.ndarray) -> np.ndarray:
+        """``Σ_n a_n(x + d_n ν)`` per ray and channel (Eq. 7)."""
+        total = np.zeros((index.size, self.lattice.channels))
+        for n, pixels in enumerate(self.stack.crossings(index)):
+            total += self.attenuation[n, pixels]
+        return total
+
+    def forward(self, index: np.ndarray) -> np.ndarray:
+        """Emitted radiance ``Π_n Ξ^(n)(x + d_n ν)`` of rays (Eq. 6), ``(n, channels)``."""
+        return np.exp(-self._log_attenuation(index)).astype(np.float32)
+
+    def log_target(self, target: np.ndarray) -> np.ndarray:
+        """``b = -log max(l, t_min)``: the target in the log domain, floored."""
+        return -np.log(np.maximum(np.asarray(target, dtype=np.float64), self.min_transmittance))
+
+    def penalty(self, target: np.ndarray, emitted: np.ndarray) -> np.ndarray:
+        """ρ: the squared log difference, summed over channels (Sec. 5.1)."""
+        diff = self.log_target(target) - self.log_target(emitted)
+        return np.einsum("ij,ij->i", diff, diff)
+
+    # -- solver ---------------------------------------------------------------------------------------------
+    def prepare(self, index: np.ndarray) -> TomographyDesign:
+        """Group the samples into SART subsets (views round-robin) and find the layer pixels they touch."""
+        _, vy, vx, _, _ = self.lattice.coords(index)
+        subset = (vy * self.lattice.views_x + vx) % self.subsets
+        order = np.argsort(subset, kind="stable")
+        bounds = np.searchsorted(subset[order], np.arange(self.subsets + 1))
+        touched, local = [], []
+        for pixels in self.stack.crossings(index[order]):
+            unique, inverse = np.unique(pixels, return_inverse=True)
+            touched.append(unique)
+            local.append(inverse.ravel())
+        return TomographyDesign(touched, np.stack(local, axis=1).astype(np.intp), order, bounds)
+
+    def update(self, design: TomographyDesign, target: np.ndarray, iterations: int) -> None:
+        """SART sweeps over the subsets (the samples only), then write the touched pixels back.
+
+        For each subset, the residual ``e = b - Σ_n a_n`` of its rays is spread back evenly over the N
+        layers they cross and averaged per pixel over the subset's rays through it:
+        ``a_n(p) ← clip(a_n(p) + λ Σ_{r ∋ p} (e_r / N) / |{r ∋ p}|, 0, -log t_min)``.
+        """
+        b = self.log_target(np.asarray(target)[design.order])
+        channels, count = self.lattice.channels, self.layer_count
+        values = [self.attenuation[n, design.touched[n]] for n in range(count)]
+        for _ in range(iterations):
+            for s in range(self.subsets):
+                rays = slice(design.bounds[s], design.bounds[s + 1])
+                local = design.local[rays]
+                if local.shape[0] == 0:
+                    continue
+                residual = b[rays] - sum(values[n][local[:, n]] for n in range(count))
+                share = (self.relaxation / count) * residual
+                for n in range(count):
+                    size = values[n].shape[0]
+                    hits = np.bincount(local[:, n], minlength=size)
+                    flat = (local[:, n, None] * channels + np.arange(channels)).ravel()
+                    step = np.bincount(flat, weights=share.ravel(), minlength=size * channels).reshape(size, channels)
+                    np.divide(step, hits[:, None], out=step, where=hits[:, None] > 0)
+                    values[n] = np.clip(values[n] + step, 0.0, self.max_attenuation)
+        for n in range(count):
+            self.attenuation[n, design.touched[n]] = values[n]
+
+    def objective(self, design: TomographyDesign, target: np.ndarray) -> float:
+        """``Σ_S ‖b - Σ_n a_n‖²``: the least-squares objective of Eq. 7 on the sample set."""
+        b = self.log_target(np.asarray(target)[design.order])
+        estimate = sum(self.attenuation[n, design.touched[n]][design.local[:, n]] for n in range(self.layer_count))
+        return float(np.sum((b - estimate) ** 2))
+
+    # -- parameters -------------------------------------------------------------------------------------------
+    def layers(self) -> dict[str, np.ndarray]:
+        """Each layer's transmittance as an image ``(1, height, width, channels)``, ``layer_0`` in front."""
+        h, w = self.stack.shape
+        return {f"layer_{n}": np.exp(-self.attenuation[n]).reshape(1, h, w, -1) for n in range(self.layer_count)}
+
+    def parameters(self) -> dict[str, np.ndarray]:
+        """ξ: the layers (see :meth:`layers`)."""
+        return self.layers()
+
+    def config(self) -> dict[str, object]:
+        """The display's configuration, for ``result.json``."""
+        return {"rank": 1, "layers": self.layer_count, **self.stack.config(),
+                "min_transmittance": self.min_transmittance, "relaxation": self.relaxation, "subsets": self.subsets}

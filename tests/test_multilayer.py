@@ -1,0 +1,110 @@
+"""Tomographic multilayer display (Eq. 6–7, SART on the sampled rays): numerics at the extremes, outputs."""
+
+import json
+import re
+import struct
+
+import numpy as np
+import pytest
+
+from hwdisplay.cli import main
+from hwdisplay.displays.multilayer import MultilayerDisplay
+from hwdisplay.io.images import read_png_levels
+from hwdisplay.metrics import psnr
+from hwdisplay.rays import RayLattice
+from hwdisplay.scenes import open_scene
+from hwdisplay.synthesis import SynthesisOptions, synthesize
+
+SCENE = "builtin:planes?views_y=5&views_x=5&height=16&width=24"
+
+
+def solve_constant(value, layers=4, views=5):
+    lattice = RayLattice(views, views, 8, 8)
+    display = MultilayerDisplay(lattice, tuple(np.linspace(0.2, -0.2, layers)) if layers > 1 else (0.0,))
+    index = np.arange(lattice.size)
+    target = np.full((index.size, 3), value)
+    design = display.prepare(index)
+    before = display.objective(design, target)
+    display.update(design, target, 20)
+    return display, index, target, before, display.objective(design, target)
+
+
+@pytest.mark.parametrize("value", [0.0, 0.3, 1.0])
+def test_constant_targets_zero_and_saturated(value):
+    display, index, target, before, after = solve_constant(value)
+    out = display.forward(index)
+    assert np.all(np.isfinite(display.attenuation)) and after <= before
+    assert display.attenuation.min() >= 0 and display.attenuation.max() <= display.max_attenuation + 1e-12
+    floor = display.min_transmittance
+    np.testing.assert_allclose(np.maximum(out, floor), max(value, floor), rtol=1e-3)  # zeros reach t_min exactly
+
+
+@pytest.mark.parametrize("layers", [2, 8])
+def test_two_and_eight_layers_fit_the_scene(layers):
+    scene = open_scene(SCENE)
+    display = MultilayerDisplay.for_scene(scene, layers)
+    result = synthesize(scene, display, SynthesisOptions(method="full", solver_iterations=10, max_iterations=2,
+                                                         evaluate="final"))
+    assert display.layer_count == layers and result.psnr_db > 20
+    layers_out = display.layers()
+    assert len(layers_out) == layers and all(np.all((v > 0) & (v <= 1)) for v in layers_out.values())
+
+
+def test_a_single_view_is_an_image_the_stack_reproduces():
+    scene = open_scene("builtin:planes?views_y=1&views_x=1&height=16&width=24")
+    display = MultilayerDisplay.for_scene(scene, 3)
+    result = synthesize(scene, display, SynthesisOptions(method="full", solver_iterations=20, max_iterations=2,
+                                                         evaluate="final"))
+    assert result.psnr_db > 45  # one view: any split of the attenuation over the layers reproduces it
+
+
+def test_sart_decreases_the_sampled_objective_on_few_samples():
+    scene = open_scene(SCENE)
+    display = MultilayerDisplay.for_scene(scene, 4)
+    index = np.unique(np.random.default_rng(0).integers(0, scene.lattice.size, 500))
+    target = scene.reference(index)
+    design = display.prepare(index)
+    values = [display.objective(design, target)]
+    for _ in range(5):
+        display.update(design, target, 2)
+        values.append(display.objective(design, target))
+    assert values[-1] < 0.2 * values[0] and all(b <= a * (1 + 1e-9) for a, b in zip(values, values[1:], strict=False))
+    assert psnr(display.forward(index), target) > 25
+
+
+def test_synth_multilayer_writes_layers_transparencies_and_plays(tmp_path):
+    out = tmp_path / "ml"
+    assert main(["synth", "--display", "multilayer", "--layers", "3", "--scene", SCENE, "--out", str(out), "--quiet",
+                 "--samples-per-iteration", "600", "--max-iterations", "4", "--evaluate", "final",
+                 "--print-dpi", "300", "--print-dots", "2"]) == 0
+    summary = json.loads((out / "result.json").read_text())
+    config = summary["display_config"]
+    assert summary["display"] == "multilayer" and config["layers"] == 3 and config["rank"] == 1
+    h, w = config["layer_shape"]
+    sheets = [read_png_levels(out / "transparencies" / f"layer_{n}.png") for n in range(3)]
+    border = 30  # 0.1 inch at 300 dpi
+    for n, sheet in enumerate(sheets):
+        assert sheet.dtype == np.uint16 and sheet.shape == (2 * h + 2 * border, 2 * w + 2 * border, 3)
+        layer = read_png_levels(out / "layers" / f"layer_{n}_00.png")
+        np.testing.assert_array_equal(sheet[border : border + 2 * h : 2, border : border + 2 * w : 2], layer)
+        assert np.array_equal(sheet[:border] == 0, sheets[0][:border] == 0)  # the same marks on every sheet
+        assert (sheet[:border] == 0).any()
+    data = (out / "transparencies" / "layer_0.png").read_bytes()
+    at = data.find(b"pHYs")
+    assert struct.unpack(">IIB", data[at + 4 : at + 13]) == (11811, 11811, 1)  # 300 dpi in pixels per metre
+    assert main(["play", str(out), "--virtual", "--observe", "--frames", "1", "--clock", "simulated"]) == 0
+    observed = json.loads((out / "observer.json").read_text())
+    assert abs(observed["psnr_db"] - summary["psnr_db"]) < 0.1  # the observer multiplies all N layers
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--layers", "3", "--layer-depths=0.1,-0.1"], "gives 2 depths for --layers 3"),
+    (["--layers", "9"], "--layers must be 1-8"),
+    (["--relaxation", "2.5"], "--relaxation must be in \\(0, 2\\)"),
+    (["--min-transmittance", "0"], "--min-transmittance must be in \\(0, 1\\)"),
+    (["--print-dots", "0"], "--print-dots at least 1"),
+])
+def test_bad_multilayer_options(tmp_path, capsys, args, message):
+    out = tmp_path / "o"
+    assert main(["synth", "--display", "multilayer", "--scene", SCENE, "--out", str(out), "--quiet", *args]) == 2
+    assert re.search(message, capsys.readouterr().err) and not out.exists()
