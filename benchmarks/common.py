@@ -8,6 +8,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from hwdisplay.displays.dual_layer import DualLayerDisplay
+from hwdisplay.displays.multilayer import MultilayerDisplay
 from hwdisplay.scenes import open_scene
 from hwdisplay.synthesis import SynthesisOptions, SynthesisResult, synthesize
 
@@ -27,11 +28,15 @@ def machine() -> str:
     return f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}"
 
 
-def run(spec: str, rank: int = 3, **options) -> SynthesisResult:
-    """One dual-layer synthesis of ``spec`` with the given :class:`SynthesisOptions` fields."""
+def run(spec: str, rank: int = 3, display: str = "dual-layer", **options) -> SynthesisResult:
+    """One synthesis of ``spec`` (rank-``rank`` dual-layer, or a 4-layer ``multilayer`` stack) with the
+    given :class:`SynthesisOptions` fields."""
     scene = open_scene(spec)
-    display = DualLayerDisplay.for_scene(scene, rank=rank, seed=options.get("seed", 0))
-    return synthesize(scene, display, SynthesisOptions(**options))
+    if display == "multilayer":
+        model = MultilayerDisplay.for_scene(scene, 4)
+    else:
+        model = DualLayerDisplay.for_scene(scene, rank=rank, seed=options.get("seed", 0))
+    return synthesize(scene, model, SynthesisOptions(**options))
 
 
 def table(header: Sequence[str], rows: Sequence[Sequence[object]]) -> str:

@@ -1,4 +1,5 @@
-"""Adaptive vs uniform vs full (Algorithms 1 and 2) on the 2D slice and the built-in 4D scene.
+"""Adaptive vs uniform vs full (Algorithms 1 and 2) on the 2D slice and the built-in 4D scene (dual-layer),
+and on the 4D scene with a 4-layer tomographic stack (SART).
 
 ``python -m benchmarks.compare`` prints, per scene, the PSNR against the whole target, the rays rendered
 and used, and where the time went, and writes a convergence plot of the three methods to
@@ -19,6 +20,9 @@ CASES = {
                 {"samples_per_iteration": 500, "solver_iterations": 30, "sigma": 8.0, "max_iterations": 200}, 0.20),
     "planes4d": ("builtin:planes?height=32&width=48", {}, {"solver_iterations": 30, "max_iterations": 10},
                  {"samples_per_iteration": 10_000, "solver_iterations": 30, "max_iterations": 200}, 0.10),
+    "multilayer4d": ("builtin:planes?height=32&width=48", {"display": "multilayer"},
+                     {"solver_iterations": 10, "max_iterations": 3},
+                     {"samples_per_iteration": 10_000, "solver_iterations": 10, "max_iterations": 200}, 0.15),
 }
 
 def compare(name: str) -> list[list[object]]:
@@ -32,7 +36,7 @@ def compare(name: str) -> list[list[object]]:
     uniform = run(spec, method="uniform", evaluate="every", ray_budget=same_budget, **shared, **sampled_opts)
     OUT.mkdir(exist_ok=True)
     runs = [(r.options.method, r.summary()["history"]) for r in (full, adaptive, uniform)]
-    convergence_plot(OUT / f"compare_{name}.png", runs, full.rays_total, f"dual-layer rank 3 on {spec}")
+    convergence_plot(OUT / f"compare_{name}.png", runs, full.rays_total, f"{full.display.name} on {spec}")
     rows = []
     for r in (full, adaptive, uniform):
         s = r.summary()
