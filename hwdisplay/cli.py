@@ -73,6 +73,11 @@ def _add_synthesis_options(p: argparse.ArgumentParser) -> None:
                    help="DPI of the print-ready transparencies (default 600)")
     g.add_argument("--print-dots", type=int, default=4, metavar="K",
                    help="printer dots per layer pixel on the transparencies (default 4)")
+    g = p.add_argument_group("display (optical pixel sharing, Eq. 13)")
+    g.add_argument("--factor", type=int, default=2, metavar="K",
+                   help="super-resolution per axis: K x K target pixels per panel pixel (default 2)")
+    g.add_argument("--sparsity", type=float, default=0.05, metavar="LAMBDA",
+                   help="L1 weight on the edge image's front panel: open it only where samples agree (default 0.05)")
     g = p.add_argument_group("synthesis loop (Algorithms 1–3)")
     g.add_argument("--method", choices=("adaptive", "uniform", "full"), default=d.method,
                    help="adaptive: Algorithm 2 with Metropolis–Hastings chains; uniform: the same loop with "
@@ -114,8 +119,8 @@ def _add_synthesis_options(p: argparse.ArgumentParser) -> None:
 def _add_target_options(p: argparse.ArgumentParser, metavar: str, scene_help: str,
                         displays: tuple[str, ...] = ("dual-layer",)) -> None:
     p.add_argument("--display", choices=displays, default="dual-layer",
-                   help="display family: dual-layer (low rank, Eq. 8), multilayer (tomographic, Eq. 6) "
-                        "(default dual-layer)")
+                   help="display family: dual-layer (low rank, Eq. 8), multilayer (tomographic, Eq. 6), "
+                        "pixel-sharing (super-resolution projector, Eq. 13) (default dual-layer)")
     p.add_argument("--scene", required=True, metavar=metavar, help=scene_help)
     p.add_argument("--out", required=True, type=Path, metavar="DIR", help="result directory (replaced)")
 
@@ -154,7 +159,8 @@ def build_parser() -> argparse.ArgumentParser:
                                    "convergence plot, result.json).")
     _add_target_options(p, "SPEC", "builtin:NAME[?key=value&...] (builtin:planes, builtin:slice2d) or a path: an "
                                    "HCI light-field folder, an image pattern with {y} and {x}, or a tiled EXR "
-                                   "(path?views_y=N&views_x=N)", ("dual-layer", "multilayer"))
+                                   "(path?views_y=N&views_x=N); for pixel-sharing an image: builtin:edges, a PNG or "
+                                   "an EXR", ("dual-layer", "multilayer", "pixel-sharing"))
     _add_synthesis_options(p)
 
     p = sub.add_parser("animate", help="solve an animated light field frame by frame (Eq. 10)",
@@ -231,6 +237,10 @@ def _make_display(args: argparse.Namespace, scene):
     from hwdisplay.displays.dual_layer import DualLayerDisplay
     from hwdisplay.displays.multilayer import MultilayerDisplay
 
+    if getattr(args, "display", "dual-layer") == "pixel-sharing":
+        from hwdisplay.displays.pixel_sharing import PixelSharingDisplay
+
+        return PixelSharingDisplay(scene.lattice, args.factor, sparsity=args.sparsity, seed=args.seed)
     if getattr(args, "display", "dual-layer") == "multilayer":
         if args.layer_depths is not None and len(args.layer_depths) != args.layers:
             raise InputError(f"--layer-depths gives {len(args.layer_depths)} depths for --layers {args.layers}")
@@ -267,7 +277,12 @@ def cmd_synth(args: argparse.Namespace) -> int:
 
     check_output_path(args.out)
     options = _options(args)
-    scene = open_scene(args.scene)
+    if args.display == "pixel-sharing" and not args.scene.startswith("builtin:"):
+        from hwdisplay.scenes.lightfield import open_image
+
+        scene = open_image(args.scene)
+    else:
+        scene = open_scene(args.scene)
     display = _make_display(args, scene)
     result = synthesize(scene, display, options, progress=not args.quiet)
     write_result(result, args.out, args.print_dpi, args.print_dots)

@@ -139,6 +139,8 @@ class SynthesisResult:
     validation_index: np.ndarray
     history: list[Iteration] = field(default_factory=list)
     psnr_db: float | None = None
+    #: Display-specific measures against the whole target (e.g. a baseline's PSNR), when evaluated.
+    evaluation: dict[str, float] = field(default_factory=dict)
     wall_s: float = 0.0
     render_s: float = 0.0
     sample_s: float = 0.0
@@ -183,6 +185,7 @@ class SynthesisResult:
             "display_config": self.display.config(),
             "options": options,
             "history": [asdict(it) for it in self.history],
+            **self.evaluation,
         })
 
 
@@ -309,6 +312,8 @@ def synthesize(scene: Scene, display: DisplayModel, options: SynthesisOptions,
         result.psnr_db = result.history[-1].psnr_db
     elif options.evaluate == "final":
         result.psnr_db = full_psnr()
+    if options.evaluate != "none":  # display-specific measures
+        result.evaluation = display.evaluation(lambda i: scene.reference(i) * scale)
     result.wall_s = time.perf_counter() - start
     return result
 

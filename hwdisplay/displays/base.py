@@ -60,6 +60,11 @@ class DisplayModel(ABC):
     def config(self) -> dict[str, object]:
         """The display's configuration (JSON-ready), recorded in ``result.json``."""
 
+    def evaluation(self, target) -> dict[str, float]:
+        """Display-specific measures against the whole target ``target(ray indices) -> radiance`` (in the
+        display's units), for ``result.json`` when a run is evaluated; none by default."""
+        return {}
+
     @abstractmethod
     def parameters(self) -> dict[str, np.ndarray]:
         """The display parameters ξ, by name, as float arrays in the display's own layout."""

@@ -294,3 +294,14 @@ def open_lightfield(path: str, options: dict[str, str]) -> LightFieldScene:
     if folder.suffix.lower() == ".exr":
         return load_exr_tiled(folder, **grid)
     raise InputError(f"{path}: not a light-field folder, image pattern or EXR file")
+
+
+def open_image(path: str) -> LightFieldScene:
+    """Open one image as a light field of a single view (for 2D displays such as pixel sharing): an 8- or
+    16-bit PNG (sRGB-decoded) or an EXR (linear; ``?views_y=&views_x=`` not needed)."""
+    file = Path(path)
+    if file.suffix.lower() == ".png":
+        return LightFieldScene(_read_view(file)[None, None], path)
+    if file.suffix.lower() == ".exr":
+        return load_exr_tiled(file, 1, 1)
+    raise InputError(f"--scene {path}: not a PNG or EXR image")

@@ -172,11 +172,37 @@ def slice2d(views: int = 256, width: int = 256, depth: float = 0.05, channels: i
     return PlanesScene(lattice, planes, name)
 
 
+def _edges_texture(s: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Sharp edges on a smooth ground: a ring chart, a patch of bars of falling width, two solid discs and
+    a thin cross over a soft colour gradient (pixel coordinates, origin at the centre)."""
+    colour = np.stack([0.35 + 0.25 * np.tanh(s / 120), 0.4 + 0.2 * np.tanh(t / 90), 0.45 - 0.15 * np.tanh(s / 150)],
+                      axis=1)
+    r = np.hypot(s + 60, t + 20)
+    rings = r < 36
+    colour[rings] = (0.1 + 0.8 * (np.floor(r[rings] / 3.0) % 2))[:, None]
+    bars = (s > 30) & (s < 110) & (t > -80) & (t < -20)
+    width = 1 + (s[bars] - 30) / 16
+    colour[bars] = (0.15 + 0.7 * (np.floor((t[bars] + 80) / width) % 2))[:, None] * np.array([1.0, 0.9, 0.6])
+    for cx, cy, rad, rgb in ((70, 45, 22, (0.9, 0.25, 0.2)), (10, 60, 14, (0.15, 0.2, 0.75))):
+        disc = np.hypot(s - cx, t - cy) < rad
+        colour[disc] = rgb
+    cross = ((np.abs(s + 5) < 1) & (np.abs(t - 20) < 30)) | ((np.abs(t - 20) < 1) & (np.abs(s + 5) < 30))
+    colour[cross] = 0.95
+    return np.clip(colour, 0.0, 1.0)
+
+
+def edges(height: int = 192, width: int = 256, channels: int = 3, name: str = "builtin:edges") -> PlanesScene:
+    """A still image (one view) with sharp, fine edges on a smooth ground, for 2D displays such as optical
+    pixel sharing: a ring chart, bars of falling width, solid discs, a thin cross; exact at any size."""
+    return PlanesScene(RayLattice(1, 1, height, width, channels=channels), [Plane(0.0, _edges_texture)], name)
+
+
 #: Built-in scenes: name -> (factory, option types). Options are the factory's keyword arguments.
 BUILTIN = {
     "planes": (planes4d, {"views_y": int, "views_x": int, "height": int, "width": int, "depth": float,
                           "channels": int}),
     "slice2d": (slice2d, {"views": int, "width": int, "depth": float, "channels": int}),
+    "edges": (edges, {"height": int, "width": int, "channels": int}),
     "moving": (moving, {"frames": int, "speed": float, "views_y": int, "views_x": int, "height": int,
                         "width": int, "depth": float, "channels": int}),
 }

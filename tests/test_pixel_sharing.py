@@ -1,0 +1,81 @@
+"""Optical pixel sharing (Eq. 13): beats the plain low-resolution display; geometry; playback; bad input."""
+
+import json
+
+import numpy as np
+import pytest
+
+from hwdisplay.cli import main
+from hwdisplay.displays.pixel_sharing import PixelSharingDisplay
+from hwdisplay.errors import InputError
+from hwdisplay.io.images import write_png
+from hwdisplay.rays import RayLattice
+from hwdisplay.scenes import open_scene
+from hwdisplay.scenes.lightfield import open_image
+from hwdisplay.synthesis import SynthesisOptions, synthesize
+
+FULL = SynthesisOptions(method="full", solver_iterations=20, max_iterations=6, evaluate="final")
+
+
+def test_jumbling_shares_each_back_pixel_over_every_tile():
+    display = PixelSharingDisplay(RayLattice(1, 1, 8, 12), factor=2)
+    front, back = display.panel_pixels(np.arange(8 * 12))
+    assert display.panel_shape == (4, 6)
+    assert np.all(np.bincount(back, minlength=24) == 4) and np.all(np.bincount(front, minlength=24) == 4)
+    for block in range(24):  # the four target pixels of a front pixel see four different back pixels
+        assert np.unique(back[front == block]).size == 4
+
+
+def test_beats_the_plain_low_resolution_display_on_the_builtin_image():
+    scene = open_scene("builtin:edges")
+    display = PixelSharingDisplay(scene.lattice)
+    result = synthesize(scene, display, FULL)
+    e = result.evaluation
+    assert result.psnr_db > e["baseline_psnr_db"] + 5  # measured 31.2 vs 20.4 dB
+    assert e["edge_psnr_db"] > e["baseline_edge_psnr_db"] + 5  # measured 24.5 vs 13.6 dB
+    for layer in display.layers().values():
+        assert np.all(np.isfinite(layer) & (layer >= 0) & (layer <= 1))
+
+
+def test_beats_it_on_a_high_resolution_image_file(tmp_path):
+    planes = open_scene("builtin:planes?views_y=1&views_x=1&height=192&width=256")
+    image = planes.reference(np.arange(planes.lattice.size)).reshape(192, 256, 3)
+    write_png(tmp_path / "photo.png", image, bits=16, srgb=True)
+    scene = open_image(str(tmp_path / "photo.png"))
+    result = synthesize(scene, PixelSharingDisplay(scene.lattice), FULL)
+    e = result.evaluation
+    assert result.psnr_db > e["baseline_psnr_db"] + 2 and e["edge_psnr_db"] > e["baseline_edge_psnr_db"] + 2
+
+
+def test_adaptive_samples_concentrate_on_edges():
+    scene = open_scene("builtin:edges")
+    display = PixelSharingDisplay(scene.lattice)
+    options = SynthesisOptions(method="adaptive", samples_per_iteration=1000, solver_iterations=10,
+                               max_iterations=100, ray_budget=0.3, seed=0)
+    result = synthesize(scene, display, options)
+    lat = scene.lattice
+    image = scene.reference(np.arange(lat.size)).reshape(lat.height, lat.width, 3).mean(axis=2)
+    edges = np.hypot(*np.gradient(image)) > 0.1
+    density = np.bincount(result.sample_index, minlength=lat.size).reshape(lat.height, lat.width)
+    assert density[edges].mean() > 1.5 * density[~edges].mean()
+
+
+def test_synth_writes_both_time_steps_and_plays_them_in_sequence(tmp_path):
+    out, record = tmp_path / "ps", tmp_path / "rec"
+    assert main(["synth", "--display", "pixel-sharing", "--scene", "builtin:edges?height=48&width=64", "--method",
+                 "full", "--max-iterations", "2", "--evaluate", "final", "--out", str(out), "--quiet"]) == 0
+    summary = json.loads((out / "result.json").read_text())
+    assert summary["psnr_db"] > summary["baseline_psnr_db"] and "edge_psnr_db" in summary
+    assert main(["play", str(out), "--virtual", "--frames", "2", "--record", str(record), "--clock", "simulated"]) == 0
+    index = json.loads((record / "index.json").read_text())
+    assert [e["subframe"] for e in index] == [0, 1, 0, 1]
+    assert {p.name for p in record.glob("*.png")} == {f"{n}_{i:06d}.png" for n in ("front", "back") for i in range(4)}
+
+
+def test_bad_input():
+    with pytest.raises(InputError, match="pixel sharing shows an image"):
+        PixelSharingDisplay(RayLattice(3, 3, 8, 8))
+    with pytest.raises(InputError, match="--factor must be 2-8"):
+        PixelSharingDisplay(RayLattice(1, 1, 8, 8), factor=1)
+    with pytest.raises(InputError, match="not a PNG or EXR image"):
+        open_image("picture.tiff")
