@@ -130,6 +130,65 @@ class Observer:
         self.close()
 
 
+class SharingObserver:
+    """What a viewer sees of an optical pixel-sharing projector (``shaders/sharing.frag``): one image.
+
+    Parameters
+    ----------
+    lattice
+        The target image's lattice (one view).
+    factor
+        Target pixels per panel pixel, per axis.
+    front, back
+        Transmittance of each panel in each time step, ``(steps, h, w, 3)``.
+    ctx
+        A GL context; by default a virtual one, closed with the observer.
+    """
+
+    def __init__(self, lattice: RayLattice, factor: int, front: np.ndarray, back: np.ndarray,
+                 ctx: moderngl.Context | None = None) -> None:
+        if np.shape(front) != np.shape(back) or np.ndim(front) != 4:
+            raise InputError(f"observer: front and back must both be (steps, h, w, 3), got {np.shape(front)}, "
+                             f"{np.shape(back)}")
+        self.lattice = lattice
+        self._gl = None if ctx is not None else virtual_context()
+        self.ctx = ctx if ctx is not None else self._gl.ctx
+        steps, h, w = np.shape(front)[:3]
+        self.textures = [self.ctx.texture_array((w, h, steps), 3, np.ascontiguousarray(a, dtype=np.float32).tobytes(),
+                                                dtype="f4") for a in (front, back)]
+        for texture in self.textures:
+            texture.filter = (moderngl.NEAREST, moderngl.NEAREST)
+        self.program = self.ctx.program(vertex_shader=shaders.source("panel.vert"),
+                                        fragment_shader=shaders.source("sharing.frag"))
+        self.vao = self.ctx.vertex_array(self.program, [])
+        self.program["front"], self.program["back"], self.program["steps"] = 0, 1, steps
+        self.program["factor"] = int(factor)
+        self.fbo = self.ctx.framebuffer(color_attachments=[self.ctx.texture((lattice.width, lattice.height), 4,
+                                                                            dtype="f4")])
+
+    def views(self) -> Iterator[tuple[int, np.ndarray]]:
+        """The one view: ``(0, image (1, h, w, 3))``."""
+        self.fbo.use()
+        self.textures[0].use(0)
+        self.textures[1].use(1)
+        self.vao.render(moderngl.TRIANGLES, vertices=3)
+        data = self.fbo.read(components=3, dtype="f4", alignment=1)
+        yield 0, np.frombuffer(data, dtype=np.float32).reshape(1, self.lattice.height, self.lattice.width, 3)
+
+    def close(self) -> None:
+        """Free the GL objects (and the context the observer opened)."""
+        for obj in (self.fbo, self.vao, self.program, *self.textures):
+            obj.release()
+        if self._gl is not None:
+            self._gl.close()
+
+    def __enter__(self) -> SharingObserver:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
 @dataclass
 class PerceivedQuality:
     """How the perceived views compare with the target.
@@ -155,7 +214,8 @@ class PerceivedQuality:
                 "view_psnr_db": [[finite(x) for x in row] for row in v]}
 
 
-def perceived_quality(observer: Observer, target: Callable[[np.ndarray], np.ndarray]) -> PerceivedQuality:
+def perceived_quality(observer: Observer | SharingObserver,
+                      target: Callable[[np.ndarray], np.ndarray]) -> PerceivedQuality:
     """Render every view with ``observer`` and compare it with ``target(ray_indices) -> radiance``."""
     lat = observer.lattice
     errors = np.zeros(lat.views, dtype=np.float64)

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from drivers.loop import Flip, play
-from drivers.observer import LayerGeometry, Observer, PerceivedQuality, perceived_quality
+from drivers.observer import LayerGeometry, Observer, PerceivedQuality, SharingObserver, perceived_quality
 from drivers.panels import LiveOutput, VirtualOutput
 from drivers.prototype import Prototype
 from drivers.sequence import SubframeSequence
@@ -176,13 +176,17 @@ def observe(scanned: dict[str, list[np.ndarray]], prototype: Prototype, lattice:
 
     Each panel's images are decoded to transmittance with its calibration (the panel it models), then the
     virtual observer looks through the stack in the order of ``scanned`` (front first, the order of the
-    depths in ``display_config``).
+    depths in ``display_config``), or, for a pixel-sharing projector, adds up its time steps.
     """
-    layers = []
+    layers = {}
     for name, images in scanned.items():
         spec = prototype.panel(name)
-        layers.append(np.stack([spec.calibration.transmittance(im, im.shape[:2]) for im in images]))
-    with Observer(lattice, LayerGeometry.from_config(display_config), layers) as observer:
+        layers[name] = np.stack([spec.calibration.transmittance(im, im.shape[:2]) for im in images])
+    if "factor" in display_config:  # a pixel-sharing projector: its time steps add up
+        observer = SharingObserver(lattice, int(display_config["factor"]), layers["front"], layers["back"])
+    else:
+        observer = Observer(lattice, LayerGeometry.from_config(display_config), list(layers.values()))
+    with observer:
         return perceived_quality(observer, target)
 
 

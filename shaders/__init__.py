@@ -4,6 +4,7 @@
 ``panel.vert``     a full-viewport triangle (no vertex buffer)
 ``panel.frag``     panel output: homography warp, per-channel inverse response LUT, dithering
 ``observer.frag``  the virtual observer: what an eye sees through stacked layers over M subframes
+``sharing.frag``   the virtual observer of a pixel-sharing projector: the sum of its time steps
 =================  ==========================================================================
 """
 
@@ -11,7 +12,7 @@ from __future__ import annotations
 
 from importlib import resources
 
-SOURCES = ("panel.vert", "panel.frag", "observer.frag")
+SOURCES = ("panel.vert", "panel.frag", "observer.frag", "sharing.frag")
 
 
 def source(name: str, defines: dict[str, int] | None = None) -> str:

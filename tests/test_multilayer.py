@@ -9,7 +9,7 @@ import pytest
 
 from hwdisplay.cli import main
 from hwdisplay.displays.multilayer import MultilayerDisplay
-from hwdisplay.io.images import read_png_levels
+from hwdisplay.io.images import read_png_levels, write_exr
 from hwdisplay.metrics import psnr
 from hwdisplay.rays import RayLattice
 from hwdisplay.scenes import open_scene
@@ -108,3 +108,17 @@ def test_bad_multilayer_options(tmp_path, capsys, args, message):
     out = tmp_path / "o"
     assert main(["synth", "--display", "multilayer", "--scene", SCENE, "--out", str(out), "--quiet", *args]) == 2
     assert re.search(message, capsys.readouterr().err) and not out.exists()
+
+
+def test_a_light_field_file(tmp_path):
+    """The stack on a light field read from disk (views tiled in one EXR), full and adaptive."""
+    scene = open_scene("builtin:planes?views_y=5&views_x=5&height=16&width=24")
+    lat = scene.lattice
+    views = scene.reference(np.arange(lat.size)).reshape(lat.views_y, lat.views_x, lat.height, lat.width, 3)
+    tiled = views.transpose(0, 2, 1, 3, 4).reshape(lat.views_y * lat.height, lat.views_x * lat.width, 3)
+    write_exr(tmp_path / "lf.exr", tiled, {"views_y": 5, "views_x": 5})
+    out = tmp_path / "stack"
+    assert main(["synth", "--display", "multilayer", "--scene", str(tmp_path / "lf.exr"), "--layer-depths=0.15,0,-0.15",
+                 "--layers", "3", "--method", "full", "--max-iterations", "2", "--evaluate", "final", "--out", str(out),
+                 "--quiet"]) == 0
+    assert json.loads((out / "result.json").read_text())["psnr_db"] > 22

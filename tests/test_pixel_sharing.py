@@ -60,15 +60,18 @@ def test_adaptive_samples_concentrate_on_edges():
     assert density[edges].mean() > 1.5 * density[~edges].mean()
 
 
-def test_synth_writes_both_time_steps_and_plays_them_in_sequence(tmp_path):
+def test_synth_writes_both_time_steps_plays_them_in_sequence_and_the_observer_agrees(tmp_path):
     out, record = tmp_path / "ps", tmp_path / "rec"
     assert main(["synth", "--display", "pixel-sharing", "--scene", "builtin:edges?height=48&width=64", "--method",
                  "full", "--max-iterations", "2", "--evaluate", "final", "--out", str(out), "--quiet"]) == 0
     summary = json.loads((out / "result.json").read_text())
     assert summary["psnr_db"] > summary["baseline_psnr_db"] and "edge_psnr_db" in summary
-    assert main(["play", str(out), "--virtual", "--frames", "2", "--record", str(record), "--clock", "simulated"]) == 0
+    assert main(["play", str(out), "--virtual", "--frames", "2", "--record", str(record), "--clock", "simulated",
+                 "--observe"]) == 0
     index = json.loads((record / "index.json").read_text())
     assert [e["subframe"] for e in index] == [0, 1, 0, 1]
+    observed = json.loads((out / "observer.json").read_text())  # the GL observer adds the two time steps
+    assert abs(observed["psnr_db"] - summary["psnr_db"]) < 0.1
     assert {p.name for p in record.glob("*.png")} == {f"{n}_{i:06d}.png" for n in ("front", "back") for i in range(4)}
 
 
