@@ -52,7 +52,36 @@ class LayerGeometry:
             raise InputError(f"result display_config lacks the layer geometry ({error!r})") from None
 
 
-class Observer:
+class _HeadlessRenderer:
+    """A GL program of the observer family on a given context, or on a virtual one it opens and closes."""
+
+    def __init__(self, ctx: moderngl.Context | None) -> None:
+        self._gl = None if ctx is not None else virtual_context()
+        self.ctx = ctx if ctx is not None else self._gl.ctx
+        self._owned: list = []
+
+    def _own(self, obj):
+        """Remember a GL object to release on :meth:`close`; return it."""
+        self._owned.append(obj)
+        return obj
+
+    def close(self) -> None:
+        """Free the GL objects (and the context the observer opened)."""
+        for obj in reversed(self._owned):
+            obj.release()
+        self._owned = []
+        if self._gl is not None:
+            self._gl.close()
+            self._gl = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+class Observer(_HeadlessRenderer):
     """Perceived views of a layer stack, rendered in GL.
 
     Parameters
@@ -76,14 +105,13 @@ class Observer:
                              f"{[np.shape(a) for a in layers]}")
         self.lattice, self.geometry = lattice, geometry
         self.rank, lh, lw = np.shape(layers[0])[:3]
-        self._gl = None if ctx is not None else virtual_context()
-        self.ctx = ctx if ctx is not None else self._gl.ctx
+        super().__init__(ctx)
         stack = np.ascontiguousarray(np.concatenate([np.asarray(a, dtype=np.float32) for a in layers]))
-        self.texture = self.ctx.texture_array((lw, lh, stack.shape[0]), 3, stack.tobytes(), dtype="f4")
+        self.texture = self._own(self.ctx.texture_array((lw, lh, stack.shape[0]), 3, stack.tobytes(), dtype="f4"))
         self.texture.filter = (moderngl.NEAREST, moderngl.NEAREST)
-        self.program = self.ctx.program(vertex_shader=shaders.source("panel.vert"),
-                                        fragment_shader=shaders.source("observer.frag"))
-        self.vao = self.ctx.vertex_array(self.program, [])
+        self.program = self._own(self.ctx.program(vertex_shader=shaders.source("panel.vert"),
+                                                  fragment_shader=shaders.source("observer.frag")))
+        self.vao = self._own(self.ctx.vertex_array(self.program, []))
         p = self.program
         p["layers"], p["rank"], p["layer_count"] = 0, self.rank, len(layers)
         p["depths"] = tuple(geometry.depths) + (0.0,) * (MAX_LAYERS - len(layers))
@@ -93,8 +121,8 @@ class Observer:
         max_rows = min(self.ctx.info["GL_MAX_TEXTURE_SIZE"], 8192)
         pixels = lattice.height * lattice.width
         self.batch = max(1, min(lattice.views, max_rows // lattice.height, (1 << 26) // pixels))
-        self.fbo = self.ctx.framebuffer(color_attachments=[
-            self.ctx.texture((lattice.width, lattice.height * self.batch), 4, dtype="f4")])
+        colour = self._own(self.ctx.texture((lattice.width, lattice.height * self.batch), 4, dtype="f4"))
+        self.fbo = self._own(self.ctx.framebuffer(color_attachments=[colour]))
 
     def _render(self, first: int, count: int, eye: tuple[float, float]) -> np.ndarray:
         lat = self.lattice
@@ -116,21 +144,8 @@ class Observer:
         """What an eye at (fractional) view position ``(view_y, view_x)`` sees, ``(h, w, 3)``."""
         return self._render(0, 1, (float(view_y), float(view_x)))[0]
 
-    def close(self) -> None:
-        """Free the GL objects (and the context the observer opened)."""
-        for obj in (self.fbo, self.vao, self.program, self.texture):
-            obj.release()
-        if self._gl is not None:
-            self._gl.close()
 
-    def __enter__(self) -> Observer:
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
-
-
-class SharingObserver:
+class SharingObserver(_HeadlessRenderer):
     """What a viewer sees of an optical pixel-sharing projector (``shaders/sharing.frag``): one image.
 
     Parameters
@@ -151,20 +166,20 @@ class SharingObserver:
             raise InputError(f"observer: front and back must both be (steps, h, w, 3), got {np.shape(front)}, "
                              f"{np.shape(back)}")
         self.lattice = lattice
-        self._gl = None if ctx is not None else virtual_context()
-        self.ctx = ctx if ctx is not None else self._gl.ctx
+        super().__init__(ctx)
         steps, h, w = np.shape(front)[:3]
-        self.textures = [self.ctx.texture_array((w, h, steps), 3, np.ascontiguousarray(a, dtype=np.float32).tobytes(),
-                                                dtype="f4") for a in (front, back)]
+        self.textures = [self._own(self.ctx.texture_array((w, h, steps), 3,
+                                                          np.ascontiguousarray(a, dtype=np.float32).tobytes(),
+                                                          dtype="f4")) for a in (front, back)]
         for texture in self.textures:
             texture.filter = (moderngl.NEAREST, moderngl.NEAREST)
-        self.program = self.ctx.program(vertex_shader=shaders.source("panel.vert"),
-                                        fragment_shader=shaders.source("sharing.frag"))
-        self.vao = self.ctx.vertex_array(self.program, [])
+        self.program = self._own(self.ctx.program(vertex_shader=shaders.source("panel.vert"),
+                                                  fragment_shader=shaders.source("sharing.frag")))
+        self.vao = self._own(self.ctx.vertex_array(self.program, []))
         self.program["front"], self.program["back"], self.program["steps"] = 0, 1, steps
         self.program["factor"] = int(factor)
-        self.fbo = self.ctx.framebuffer(color_attachments=[self.ctx.texture((lattice.width, lattice.height), 4,
-                                                                            dtype="f4")])
+        colour = self._own(self.ctx.texture((lattice.width, lattice.height), 4, dtype="f4"))
+        self.fbo = self._own(self.ctx.framebuffer(color_attachments=[colour]))
 
     def views(self) -> Iterator[tuple[int, np.ndarray]]:
         """The one view: ``(0, image (1, h, w, 3))``."""
@@ -175,18 +190,6 @@ class SharingObserver:
         data = self.fbo.read(components=3, dtype="f4", alignment=1)
         yield 0, np.frombuffer(data, dtype=np.float32).reshape(1, self.lattice.height, self.lattice.width, 3)
 
-    def close(self) -> None:
-        """Free the GL objects (and the context the observer opened)."""
-        for obj in (self.fbo, self.vao, self.program, *self.textures):
-            obj.release()
-        if self._gl is not None:
-            self._gl.close()
-
-    def __enter__(self) -> SharingObserver:
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
 
 
 @dataclass
