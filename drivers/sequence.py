@@ -3,12 +3,16 @@
 from __future__ import annotations
 
 import json
+import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from hwdisplay.errors import InputError
 from hwdisplay.io.images import read_png_levels
+
+#: Bytes of subframes an animation may hold in memory before it is memory-mapped from a temporary file.
+MEMORY_LIMIT = 1 << 30
 
 
 class SubframeSequence:
@@ -30,8 +34,10 @@ class SubframeSequence:
                 raise InputError(f"layer {name!r}: expected (frames, M, height, width, 3), got {shape}")
         if len({shape[:2] for shape in shapes.values()}) != 1:
             raise InputError(f"layers disagree on frames × subframes: {shapes}")
-        self.layers = {name: np.asarray(a, dtype=np.uint16) for name, a in layers.items()}
+        self.layers = {name: np.asanyarray(a).astype(np.uint16, copy=False) for name, a in layers.items()}
         self.frames, self.rank = next(iter(shapes.values()))[:2]
+        #: What keeps memory-mapped subframes alive (a temporary directory), if any.
+        self.storage: tempfile.TemporaryDirectory | None = None
 
     @property
     def names(self) -> list[str]:
@@ -58,9 +64,13 @@ class SubframeSequence:
         return cls({name: np.rint(np.clip(a, 0, 1) * 65535).astype(np.uint16)[None] for name, a in layers.items()})
 
 
-def read_result_layers(result_dir: str | Path) -> SubframeSequence:
+def read_result_layers(result_dir: str | Path, memory_limit: int = MEMORY_LIMIT) -> SubframeSequence:
     """The subframes of a result directory (``layers/NAME_MM.png``, M from ``result.json``), or of an
     animation (``frames/NNN/``, one result directory per frame, played in order).
+
+    An animation whose subframes take more than ``memory_limit`` bytes is decoded once into a
+    memory-mapped file in the temporary directory (removed with the sequence), so long animations play
+    from the page cache instead of filling memory.
 
     Raises
     ------
@@ -79,7 +89,7 @@ def read_result_layers(result_dir: str | Path) -> SubframeSequence:
     except (ValueError, KeyError, TypeError) as error:
         raise InputError(f"{record}: unreadable result record ({error!r})") from None
     if (result_dir / "frames").is_dir():
-        return _read_animation(result_dir)
+        return _read_animation(result_dir, memory_limit)
     names = sorted({p.name.rsplit("_", 1)[0] for p in (result_dir / "layers").glob("*_[0-9][0-9].png")},
                    key=lambda n: (n != "front", n != "back", n))
     if not names:
@@ -99,14 +109,26 @@ def read_result_layers(result_dir: str | Path) -> SubframeSequence:
     return SubframeSequence(layers)
 
 
-def _read_animation(result_dir: Path) -> SubframeSequence:
+def _read_animation(result_dir: Path, memory_limit: int) -> SubframeSequence:
     frames = sorted(p for p in (result_dir / "frames").iterdir() if p.is_dir())
     if not frames:
         raise InputError(f"{result_dir}/frames: no frame result directories")
-    sequences = [read_result_layers(f) for f in frames]
-    first = sequences[0]
-    for path, seq in zip(frames, sequences, strict=True):
+    first = read_result_layers(frames[0])
+    total = len(frames) * sum(a.nbytes for a in first.layers.values())
+    storage = tempfile.TemporaryDirectory(prefix="hwdisplay-frames-") if total > memory_limit else None
+    layers = {}
+    for name, a in first.layers.items():
+        shape = (len(frames), *a.shape[1:])
+        layers[name] = (np.empty(shape, dtype=np.uint16) if storage is None else
+                        np.lib.format.open_memmap(Path(storage.name) / f"{name}.npy", "w+", np.uint16, shape))
+        layers[name][0] = a[0]
+    for n, path in enumerate(frames[1:], start=1):
+        seq = read_result_layers(path)
         if seq.names != first.names or seq.shapes != first.shapes or seq.rank != first.rank:
             raise InputError(f"{path}: its layers ({seq.names}, {seq.shapes}, M = {seq.rank}) differ from "
                              f"{frames[0].name}'s ({first.names}, {first.shapes}, M = {first.rank})")
-    return SubframeSequence({name: np.concatenate([s.layers[name] for s in sequences]) for name in first.names})
+        for name in first.names:
+            layers[name][n] = seq.layers[name][0]
+    sequence = SubframeSequence(layers)
+    sequence.storage = storage  # the memory-mapped file lives as long as the sequence
+    return sequence

@@ -2,6 +2,7 @@
 and on a folder of numbered light-field folders; playback across frame boundaries; extremes; bad input."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -116,6 +117,12 @@ def test_animate_writes_frames_and_plays_them_without_gaps(tmp_path, capsys):
                                           identity.scanout(sent, sent.shape[:2]))
     timing = json.loads((out / "timing.json").read_text())
     assert timing["frames"] == 18 and timing["dropped"] == 0
+    mapped = read_result_layers(out, memory_limit=0)  # a long animation: memory-mapped, the same subframes
+    assert isinstance(mapped.layers["front"], np.memmap)
+    assert all(np.array_equal(mapped.layers[n], sequence.layers[n]) for n in sequence.names)
+    storage = Path(mapped.storage.name)
+    del mapped
+    assert not storage.exists()
 
 
 def test_bad_sequences_are_clear_errors_before_any_work(tmp_path, capsys):
