@@ -105,8 +105,8 @@ def animate(frames: list[Scene], options: SynthesisOptions, temporal: str, filt:
         ``filtered``: the weight of the frame's own subframe average against its target, beside the M
         subframe times. Fitting only the subframe times makes the backward-only recursion marginally
         stable (a box filter's compensation flips sign from frame to frame and errors pile up); the still
-        term damps it. Measured on ``builtin:moving``: 1 → worst transition +0.5 dB over independent but
-        stills -0.4 dB, 3 → +1.1 dB and stills equal.
+        term damps it. Measured on ``builtin:moving`` (8 frames, box, before the warm prior): 1 → worst
+        transition +0.5 dB over independent but stills -0.4 dB, 3 → +1.1 dB and stills equal.
     warm_prior
         ``κ`` of :meth:`~hwdisplay.displays.dual_layer.DualLayerDisplay.set_prior` for frames after the
         first: how many rays a layer pixel must be seen through before the warm start gives way. Without
