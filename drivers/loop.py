@@ -50,11 +50,6 @@ class Flip:
     scanned: dict[str, np.ndarray] | None
 
 
-def check_sequence(output: PanelOutput, sequence: SubframeSequence) -> None:
-    """Raise ``InputError`` unless every panel of ``output`` has a layer of its resolution in ``sequence``."""
-    output.prototype.check_layers(sequence.shapes)
-
-
 def play(output: PanelOutput, sequence: SubframeSequence, frames: int | None = None,
          on_flip: Callable[[Flip], None] | None = None) -> TimingRecord:
     """Present ``sequence`` on ``output`` until ``frames`` perceived frames were shown (``None``: until
@@ -81,7 +76,7 @@ def play(output: PanelOutput, sequence: SubframeSequence, frames: int | None = N
     DeviceError
         If the GL output fails mid-run (the caller's ``with output`` then restores the desktop).
     """
-    check_sequence(output, sequence)
+    output.prototype.check_layers(sequence.shapes)  # every panel has a layer of its resolution
     if frames is not None and frames < 1:
         raise InputError(f"--frames must be at least 1, got {frames}")
     rank = sequence.rank
