@@ -205,8 +205,7 @@ def build_parser() -> argparse.ArgumentParser:
                                    "PSNR of every view as the virtual observer sees the read-back 8-bit panels "
                                    "(DIR/observer.json, DIR/view_psnr.png) and the timing record "
                                    "(DIR/timing.json).")
-    p.add_argument("--scene", required=True, metavar="SPEC", help="as for synth")
-    p.add_argument("--out", required=True, type=Path, metavar="DIR", help="result directory (replaced)")
+    _add_target_options(p, "SPEC", "as for synth", ("dual-layer", "multilayer", "pixel-sharing"))
     p.add_argument("--prototype", type=Path, metavar="FILE",
                    help="simulate these panels (default: one 60 Hz 8-bit panel per layer)")
     p.add_argument("--frames", type=int, default=10, metavar="N", help="perceived frames to play (default 10)")
@@ -272,17 +271,12 @@ def _options(args: argparse.Namespace, **overrides):
 def cmd_synth(args: argparse.Namespace) -> int:
     """``hwdisplay synth``: one synthesis run, one result directory."""
     from hwdisplay.io.results import check_output_path, write_result
-    from hwdisplay.scenes import open_scene
+    from hwdisplay.scenes import open_target
     from hwdisplay.synthesis import synthesize
 
     check_output_path(args.out)
     options = _options(args)
-    if args.display == "pixel-sharing" and not args.scene.startswith("builtin:"):
-        from hwdisplay.scenes.lightfield import open_image
-
-        scene = open_image(args.scene)
-    else:
-        scene = open_scene(args.scene)
+    scene = open_target(args.scene, args.display)
     display = _make_display(args, scene)
     result = synthesize(scene, display, options, progress=not args.quiet)
     write_result(result, args.out, args.print_dpi, args.print_dots)
@@ -376,7 +370,7 @@ def cmd_dryrun(args: argparse.Namespace) -> int:
     from drivers.sequence import read_result_layers
     from hwdisplay.io.results import check_output_path, write_result
     from hwdisplay.playback import check_record_dir, virtual_report
-    from hwdisplay.scenes import open_scene
+    from hwdisplay.scenes import open_target
     from hwdisplay.synthesis import synthesize
 
     check_output_path(args.out)
@@ -386,13 +380,13 @@ def cmd_dryrun(args: argparse.Namespace) -> int:
         check_record_dir(args.record)
     options = _options(args, evaluate="final" if args.evaluate == "none" else args.evaluate)
     prototype = load_prototype(args.prototype) if args.prototype else None
-    scene = open_scene(args.scene)
+    scene = open_target(args.scene, args.display)
     display = _make_display(args, scene)
     shapes = {name: layers.shape[1:3] for name, layers in display.parameters().items()}
     if prototype is not None:
         prototype.check_layers(shapes)  # before any work
     result = synthesize(scene, display, options, progress=not args.quiet)
-    write_result(result, args.out)
+    write_result(result, args.out, args.print_dpi, args.print_dots)
     sequence = read_result_layers(args.out)  # play exactly what was written
     prototype = prototype or Prototype.virtual(sequence.shapes)
     report, quality, numpy_psnr = virtual_report(args.out, sequence, prototype, args.frames, args.clock,

@@ -27,7 +27,7 @@ from hwdisplay.errors import InputError
 from hwdisplay.io.images import write_png_levels
 from hwdisplay.plots import grid_plot
 from hwdisplay.rays import RayLattice
-from hwdisplay.scenes import open_scene
+from hwdisplay.scenes import open_target
 from hwdisplay.scenes.base import Scene
 
 CLOCKS = ("realtime", "simulated")
@@ -215,7 +215,7 @@ def virtual_report(result_dir: Path, sequence: SubframeSequence, prototype: Prot
     """
     summary = json.loads((result_dir / "result.json").read_text())
     if scene is None:
-        scene = open_scene(summary["scene"])
+        scene = open_target(summary["scene"], summary.get("display", "dual-layer"))
     lattice = summary.get("lattice", {})
     if any(lattice.get(k) != getattr(scene.lattice, k) for k in ("views_y", "views_x", "height", "width")):
         raise InputError(f"{result_dir}: scene {summary['scene']!r} no longer has the result's lattice {lattice}")

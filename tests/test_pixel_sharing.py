@@ -82,3 +82,16 @@ def test_bad_input():
         PixelSharingDisplay(RayLattice(1, 1, 8, 8), factor=1)
     with pytest.raises(InputError, match="not a PNG or EXR image"):
         open_image("picture.tiff")
+
+
+def test_dryrun_from_an_image_file_and_replay_reopen_it(tmp_path):
+    scene = open_scene("builtin:edges?height=32&width=48")
+    write_png(tmp_path / "edges.png", scene.reference(np.arange(scene.lattice.size)).reshape(32, 48, 3), bits=16,
+              srgb=True)
+    out = tmp_path / "dry"
+    assert main(["dryrun", "--display", "pixel-sharing", "--scene", str(tmp_path / "edges.png"), "--method", "full",
+                 "--max-iterations", "2", "--out", str(out), "--quiet", "--frames", "1", "--clock", "simulated"]) == 0
+    first = json.loads((out / "observer.json").read_text())
+    assert abs(first["psnr_db"] - first["numpy_psnr_db"]) < 0.1
+    assert main(["play", str(out), "--virtual", "--observe", "--frames", "1", "--clock", "simulated"]) == 0
+    assert json.loads((out / "observer.json").read_text())["psnr_db"] == pytest.approx(first["psnr_db"], abs=1e-6)

@@ -12,7 +12,7 @@ from hwdisplay.errors import InputError
 from hwdisplay.scenes.base import Scene
 from hwdisplay.scenes.procedural import BUILTIN, open_builtin
 
-__all__ = ["BUILTIN", "Scene", "open_scene"]
+__all__ = ["BUILTIN", "Scene", "open_scene", "open_target"]
 
 
 def open_scene(spec: str) -> Scene:
@@ -27,3 +27,13 @@ def open_scene(spec: str) -> Scene:
     from hwdisplay.scenes.lightfield import open_lightfield
 
     return open_lightfield(path, options)
+
+
+def open_target(spec: str, display: str) -> Scene:
+    """The target of a run on ``display``: :func:`open_scene`, except that a 2D display (pixel sharing)
+    also takes a plain PNG or EXR image."""
+    if display == "pixel-sharing" and not spec.startswith("builtin:"):
+        from hwdisplay.scenes.lightfield import open_image
+
+        return open_image(spec)
+    return open_scene(spec)
