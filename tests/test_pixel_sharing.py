@@ -85,8 +85,8 @@ def test_bad_input():
 
 
 def test_dryrun_from_an_image_file_and_replay_reopen_it(tmp_path):
-    scene = open_scene("builtin:edges?height=32&width=48")
-    write_png(tmp_path / "edges.png", scene.reference(np.arange(scene.lattice.size)).reshape(32, 48, 3), bits=16,
+    scene = open_scene("builtin:edges?height=96&width=128")  # (a tiny image is fitted to the 8-bit limit)
+    write_png(tmp_path / "edges.png", scene.reference(np.arange(scene.lattice.size)).reshape(96, 128, 3), bits=16,
               srgb=True)
     out = tmp_path / "dry"
     assert main(["dryrun", "--display", "pixel-sharing", "--scene", str(tmp_path / "edges.png"), "--method", "full",
