@@ -125,6 +125,15 @@ def _add_target_options(p: argparse.ArgumentParser, metavar: str, scene_help: st
     p.add_argument("--out", required=True, type=Path, metavar="DIR", help="result directory (replaced)")
 
 
+def _add_virtual_options(g, prefix: str = "") -> None:
+    g.add_argument("--record", type=Path, metavar="DIR",
+                   help=f"{prefix}write every presented subframe of every panel as 8-bit PNGs (PANEL_FLIP.png) "
+                        "and index.json")
+    g.add_argument("--clock", choices=CLOCKS, default="realtime",
+                   help=f"{prefix}the virtual vblank clock: realtime (follows the wall clock, slow work drops "
+                        "frames) or simulated (reproducible, as fast as possible); default realtime")
+
+
 def _add_playback_options(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("output")
     g.add_argument("--prototype", type=Path, metavar="FILE",
@@ -135,12 +144,7 @@ def _add_playback_options(p: argparse.ArgumentParser) -> None:
                         "per layer without --prototype)")
     g.add_argument("--frames", type=int, default=None, metavar="N",
                    help="perceived frames to show (N × M flips); default: until quit when live, 10 virtual")
-    g.add_argument("--record", type=Path, metavar="DIR",
-                   help="with --virtual: write every presented subframe of every panel as 8-bit PNGs "
-                        "(PANEL_FLIP.png) and index.json")
-    g.add_argument("--clock", choices=CLOCKS, default="realtime",
-                   help="with --virtual: realtime (follows the wall clock, slow work drops frames) or "
-                        "simulated (reproducible, as fast as possible); default realtime")
+    _add_virtual_options(g, "with --virtual: ")
     g.add_argument("--timing", type=Path, metavar="FILE",
                    help="where to write the timing record (default RESULT_DIR/timing.json)")
 
@@ -209,10 +213,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--prototype", type=Path, metavar="FILE",
                    help="simulate these panels (default: one 60 Hz 8-bit panel per layer)")
     p.add_argument("--frames", type=int, default=10, metavar="N", help="perceived frames to play (default 10)")
-    p.add_argument("--record", type=Path, metavar="DIR", help="record every presented subframe as 8-bit PNGs")
-    p.add_argument("--clock", choices=CLOCKS, default="realtime",
-                   help="virtual vblank clock: realtime (follows the wall clock, slow work drops frames) or "
-                        "simulated (reproducible, as fast as possible); default realtime")
+    _add_virtual_options(p)
     _add_synthesis_options(p)
 
     p = sub.add_parser("monitors", help="list monitors and their modes, serial ports and USB devices",
