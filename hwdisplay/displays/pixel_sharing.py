@@ -125,22 +125,20 @@ class PixelSharingDisplay(DisplayModel):
         target = np.asarray(target, dtype=np.float64)
         f, b = design.front, design.back
         for _ in range(iterations):
-            for term in ("step1", "front2", "back"):
-                estimate = self.forward_design(design)
-                if term == "step1":
-                    grad = np.ones_like(target)
-                    layer = self.front[0]
-                    pixels = f
-                elif term == "front2":
-                    grad, layer, pixels = self.back[b], self.front[1], f
-                else:
-                    grad, layer, pixels = self.front[1, f], self.back, b
-                numerator, denominator = self._sum(pixels, target * grad), self._sum(pixels, estimate * grad)
-                if term == "front2":  # Γ = λ ‖Ξ^(f,2)‖₁: open the edge image only where samples agree
-                    denominator += self.sparsity
-                ratio = np.divide(numerator, denominator, out=np.ones_like(numerator), where=denominator > _TINY)
-                np.clip(layer * ratio, 0.0, 1.0, out=layer)
+            self._step(self.front[0], f, 1.0, design, target)  # step 1: ∂f/∂Ξ^(f,1) = 1
+            self._step(self.front[1], f, self.back[b], design, target, self.sparsity)  # Γ = λ ‖Ξ^(f,2)‖₁
+            self._step(self.back, b, self.front[1, f], design, target)
         self._fill_low_resolution(f)
+
+    def _step(self, layer: np.ndarray, pixels: np.ndarray, grad: np.ndarray | float, design: SharingDesign,
+              target: np.ndarray, penalty: float = 0.0) -> None:
+        """One multiplicative update of ``layer`` (in place) from the samples seeing its ``pixels``, with
+        ``∂f/∂Ξ = grad`` per sample and an L1 ``penalty`` in the denominator."""
+        estimate = self.forward_design(design)
+        grad = np.broadcast_to(grad, target.shape)
+        numerator, denominator = self._sum(pixels, target * grad), self._sum(pixels, estimate * grad) + penalty
+        ratio = np.divide(numerator, denominator, out=np.ones_like(numerator), where=denominator > _TINY)
+        np.clip(layer * ratio, 0.0, 1.0, out=layer)
 
     def _fill_low_resolution(self, sampled: np.ndarray) -> None:
         """Fill the step-1 image where no sample fell from the sampled pixels around it (normalised
