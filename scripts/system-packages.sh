@@ -2,10 +2,11 @@
 # Install the Debian/Ubuntu packages hwdisplay needs, only those missing. As root it runs apt-get itself;
 # otherwise it uses sudo when available, or prints the exact command to run and fails.
 #   scripts/system-packages.sh        what `hwdisplay` needs (virtual panel GL, GLX for windows, libusb)
-#   scripts/system-packages.sh test   also Xvfb and the X tools the window tests take screenshots with
+#   scripts/system-packages.sh test   also Xvfb and the X tools the window tests take screenshots with, and gcc
+#                                     for the LED firmware core the backlight emulator runs
 set -euo pipefail
 packages=(python3-venv libosmesa6 libgl1 libegl1 libegl-mesa0 libglx-mesa0 libgl1-mesa-dri libusb-1.0-0)
-if [ "${1:-}" = test ]; then packages+=(xvfb x11-apps x11-utils); fi
+if [ "${1:-}" = test ]; then packages+=(xvfb x11-apps x11-utils gcc libc6-dev); fi
 missing=()
 for p in "${packages[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
