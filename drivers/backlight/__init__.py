@@ -1,0 +1,1 @@
+"""LED backlight: protocols, transports, driver, emulator."""
