@@ -20,7 +20,8 @@ uint16_t hdrled_crc16(const uint8_t *data, size_t n)
     return crc;
 }
 
-static uint16_t rd16(const uint8_t *p) { return (uint16_t)(p[0] | (p[1] << 8)); }
+/* unsigned arithmetic throughout: the core also runs where int is 16 bits (AVR) */
+static uint16_t rd16(const uint8_t *p) { return (uint16_t)(p[0] | ((unsigned)p[1] << 8)); }
 
 static void wr16(uint8_t *p, uint16_t v)
 {
@@ -133,7 +134,7 @@ static void handle(hdrled_core *c, replies *r, uint32_t now_ms)
 
     switch (type) {
     case HDRLED_FRAME:
-        if (n < 3 || n != 3u + 2u * rd16(p + 1)) {
+        if (n < 3 || (uint32_t)n != 3u + 2u * (uint32_t)rd16(p + 1)) {
             status = HDRLED_BAD_LENGTH;
             break;
         }
