@@ -1,1 +1,28 @@
-"""LED backlight: protocols, transports, driver, emulator."""
+"""LED backlight: protocols, transports, driver, emulator.
+
+| module | concept |
+| --- | --- |
+| `PROTOCOL.md` | the wire protocols (native, Adalight, TPM2) and the host's and device's behaviour |
+| `protocol.py` | packet encoders (`make_protocol`, 8-bit dithering) and the native reply parser (`ReplyParser`) |
+| `transport.py` | `open_transport`: serial ports and pyserial URLs, USB bulk (pyusb), `virtual` (dry runs) |
+| `driver.py` | `BacklightDriver`: the sender thread (power cap, mailbox, ACKs, re-sends, keep-alive, reconnects) |
+| `emulator.py` | `DeviceEmulator`: the firmware's C core on a pty, faults, unplug/replug (tests without hardware) |
+"""
+
+from drivers.backlight.driver import BacklightDriver, DriverStats, LedCountMismatch, open_driver, power_cap
+from drivers.backlight.emulator import DeviceEmulator
+from drivers.backlight.protocol import PROTOCOLS, Protocol, Reply, ReplyParser, make_protocol
+from drivers.backlight.transport import (
+    Transport,
+    TransportLost,
+    TransportTimeout,
+    USBTransport,
+    VirtualTransport,
+    open_transport,
+)
+
+__all__ = [
+    "PROTOCOLS", "BacklightDriver", "DeviceEmulator", "DriverStats", "LedCountMismatch", "Protocol", "Reply",
+    "ReplyParser", "Transport", "TransportLost", "TransportTimeout", "USBTransport", "VirtualTransport",
+    "make_protocol", "open_driver", "open_transport", "power_cap",
+]
