@@ -239,12 +239,27 @@ def test_a_second_host_session_is_not_stale(emu):
         for f in frames(40):
             first.submit(f)
             first.flush(5.0)
-    with native(emu) as second:  # starts its seqs at 1 again: the device's last seq is newer
+    last = emu.frames[-1].seq
+    with native(emu) as second:  # starts its seqs at 1 again; its HELLO made the device forget the last seq
         second.submit(np.full(N, 0.7))
         assert second.flush(5.0)
         assert emu.wait_for(lambda: emu.frames and np.array_equal(emu.frames[-1].levels, u16(np.full(N, 0.7))), 5.0)
-        assert second.stats.acknowledged == 1
-    assert emu.counters()["stale"] >= 1
+        assert emu.frames[-1].seq < last  # a restarted host's low seq is shown as it is
+        assert (second.stats.acknowledged, second.stats.resent, second.stats.dropped) == (1, 0, 0)
+    assert emu.counters()["stale"] == 0
+
+
+def test_stale_after_a_seq_wrap_says_hello_again_and_resends(emu):
+    with native(emu) as driver:
+        driver.submit(np.full(N, 0.2))
+        assert driver.flush(5.0)
+        driver._seq = (driver._seq + 0x8000) & 0xFFFF  # half the circle on with no FRAME accepted (a long pause)
+        driver.submit(np.full(N, 0.3))
+        assert driver.flush(5.0)
+        assert emu.wait_for(lambda: np.array_equal(emu.levels, u16(np.full(N, 0.3))), 5.0)
+        stats = driver.stats
+    assert emu.counters()["stale"] == 1
+    assert (stats.acknowledged, stats.resent, stats.dropped) == (2, 1, 0)
 
 
 def test_no_answer_to_hello_is_a_device_error():

@@ -290,3 +290,16 @@ def test_build_is_cached_and_gcc_is_required(tmp_path, monkeypatch):
     monkeypatch.setattr(emu_module.shutil, "which", lambda name: None)
     with pytest.raises(DeviceError, match="gcc"):
         build_core(tmp_path / "fresh")
+
+
+def test_hello_starts_a_new_session(device, host):
+    lv, other = levels(), levels()
+    assert host.frame(lv, 500).status == OK
+    assert host.frame(other, 1).status == STALE  # same session: 1 is older than 500
+    assert host.frame(other, 501, latch=False).status == OK and device.wait_for(lambda: device.pending)
+    hello = host.send(host.protocol.hello(2), replies=2)
+    assert [r.kind for r in hello] == ["ack", "info"] and hello[0].status == OK
+    assert not device.pending and (device.levels == lv).all()  # buffered frame dropped, LEDs unchanged
+    assert host.frame(other, 1).status == OK  # a restarted host's seq 1 is accepted and shown
+    assert device.wait_for(lambda: (device.levels == other).all()) and device.frames[-1].seq == 1
+    assert host.frame(lv, 1).status == STALE  # and the new session's seqs are checked again

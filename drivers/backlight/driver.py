@@ -6,8 +6,10 @@ frame replaces one not yet sent: only the newest matters); the sender thread enc
 :class:`~drivers.backlight.protocol.Protocol`, writes it and, for the native protocol, follows
 ``PROTOCOL.md``'s host behaviour:
 
-- HELLO before playback and after every re-open; a device whose LED count differs is refused
-  (:class:`LedCountMismatch`).
+- HELLO before playback and after every re-open (a new session: the device forgets its last seq, so seqs
+  start at 1 again); a device whose LED count differs is refused (:class:`LedCountMismatch`).
+- STALE for a frame just numbered (the seq circle passed half way with no FRAME accepted, or old firmware):
+  HELLO again, then the re-send.
 - Every FRAME is acknowledged within ``ack_timeout``; on BAD_CRC (a NAK of the oldest unacknowledged
   packet) or no ACK in time the newest frame is re-sent under a new seq, at most ``retries`` times, then
   counted dropped. A frame superseded before its ACK is dropped, not re-sent.
@@ -46,7 +48,6 @@ FULL_SCALE = 65535
 # ACK status codes (PROTOCOL.md)
 OK, BAD_CRC, BAD_LENGTH, BAD_TYPE, LED_COUNT, STALE = range(6)
 _NAKS = (BAD_CRC, BAD_LENGTH, BAD_TYPE)
-_STALE_JUMP = 0x4000  # a quarter of the seq circle: at most 3 jumps make any seq newer than the device's last
 
 
 class LedCountMismatch(DeviceError):
@@ -438,10 +439,24 @@ class BacklightDriver:
                     self._count(message, dropped=1)
                     return
                 if flight.stale:
-                    self._seq = (self._seq + _STALE_JUMP) & 0xFFFF
+                    self._resync()
                 flight.resends += 1
                 self._count(f"backlight frame re-sent ({why})", resent=1)
                 self._write_frame(flight)
+
+    def _resync(self) -> None:
+        """After STALE for a seq just numbered: a new session (HELLO resets the device's last seq, PROTOCOL.md).
+
+        A device that does not answer is left to the frame's re-sends and ACK timeouts (counted, not fatal);
+        a different LED count is fatal as at the first HELLO.
+        """
+        try:
+            self._hello()
+        except LedCountMismatch:
+            raise
+        except DeviceError as error:
+            log.warning("backlight re-HELLO after STALE: %s", error)
+            self._count(str(error))
 
     def _write_frame(self, flight: _Flight) -> None:
         seq = self._next_seq()

@@ -170,9 +170,18 @@ static void handle(hdrled_core *c, replies *r, uint32_t now_ms)
         }
         break;
     case HDRLED_KEEPALIVE:
-    case HDRLED_HELLO:
         if (n != 0)
             status = HDRLED_BAD_LENGTH;
+        break;
+    case HDRLED_HELLO:
+        if (n != 0) {
+            status = HDRLED_BAD_LENGTH;
+            break;
+        }
+        /* a new host session: its seqs start afresh, so forget the last accepted FRAME seq (a restarted
+         * host's seq 1 is not STALE) and the previous session's buffered frame; the LEDs keep showing */
+        c->have_last_seq = 0;
+        c->has_pending = 0;
         break;
     case HDRLED_BLANK:
         if (n != 0) {
