@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hwdisplay.cli_hdr import add_hdr_parser, cmd_hdr
 from hwdisplay.errors import DeviceError, InputError
 from hwdisplay.temporal import DEFAULT_SUBFRAME_HZ
 
@@ -230,6 +231,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scene", default=DEMO_SCENE, metavar="SPEC", help=f"scene (default {DEMO_SCENE})")
     p.add_argument("--seed", type=int, default=0, help="seed (default 0)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_hdr_parser(sub)
     return parser
 
 
@@ -452,7 +454,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 COMMANDS = {"synth": cmd_synth, "animate": cmd_animate, "play": cmd_play, "dryrun": cmd_dryrun,
-            "monitors": cmd_monitors, "demo": cmd_demo}
+            "monitors": cmd_monitors, "demo": cmd_demo, "hdr": cmd_hdr}
 
 
 def _interrupt(signum: int, frame) -> None:

@@ -23,12 +23,22 @@ def psnr(estimate: np.ndarray, target: np.ndarray, peak: float = 1.0) -> float:
     return psnr_from_mse(mse(estimate, target), peak)
 
 
+def squared_difference(estimate: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """``(estimate - target)²`` elementwise, in float64."""
+    diff = np.asarray(estimate, dtype=np.float64) - target
+    return diff * diff
+
+
 def chunked_psnr(chunks: Iterable[np.ndarray], estimate: Callable[[np.ndarray], np.ndarray],
-                 target: Callable[[np.ndarray], np.ndarray], peak: float = 1.0) -> float:
-    """PSNR over all rays given in chunks, never holding more than one chunk (for huge lattices)."""
+                 target: Callable[[np.ndarray], np.ndarray], peak: float = 1.0,
+                 error: Callable[[np.ndarray, np.ndarray], np.ndarray] = squared_difference) -> float:
+    """PSNR over all rays given in chunks, never holding more than one chunk (for huge lattices).
+
+    ``error(estimate, target)`` gives the squared error per element (linear by default).
+    """
     total, count = 0.0, 0
     for index in chunks:
-        diff = np.asarray(estimate(index), dtype=np.float64) - target(index)
-        total += float(np.sum(diff * diff))
-        count += diff.size
+        e = error(estimate(index), target(index))
+        total += float(np.sum(e))
+        count += e.size
     return psnr_from_mse(total / max(count, 1), peak)

@@ -18,7 +18,7 @@ import numpy as np
 
 from hwdisplay.displays.base import DisplayModel
 from hwdisplay.errors import InputError
-from hwdisplay.metrics import chunked_psnr, psnr
+from hwdisplay.metrics import chunked_psnr, psnr_from_mse
 from hwdisplay.progress import Progress
 from hwdisplay.rays import RayStore
 from hwdisplay.sampling import MetropolisSampler, Sampler, UniformSampler
@@ -253,15 +253,19 @@ def synthesize(scene: Scene, display: DisplayModel, options: SynthesisOptions,
     peak = scene.peak()
     if peak is None:
         peak = float(np.quantile(validation_raw, 0.999)) if validation_raw.size else 1.0
-    scale = min(1.0, display.reach / peak) if peak > 0 else 1.0
+    scale = display.target_scale(peak)
     validation_target = validation_raw * scale
 
     def residual(index: np.ndarray) -> np.ndarray:
         return display.penalty(scene.render(index) * scale, display.forward(index))
 
+    def estimate_psnr() -> float:
+        error = display.squared_error(display.forward(validation), validation_target)
+        return psnr_from_mse(float(np.mean(error)) if error.size else 0.0, display.psnr_peak)
+
     def full_psnr() -> float:
         return chunked_psnr(lattice.chunks(), display.forward, lambda i: scene.reference(i) * scale,
-                            display.reach)
+                            display.psnr_peak, display.squared_error)
 
     sampler = make_sampler(options, scene)
     samples = RayStore(lattice.channels)
@@ -279,7 +283,13 @@ def synthesize(scene: Scene, display: DisplayModel, options: SynthesisOptions,
                         samples.add(index, scene.render(index) * scale)
             else:
                 batch = sampler.sample(residual, budget - scene.rays_rendered)
-                new = batch.index[~np.isin(batch.index, validation) & ~samples.contains(batch.index)]
+                proposed = batch.index
+                if k == 1:
+                    known = display.initial_samples()
+                    proposed = np.concatenate([known[:max(budget - scene.rays_rendered - proposed.size, 0)],
+                                               proposed])
+                new = np.unique(proposed[~np.isin(proposed, validation)])
+                new = new[~samples.contains(new)]
                 samples.add(new, scene.render(new) * scale)
                 acceptance, restarts = batch.acceptance, batch.restarts
                 exhausted = batch.proposals == 0  # the budget affords no further proposal
@@ -292,7 +302,7 @@ def synthesize(scene: Scene, display: DisplayModel, options: SynthesisOptions,
                 display.update(display.prepare(samples.keys), samples.values, options.solver_iterations)
             optimize_s += time.perf_counter() - tick
 
-            estimate = psnr(display.forward(validation), validation_target, display.reach)
+            estimate = estimate_psnr()
             true_psnr = full_psnr() if options.evaluate == "every" else None
             result.history.append(Iteration(k, scene.rays_rendered, samples.keys.size, estimate, true_psnr,
                                             time.perf_counter() - start, acceptance, restarts))

@@ -7,6 +7,7 @@ from typing import Any
 
 import numpy as np
 
+from hwdisplay.metrics import squared_difference
 from hwdisplay.rays import RayLattice
 
 
@@ -39,10 +40,28 @@ class DisplayModel(ABC):
     def forward(self, index: np.ndarray) -> np.ndarray:
         """Emitted radiance ``f_ξ`` of rays, shape ``(n, channels)`` (Eq. 1)."""
 
+    def target_scale(self, peak: float) -> float:
+        """The factor that takes the target into ``[0, reach]`` given its largest radiance ``peak``."""
+        return min(1.0, self.reach / peak) if peak > 0 else 1.0
+
+    def squared_error(self, emitted: np.ndarray, target: np.ndarray) -> np.ndarray:
+        """Squared error in the domain ``psnr_db`` is measured in (linear radiance), per ray and channel."""
+        return squared_difference(emitted, target)
+
+    @property
+    def psnr_peak(self) -> float:
+        """The peak value of the PSNR: the display's reach."""
+        return self.reach
+
     def penalty(self, target: np.ndarray, emitted: np.ndarray) -> np.ndarray:
         """Penalty ρ per ray, summed over channels: the squared error ``(l - f_ξ)²`` (Eq. 2)."""
         diff = np.asarray(target, dtype=np.float64) - emitted
         return np.einsum("ij,ij->i", diff, diff)
+
+    def initial_samples(self) -> np.ndarray:
+        """Rays the display knows matter before any residual exists (rendered and solved on in the first
+        iteration of Algorithm 2, and counted like every other sample); none by default."""
+        return np.zeros(0, dtype=np.int64)
 
     @abstractmethod
     def prepare(self, index: np.ndarray) -> Any:

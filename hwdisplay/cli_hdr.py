@@ -1,0 +1,140 @@
+"""The ``hwdisplay hdr`` commands: ``hdr synth`` (LED levels and LCD for HDR targets) and ``hdr play`` (the
+LCD on a panel, the LEDs over serial or USB)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from hwdisplay.errors import InputError
+
+
+def _leds(text: str) -> tuple[int, int]:
+    try:
+        cols, rows = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected COLUMNSxROWS, e.g. 32x18, got {text!r}") from None
+    return cols, rows
+
+
+def add_hdr_parser(sub) -> None:
+    """Add ``hdr synth`` and ``hdr play`` to the subcommands ``sub``."""
+    hdr = sub.add_parser("hdr", help="HDR dual modulation: optimized LED backlight + LCD (Sec. 5.4)",
+                         description="HDR displays: an LCD in front of a blurred LED backlight (Eq. 11-12).")
+    commands = hdr.add_subparsers(dest="hdr_command", metavar="HDR_COMMAND", required=True)
+    p = commands.add_parser("synth", help="LED levels and LCD images for HDR targets",
+                            description="Compute LED levels and LCD images for an HDR image or animation and "
+                                        "write a result directory (lcd/lcd_FFF.png 16-bit LCD, leds.csv, views/, "
+                                        "result.json with the log-luminance PSNR, relative error and backlight "
+                                        "power of the solution and of the greedy baseline).")
+    p.add_argument("targets", nargs="+", metavar="IMAGE.exr",
+                   help="a linear HDR EXR, several EXRs (the frames of an animation, in order), or "
+                        "builtin:hdr / builtin:comet[?frames=N&height=H&width=W]")
+    p.add_argument("--out", type=Path, required=True, metavar="DIR", help="the result directory")
+    p.add_argument("--method", choices=("greedy", "adaptive", "full"), default="adaptive",
+                   help="greedy: Seetzen et al. 2004 (the baseline); adaptive: Eq. 12 on a fraction of the pixels "
+                        "chosen by the Metropolis-Hastings chains; full: Eq. 12 on every pixel (default adaptive)")
+    p.add_argument("--seed", type=int, default=0, help="seed of every random process (default 0)")
+    p.add_argument("--prototype", type=Path, metavar="FILE",
+                   help="take the LED grid, PSF, leakage and LCD bit depth from this prototype's [backlight]")
+    p.add_argument("--leds", type=_leds, default=None, metavar="COLSxROWS", help="LED grid (default 32x18)")
+    p.add_argument("--psf-sigma", type=float, default=None, metavar="S",
+                   help="Gaussian PSF sigma in LED pitches (default 1)")
+    p.add_argument("--leakage", type=float, default=None, help="LCD transmittance when closed (default 0.001)")
+    p.add_argument("--lcd-bits", type=int, default=None, help="LCD bit depth (default: the prototype's, else 10)")
+    p.add_argument("--exposure", type=float, default=None,
+                   help="factor from file values to full white (default: the 99th percentile luminance of the "
+                        "first frame maps to full white)")
+    p.add_argument("--pixel-budget", type=float, default=0.25, metavar="F",
+                   help="adaptive: fraction of the pixels in the LED subproblem (default 0.25)")
+    p.add_argument("--iterations", type=int, default=30, help="adaptive/full: iterations of Algorithm 2 "
+                                                             "(default 30; full uses 10)")
+    p.add_argument("--power", type=float, default=0.0, help="weight of the power-saving term of Γ (default 0)")
+    p.add_argument("--smooth", type=float, default=0.0, help="weight of the LED smoothness term of Γ (default 0)")
+    p.add_argument("--temporal", choices=("filtered", "independent"), default="filtered",
+                   help="animations: tie each frame's backlight to the previous one (the spatio-temporal PSF of "
+                        "Eq. 12) or solve every frame alone (default filtered)")
+    p.add_argument("--temporal-weight", type=float, default=0.01, metavar="W",
+                   help="weight of the temporal term (default 0.01; benchmarks/hdr.py measures the trade-off)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+    p = commands.add_parser("play", help="play an HDR result: LCD on a panel, LEDs over serial/USB",
+                            description="Play an HDR result (of hwdisplay hdr synth) on a prototype: the LCD on its "
+                                        "panel window (or the virtual panel), the LED levels over the backlight's "
+                                        "transport, latched with the LCD's frame flip.")
+    p.add_argument("result", type=Path, metavar="RESULT_DIR", help="a result directory of hwdisplay hdr synth")
+    p.add_argument("--prototype", type=Path, required=True, metavar="FILE", help="the prototype file")
+    p.add_argument("--backlight", default=None, metavar="URL",
+                   help="serial:///dev/ttyACM0, a device path, socket://host:port, rfc2217://host:port, "
+                        "usb:VID:PID or virtual (default: the prototype's)")
+    p.add_argument("--protocol", choices=("native", "adalight", "tpm2"), default=None,
+                   help="LED protocol (default: the prototype's)")
+    p.add_argument("--virtual", action="store_true", help="the LCD on the headless virtual panel")
+    p.add_argument("--frames", type=int, default=None, metavar="N", help="frames to show (default: all, once)")
+    p.add_argument("--loop", action="store_true", help="repeat until Esc/Q")
+    p.add_argument("--frame-rate", type=float, default=None, metavar="HZ",
+                   help="animation frames per second (default: one frame per refresh)")
+
+
+def _backlight_settings(args: argparse.Namespace, height: int, width: int):
+    """The backlight and display options from the prototype's [backlight] table and the options."""
+    from hwdisplay.hdr import make_backlight
+
+    spec = None
+    if args.prototype is not None:
+        from drivers.prototype import load_prototype
+
+        spec = load_prototype(args.prototype).backlight
+        if spec is None:
+            raise InputError(f"--prototype {args.prototype}: has no [backlight] table")
+    leds = args.leds or (tuple(spec.leds) if spec else (32, 18))
+    sigma = args.psf_sigma if args.psf_sigma is not None else (spec.psf_sigma if spec else 1.0)
+    psf = spec.psf_kernel() if spec is not None and args.psf_sigma is None else None
+    leakage = args.leakage if args.leakage is not None else (spec.leakage if spec else 1e-3)
+    bits = args.lcd_bits if args.lcd_bits is not None else 10
+    return make_backlight(height, width, leds, sigma, psf), {"leakage": leakage, "lcd_bits": bits}
+
+
+def cmd_hdr_synth(args: argparse.Namespace) -> int:
+    """``hwdisplay hdr synth``."""
+    from hwdisplay.hdr import check_exposure_warning, open_hdr_target, run_hdr, write_hdr_result
+    from hwdisplay.io.results import check_output_path
+    from hwdisplay.synthesis import SynthesisOptions
+
+    check_output_path(args.out)
+    target = open_hdr_target(args.targets, args.exposure)
+    check_exposure_warning(target)
+    _, height, width, _ = target.frames.shape
+    backlight, display = _backlight_settings(args, height, width)
+    pixels = height * width
+    options = SynthesisOptions(method=args.method if args.method != "greedy" else "full",
+                               samples_per_iteration=max(1000, pixels // 32), solver_iterations=20,
+                               max_iterations=args.iterations if args.method == "adaptive" else 10,
+                               ray_budget=args.pixel_budget if args.method == "adaptive" else None,
+                               sigma=(0.0, 0.0, 0.0, 3.0, 3.0), seed=args.seed)
+    options.check()
+    run = run_hdr(target, backlight, args.method, args.temporal, options, progress=not args.quiet,
+                  power=args.power, smooth=args.smooth, temporal_weight=args.temporal_weight, **display)
+    s = write_hdr_result(run, args.out)
+    print(f"hdr {args.method}: log-luminance PSNR {s['psnr_db']:.2f} dB (greedy {s['psnr_greedy_db']:.2f} dB), "
+          f"relative error {s['relative_error']:.4f} (greedy {s['relative_error_greedy']:.4f}), backlight power "
+          f"{100 * s['backlight_power']:.1f}% (greedy {100 * s['backlight_power_greedy']:.1f}%), "
+          f"{100 * s['pixels_used_fraction']:.1f}% of the pixels in the LED subproblem, {s['frames']} frame(s)"
+          + (f", walking-LED {s['walking_led']:.4f}" if s["frames"] > 1 else "")
+          + f", {s['wall_s']:.1f} s -> {args.out}")
+    return 0
+
+
+def cmd_hdr_play(args: argparse.Namespace) -> int:
+    """``hwdisplay hdr play``."""
+    from hwdisplay.hdr_play import play_result
+
+    report = play_result(args.result, args.prototype, backlight_url=args.backlight, protocol=args.protocol,
+                         virtual=args.virtual, frames=args.frames, loop=args.loop, frame_rate=args.frame_rate)
+    print(f"hdr play: {report.text()}" if hasattr(report, "text") else f"hdr play: {report}")
+    return 0
+
+
+def cmd_hdr(args: argparse.Namespace) -> int:
+    """``hwdisplay hdr …``: dispatch to the HDR command."""
+    return {"synth": cmd_hdr_synth, "play": cmd_hdr_play}[args.hdr_command](args)

@@ -1,0 +1,239 @@
+"""HDR runs (Sec. 5.4): targets in, LED levels and LCD images out, stills and animations, and the result
+directory that ``hwdisplay hdr play`` streams.
+
+- Targets: an EXR file, several EXR files (the frames of an animation, in order) or a built-in
+  (``builtin:hdr``, ``builtin:comet``). Values must be finite and non-negative (a clear error names the
+  file otherwise). They are brought into display units (1 = full white) by ``exposure``: by default the
+  99th percentile luminance of the first frame maps to full white; what lies above clips, and the share of
+  clipped pixels is reported.
+- Methods: ``greedy`` (Seetzen et al. 2004, the baseline), ``adaptive`` (Algorithm 2: Eq. 12 on the pixels
+  the Metropolis–Hastings chains choose) and ``full`` (Eq. 12 on every pixel).
+- Animations: ``independent`` solves every frame as a still; ``filtered`` solves frame n after frame
+  n−1, warm-started from its LED levels, with the temporal term of
+  :meth:`~hwdisplay.displays.hdr.HDRDisplay.set_previous` (the spatio-temporal PSF h(x, t)).
+- The walking-LED metric (:func:`walking_led`): the RMS frame-to-frame change of log10 backlight over the
+  pixels where the target did not change.
+
+Result directory::
+
+    result.json        the record: log-luminance PSNR (psnr_db), relative error, backlight power, the
+                       greedy baseline's, per-frame values, walking-LED metric, timings, configuration
+    lcd/lcd_FFF.png    the LCD ξ_f of frame FFF, 16-bit RGB transmittance (and lcd_FFF.exr, float)
+    leds.csv           one row per frame, one column per LED (row-major from the top-left), in [0, 1]
+    views/             tone-mapped target, shown image and backlight per frame (8-bit PNG, log scale)
+"""
+
+from __future__ import annotations
+
+import json
+import time
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy import ndimage
+
+from hwdisplay.displays.backlight import Backlight
+from hwdisplay.displays.hdr import HDRDisplay, luminance
+from hwdisplay.errors import InputError
+from hwdisplay.io.images import check_finite_nonnegative, read_exr, write_exr, write_png
+from hwdisplay.scenes.lightfield import LightFieldScene
+from hwdisplay.synthesis import SynthesisOptions, json_ready, synthesize
+
+HDR_METHODS = ("greedy", "adaptive", "full")
+TEMPORAL = ("filtered", "independent")
+#: Luminance change (log10) below which a pixel counts as static between frames, and the dilation (pixels)
+#: of the changed region: the walking-LED metric and the temporal term look only where nothing moved.
+STATIC_CHANGE, STATIC_MARGIN = 0.01, 3
+#: Luminance quantile of the first frame that the automatic exposure maps to full white.
+EXPOSURE_QUANTILE = 0.99
+
+
+@dataclass
+class HDRTarget:
+    """Frames ``(F, H, W, C)`` in display units, the exposure that took them there, and their name."""
+
+    frames: np.ndarray
+    exposure: float
+    name: str
+    clipped: float = 0.0
+
+
+def open_hdr_target(specs: list[str], exposure: float | None = None) -> HDRTarget:
+    """Read and expose an HDR target (see the module docstring): EXR paths in frame order, or one built-in."""
+    from urllib.parse import parse_qsl
+
+    from hwdisplay.scenes.hdr import open_hdr_builtin
+
+    if not specs:
+        raise InputError("no HDR target given")
+    if len(specs) == 1 and specs[0].startswith("builtin:"):
+        path, _, query = specs[0].partition("?")
+        raw = open_hdr_builtin(path[len("builtin:"):], dict(parse_qsl(query)), specs[0])
+        name = specs[0]
+    else:
+        images = []
+        for spec in specs:
+            file = Path(spec)
+            if file.suffix.lower() != ".exr":
+                raise InputError(f"{spec}: an HDR target must be an OpenEXR file (linear values)")
+            if not file.is_file():
+                raise InputError(f"{spec}: no such file")
+            image = read_exr(file)
+            check_finite_nonnegative(image, file)
+            if images and image.shape != images[0].shape:
+                raise InputError(f"{spec}: {image.shape[1]}x{image.shape[0]} differs from the first frame's "
+                                 f"{images[0].shape[1]}x{images[0].shape[0]}")
+            images.append(image)
+        raw = np.stack(images)
+        name = specs[0] if len(specs) == 1 else f"{specs[0]} … ({len(specs)} frames)"
+    if exposure is None:
+        key = float(np.quantile(luminance(raw[0]), EXPOSURE_QUANTILE))
+        exposure = 1.0 / key if key > 0 else 1.0
+    elif not (np.isfinite(exposure) and exposure > 0):
+        raise InputError(f"--exposure must be a positive number, got {exposure}")
+    frames = raw.astype(np.float64) * exposure
+    clipped = float(np.mean(frames.max(axis=-1) > 1.0))
+    return HDRTarget(np.minimum(frames, 1.0), float(exposure), name, clipped)
+
+
+def make_backlight(height: int, width: int, leds: tuple[int, int], psf_sigma: float = 1.0,
+                   psf: np.ndarray | None = None) -> Backlight:
+    """The backlight for an LCD of ``height × width``: a ``leds = (columns, rows)`` grid with a Gaussian PSF
+    of ``psf_sigma`` LED pitches, or the measured kernel ``psf`` (at LCD pixel resolution)."""
+    cols, rows = leds
+    if psf is None:
+        return Backlight.gaussian(height, width, rows, cols, psf_sigma)
+    from hwdisplay.displays.backlight import grid_positions
+
+    return Backlight(height, width, grid_positions(rows, cols, height, width), psf, (rows, cols))
+
+
+def walking_led(backlights: np.ndarray, frames: np.ndarray, floor: float = 1e-5) -> float:
+    """The walking-LED metric: RMS over frame transitions and static pixels (target luminance unchanged by
+    more than ``STATIC_CHANGE`` decades, ``STATIC_MARGIN`` pixels away from any change) of the change of
+    ``log10(B + δ)``; 0 for a single frame."""
+    values = []
+    for t in range(1, len(backlights)):
+        static = static_pixels(frames[t - 1], frames[t], floor)
+        change = np.log10(backlights[t] + floor) - np.log10(backlights[t - 1] + floor)
+        if static.any():
+            values.append(float(np.mean(change[static] ** 2)))
+    return float(np.sqrt(np.mean(values))) if values else 0.0
+
+
+def static_pixels(previous: np.ndarray, current: np.ndarray, floor: float = 1e-5) -> np.ndarray:
+    """Where the target's luminance did not change between two frames ``(H, W, C)``: boolean ``(H, W)``."""
+    change = np.abs(np.log10(luminance(current) + floor) - np.log10(luminance(previous) + floor))
+    return ~ndimage.binary_dilation(change > STATIC_CHANGE, iterations=STATIC_MARGIN)
+
+
+@dataclass
+class HDRRun:
+    """What an HDR run produced: per frame the LED levels, LCD, backlight and measures, and the record."""
+
+    target: HDRTarget
+    method: str
+    temporal: str
+    leds: list[np.ndarray] = field(default_factory=list)
+    lcd: list[np.ndarray] = field(default_factory=list)
+    backlight: list[np.ndarray] = field(default_factory=list)
+    emitted: list[np.ndarray] = field(default_factory=list)
+    frames: list[dict[str, Any]] = field(default_factory=list)
+    config: dict[str, Any] = field(default_factory=dict)
+    wall_s: float = 0.0
+
+    def summary(self) -> dict[str, Any]:
+        """The ``result.json`` record: means over frames of the per-frame measures, and the frames."""
+        mean = {key: float(np.mean([f[key] for f in self.frames])) for key in
+                ("psnr_db", "relative_error", "backlight_power", "psnr_greedy_db", "relative_error_greedy",
+                 "backlight_power_greedy", "pixels_used_fraction")}
+        frames = self.target.frames
+        return json_ready({
+            "display": "hdr", "method": self.method, "temporal": self.temporal, "scene": self.target.name,
+            "frames": len(self.frames), "lcd_size": [frames.shape[2], frames.shape[1]],
+            "led_grid": self.config.get("led_grid"), "exposure": self.target.exposure,
+            "clipped_fraction": self.target.clipped, **mean,
+            "psnr_min_db": float(np.min([f["psnr_db"] for f in self.frames])),
+            "walking_led": walking_led(np.asarray(self.backlight), frames),
+            "wall_s": self.wall_s, "display_config": self.config, "per_frame": self.frames,
+        })
+
+
+def run_hdr(target: HDRTarget, backlight: Backlight, method: str = "adaptive", temporal: str = "filtered",
+            options: SynthesisOptions | None = None, progress: bool = False, **display: Any) -> HDRRun:
+    """Solve every frame of ``target`` on ``backlight`` with ``method`` (see the module docstring).
+
+    ``options`` are the synthesis loop's (for ``adaptive``/``full``; the pixel budget is
+    ``ray_budget``); ``display`` are :class:`~hwdisplay.displays.hdr.HDRDisplay`'s keyword arguments
+    (leakage, lcd_bits, power, smooth, temporal weight as ``temporal_weight``).
+    """
+    if method not in HDR_METHODS:
+        raise InputError(f"--method must be one of {', '.join(HDR_METHODS)}, got {method!r}")
+    if temporal not in TEMPORAL:
+        raise InputError(f"--temporal must be one of {', '.join(TEMPORAL)}, got {temporal!r}")
+    options = options or SynthesisOptions()
+    weight = display.pop("temporal_weight", 0.01)
+    start = time.perf_counter()
+    run = HDRRun(target, method, temporal)
+    previous: HDRDisplay | None = None
+    for n, frame in enumerate(target.frames):
+        tied = temporal == "filtered" and previous is not None and method != "greedy"
+        model = HDRDisplay(frame, backlight, exposure=target.exposure, temporal=weight if tied else 0.0,
+                           **display)
+        used = 0.0
+        tick = time.perf_counter()
+        if method != "greedy":
+            if tied:
+                model.leds = previous.leds
+                model.set_previous(previous.backlight_image, static_pixels(target.frames[n - 1], frame))
+            scene = LightFieldScene(frame[None, None].astype(np.float32), f"{target.name}#frame={n}")
+            frame_options = SynthesisOptions(**{**options.__dict__, "seed": options.seed + n, "evaluate": "none"})
+            result = synthesize(scene, model, frame_options, progress=progress)
+            used = result.sample_index.size / model.backlight.pixels
+        record = {"frame": n, **model.measures(), **model.evaluation(None), "pixels_used_fraction": used,
+                  "solve_s": time.perf_counter() - tick}
+        if method == "greedy":
+            record["pixels_used_fraction"] = 1.0
+        run.frames.append(record)
+        run.leds.append(model.leds.copy())
+        run.lcd.append(model.lcd_image())
+        run.backlight.append(model.backlight_image.copy())
+        run.emitted.append(model.emitted_image())
+        run.config = model.config()
+        previous = model
+    run.wall_s = time.perf_counter() - start
+    return run
+
+
+def _log_tonemap(image: np.ndarray, floor: float = 1e-5) -> np.ndarray:
+    """Display units to [0, 1] on a log scale from ``floor`` to 1 (for looking at, not for playback)."""
+    return np.clip(np.log10(np.maximum(image, 0.0) + floor) / -np.log10(floor) + 1.0, 0.0, 1.0)
+
+
+def write_hdr_result(run: HDRRun, out: str | Path) -> dict[str, Any]:
+    """Write the result directory of ``run`` atomically (layout in the module docstring); its record."""
+    from hwdisplay.io.results import atomic_directory
+
+    summary = run.summary()
+    with atomic_directory(out) as work:
+        (work / "lcd").mkdir()
+        (work / "views").mkdir()
+        for n, (lcd, emitted, backlight) in enumerate(zip(run.lcd, run.emitted, run.backlight, strict=True)):
+            write_png(work / "lcd" / f"lcd_{n:03d}.png", lcd, bits=16)
+            write_exr(work / "lcd" / f"lcd_{n:03d}.exr", lcd.astype(np.float32))
+            write_png(work / "views" / f"target_{n:03d}.png", _log_tonemap(run.target.frames[n]), bits=8)
+            write_png(work / "views" / f"shown_{n:03d}.png", _log_tonemap(emitted), bits=8)
+            write_png(work / "views" / f"backlight_{n:03d}.png", _log_tonemap(backlight), bits=8)
+        np.savetxt(work / "leds.csv", np.asarray(run.leds), delimiter=",", fmt="%.6f")
+        (work / "result.json").write_text(json.dumps(summary, indent=2))
+    return summary
+
+
+def check_exposure_warning(target: HDRTarget) -> None:
+    """Warn when much of the target lies above full white (it clips)."""
+    if target.clipped > 0.05:
+        warnings.warn(f"{target.name}: {100 * target.clipped:.1f}% of the pixels are above full white at "
+                      f"exposure {target.exposure:g} and clip (lower --exposure)", stacklevel=2)
