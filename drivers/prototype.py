@@ -18,9 +18,23 @@ A prototype is a TOML file (an annotated example: ``calibration/example-prototyp
     fullscreen = true          # false: a window at `window_position` on the monitor (tests, previews)
     window_position = [0, 0]
 
-    [backlight]                # optional (the HDR issue drives it)
-    url = "serial:///dev/ttyACM0"
-    protocol = "native"
+    [backlight]                # optional: an LED backlight behind one panel, the HDR display (Sec. 5.4, Eq. 11)
+    url = "serial:///dev/ttyACM0"   # or "/dev/ttyACM0", "usb:16c0:05dc", "socket://host:port", "loop://", "virtual"
+    protocol = "native"        # native | adalight | tpm2 (drivers/backlight/PROTOCOL.md)
+    leds = [32, 18]            # required: the LED grid, columns x rows (1x1 up to the LCD's pixel grid)
+    led_count = 576            # optional; must equal columns x rows
+    psf = "gaussian"           # or the path (relative to this file) of a measured kernel in EXR: odd size,
+                               # at LCD pixel resolution
+    psf_sigma = 1.0            # the Gaussian's sigma in LED pitches
+    leakage = 0.001            # the LCD's transmittance when closed
+    peak_nits = 4000.0         # full-white luminance
+    max_total = 0.6            # host-side power cap: the most a frame draws, as a fraction of all LEDs at peak
+    max_per_led = 1.0          # the most one LED is driven, as a fraction of its peak
+    lcd = "lcd"                # the panel (a [[panels]] name) that is the HDR display's LCD; default: the
+                               # only panel, else the one named "lcd"
+
+An annotated HDR example: ``calibration/example-hdr-prototype.toml``. The LEDs are numbered row-major from
+the top-left LED (as in ``leds.csv`` of an HDR result and on the wire).
 
 All panels share one refresh rate: each presented subframe shows subframe m on every panel at once.
 """
@@ -31,11 +45,16 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from drivers.calibration import PanelCalibration, calibration_from_table, load_profile
 from hwdisplay.errors import InputError
 from hwdisplay.io.config import read_toml
 
 LAYOUTS = ("span", "windows")
+BACKLIGHT_PROTOCOLS = ("native", "adalight", "tpm2")  # drivers.backlight.protocol.PROTOCOLS
+_BACKLIGHT_KEYS = {"url", "protocol", "leds", "led_count", "psf", "psf_sigma", "leakage", "peak_nits", "max_total",
+                   "max_per_led", "lcd"}
 _PANEL_KEYS = {"name", "monitor", "resolution", "refresh_hz", "bit_depth", "pixel_pitch_mm", "position_mm",
                "fullscreen", "window_position"}
 _TOP_KEYS = {"name", "layout", "calibration", "panels", "backlight"}
@@ -90,19 +109,116 @@ class PanelSpec:
 
 
 @dataclass
+class BacklightSpec:
+    """The ``[backlight]`` table: the LED backlight of an HDR display (Sec. 5.4, Eq. 11).
+
+    Attributes
+    ----------
+    leds
+        The LED grid ``(columns, rows)``.
+    url
+        Where the controller is (:func:`drivers.backlight.transport.open_transport`); ``"virtual"``: none.
+    protocol
+        ``native``, ``adalight`` or ``tpm2``.
+    psf
+        ``"gaussian"``, or the measured kernel's path as written in the file.
+    psf_path
+        The measured kernel's path, resolved against the prototype file (``None`` for the Gaussian).
+    psf_sigma
+        The Gaussian PSF's sigma in LED pitches.
+    leakage
+        The LCD's transmittance when closed.
+    peak_nits
+        Full-white luminance (all LEDs at peak, LCD open).
+    max_total, max_per_led
+        The host-side power caps (:func:`drivers.backlight.driver.power_cap`), fractions in [0, 1].
+    lcd
+        The panel that is the HDR display's LCD.
+    """
+
+    leds: tuple[int, int]
+    url: str = "virtual"
+    protocol: str = "native"
+    psf: str = "gaussian"
+    psf_path: Path | None = None
+    psf_sigma: float = 1.0
+    leakage: float = 1e-3
+    peak_nits: float = 4000.0
+    max_total: float = 1.0
+    max_per_led: float = 1.0
+    lcd: str = "lcd"
+    _kernel: np.ndarray | None = field(default=None, repr=False, compare=False)
+
+    @property
+    def columns(self) -> int:
+        """LED columns."""
+        return self.leds[0]
+
+    @property
+    def rows(self) -> int:
+        """LED rows."""
+        return self.leds[1]
+
+    @property
+    def led_count(self) -> int:
+        """``columns × rows``: the LEDs per frame, row-major from the top-left."""
+        return self.leds[0] * self.leds[1]
+
+    def psf_kernel(self) -> np.ndarray | None:
+        """The measured PSF kernel ``(h, w)`` float64 (odd size, at LCD pixel resolution; the channels of an RGB
+        EXR are averaged), or ``None`` for the Gaussian.
+
+        Raises
+        ------
+        InputError
+            If the file is missing or unreadable, or the kernel is not odd-sized, finite, non-negative and
+            non-zero.
+        """
+        if self.psf_path is None:
+            return None
+        if self._kernel is None:
+            from hwdisplay.io.images import read_exr
+
+            if not self.psf_path.is_file():
+                raise InputError(f"backlight psf {self.psf_path}: file not found")
+            kernel = np.asarray(read_exr(self.psf_path), dtype=np.float64).mean(axis=2)
+            h, w = kernel.shape
+            if h % 2 == 0 or w % 2 == 0:
+                raise InputError(f"backlight psf {self.psf_path}: the kernel must be of odd size, got {w}x{h}")
+            if not np.all(np.isfinite(kernel)) or kernel.min() < 0 or kernel.max() <= 0:
+                raise InputError(f"backlight psf {self.psf_path}: the kernel must be finite, non-negative and "
+                                 "not all zero")
+            self._kernel = kernel
+        return self._kernel
+
+
+@dataclass
 class Prototype:
     """A display prototype: its panels, front to back, and how they are laid out on the desktop."""
 
     panels: list[PanelSpec]
     name: str = "prototype"
     layout: str = "span"
-    backlight: dict[str, Any] | None = None
+    backlight: BacklightSpec | None = None
     source: Path | None = None
 
     @property
     def refresh_hz(self) -> float:
         """The shared refresh rate of the panels."""
         return self.panels[0].refresh_hz
+
+    @property
+    def lcd(self) -> PanelSpec:
+        """The HDR display's LCD panel (``backlight.lcd``).
+
+        Raises
+        ------
+        InputError
+            If the prototype has no ``[backlight]`` table.
+        """
+        if self.backlight is None:
+            raise InputError(f"{self.source or 'prototype'}: has no [backlight] table (an HDR display needs one)")
+        return self.panel(self.backlight.lcd)
 
     def panel(self, name: str) -> PanelSpec:
         """The panel showing layer ``name``."""
@@ -191,6 +307,77 @@ def _panel(table: dict[str, Any], i: int, path: Path, profile: dict[str, dict[st
     )
 
 
+def _fraction(table: dict[str, Any], key: str, where: str, default: float, low_open: bool = False) -> float:
+    value = table.get(key, default)
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise InputError(f"{where}.{key} must be a number, got {value!r}")
+    if not (0.0 < value <= 1.0 if low_open else 0.0 <= value <= 1.0):
+        raise InputError(f"{where}.{key} must be in {'(0, 1]' if low_open else '[0, 1]'}, got {value!r}")
+    return float(value)
+
+
+def _backlight(table: Any, path: Path, panels: list[PanelSpec]) -> BacklightSpec:
+    """The ``[backlight]`` table (see the module docstring); every problem is an ``InputError``."""
+    where = f"{path}: backlight"
+    if not isinstance(table, dict):
+        raise InputError(f"{path}: backlight must be a table")
+    unknown = set(table) - _BACKLIGHT_KEYS
+    if unknown:
+        raise InputError(f"{where}: unknown key(s) {', '.join(sorted(unknown))} "
+                         f"(known: {', '.join(sorted(_BACKLIGHT_KEYS))})")
+    names = [p.name for p in panels]
+    lcd = table.get("lcd", names[0] if len(names) == 1 else "lcd")
+    if not isinstance(lcd, str) or lcd not in names:
+        raise InputError(f"{where}.lcd must name a panel ({', '.join(names)}), got {lcd!r}")
+    panel = panels[names.index(lcd)]
+    if "leds" not in table:
+        raise InputError(f"{where}: missing 'leds' (the LED grid, [columns, rows])")
+    leds = _pair(table["leds"], f"{where}.leds", positive=True)
+    if leds[0] > panel.width or leds[1] > panel.height:
+        raise InputError(f"{where}.leds = {list(leds)}: more LEDs than the LCD {lcd!r} has pixels "
+                         f"({panel.width}x{panel.height})")
+    count = leds[0] * leds[1]
+    if "led_count" in table:
+        n = table["led_count"]
+        if isinstance(n, bool) or not isinstance(n, int):
+            raise InputError(f"{where}.led_count must be an integer, got {n!r}")
+        if n != count:
+            raise InputError(f"{where}.led_count = {n} but leds = {list(leds)} is {leds[0]} x {leds[1]} = {count} "
+                             "LEDs")
+    from drivers.backlight.protocol import MAX_LEDS
+
+    if count > MAX_LEDS:
+        raise InputError(f"{where}.leds = {list(leds)}: {count} LEDs, the protocol carries at most {MAX_LEDS}")
+    url = table.get("url", "virtual")
+    if not isinstance(url, str) or not url.strip():
+        raise InputError(f"{where}.url must be a non-empty string, got {url!r}")
+    protocol = table.get("protocol", "native")
+    if protocol not in BACKLIGHT_PROTOCOLS:
+        raise InputError(f"{where}.protocol must be one of {', '.join(BACKLIGHT_PROTOCOLS)}, got {protocol!r}")
+    psf = table.get("psf", "gaussian")
+    if not isinstance(psf, str) or not psf:
+        raise InputError(f"{where}.psf must be \"gaussian\" or the path of an EXR kernel, got {psf!r}")
+    psf_path = None
+    if psf != "gaussian":
+        psf_path = path.parent / psf
+        if not psf_path.is_file():
+            raise InputError(f"{where}.psf: file not found: {psf_path}")
+    sigma = _number(table.get("psf_sigma", 1.0), f"{where}.psf_sigma")
+    peak = _number(table.get("peak_nits", 4000.0), f"{where}.peak_nits")
+    spec = BacklightSpec(leds=leds, url=url.strip(), protocol=protocol, psf=psf, psf_path=psf_path, psf_sigma=sigma,
+                         leakage=_fraction(table, "leakage", where, 1e-3),
+                         peak_nits=peak,
+                         max_total=_fraction(table, "max_total", where, 1.0),
+                         max_per_led=_fraction(table, "max_per_led", where, 1.0),
+                         lcd=lcd)
+    if psf_path is not None:
+        try:
+            spec.psf_kernel()
+        except InputError as error:
+            raise InputError(f"{where}.psf: {error}") from None
+    return spec
+
+
 def load_prototype(path: str | Path) -> Prototype:
     """Read and check a prototype file (see the module docstring); every problem is an ``InputError``."""
     path = Path(path)
@@ -219,8 +406,6 @@ def load_prototype(path: str | Path) -> Prototype:
     if len(rates) > 1:
         raise InputError(f"{path}: all panels must share one refresh rate for lock-step subframes, got "
                          f"{sorted(rates)} Hz")
-    backlight = data.get("backlight")
-    if backlight is not None and not isinstance(backlight, dict):
-        raise InputError(f"{path}: backlight must be a table")
+    backlight = _backlight(data["backlight"], path, panels) if "backlight" in data else None
     return Prototype(panels, name=str(data.get("name", path.stem)), layout=layout, backlight=backlight,
                      source=path)

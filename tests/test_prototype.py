@@ -97,3 +97,77 @@ def test_calibration_rejects_bad_values():
         PanelCalibration(bits=9)
     with pytest.raises(InputError, match="non-decreasing"):
         PanelCalibration(lut=np.tile(np.arange(65536, dtype=np.uint16)[::-1], (3, 1)))
+
+
+# ---- the [backlight] table (HDR) -------------------------------------------------------------------------
+
+HDR_EXAMPLE = Path(__file__).resolve().parents[1] / "calibration" / "example-hdr-prototype.toml"
+LCD = "[[panels]]\nname = 'lcd'\nresolution = [64, 36]\nrefresh_hz = 60\n"
+
+
+def hdr_file(tmp_path, backlight: str, panels: str = LCD):
+    return write(tmp_path, panels + "\n[backlight]\n" + backlight)
+
+
+def test_the_documented_hdr_example_loads():
+    p = load_prototype(HDR_EXAMPLE)
+    b = p.backlight
+    assert [s.name for s in p.panels] == ["lcd"] and p.lcd.resolution == (1920, 1080) and p.refresh_hz == 60
+    assert b.url == "serial:///dev/ttyACM0" and b.protocol == "native" and b.leds == (32, 18)
+    assert (b.columns, b.rows, b.led_count) == (32, 18, 576)
+    assert b.psf == "gaussian" and b.psf_path is None and b.psf_kernel() is None and b.psf_sigma == 1.0
+    assert (b.leakage, b.peak_nits, b.max_total, b.max_per_led, b.lcd) == (0.001, 4000.0, 0.6, 1.0, "lcd")
+
+
+def test_backlight_defaults_and_a_measured_psf(tmp_path):
+    from hwdisplay.io.images import write_exr
+
+    kernel = np.zeros((5, 7, 3), np.float32)
+    kernel[2, 3] = 1.0
+    kernel[1, 3] = 0.5
+    write_exr(tmp_path / "psf.exr", kernel)
+    b = load_prototype(hdr_file(tmp_path, "leds = [4, 2]\npsf = 'psf.exr'\n")).backlight
+    assert (b.url, b.protocol, b.lcd, b.max_total, b.max_per_led) == ("virtual", "native", "lcd", 1.0, 1.0)
+    assert b.psf_path == tmp_path / "psf.exr"
+    k = b.psf_kernel()
+    assert k.shape == (5, 7) and k[2, 3] == 1.0 and k[1, 3] == 0.5
+    assert load_prototype(EXAMPLE).backlight is None
+
+
+@pytest.mark.parametrize("backlight, message", [
+    ("leds = [32, 18]\nled_count = 570\n", r"led_count = 570 but leds = \[32, 18\] is 32 x 18 = 576"),
+    ("leds = [4, 2]\nbrightness = 1\n", r"unknown key\(s\) brightness"),
+    ("leds = [4, 2]\npsf = 'measured.exr'\n", r"psf: file not found: .*measured.exr"),
+    ("leds = [4, 2]\nprotocol = 'dmx'\n", "protocol must be one of native, adalight, tpm2, got 'dmx'"),
+    ("url = 'virtual'\n", "missing 'leds'"),
+    ("leds = [4]\n", "leds must be two positive integers"),
+    ("leds = [65, 2]\n", "more LEDs than the LCD 'lcd' has pixels"),
+    ("leds = [4, 2]\nmax_total = 1.5\n", r"max_total must be in \[0, 1\]"),
+    ("leds = [4, 2]\nmax_per_led = 'full'\n", "max_per_led must be a number"),
+    ("leds = [4, 2]\nleakage = -0.1\n", "leakage must be in"),
+    ("leds = [4, 2]\npsf_sigma = 0\n", "psf_sigma must be positive"),
+    ("leds = [4, 2]\nurl = 3\n", "url must be a non-empty string"),
+    ("leds = [4, 2]\nlcd = 'front'\n", "lcd must name a panel \\(lcd\\), got 'front'"),
+])
+def test_bad_backlight_tables(tmp_path, backlight, message):
+    path = hdr_file(tmp_path, backlight)
+    with pytest.raises(InputError, match=message) as info:
+        load_prototype(path)
+    assert str(path) in str(info.value)  # the file is named
+
+
+def test_backlight_lcd_defaults(tmp_path):
+    two = PANEL.format(name="front", hz=60) + PANEL.format(name="back", hz=60)
+    with pytest.raises(InputError, match="lcd must name a panel \\(front, back\\), got 'lcd'"):
+        load_prototype(hdr_file(tmp_path, "leds = [4, 2]\n", two))
+    assert load_prototype(hdr_file(tmp_path, "leds = [4, 2]\nlcd = 'back'\n", two)).lcd.name == "back"
+    one = PANEL.format(name="only", hz=60)
+    assert load_prototype(hdr_file(tmp_path, "leds = [4, 2]\n", one)).backlight.lcd == "only"
+
+
+def test_bad_measured_psf(tmp_path):
+    from hwdisplay.io.images import write_exr
+
+    write_exr(tmp_path / "even.exr", np.ones((4, 5, 3), np.float32))
+    with pytest.raises(InputError, match="odd size, got 5x4"):
+        load_prototype(hdr_file(tmp_path, "leds = [4, 2]\npsf = 'even.exr'\n"))
