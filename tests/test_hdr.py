@@ -1,0 +1,183 @@
+"""HDR dual modulation (Sec. 5.4, Eq. 11-12): the backlight operator, the solvers, extremes, animations, CLI."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from hwdisplay.cli import main
+from hwdisplay.displays.backlight import Backlight, gaussian_psf, grid_positions
+from hwdisplay.displays.hdr import HDRDisplay, greedy_leds, luminance
+from hwdisplay.errors import InputError
+from hwdisplay.hdr import open_hdr_target, run_hdr, walking_led
+from hwdisplay.io.images import write_exr
+from hwdisplay.scenes.hdr import comet, interior
+from hwdisplay.synthesis import SynthesisOptions
+
+SIGMA = (0.0, 0.0, 0.0, 3.0, 3.0)
+
+
+def _options(method: str, budget: float | None = 0.25, iterations: int = 20, per_iteration: int = 1000):
+    return SynthesisOptions(method=method, samples_per_iteration=per_iteration, max_iterations=iterations,
+                            solver_iterations=20, ray_budget=budget if method != "full" else None, sigma=SIGMA)
+
+
+def _still(target: np.ndarray, leds: tuple[int, int], method: str, **kw):
+    from hwdisplay.hdr import HDRTarget, make_backlight
+
+    t = HDRTarget(target[None].astype(np.float64), 1.0, "test")
+    backlight = make_backlight(target.shape[0], target.shape[1], leds)
+    return run_hdr(t, backlight, method, options=_options(method, **kw)).frames[0]
+
+
+# --- the operator H -------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("rows, cols", [(1, 1), (3, 5), (24, 40)])
+def test_backlight_rows_match_the_fft_and_adjoint(rows, cols):
+    b = Backlight.gaussian(24, 40, rows, cols, 0.8)
+    rng = np.random.default_rng(0)
+    levels = rng.random(b.count)
+    image = b.image(levels)
+    np.testing.assert_allclose(b.rows(np.arange(b.pixels)) @ levels, image.ravel(), atol=1e-9)
+    g = rng.random((24, 40))
+    assert np.isclose((image * g).sum(), levels @ b.adjoint(g))
+    assert np.isclose(b.image(np.ones(b.count)).max(), 1.0)  # full white is 1
+
+
+def test_backlight_rejects_bad_geometry():
+    with pytest.raises(InputError, match="outside"):
+        Backlight(10, 10, np.array([[0, 0], [10, 3]]), gaussian_psf(1.0, 3))
+    with pytest.raises(InputError, match="odd"):
+        Backlight(10, 10, grid_positions(2, 2, 10, 10), np.ones((4, 4)))
+    with pytest.raises(InputError, match="finer"):
+        grid_positions(20, 2, 10, 10)
+
+
+def test_objective_gradient_matches_finite_differences():
+    target = interior(36, 64)
+    target = np.minimum(target / np.quantile(luminance(target), 0.99), 1.0)
+    b = Backlight.gaussian(36, 64, 4, 8)
+    d = HDRDisplay(target, b, lcd_bits=8, power=1e-3, smooth=1e-2, temporal=0.1)
+    d.set_previous(b.image(np.full(b.count, 0.3)))
+    rng = np.random.default_rng(1)
+    x = 0.2 + 0.6 * rng.random(b.count)
+    for design in (d.prepare(np.arange(b.pixels)), d.prepare(rng.choice(b.pixels, 500, replace=False))):
+        value, grad = d._objective(x, design)
+        step = 1e-7 * rng.standard_normal(b.count)
+        assert d._objective(x + step, design)[0] - value == pytest.approx(grad @ step, rel=1e-3)
+
+
+# --- claims on real HDR content ---------------------------------------------------------------------------
+
+@pytest.mark.slow
+def test_adaptive_reaches_full_with_a_quarter_of_the_pixels_and_beats_greedy():
+    image = interior(135, 240)
+    target = np.minimum(image / np.quantile(luminance(image), 0.99), 1.0)
+    y = luminance(image)
+    assert y.max() / y.min() > 1e4  # high dynamic range content
+    full = _still(target, (16, 9), "full", iterations=10)
+    adaptive = _still(target, (16, 9), "adaptive")
+    assert adaptive["pixels_used_fraction"] <= 0.25
+    assert adaptive["psnr_db"] >= full["psnr_db"] - 0.3
+    assert adaptive["psnr_db"] > adaptive["psnr_greedy_db"] + 2.0
+    assert adaptive["relative_error"] < adaptive["relative_error_greedy"]
+
+
+# --- numerical extremes -------------------------------------------------------------------------------------
+
+def test_all_black_and_all_white():
+    black = _still(np.zeros((24, 32, 3)), (4, 3), "adaptive", iterations=3)
+    assert black["psnr_db"] == float("inf") and black["backlight_power"] == 0.0
+    white = _still(np.ones((24, 32, 3)), (4, 3), "adaptive", iterations=3)
+    # every LED at full drive: white is reached wherever the all-on backlight reaches 1 (the edges fall off)
+    assert white["backlight_power"] > 0.99 and np.isfinite(white["psnr_db"])
+    assert white["psnr_db"] >= white["psnr_greedy_db"] - 1e-9
+
+
+def test_single_bright_pixel_at_a_million(tmp_path):
+    image = np.full((32, 48, 3), 0.01, np.float32)
+    image[10, 20] = 1e6
+    write_exr(tmp_path / "spot.exr", image)
+    target = open_hdr_target([str(tmp_path / "spot.exr")])
+    assert target.frames.max() == 1.0 and 0 < target.clipped < 0.01  # the spot clips at full white
+    b = Backlight.gaussian(32, 48, 3, 4)
+    d = HDRDisplay(target.frames[0], b)
+    assert d.leds.max() == 1.0  # the greedy start lights the spot's LED fully
+    frame = run_hdr(target, b, "adaptive", options=_options("adaptive", iterations=5, per_iteration=200)).frames[0]
+    assert np.isfinite(frame["psnr_db"]) and frame["psnr_db"] >= frame["psnr_greedy_db"]
+
+
+@pytest.mark.parametrize("leds", [(1, 1), (16, 12)])
+def test_led_grid_of_one_and_of_the_pixel_grid(leds):
+    image = interior(12, 16)
+    target = np.minimum(image / np.quantile(luminance(image), 0.99), 1.0)
+    frame = _still(target, leds, "full", iterations=3)
+    assert np.isfinite(frame["psnr_db"]) and frame["psnr_db"] >= frame["psnr_greedy_db"] - 1e-9
+
+
+def test_nan_and_negative_exr_are_refused(tmp_path):
+    image = np.ones((8, 8, 3), np.float32)
+    image[2, 2, 0] = np.nan
+    write_exr(tmp_path / "nan.exr", image)
+    with pytest.raises(InputError, match="nan.exr"):
+        open_hdr_target([str(tmp_path / "nan.exr")])
+    image[2, 2, 0] = -1
+    write_exr(tmp_path / "neg.exr", image)
+    with pytest.raises(InputError, match="negative"):
+        open_hdr_target([str(tmp_path / "neg.exr")])
+    with pytest.raises(InputError, match="no such file"):
+        open_hdr_target([str(tmp_path / "missing.exr")])
+
+
+def test_greedy_modes():
+    b = Backlight.gaussian(8, 8, 2, 2)
+    y = np.zeros(64)
+    y[0] = 0.25
+    np.testing.assert_allclose(greedy_leds(y, b, "max"), [0.25, 0, 0, 0])
+    np.testing.assert_allclose(greedy_leds(y, b, "sqrt"), [0.5, 0, 0, 0])
+    with pytest.raises(InputError):
+        greedy_leds(y, b, "mean")
+
+
+# --- animations: the walking-LED artefact -------------------------------------------------------------------
+
+@pytest.mark.slow
+def test_temporal_term_lowers_the_walking_led_metric():
+    from hwdisplay.hdr import HDRTarget, make_backlight
+
+    frames = comet(frames=5, height=72, width=128, speed=0.07)
+    target = HDRTarget(frames.astype(np.float64), 1.0, "comet")
+    backlight = make_backlight(72, 128, (8, 4))
+    options = _options("adaptive", iterations=10, per_iteration=500)
+    runs = {mode: run_hdr(target, backlight, "adaptive", mode, options, temporal_weight=0.1)
+            for mode in ("independent", "filtered")}
+    greedy = run_hdr(target, backlight, "greedy")
+    walk = {k: walking_led(np.asarray(r.backlight), frames) for k, r in {**runs, "greedy": greedy}.items()}
+    assert walk["filtered"] < walk["independent"] / 2
+    assert walk["filtered"] < walk["greedy"]
+    assert walking_led(np.asarray(runs["filtered"].backlight[:1]), frames[:1]) == 0.0
+
+
+# --- command line --------------------------------------------------------------------------------------------
+
+def test_hdr_synth_writes_a_result(tmp_path, capsys):
+    out = tmp_path / "res"
+    assert main(["hdr", "synth", "builtin:comet?frames=2&height=36&width=64", "--out", str(out), "--leds", "8x4",
+                 "--iterations", "3", "--quiet"]) == 0
+    record = json.loads((out / "result.json").read_text())
+    assert record["display"] == "hdr" and record["frames"] == 2 and record["led_grid"] == [8, 4]
+    for key in ("psnr_db", "relative_error", "backlight_power", "psnr_greedy_db", "walking_led"):
+        assert np.isfinite(record[key])
+    leds = np.loadtxt(out / "leds.csv", delimiter=",")
+    assert leds.shape == (2, 32) and leds.min() >= 0 and leds.max() <= 1
+    assert (out / "lcd" / "lcd_001.png").is_file() and (out / "views" / "backlight_000.png").is_file()
+    assert "log-luminance PSNR" in capsys.readouterr().out
+
+
+def test_hdr_synth_bad_input_exits_2(tmp_path, capsys):
+    (tmp_path / "x.png").write_bytes(b"")
+    assert main(["hdr", "synth", str(tmp_path / "x.png"), "--out", str(tmp_path / "o")]) == 2
+    assert "OpenEXR" in capsys.readouterr().err
+    assert main(["hdr", "synth", "builtin:nothing", "--out", str(tmp_path / "o")]) == 2
