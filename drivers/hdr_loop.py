@@ -1,0 +1,294 @@
+"""The HDR output loop: an LCD image and a frame of LED levels per animation frame, changing together.
+
+The HDR display (Sec. 5.4, Eq. 11) shows ``L_f = ξ_f ⊙ (H ξ_b,f)`` (plus the LCD's leakage): the LCD's
+transmittance ``ξ_f`` in front of the LED backlight ``ξ_b,f`` blurred by the PSF ``H``. Both must change at
+the same refresh, or a moving highlight shows the previous frame's backlight through the new LCD image. Per
+animation frame the loop therefore
+
+1. has the LCD image resident (uploaded one frame ahead into the other of two texture slots, as
+   :mod:`drivers.loop` does),
+2. submits the frame's LED levels to the driver with ``latch=False`` *before* the flip (native: the device
+   buffers them),
+3. flips the LCD, and right after the flip calls :meth:`~drivers.backlight.driver.BacklightDriver.latch`
+   (native: LATCH shows the buffered frame now; the 8-bit protocols have no latch and show a frame when it
+   arrives).
+
+Each frame is held for ``round(refresh_hz / frame_rate)`` refreshes (default: one frame per refresh). The
+loop never blocks on the driver: ``submit`` and ``latch`` only hand work to its sender thread.
+
+Keys: Esc or Q quits, Space pauses on the current frame (LCD and LEDs stay as they are).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import moderngl
+import numpy as np
+
+from drivers.backlight.driver import BacklightDriver, DriverStats, power_cap
+from drivers.panels import PanelOutput
+from drivers.timing import TimingRecord
+from hwdisplay.errors import DeviceError, InputError
+
+FULL_SCALE = 65535
+
+
+@dataclass
+class HdrFlip:
+    """One presented refresh of the HDR loop.
+
+    Attributes
+    ----------
+    index
+        Flip number, from 0.
+    frame
+        The animation frame shown (an index into ``lcd_frames``).
+    timestamp
+        When it was presented (seconds).
+    first
+        Whether this flip is the first of its frame (the one whose LED levels were submitted and latched).
+    levels
+        The LED levels submitted for the frame at this flip (``first`` only), else ``None``.
+    scanned
+        On the virtual panel: the 8-bit images read back from each panel; else ``None``.
+    """
+
+    index: int
+    frame: int
+    timestamp: float
+    first: bool
+    levels: np.ndarray | None
+    scanned: dict[str, np.ndarray] | None
+
+
+@dataclass
+class HdrPlayback:
+    """What an HDR playback showed.
+
+    Attributes
+    ----------
+    timing
+        Every flip's timestamp (dropped flips: :meth:`~drivers.timing.TimingRecord.summary`).
+    hold
+        Refreshes each animation frame was held for.
+    frame_index
+        The animation frame of each shown frame, in order (``frame_index[i]``: the i-th frame shown).
+    frame_times
+        The timestamp of each shown frame's first flip (when its LEDs were latched).
+    levels
+        The LED levels submitted for each shown frame (float64 in [0, 1], as given).
+    drive
+        The 16-bit drive levels they become after the driver's power cap (``levels`` × 65535 rounded, then
+        capped), one uint16 row per shown frame.
+    driver_stats
+        The backlight driver's counters at the end (``None`` for a virtual backlight).
+    backend
+        The output's GL backend where known (virtual panel), else ``""``.
+    """
+
+    timing: TimingRecord
+    hold: int
+    frame_index: list[int] = field(default_factory=list)
+    frame_times: list[float] = field(default_factory=list)
+    levels: list[np.ndarray] = field(default_factory=list)
+    drive: list[np.ndarray] = field(default_factory=list)
+    driver_stats: DriverStats | None = None
+    backend: str = ""
+
+    @property
+    def frames_shown(self) -> int:
+        """Animation frames shown."""
+        return len(self.frame_index)
+
+    @property
+    def flips(self) -> int:
+        """Refreshes presented."""
+        return len(self.timing.timestamps)
+
+    @property
+    def dropped(self) -> int:
+        """Flips that came more than 1.2 refresh periods after the previous one."""
+        return int(self.timing.dropped_at.size)
+
+    def text(self) -> str:
+        """One line: frames, flips, drops and the backlight's counters."""
+        s = self.timing.summary()
+        line = (f"{self.frames_shown} frame(s) ({self.hold} refresh(es) each), {s['frames']} flips at "
+                f"{self.timing.refresh_hz:g} Hz, {s['dropped']} dropped")
+        d = self.driver_stats
+        if d is None:
+            return line + ", virtual backlight (levels recorded)"
+        return (line + f", backlight: {d.sent} frame(s) sent, {d.acknowledged} acknowledged, {d.dropped} dropped, "
+                f"{d.superseded} superseded, {d.capped} power-capped, {d.reconnects} reconnect(s)")
+
+
+def frame_hold(refresh_hz: float, frame_rate: float | None) -> int:
+    """Refreshes per animation frame: ``round(refresh_hz / frame_rate)``, at least 1 (``None``: 1).
+
+    Raises
+    ------
+    InputError
+        If ``frame_rate`` is not a positive number.
+    """
+    if frame_rate is None:
+        return 1
+    if isinstance(frame_rate, bool) or not isinstance(frame_rate, (int, float)) or not frame_rate > 0:
+        raise InputError(f"--frame-rate must be a positive number of frames per second, got {frame_rate!r}")
+    return max(1, int(round(refresh_hz / float(frame_rate))))
+
+
+def _lcd_levels(image: np.ndarray, shape: tuple[int, int], k: int) -> np.ndarray:
+    """An LCD image (float transmittance in [0, 1], or uint16 levels) as the panel's 16-bit subframe."""
+    a = np.asarray(image)
+    if a.shape != (*shape, 3):
+        raise InputError(f"LCD frame {k} is {a.shape[1] if a.ndim > 1 else '?'}x{a.shape[0]}"
+                         f"{'x' + str(a.shape[2]) if a.ndim > 2 else ''}; the LCD panel is "
+                         f"{shape[1]}x{shape[0]} RGB")
+    if a.dtype == np.uint16:
+        return a
+    return np.rint(np.clip(a.astype(np.float32), 0.0, 1.0) * FULL_SCALE).astype(np.uint16)
+
+
+def play_hdr(output: PanelOutput, lcd_frames: Sequence[np.ndarray], leds: np.ndarray,
+             driver: BacklightDriver | None, lcd_panel: str = "lcd", frames: int | None = None, loop: bool = False,
+             frame_rate: float | None = None, on_flip: Callable[[HdrFlip], None] | None = None) -> HdrPlayback:
+    """Show an HDR animation: ``lcd_frames`` on the LCD panel and ``leds`` on the backlight, frame by frame.
+
+    Parameters
+    ----------
+    output
+        The panels (live or virtual), already open, with at least two slots.
+    lcd_frames
+        Per animation frame, the LCD transmittance ``ξ_f`` (Sec. 5.4, Eq. 11): ``(H, W, 3)`` float in [0, 1]
+        (or uint16 levels, 0 … 65535), H × W the LCD panel's resolution.
+    leds
+        ``(F, K)`` LED levels in [0, 1], one row per frame, LEDs row-major from the top-left.
+    driver
+        The backlight driver (its LED count must be K), or ``None`` for a virtual backlight: the levels are
+        only recorded.
+    lcd_panel
+        The panel that is the LCD; any other panel of the prototype is held fully open.
+    frames
+        Animation frames to show (wrapping over ``F``); ``None``: all once, or until quit with ``loop``.
+    loop
+        Repeat the animation until Esc/Q (when ``frames`` is ``None``).
+    frame_rate
+        Animation frames per second; each frame is held ``round(refresh_hz / frame_rate)`` refreshes.
+        ``None``: one frame per refresh.
+    on_flip
+        Called after every flip (tests, recording).
+
+    Returns
+    -------
+    HdrPlayback
+        Frames shown, flip times, the submitted LED levels and the driver's counters at the end. The driver
+        has been closed (the LEDs are blank); the output is left to the caller.
+
+    Raises
+    ------
+    InputError
+        If the frames do not fit the LCD panel or the LED count.
+    DeviceError
+        If the GL output or the backlight fails. On any exception (and Ctrl-C) the driver is closed, which
+        blanks the LEDs, and the output is closed before the error propagates.
+    """
+    try:
+        count = len(lcd_frames)
+        levels = np.asarray(leds, dtype=np.float64)
+        renderers = output.renderers()
+        if lcd_panel not in renderers:
+            raise InputError(f"no panel {lcd_panel!r} to show the LCD frames on (panels: {', '.join(renderers)})")
+        spec = renderers[lcd_panel].spec
+        if count < 1:
+            raise InputError("an HDR playback needs at least one frame")
+        led_count = driver.led_count if driver is not None else (levels.shape[1] if levels.ndim == 2 else 0)
+        if levels.shape != (count, led_count):
+            raise InputError(f"LED levels of shape {levels.shape}: expected ({count}, {led_count}), one row of "
+                             f"{led_count} LEDs per LCD frame")
+        if not np.all(np.isfinite(levels)):
+            raise InputError("LED levels hold NaN or infinite values")
+        if frames is not None and (isinstance(frames, bool) or not isinstance(frames, int) or frames < 1):
+            raise InputError(f"--frames must be at least 1, got {frames!r}")
+        if output.slots < 2:
+            raise ValueError(f"output has {output.slots} slot(s), the HDR loop needs 2")
+        hold = frame_hold(output.refresh_hz, frame_rate)
+        total = frames if frames is not None else (None if loop else count)
+        shape = (spec.height, spec.width)
+        others = {s.name: np.full((s.height, s.width, 3), FULL_SCALE, np.uint16)
+                  for s in output.prototype.panels if s.name != lcd_panel}
+        caps = (driver.max_total, driver.max_per_led) if driver is not None else (1.0, 1.0)
+        report = HdrPlayback(TimingRecord(output.refresh_hz), hold)
+        backend = getattr(output, "backend", "")
+        report.backend = backend if isinstance(backend, str) else ""
+
+        def upload(k: int) -> None:
+            f = k % count
+            output.upload(k % 2, f, {lcd_panel: _lcd_levels(lcd_frames[f], shape, f), **others})
+
+        upload(0)
+        k, flips, paused = 0, 0, False
+        while total is None or k < total:
+            f = k % count
+            quit_now = False
+            for key in output.keys():
+                if key in ("escape", "q"):
+                    quit_now = True
+                elif key == "space":
+                    paused = not paused
+            if quit_now:
+                break
+            row = levels[f]
+            if driver is not None:
+                driver.submit(row, latch=False)  # buffered on the device until the LATCH after the flip
+            output.show(k % 2)
+            presented = output.flip()
+            if driver is not None:
+                driver.latch()
+            report.timing.flip(presented.timestamp)
+            report.frame_index.append(f)
+            report.frame_times.append(presented.timestamp)
+            report.levels.append(row.copy())
+            report.drive.append(power_cap(row, led_count, *caps))
+            if on_flip is not None:
+                on_flip(HdrFlip(flips, f, presented.timestamp, True, row.copy(), presented.scanned))
+            flips += 1
+            if total is None or k + 1 < total:
+                upload(k + 1)  # the next frame into the other slot, while this one is held
+            held = 1
+            while held < hold or paused:
+                for key in output.keys():
+                    if key in ("escape", "q"):
+                        quit_now = True
+                    elif key == "space":
+                        paused = not paused
+                if quit_now:
+                    break
+                output.show(k % 2)
+                presented = output.flip()
+                report.timing.flip(presented.timestamp)
+                if on_flip is not None:
+                    on_flip(HdrFlip(flips, f, presented.timestamp, False, None, presented.scanned))
+                flips += 1
+                held += 1
+            if quit_now:
+                break
+            k += 1
+        if driver is not None:
+            driver.flush(1.0)
+            driver.close()  # blanks the LEDs: playback is over
+            report.driver_stats = driver.stats
+        return report
+    except BaseException as error:
+        if driver is not None:
+            try:
+                driver.close()
+            except DeviceError:
+                pass  # the original error is the one to report
+        output.close()
+        if isinstance(error, moderngl.Error):
+            raise DeviceError(f"LCD output failed: {error}") from None
+        if isinstance(error, OSError):
+            raise DeviceError(f"HDR playback failed: {error}") from error
+        raise

@@ -1,0 +1,265 @@
+"""Playing an HDR result (``hwdisplay hdr synth``) on a prototype's LCD and LED backlight.
+
+An HDR result directory holds, per animation frame ``f``, the LCD transmittance ``ξ_f`` and the LED levels
+``ξ_b,f`` of the dual modulation ``L_f = ξ_f ⊙ (H ξ_b,f)`` (Sec. 5.4, Eq. 11)::
+
+    result.json          {"display": "hdr", "frames": F, "led_grid": [cols, rows], "lcd_size": [width, height], ...}
+    lcd/lcd_000.png ...  16-bit RGB PNG per frame: ξ_f (0 … 65535 ↔ 0 … 1)
+    leds.csv             F rows × K columns, LED levels in [0, 1], no header, LEDs row-major from the top-left
+
+:func:`play_result` checks the result against the prototype (the LCD panel's resolution, the LED count),
+opens the backlight *before* any frame is shown (so an unreachable port is a clear ``DeviceError``), and
+plays it with :func:`drivers.hdr_loop.play_hdr` on the live panels or the headless virtual panel.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from drivers.backlight.driver import BacklightDriver
+from drivers.hdr_loop import HdrFlip, HdrPlayback, play_hdr
+from drivers.prototype import BacklightSpec, PanelSpec, Prototype, load_prototype
+from hwdisplay.errors import DeviceError, InputError
+
+__all__ = ["HdrResult", "open_backlight", "play_result", "read_hdr_result"]
+
+PROTOCOLS = ("native", "adalight", "tpm2")
+CLOCKS = ("realtime", "simulated")
+
+
+@dataclass
+class HdrResult:
+    """An HDR result read from its directory.
+
+    Attributes
+    ----------
+    lcd
+        Per frame, the LCD levels ``(H, W, 3)`` uint16 (``ξ_f × 65535``).
+    leds
+        ``(F, K)`` LED levels in [0, 1].
+    led_grid
+        ``(columns, rows)`` if ``result.json`` gives it.
+    lcd_size
+        ``(width, height)`` of the LCD images.
+    meta
+        ``result.json``.
+    """
+
+    lcd: list[np.ndarray]
+    leds: np.ndarray
+    led_grid: tuple[int, int] | None
+    lcd_size: tuple[int, int]
+    meta: dict
+
+    @property
+    def frames(self) -> int:
+        """Animation frames F."""
+        return len(self.lcd)
+
+
+def read_hdr_result(result_dir: str | Path) -> HdrResult:
+    """Read an HDR result directory (see the module docstring).
+
+    Raises
+    ------
+    InputError
+        If a file is missing or malformed, the result is not an HDR result, or the frame counts, image sizes
+        or LED counts disagree.
+    """
+    from hwdisplay.io.images import read_png_levels
+
+    root = Path(result_dir)
+    meta_path = root / "result.json"
+    if not meta_path.is_file():
+        raise InputError(f"{root}: not a result directory (no result.json)")
+    try:
+        meta = json.loads(meta_path.read_text())
+    except (OSError, ValueError) as error:
+        raise InputError(f"{meta_path}: not valid JSON ({error})") from None
+    if not isinstance(meta, dict) or meta.get("display") != "hdr":
+        got = meta.get("display") if isinstance(meta, dict) else None
+        raise InputError(f"{meta_path}: display is {got!r}, not 'hdr' (play other results with `hwdisplay play`)")
+    count = meta.get("frames")
+    if isinstance(count, bool) or not isinstance(count, int) or count < 1:
+        raise InputError(f"{meta_path}: frames must be a positive integer, got {count!r}")
+    lcd = []
+    for f in range(count):
+        levels = read_png_levels(root / "lcd" / f"lcd_{f:03d}.png")
+        if levels.dtype != np.uint16:
+            raise InputError(f"{root / 'lcd' / f'lcd_{f:03d}.png'}: an 8-bit PNG; the LCD frames are 16-bit")
+        if lcd and levels.shape != lcd[0].shape:
+            raise InputError(f"{root / 'lcd' / f'lcd_{f:03d}.png'} is {levels.shape[1]}x{levels.shape[0]}, "
+                             f"lcd_000.png is {lcd[0].shape[1]}x{lcd[0].shape[0]}")
+        lcd.append(levels)
+    h, w = lcd[0].shape[:2]
+    size = meta.get("lcd_size")
+    if size is not None and list(size) != [w, h]:
+        raise InputError(f"{meta_path}: lcd_size {size} but the LCD frames are {w}x{h}")
+    leds_path = root / "leds.csv"
+    if not leds_path.is_file():
+        raise InputError(f"{leds_path}: file not found")
+    try:
+        leds = np.loadtxt(leds_path, delimiter=",", dtype=np.float64, ndmin=2)
+    except ValueError as error:
+        raise InputError(f"{leds_path}: not a table of numbers ({error})") from None
+    if leds.shape[0] != count:
+        raise InputError(f"{leds_path}: {leds.shape[0]} rows, result.json says {count} frames")
+    if not np.all(np.isfinite(leds)) or leds.min(initial=0.0) < 0 or leds.max(initial=0.0) > 1:
+        raise InputError(f"{leds_path}: LED levels must be finite and in [0, 1]")
+    grid = meta.get("led_grid")
+    led_grid = None
+    if grid is not None:
+        if (not isinstance(grid, list) or len(grid) != 2
+                or not all(isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in grid)):
+            raise InputError(f"{meta_path}: led_grid must be [columns, rows], got {grid!r}")
+        led_grid = (grid[0], grid[1])
+        if grid[0] * grid[1] != leds.shape[1]:
+            raise InputError(f"{leds_path}: {leds.shape[1]} LEDs per row, result.json's led_grid {grid} is "
+                             f"{grid[0] * grid[1]}")
+    return HdrResult(lcd, leds, led_grid, (w, h), meta)
+
+
+def open_backlight(spec: BacklightSpec, url_override: str | None = None,
+                   protocol_override: str | None = None) -> BacklightDriver | None:
+    """Open the prototype's LED backlight, before playback.
+
+    Parameters
+    ----------
+    spec
+        The prototype's ``[backlight]`` table.
+    url_override, protocol_override
+        ``--backlight URL`` and ``--protocol NAME``, replacing the table's ``url`` and ``protocol``.
+
+    Returns
+    -------
+    BacklightDriver or None
+        The driver (LED count ``columns × rows``, the table's power caps ``max_total`` and ``max_per_led``),
+        its HELLO answered for the native protocol; ``None`` for ``virtual`` (levels are only recorded).
+
+    Raises
+    ------
+    InputError
+        If the URL cannot be parsed or the protocol is unknown.
+    DeviceError
+        If the port or USB device cannot be reached or opened, or (native) the device does not answer or
+        has another LED count; the message names the URL.
+    """
+    from drivers.backlight.protocol import make_protocol
+    from drivers.backlight.transport import open_transport
+
+    url = (url_override if url_override is not None else spec.url).strip()
+    protocol = protocol_override if protocol_override is not None else spec.protocol
+    if protocol not in PROTOCOLS:
+        raise InputError(f"--protocol must be one of {', '.join(PROTOCOLS)}, got {protocol!r}")
+    if url == "virtual":
+        return None
+    transport = open_transport(url)
+    try:
+        return BacklightDriver(transport, make_protocol(protocol, spec.led_count), spec.led_count,
+                               max_total=spec.max_total, max_per_led=spec.max_per_led)
+    except DeviceError as error:
+        message = str(error)
+        if url not in message and transport.describe() not in message:
+            message = f"backlight {url}: {message}"
+        raise type(error)(message) from None
+
+
+def _virtual_prototype(result: HdrResult, refresh_hz: float = 60.0) -> Prototype:
+    """A prototype with one LCD panel of the result's size and its LED grid (``hdr play --virtual`` alone)."""
+    w, h = result.lcd_size
+    grid = result.led_grid or (result.leds.shape[1], 1)
+    return Prototype([PanelSpec("lcd", (w, h), refresh_hz)], name="virtual",
+                     backlight=BacklightSpec(leds=grid, url="virtual", lcd="lcd"))
+
+
+def check_result(result: HdrResult, prototype: Prototype) -> None:
+    """Raise ``InputError`` unless the result fits the prototype: the LCD panel's resolution and the LED count
+    (and grid, where the result names it)."""
+    where = prototype.source or "prototype"
+    spec = prototype.backlight
+    if spec is None:
+        raise InputError(f"{where}: has no [backlight] table (an HDR display needs one)")
+    lcd = prototype.lcd
+    if result.lcd_size != lcd.resolution:
+        raise InputError(f"{where}: the LCD panel {lcd.name!r} is {lcd.width}x{lcd.height} but the result's LCD "
+                         f"frames are {result.lcd_size[0]}x{result.lcd_size[1]} (synthesize for the panel)")
+    k = result.leds.shape[1]
+    if k != spec.led_count:
+        raise InputError(f"{where}: the backlight has {spec.led_count} LEDs ({spec.columns} x {spec.rows}) but the "
+                         f"result has {k} LEDs per frame")
+    if result.led_grid is not None and result.led_grid != spec.leds:
+        raise InputError(f"{where}: the backlight's LED grid is {spec.columns} x {spec.rows} but the result's is "
+                         f"{result.led_grid[0]} x {result.led_grid[1]}")
+
+
+def play_result(result_dir: str | Path, prototype_path: str | Path | None, backlight_url: str | None = None,
+                protocol: str | None = None, virtual: bool = False, frames: int | None = None, loop: bool = False,
+                frame_rate: float | None = None, *, clock: str = "realtime",
+                on_flip: Callable[[HdrFlip], None] | None = None) -> HdrPlayback:
+    """Play an HDR result on a prototype: the LCD frames on its LCD panel, the LED levels on its backlight.
+
+    Parameters
+    ----------
+    result_dir
+        The HDR result directory (see the module docstring).
+    prototype_path
+        The prototype file, with a ``[backlight]`` table. ``None`` is allowed with ``virtual``: one LCD panel
+        of the result's size at 60 Hz and a virtual backlight of its LED grid.
+    backlight_url, protocol
+        Override the table's ``url`` and ``protocol`` (``virtual``: record the levels only).
+    virtual
+        Show the LCD on the headless virtual panel (OSMesa, simulated vblank) instead of the monitors.
+    frames, loop, frame_rate
+        As :func:`drivers.hdr_loop.play_hdr`.
+    clock
+        Virtual panel only: ``realtime`` (the vblank clock follows the wall clock) or ``simulated``.
+    on_flip
+        Called after every flip.
+
+    Returns
+    -------
+    HdrPlayback
+        What was shown.
+
+    Raises
+    ------
+    InputError
+        If the result is malformed or does not fit the prototype (both sizes or counts are named).
+    DeviceError
+        If the backlight cannot be opened (before any frame is shown) or a device fails mid-run (the LEDs
+        are then blanked and the windows closed).
+    """
+    from drivers.panels import LiveOutput, VirtualOutput
+    from drivers.timing import VblankClock
+
+    if clock not in CLOCKS:
+        raise InputError(f"--clock must be one of {', '.join(CLOCKS)}, got {clock!r}")
+    result = read_hdr_result(result_dir)
+    if prototype_path is None:
+        if not virtual:
+            raise InputError("hdr play: --prototype is needed for the real panels (or use --virtual)")
+        prototype = _virtual_prototype(result)
+    else:
+        prototype = load_prototype(prototype_path)
+    check_result(result, prototype)
+    spec = prototype.backlight
+    driver = open_backlight(spec, backlight_url, protocol)
+    try:
+        if virtual:
+            output = VirtualOutput(prototype, 2, VblankClock(prototype.refresh_hz, clock == "realtime"))
+        else:
+            output = LiveOutput(prototype, 2)
+    except BaseException:
+        if driver is not None:
+            driver.close()
+        raise
+    with output:
+        report = play_hdr(output, result.lcd, result.leds, driver, lcd_panel=spec.lcd, frames=frames, loop=loop,
+                          frame_rate=frame_rate, on_flip=on_flip)
+        report.backend = getattr(output, "backend", "") if virtual else "live"
+    return report
