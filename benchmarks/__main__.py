@@ -1,10 +1,11 @@
 """``python -m benchmarks``: the comparison of methods, Table 1, the panel output loop and animations (the paper-scale
 run is separate)."""
 
-from benchmarks import animation, compare, panel_loop, pixel_sharing, table1
+from benchmarks import animation, compare, hdr, panel_loop, pixel_sharing, table1
 
 compare.main()
 table1.main()
 panel_loop.main()
 animation.main()
 pixel_sharing.main()
+hdr.main()

@@ -1,0 +1,76 @@
+"""HDR dual modulation (Sec. 5.4): greedy vs adaptive vs full on the built-in HDR interior, and the
+walking-LED metric on the comet animation.
+
+``python -m benchmarks.hdr``:
+
+- Stills: ``builtin:hdr`` (480 × 270, about 10⁶:1 before exposure) on 32 × 18 LEDs with a Gaussian PSF of one
+  LED pitch and leakage 1/1000, for an 8-bit and a 10-bit LCD. ``adaptive`` and ``uniform`` stop at 25 % of
+  the pixels in the LED subproblem; ``full`` solves on every pixel. PSNR on log luminance.
+- Animation: ``builtin:comet`` (12 frames, 256 × 144, 16 × 9 LEDs, 10-bit LCD): greedy per frame, adaptive
+  solves per frame alone (``independent``) and tied to the previous frame (``filtered``) at several weights
+  of the temporal term; the walking-LED metric (RMS change of log10 backlight where the target is static)
+  against the mean per-frame PSNR.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from benchmarks.common import machine, table
+from hwdisplay.hdr import make_backlight, open_hdr_target, run_hdr
+from hwdisplay.synthesis import SynthesisOptions
+
+SIGMA = (0.0, 0.0, 0.0, 3.0, 3.0)
+
+
+def _options(method: str, per_iteration: int, iterations: int = 30) -> SynthesisOptions:
+    return SynthesisOptions(method=method, samples_per_iteration=per_iteration, solver_iterations=20,
+                            max_iterations=iterations if method != "full" else 10,
+                            ray_budget=0.25 if method in ("adaptive", "uniform") else None, sigma=SIGMA)
+
+
+def stills() -> None:
+    target = open_hdr_target(["builtin:hdr"])
+    _, height, width, _ = target.frames.shape
+    backlight = make_backlight(height, width, (32, 18))
+    rows = []
+    for bits in (8, 10):
+        for method in ("greedy", "adaptive", "uniform", "full"):
+            solver = "adaptive" if method == "uniform" else method
+            options = _options("uniform" if method == "uniform" else solver, height * width // 32)
+            run = run_hdr(target, backlight, solver, options=options, lcd_bits=bits)
+            f = run.frames[0]
+            rows.append([bits, method, f["psnr_db"], f["relative_error"], 100 * f["backlight_power"],
+                         100 * f["pixels_used_fraction"], run.wall_s])
+    print(f"builtin:hdr {width}x{height}, 32x18 LEDs, exposure {target.exposure:.4g}, "
+          f"{100 * target.clipped:.2f} % of the pixels clip")
+    print(table(["LCD bits", "method", "log-lum PSNR dB", "rel. error", "power %", "% pixels", "time s"], rows))
+
+
+def animation() -> None:
+    target = open_hdr_target(["builtin:comet"], exposure=1.0)
+    frames, height, width, _ = target.frames.shape
+    backlight = make_backlight(height, width, (16, 9))
+    options = _options("adaptive", 1000, 20)
+    rows = []
+    for label, method, temporal, weight in (("greedy", "greedy", "independent", 0.0),
+                                            ("independent", "adaptive", "independent", 0.0),
+                                            ("filtered w=0.01", "adaptive", "filtered", 0.01),
+                                            ("filtered w=0.03", "adaptive", "filtered", 0.03),
+                                            ("filtered w=0.1", "adaptive", "filtered", 0.1)):
+        run = run_hdr(target, backlight, method, temporal, options, lcd_bits=10, temporal_weight=weight)
+        s = run.summary()
+        psnr = [f["psnr_db"] for f in run.frames]
+        rows.append([label, f"{s['walking_led']:.4f}", float(np.mean(psnr)), float(np.min(psnr)), run.wall_s])
+    print(f"builtin:comet {frames} frames {width}x{height}, 16x9 LEDs, 10-bit LCD, 25 % of the pixels")
+    print(table(["method", "walking-LED", "mean PSNR dB", "min PSNR dB", "time s"], rows))
+
+
+def main() -> None:
+    print(f"machine: {machine()}")
+    stills()
+    animation()
+
+
+if __name__ == "__main__":
+    main()
