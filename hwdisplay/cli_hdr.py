@@ -63,7 +63,9 @@ def add_hdr_parser(sub) -> None:
                                         "panel window (or the virtual panel), the LED levels over the backlight's "
                                         "transport, latched with the LCD's frame flip.")
     p.add_argument("result", type=Path, metavar="RESULT_DIR", help="a result directory of hwdisplay hdr synth")
-    p.add_argument("--prototype", type=Path, required=True, metavar="FILE", help="the prototype file")
+    p.add_argument("--prototype", type=Path, default=None, metavar="FILE",
+                   help="the prototype file (required unless --virtual: then one LCD of the result's size at "
+                        "60 Hz and a virtual backlight)")
     p.add_argument("--backlight", default=None, metavar="URL",
                    help="serial:///dev/ttyACM0, a device path, socket://host:port, rfc2217://host:port, "
                         "usb:VID:PID or virtual (default: the prototype's)")
@@ -80,18 +82,20 @@ def _backlight_settings(args: argparse.Namespace, height: int, width: int):
     """The backlight and display options from the prototype's [backlight] table and the options."""
     from hwdisplay.hdr import make_backlight
 
-    spec = None
+    spec, panel_bits = None, None
     if args.prototype is not None:
         from drivers.prototype import load_prototype
 
-        spec = load_prototype(args.prototype).backlight
+        prototype = load_prototype(args.prototype)
+        spec = prototype.backlight
         if spec is None:
             raise InputError(f"--prototype {args.prototype}: has no [backlight] table")
+        panel_bits = prototype.panel(spec.lcd).bit_depth
     leds = args.leds or (tuple(spec.leds) if spec else (32, 18))
     sigma = args.psf_sigma if args.psf_sigma is not None else (spec.psf_sigma if spec else 1.0)
     psf = spec.psf_kernel() if spec is not None and args.psf_sigma is None else None
     leakage = args.leakage if args.leakage is not None else (spec.leakage if spec else 1e-3)
-    bits = args.lcd_bits if args.lcd_bits is not None else 10
+    bits = args.lcd_bits if args.lcd_bits is not None else (panel_bits or 10)
     return make_backlight(height, width, leds, sigma, psf), {"leakage": leakage, "lcd_bits": bits}
 
 
@@ -129,9 +133,11 @@ def cmd_hdr_play(args: argparse.Namespace) -> int:
     """``hwdisplay hdr play``."""
     from hwdisplay.hdr_play import play_result
 
+    if args.prototype is None and not args.virtual:
+        raise InputError("--prototype FILE is needed to play on the panels (or use --virtual)")
     report = play_result(args.result, args.prototype, backlight_url=args.backlight, protocol=args.protocol,
                          virtual=args.virtual, frames=args.frames, loop=args.loop, frame_rate=args.frame_rate)
-    print(f"hdr play: {report.text()}" if hasattr(report, "text") else f"hdr play: {report}")
+    print(f"hdr play: {report.text()}")
     return 0
 
 

@@ -181,3 +181,28 @@ def test_hdr_synth_bad_input_exits_2(tmp_path, capsys):
     assert main(["hdr", "synth", str(tmp_path / "x.png"), "--out", str(tmp_path / "o")]) == 2
     assert "OpenEXR" in capsys.readouterr().err
     assert main(["hdr", "synth", "builtin:nothing", "--out", str(tmp_path / "o")]) == 2
+
+
+def test_hdr_synth_then_play_on_the_virtual_panel_with_the_emulated_backlight(tmp_path, capsys):
+    from drivers.backlight.emulator import DeviceEmulator
+
+    out = tmp_path / "res"
+    assert main(["hdr", "synth", "builtin:comet?frames=3&height=36&width=64", "--out", str(out), "--leds", "8x4",
+                 "--iterations", "3", "--quiet"]) == 0
+    proto = tmp_path / "hdr.toml"
+    proto.write_text('[[panels]]\nname = "lcd"\nresolution = [64, 36]\nrefresh_hz = 60\n\n'
+                     '[backlight]\nleds = [8, 4]\nmax_total = 0.5\n')
+    leds = np.loadtxt(out / "leds.csv", delimiter=",")
+    with DeviceEmulator(led_count=32, directory=tmp_path) as device:
+        assert main(["hdr", "play", str(out), "--prototype", str(proto), "--virtual", "--backlight", device.path]) == 0
+        assert device.wait_for(lambda: device.blanked, timeout=5.0)  # blank after playback
+        shown = [f.levels for f in device.frames]
+    assert len(shown) >= 3
+    last = shown[-1].astype(np.float64) / 65535
+    want = leds[-1] * min(1.0, 0.5 * 32 / leds[-1].sum())  # the power cap scales a frame down uniformly
+    np.testing.assert_allclose(last, want, atol=2 / 65535)
+    assert all(f.astype(np.float64).sum() / 65535 <= 0.5 * 32 + 1e-9 for f in shown)
+    capsys.readouterr()
+    assert main(["hdr", "play", str(out), "--prototype", str(proto), "--virtual",
+                 "--backlight", "/dev/ttyDOESNOTEXIST"]) == 1
+    assert "ttyDOESNOTEXIST" in capsys.readouterr().err

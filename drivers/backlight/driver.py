@@ -275,7 +275,10 @@ class BacklightDriver:
         if not self.protocol.acknowledged:
             return
         with self._cond:
-            self._latch_requested = True
+            if self._pending is not None:  # not sent yet: it goes out with LATCH_NOW instead
+                self._pending = (self._pending[0], True)
+            else:  # refers to the frame already sent, so it goes out before any newer frame
+                self._latch_requested = True
             self._cond.notify_all()
 
     def flush(self, timeout: float = 1.0) -> bool:
@@ -368,16 +371,16 @@ class BacklightDriver:
             while True:
                 if self._closing:
                     return None
+                if self._latch_requested:  # the LATCH of the frame sent last comes before a newer frame
+                    self._latch_requested = False
+                    self._busy = True
+                    return self._send_latch
                 if self._pending is not None:
                     levels, latch = self._pending
                     self._pending = None
                     self._busy = True
                     self._last_levels = levels
                     return lambda: self._send(levels, latch)
-                if self._latch_requested:
-                    self._latch_requested = False
-                    self._busy = True
-                    return self._send_latch
                 due = self._last_write + self._keepalive_s
                 wait = due - time.monotonic()
                 if wait <= 0:
@@ -417,14 +420,15 @@ class BacklightDriver:
             with self._cond:
                 if self._closing:
                     return
-                if self._pending is not None:
-                    if not flight.acked:
-                        self._bump(superseded=1)
-                    return
                 latch_now, self._latch_requested = self._latch_requested, False
-            if latch_now:
+                newer = self._pending is not None
+            if latch_now:  # this frame's LATCH (requested before any newer frame was submitted)
                 self._send_latch()
                 flight.latch = True  # a re-send must show itself: its LATCH has gone
+            if newer:
+                if not flight.acked:
+                    self._count(superseded=1)
+                return
             if time.monotonic() - self._last_write >= self._keepalive_s:
                 self._send_keepalive()  # a long ack_timeout must not let the device blank
             self._poll()
