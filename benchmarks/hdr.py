@@ -7,9 +7,9 @@ walking-LED metric on the comet animation.
   LED pitch and leakage 1/1000, for an 8-bit and a 10-bit LCD. ``adaptive`` and ``uniform`` stop at 25 % of
   the pixels in the LED subproblem; ``full`` solves on every pixel. PSNR on log luminance.
 - Animation: ``builtin:comet`` (12 frames, 256 × 144, 16 × 9 LEDs, 10-bit LCD): greedy per frame, adaptive
-  solves per frame alone (``independent``) and tied to the previous frame (``filtered``) at several weights
-  of the temporal term; the walking-LED metric (RMS change of log10 backlight where the target is static)
-  against the mean per-frame PSNR.
+  solves per frame alone (``independent``), then jointly over the sequence (``smoothed``), or tied to the
+  previous frame only (``filtered``, causal), at several weights of the temporal term; the walking-LED
+  metric (RMS change of log10 backlight where the target is static) against the mean per-frame PSNR.
 """
 
 from __future__ import annotations
@@ -55,9 +55,10 @@ def animation() -> None:
     rows = []
     for label, method, temporal, weight in (("greedy", "greedy", "independent", 0.0),
                                             ("independent", "adaptive", "independent", 0.0),
-                                            ("filtered w=0.01", "adaptive", "filtered", 0.01),
-                                            ("filtered w=0.03", "adaptive", "filtered", 0.03),
-                                            ("filtered w=0.1", "adaptive", "filtered", 0.1)):
+                                            ("smoothed w=0.014 (default)", "adaptive", "smoothed", 0.014),
+                                            ("smoothed w=0.03", "adaptive", "smoothed", 0.03),
+                                            ("filtered w=0.01 (causal)", "adaptive", "filtered", 0.01),
+                                            ("filtered w=0.1 (causal)", "adaptive", "filtered", 0.1)):
         run = run_hdr(target, backlight, method, temporal, options, lcd_bits=10, temporal_weight=weight)
         s = run.summary()
         psnr = [f["psnr_db"] for f in run.frames]

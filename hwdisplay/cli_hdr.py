@@ -51,11 +51,15 @@ def add_hdr_parser(sub) -> None:
                                                              "(default 30; full uses 10)")
     p.add_argument("--power", type=float, default=0.0, help="weight of the power-saving term of Γ (default 0)")
     p.add_argument("--smooth", type=float, default=0.0, help="weight of the LED smoothness term of Γ (default 0)")
-    p.add_argument("--temporal", choices=("filtered", "independent"), default="filtered",
-                   help="animations: tie each frame's backlight to the previous one (the spatio-temporal PSF of "
-                        "Eq. 12) or solve every frame alone (default filtered)")
-    p.add_argument("--temporal-weight", type=float, default=0.01, metavar="W",
-                   help="weight of the temporal term (default 0.01; benchmarks/hdr.py measures the trade-off)")
+    p.add_argument("--temporal", choices=("smoothed", "filtered", "independent"), default="smoothed",
+                   help="animations: smoothed solves all frames' LED levels jointly with the spatio-temporal PSF of "
+                        "Eq. 12 (non-causal; the default); filtered ties each frame to the previous one only (for "
+                        "frames that arrive one at a time); independent solves every frame alone")
+    p.add_argument("--temporal-weight", type=float, default=None, metavar="W",
+                   help="weight of the temporal term (default 0.014 smoothed, 0.01 filtered; benchmarks/hdr.py "
+                        "measures the trade-off)")
+    p.add_argument("--sequence-iterations", type=int, default=1500, metavar="N",
+                   help="smoothed: L-BFGS-B iterations of the joint solve (default 1500)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
     p = commands.add_parser("play", help="play an HDR result: LCD on a panel, LEDs over serial/USB",
@@ -118,7 +122,8 @@ def cmd_hdr_synth(args: argparse.Namespace) -> int:
                                sigma=(0.0, 0.0, 0.0, 3.0, 3.0), seed=args.seed)
     options.check()
     run = run_hdr(target, backlight, args.method, args.temporal, options, progress=not args.quiet,
-                  power=args.power, smooth=args.smooth, temporal_weight=args.temporal_weight, **display)
+                  power=args.power, smooth=args.smooth, temporal_weight=args.temporal_weight,
+                  sequence_iterations=args.sequence_iterations, **display)
     s = write_hdr_result(run, args.out)
     print(f"hdr {args.method}: log-luminance PSNR {s['psnr_db']:.2f} dB (greedy {s['psnr_greedy_db']:.2f} dB), "
           f"relative error {s['relative_error']:.4f} (greedy {s['relative_error_greedy']:.4f}), backlight power "

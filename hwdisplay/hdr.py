@@ -8,9 +8,12 @@ directory that ``hwdisplay hdr play`` streams.
   clipped pixels is reported.
 - Methods: ``greedy`` (Seetzen et al. 2004, the baseline), ``adaptive`` (Algorithm 2: Eq. 12 on the pixels
   the Metropolis–Hastings chains choose) and ``full`` (Eq. 12 on every pixel).
-- Animations: ``independent`` solves every frame as a still; ``filtered`` solves frame n after frame
-  n−1, warm-started from its LED levels, with the temporal term of
-  :meth:`~hwdisplay.displays.hdr.HDRDisplay.set_previous` (the spatio-temporal PSF h(x, t)).
+- Animations: ``independent`` solves every frame as a still; ``smoothed`` (the default) then solves all
+  frames' LED levels jointly with the temporal term of :func:`~hwdisplay.displays.hdr.sequence_objective`
+  (the spatio-temporal PSF h(x, t), non-causal: the whole animation is known up front, as its HDR frames
+  are); ``filtered`` is the causal variant for when frames come one at a time: frame n is solved after
+  frame n−1, warm-started from its LED levels and tied to its backlight
+  (:meth:`~hwdisplay.displays.hdr.HDRDisplay.set_previous`).
 - The walking-LED metric (:func:`walking_led`): the RMS frame-to-frame change of log10 backlight over the
   pixels where the target did not change.
 
@@ -36,14 +39,16 @@ import numpy as np
 from scipy import ndimage
 
 from hwdisplay.displays.backlight import Backlight
-from hwdisplay.displays.hdr import HDRDisplay, luminance
+from hwdisplay.displays.hdr import HDRDesign, HDRDisplay, luminance, solve_sequence
 from hwdisplay.errors import InputError
 from hwdisplay.io.images import check_finite_nonnegative, read_exr, write_exr, write_png
 from hwdisplay.scenes.lightfield import LightFieldScene
 from hwdisplay.synthesis import SynthesisOptions, json_ready, synthesize
 
 HDR_METHODS = ("greedy", "adaptive", "full")
-TEMPORAL = ("filtered", "independent")
+TEMPORAL = ("smoothed", "filtered", "independent")
+#: Default weight of the temporal term per mode (benchmarks/hdr.py measures the trade-off).
+TEMPORAL_WEIGHT = {"smoothed": 0.014, "filtered": 0.01, "independent": 0.0}
 #: Luminance change (log10) below which a pixel counts as static between frames, and the dilation (pixels)
 #: of the changed region: the walking-LED metric and the temporal term look only where nothing moved.
 STATIC_CHANGE, STATIC_MARGIN = 0.01, 3
@@ -162,48 +167,58 @@ class HDRRun:
         })
 
 
-def run_hdr(target: HDRTarget, backlight: Backlight, method: str = "adaptive", temporal: str = "filtered",
-            options: SynthesisOptions | None = None, progress: bool = False, **display: Any) -> HDRRun:
+def run_hdr(target: HDRTarget, backlight: Backlight, method: str = "adaptive", temporal: str = "smoothed",
+            options: SynthesisOptions | None = None, progress: bool = False, temporal_weight: float | None = None,
+            sequence_iterations: int = 1500, **display: Any) -> HDRRun:
     """Solve every frame of ``target`` on ``backlight`` with ``method`` (see the module docstring).
 
-    ``options`` are the synthesis loop's (for ``adaptive``/``full``; the pixel budget is
-    ``ray_budget``); ``display`` are :class:`~hwdisplay.displays.hdr.HDRDisplay`'s keyword arguments
-    (leakage, lcd_bits, power, smooth, temporal weight as ``temporal_weight``).
+    ``options`` are the synthesis loop's (for ``adaptive``/``full``; the pixel budget is ``ray_budget``);
+    ``temporal_weight`` is the weight of the temporal term (default ``TEMPORAL_WEIGHT[temporal]``);
+    ``sequence_iterations`` the L-BFGS-B iterations of the joint solve (``smoothed``); ``display`` are
+    :class:`~hwdisplay.displays.hdr.HDRDisplay`'s keyword arguments (leakage, lcd_bits, power, smooth).
     """
     if method not in HDR_METHODS:
         raise InputError(f"--method must be one of {', '.join(HDR_METHODS)}, got {method!r}")
     if temporal not in TEMPORAL:
         raise InputError(f"--temporal must be one of {', '.join(TEMPORAL)}, got {temporal!r}")
+    weight = TEMPORAL_WEIGHT[temporal] if temporal_weight is None else float(temporal_weight)
+    if not weight >= 0:
+        raise InputError(f"--temporal-weight must be >= 0, got {weight}")
     options = options or SynthesisOptions()
-    weight = display.pop("temporal_weight", 0.01)
     start = time.perf_counter()
     run = HDRRun(target, method, temporal)
-    previous: HDRDisplay | None = None
+    models: list[HDRDisplay] = []
+    designs: list[HDRDesign] = []
+    used, solve_s = [], []
     for n, frame in enumerate(target.frames):
-        tied = temporal == "filtered" and previous is not None and method != "greedy"
+        tied = temporal == "filtered" and models and method != "greedy"
         model = HDRDisplay(frame, backlight, exposure=target.exposure, temporal=weight if tied else 0.0,
                            **display)
-        used = 0.0
         tick = time.perf_counter()
-        if method != "greedy":
+        if method == "greedy":
+            designs.append(model.prepare(np.arange(backlight.pixels)))
+        else:
             if tied:
-                model.leds = previous.leds
-                model.set_previous(previous.backlight_image, static_pixels(target.frames[n - 1], frame))
+                model.leds = models[-1].leds
+                model.set_previous(models[-1].backlight_image, static_pixels(target.frames[n - 1], frame))
             scene = LightFieldScene(frame[None, None].astype(np.float32), f"{target.name}#frame={n}")
             frame_options = SynthesisOptions(**{**options.__dict__, "seed": options.seed + n, "evaluate": "none"})
             result = synthesize(scene, model, frame_options, progress=progress)
-            used = result.sample_index.size / model.backlight.pixels
-        record = {"frame": n, **model.measures(), **model.evaluation(None), "pixels_used_fraction": used,
-                  "solve_s": time.perf_counter() - tick}
-        if method == "greedy":
-            record["pixels_used_fraction"] = 1.0
-        run.frames.append(record)
+            designs.append(model.prepare(result.sample_index))
+        used.append(designs[-1].pixels.size / backlight.pixels)
+        solve_s.append(time.perf_counter() - tick)
+        models.append(model)
+    if temporal == "smoothed" and method != "greedy" and len(models) > 1 and weight > 0:
+        static = [static_pixels(target.frames[t - 1], target.frames[t]) for t in range(1, len(models))]
+        solve_sequence(models, designs, static, weight, sequence_iterations)
+    for n, model in enumerate(models):
+        run.frames.append({"frame": n, **model.measures(), **model.evaluation(None),
+                           "pixels_used_fraction": used[n], "solve_s": solve_s[n]})
         run.leds.append(model.leds.copy())
         run.lcd.append(model.lcd_image())
         run.backlight.append(model.backlight_image.copy())
         run.emitted.append(model.emitted_image())
-        run.config = model.config()
-        previous = model
+        run.config = {**model.config(), "temporal_weight": weight if temporal != "independent" else 0.0}
     run.wall_s = time.perf_counter() - start
     return run
 

@@ -151,13 +151,32 @@ def test_temporal_term_lowers_the_walking_led_metric():
     target = HDRTarget(frames.astype(np.float64), 1.0, "comet")
     backlight = make_backlight(72, 128, (8, 4))
     options = _options("adaptive", iterations=10, per_iteration=500)
-    runs = {mode: run_hdr(target, backlight, "adaptive", mode, options, temporal_weight=0.1)
-            for mode in ("independent", "filtered")}
-    greedy = run_hdr(target, backlight, "greedy")
-    walk = {k: walking_led(np.asarray(r.backlight), frames) for k, r in {**runs, "greedy": greedy}.items()}
-    assert walk["filtered"] < walk["independent"] / 2
-    assert walk["filtered"] < walk["greedy"]
-    assert walking_led(np.asarray(runs["filtered"].backlight[:1]), frames[:1]) == 0.0
+    runs = {mode: run_hdr(target, backlight, "adaptive", mode, options, sequence_iterations=300)
+            for mode in ("independent", "smoothed", "filtered")}
+    runs["greedy"] = run_hdr(target, backlight, "greedy")
+    walk = {k: walking_led(np.asarray(r.backlight), frames) for k, r in runs.items()}
+    psnr = {k: np.mean([f["psnr_db"] for f in r.frames]) for k, r in runs.items()}
+    assert walk["smoothed"] < walk["independent"] / 2 and walk["smoothed"] < walk["greedy"] / 2
+    assert psnr["smoothed"] > psnr["independent"] - 0.5 and psnr["smoothed"] > psnr["greedy"]
+    assert walk["filtered"] < walk["independent"]
+    assert walking_led(np.asarray(runs["smoothed"].backlight[:1]), frames[:1]) == 0.0
+
+
+def test_sequence_objective_gradient():
+    from hwdisplay.displays.hdr import sequence_objective
+    from hwdisplay.hdr import static_pixels
+
+    frames = comet(frames=3, height=24, width=40, speed=0.1).astype(np.float64)
+    b = Backlight.gaussian(24, 40, 3, 5)
+    models = [HDRDisplay(f, b, lcd_bits=8) for f in frames]
+    rng = np.random.default_rng(2)
+    designs = [m.prepare(rng.choice(b.pixels, 300, replace=False)) for m in models]
+    static = [static_pixels(frames[t - 1], frames[t]) for t in (1, 2)]
+    x = 0.1 + 0.8 * rng.random(3 * b.count)
+    value, grad = sequence_objective(x, models, designs, static, 0.5)
+    step = 1e-7 * rng.standard_normal(x.size)
+    assert sequence_objective(x + step, models, designs, static, 0.5)[0] - value == pytest.approx(grad @ step,
+                                                                                                  rel=1e-3)
 
 
 # --- command line --------------------------------------------------------------------------------------------

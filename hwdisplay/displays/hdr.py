@@ -331,3 +331,55 @@ class HDRDisplay(DisplayModel):
         return {"relative_error": mine["relative_error"], "backlight_power": mine["backlight_power"],
                 "psnr_greedy_db": greedy["psnr_db"], "relative_error_greedy": greedy["relative_error"],
                 "backlight_power_greedy": greedy["backlight_power"]}
+
+
+def sequence_objective(levels: np.ndarray, models: list[HDRDisplay], designs: list[HDRDesign],
+                       static: list[np.ndarray], weight: float) -> tuple[float, np.ndarray]:
+    """Eq. 12 over a whole animation, with the spatio-temporal PSF h(x, t), and its gradient.
+
+    ``levels`` ``(F·K,)`` stacks the LED levels of the F frames. The value is ``Σ_t E_t(ξ_t)`` (each
+    frame's data term and Γ on its own sample, as :meth:`HDRDisplay.objective`) plus the temporal term
+    ``weight · Σ_{t ≥ 1} Σ_{x static_t} (log10(B_t(x) + δ) - log10(B_{t-1}(x) + δ))² / N``: the backlight seen
+    through the spatial PSF and a two-tap temporal kernel, where the target did not change between the
+    frames (``static[t - 1]``, boolean per pixel, for frames 1 … F-1), over every pixel (by FFT). It is
+    non-causal: frame t is pulled towards t - 1 and t + 1 alike, so LEDs ramp before a bright object
+    arrives and fade after it leaves, instead of switching (the "walking LED").
+    """
+    frames, count = len(models), models[0].backlight.count
+    x = levels.reshape(frames, count)
+    backlight = models[0].backlight
+    floor, pixels = models[0].floor, backlight.pixels
+    value, grad = 0.0, np.zeros_like(x)
+    logs = []
+    for t, (model, design) in enumerate(zip(models, designs, strict=True)):
+        v, g = model._objective(x[t], design)
+        value += v
+        grad[t] += g
+        image = backlight.image(x[t]).ravel()
+        logs.append((np.log10(image + floor), image))
+    for t in range(1, frames):
+        (log_now, now), (log_before, before) = logs[t], logs[t - 1]
+        u = (log_now - log_before) * static[t - 1].ravel()
+        value += weight * float(u @ u) / pixels
+        g = 2.0 * weight * u / (_LN10 * pixels)
+        shape = (backlight.height, backlight.width)
+        grad[t] += backlight.adjoint((g / (now + floor)).reshape(shape))
+        grad[t - 1] -= backlight.adjoint((g / (before + floor)).reshape(shape))
+    return value, grad.ravel()
+
+
+def solve_sequence(models: list[HDRDisplay], designs: list[HDRDesign], static: list[np.ndarray], weight: float,
+                   iterations: int) -> None:
+    """Minimise :func:`sequence_objective` jointly over the frames' LED levels with L-BFGS-B (bounds
+    ``[0, 1]``), from the models' current levels; the result is set on the models."""
+    pixels = float(models[0].backlight.pixels)
+
+    def total(levels: np.ndarray) -> tuple[float, np.ndarray]:
+        value, grad = sequence_objective(levels, models, designs, static, weight)
+        return value * pixels, grad * pixels
+
+    start = np.concatenate([m.leds for m in models])
+    solution = optimize.minimize(total, start, jac=True, method="L-BFGS-B", bounds=[(0.0, 1.0)] * start.size,
+                                 options={"maxiter": int(iterations), "maxcor": 20})
+    for model, levels in zip(models, solution.x.reshape(len(models), -1), strict=True):
+        model.leds = levels
