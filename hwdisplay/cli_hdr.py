@@ -17,6 +17,10 @@ def _leds(text: str) -> tuple[int, int]:
     return cols, rows
 
 
+TARGETS_HELP = ("a linear HDR EXR, several EXRs (the frames of an animation, in order), a folder of numbered EXR "
+                "frames, or builtin:hdr / builtin:comet[?frames=N&height=H&width=W]")
+
+
 def add_hdr_parser(sub) -> None:
     """Add ``hdr synth`` and ``hdr play`` to the subcommands ``sub``."""
     hdr = sub.add_parser("hdr", help="HDR dual modulation: optimized LED backlight + LCD (Sec. 5.4)",
@@ -28,8 +32,7 @@ def add_hdr_parser(sub) -> None:
                                         "result.json with the log-luminance PSNR, relative error and backlight "
                                         "power of the solution and of the greedy baseline).")
     p.add_argument("targets", nargs="+", metavar="IMAGE.exr",
-                   help="a linear HDR EXR, several EXRs (the frames of an animation, in order), or "
-                        "builtin:hdr / builtin:comet[?frames=N&height=H&width=W]")
+                   help=TARGETS_HELP)
     p.add_argument("--out", type=Path, required=True, metavar="DIR", help="the result directory")
     p.add_argument("--method", choices=("greedy", "adaptive", "full"), default="adaptive",
                    help="greedy: Seetzen et al. 2004 (the baseline); adaptive: Eq. 12 on a fraction of the pixels "
@@ -62,11 +65,13 @@ def add_hdr_parser(sub) -> None:
                    help="smoothed: L-BFGS-B iterations of the joint solve (default 1500)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
-    p = commands.add_parser("play", help="play an HDR result: LCD on a panel, LEDs over serial/USB",
-                            description="Play an HDR result (of hwdisplay hdr synth) on a prototype: the LCD on its "
-                                        "panel window (or the virtual panel), the LED levels over the backlight's "
-                                        "transport, latched with the LCD's frame flip.")
-    p.add_argument("result", type=Path, metavar="RESULT_DIR", help="a result directory of hwdisplay hdr synth")
+    p = commands.add_parser("play", help="play an HDR result or HDR frames: LCD on a panel, LEDs over serial/USB",
+                            description="Play an HDR result (of hwdisplay hdr synth), or HDR frames solved first "
+                                        "(as hdr synth with its defaults, on the prototype's LED grid and LCD), on a "
+                                        "prototype: the LCD on its panel window (or the virtual panel), the LED "
+                                        "levels over the backlight's transport, latched with the LCD's frame flip.")
+    p.add_argument("frames_in", nargs="+", metavar="FRAMES",
+                   help="a result directory of hwdisplay hdr synth, or " + TARGETS_HELP)
     p.add_argument("--prototype", type=Path, default=None, metavar="FILE",
                    help="the prototype file (required unless --virtual: then one LCD of the result's size at "
                         "60 Hz and a virtual backlight)")
@@ -135,12 +140,35 @@ def cmd_hdr_synth(args: argparse.Namespace) -> int:
 
 
 def cmd_hdr_play(args: argparse.Namespace) -> int:
-    """``hwdisplay hdr play``."""
-    from hwdisplay.hdr_play import play_result
+    """``hwdisplay hdr play``: a result directory, or frames solved into a temporary one first."""
+    import tempfile
+
 
     if args.prototype is None and not args.virtual:
         raise InputError("--prototype FILE is needed to play on the panels (or use --virtual)")
-    report = play_result(args.result, args.prototype, backlight_url=args.backlight, protocol=args.protocol,
+    given = Path(args.frames_in[0])
+    if len(args.frames_in) == 1 and (given / "result.json").is_file():
+        return _play(args, given)
+    with tempfile.TemporaryDirectory(prefix="hwdisplay-hdr-") as work:
+        solve = _synth_args(args, Path(work) / "result")
+        cmd_hdr_synth(solve)
+        return _play(args, Path(work) / "result")
+
+
+def _synth_args(args: argparse.Namespace, out: Path) -> argparse.Namespace:
+    """The ``hdr synth`` options that solve ``hdr play``'s frames: the defaults, on the prototype's grid."""
+    from hwdisplay.cli import build_parser
+
+    argv = ["hdr", "synth", *args.frames_in, "--out", str(out)]
+    if args.prototype is not None:
+        argv += ["--prototype", str(args.prototype)]
+    return build_parser().parse_args(argv)
+
+
+def _play(args: argparse.Namespace, result: Path) -> int:
+    from hwdisplay.hdr_play import play_result
+
+    report = play_result(result, args.prototype, backlight_url=args.backlight, protocol=args.protocol,
                          virtual=args.virtual, frames=args.frames, loop=args.loop, frame_rate=args.frame_rate)
     print(f"hdr play: {report.text()}")
     return 0

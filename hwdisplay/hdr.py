@@ -1,7 +1,8 @@
 """HDR runs (Sec. 5.4): targets in, LED levels and LCD images out, stills and animations, and the result
 directory that ``hwdisplay hdr play`` streams.
 
-- Targets: an EXR file, several EXR files (the frames of an animation, in order) or a built-in
+- Targets: an EXR file, several EXR files (the frames of an animation, in order), a folder of numbered
+  EXR frames, or a built-in
   (``builtin:hdr``, ``builtin:comet``). Values must be finite and non-negative (a clear error names the
   file otherwise). They are brought into display units (1 = full white) by ``exposure``: by default the
   99th percentile luminance of the first frame maps to full white; what lies above clips, and the share of
@@ -29,6 +30,7 @@ Result directory::
 from __future__ import annotations
 
 import json
+import re
 import time
 import warnings
 from dataclasses import dataclass, field
@@ -79,6 +81,8 @@ def open_hdr_target(specs: list[str], exposure: float | None = None) -> HDRTarge
         raw = open_hdr_builtin(path[len("builtin:"):], dict(parse_qsl(query)), specs[0])
         name = specs[0]
     else:
+        if len(specs) == 1 and Path(specs[0]).is_dir():
+            specs = numbered_exrs(Path(specs[0]))
         images = []
         for spec in specs:
             file = Path(spec)
@@ -102,6 +106,25 @@ def open_hdr_target(specs: list[str], exposure: float | None = None) -> HDRTarge
     frames = raw.astype(np.float64) * exposure
     clipped = float(np.mean(frames.max(axis=-1) > 1.0))
     return HDRTarget(np.minimum(frames, 1.0), float(exposure), name, clipped)
+
+
+def numbered_exrs(folder: Path) -> list[str]:
+    """The EXR files of a folder of numbered frames (``frame_000.exr``, ``frame_001.exr``, … — any names
+    ending in their number), in order; a gap in the numbering or a repeated number is an error."""
+    numbered: dict[int, Path] = {}
+    for file in folder.iterdir():
+        match = re.search(r"(\d+)$", file.stem)
+        if file.suffix.lower() == ".exr" and match:
+            number = int(match.group(1))
+            if number in numbered:
+                raise InputError(f"{folder}: two frames numbered {number}: {numbered[number].name}, {file.name}")
+            numbered[number] = file
+    if not numbered:
+        raise InputError(f"{folder}: no numbered EXR frames (frame_000.exr, frame_001.exr, …)")
+    missing = sorted(set(range(min(numbered), max(numbered) + 1)) - set(numbered))
+    if missing:
+        raise InputError(f"{folder}: frame numbering has a gap: no frame {missing[0]}")
+    return [str(numbered[n]) for n in sorted(numbered)]
 
 
 def make_backlight(height: int, width: int, leds: tuple[int, int], psf_sigma: float = 1.0,

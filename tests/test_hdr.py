@@ -225,3 +225,16 @@ def test_hdr_synth_then_play_on_the_virtual_panel_with_the_emulated_backlight(tm
     assert main(["hdr", "play", str(out), "--prototype", str(proto), "--virtual",
                  "--backlight", "/dev/ttyDOESNOTEXIST"]) == 1
     assert "ttyDOESNOTEXIST" in capsys.readouterr().err
+
+
+def test_hdr_play_solves_numbered_exr_frames_first(tmp_path, capsys):
+    frames = comet(frames=3, height=36, width=64)
+    folder = tmp_path / "frames"
+    folder.mkdir()
+    for n, frame in enumerate(frames):
+        write_exr(folder / f"frame_{n:03d}.exr", frame)
+    assert main(["hdr", "play", str(folder), "--virtual", "--backlight", "virtual"]) == 0
+    assert "3 frame(s)" in capsys.readouterr().out
+    (folder / "frame_001.exr").unlink()
+    assert main(["hdr", "play", str(folder), "--virtual"]) == 2
+    assert "gap" in capsys.readouterr().err
