@@ -23,6 +23,8 @@ A prototype is a TOML file (an annotated example: ``calibration/example-prototyp
     protocol = "native"        # native | adalight | tpm2 (drivers/backlight/PROTOCOL.md)
     leds = [32, 18]            # required: the LED grid, columns x rows (1x1 up to the LCD's pixel grid)
     led_count = 576            # optional; must equal columns x rows
+    positions = "leds.csv"     # optional: measured LED centres, one "x,y" line (LCD pixels) per LED in wire
+                               # order (default: the centre of each cell of the grid)
     psf = "gaussian"           # or the path (relative to this file) of a measured kernel in EXR: odd size,
                                # at LCD pixel resolution
     psf_sigma = 1.0            # the Gaussian's sigma in LED pitches
@@ -53,8 +55,8 @@ from hwdisplay.io.config import read_toml
 
 LAYOUTS = ("span", "windows")
 BACKLIGHT_PROTOCOLS = ("native", "adalight", "tpm2")  # drivers.backlight.protocol.PROTOCOLS
-_BACKLIGHT_KEYS = {"url", "protocol", "leds", "led_count", "psf", "psf_sigma", "leakage", "peak_nits", "max_total",
-                   "max_per_led", "lcd"}
+_BACKLIGHT_KEYS = {"url", "protocol", "leds", "led_count", "positions", "psf", "psf_sigma", "leakage", "peak_nits",
+                   "max_total", "max_per_led", "lcd"}
 _PANEL_KEYS = {"name", "monitor", "resolution", "refresh_hz", "bit_depth", "pixel_pitch_mm", "position_mm",
                "fullscreen", "window_position"}
 _TOP_KEYS = {"name", "layout", "calibration", "panels", "backlight"}
@@ -134,6 +136,9 @@ class BacklightSpec:
         The host-side power caps (:func:`drivers.backlight.driver.power_cap`), fractions in [0, 1].
     lcd
         The panel that is the HDR display's LCD.
+    positions
+        Measured LED centres ``(K, 2)`` as LCD pixel ``(x, y)``, in wire order, or ``None`` for the grid's
+        cell centres.
     """
 
     leds: tuple[int, int]
@@ -147,6 +152,7 @@ class BacklightSpec:
     max_total: float = 1.0
     max_per_led: float = 1.0
     lcd: str = "lcd"
+    positions: np.ndarray | None = field(default=None, repr=False, compare=False)
     _kernel: np.ndarray | None = field(default=None, repr=False, compare=False)
 
     @property
@@ -316,6 +322,28 @@ def _fraction(table: dict[str, Any], key: str, where: str, default: float, low_o
     return float(value)
 
 
+def _led_positions(table: dict[str, Any], where: str, path: Path, count: int, panel: PanelSpec) -> np.ndarray:
+    """The ``positions`` CSV of the ``[backlight]`` table: ``count`` lines of ``x,y`` inside the LCD."""
+    file = table["positions"]
+    if not isinstance(file, str) or not file:
+        raise InputError(f"{where}.positions must be the path of a CSV file, got {file!r}")
+    csv = path.parent / file
+    if not csv.is_file():
+        raise InputError(f"{where}.positions: file not found: {csv}")
+    try:
+        xy = np.loadtxt(csv, delimiter=",", ndmin=2, dtype=np.float64)
+    except ValueError as error:
+        raise InputError(f"{where}.positions {csv}: not lines of x,y numbers ({error})") from None
+    if xy.shape != (count, 2):
+        raise InputError(f"{where}.positions {csv}: {xy.shape[0]} lines of {xy.shape[1]} values, expected {count} "
+                         "lines of x,y (one per LED)")
+    inside = (xy[:, 0] >= -0.5) & (xy[:, 0] < panel.width - 0.5) & (xy[:, 1] >= -0.5) & (xy[:, 1] < panel.height - 0.5)
+    if not np.all(np.isfinite(xy)) or not inside.all():
+        raise InputError(f"{where}.positions {csv}: {np.count_nonzero(~inside)} LED(s) outside the "
+                         f"{panel.width}x{panel.height} LCD")
+    return xy
+
+
 def _backlight(table: Any, path: Path, panels: list[PanelSpec]) -> BacklightSpec:
     """The ``[backlight]`` table (see the module docstring); every problem is an ``InputError``."""
     where = f"{path}: backlight"
@@ -362,6 +390,7 @@ def _backlight(table: Any, path: Path, panels: list[PanelSpec]) -> BacklightSpec
         psf_path = path.parent / psf
         if not psf_path.is_file():
             raise InputError(f"{where}.psf: file not found: {psf_path}")
+    positions = _led_positions(table, where, path, count, panel) if "positions" in table else None
     sigma = _number(table.get("psf_sigma", 1.0), f"{where}.psf_sigma")
     peak = _number(table.get("peak_nits", 4000.0), f"{where}.peak_nits")
     spec = BacklightSpec(leds=leds, url=url.strip(), protocol=protocol, psf=psf, psf_path=psf_path, psf_sigma=sigma,
@@ -369,7 +398,7 @@ def _backlight(table: Any, path: Path, panels: list[PanelSpec]) -> BacklightSpec
                          peak_nits=peak,
                          max_total=_fraction(table, "max_total", where, 1.0),
                          max_per_led=_fraction(table, "max_per_led", where, 1.0),
-                         lcd=lcd)
+                         lcd=lcd, positions=positions)
     if psf_path is not None:
         try:
             spec.psf_kernel()

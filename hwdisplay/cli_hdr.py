@@ -105,7 +105,8 @@ def _backlight_settings(args: argparse.Namespace, height: int, width: int):
     psf = spec.psf_kernel() if spec is not None and args.psf_sigma is None else None
     leakage = args.leakage if args.leakage is not None else (spec.leakage if spec else 1e-3)
     bits = args.lcd_bits if args.lcd_bits is not None else (panel_bits or 10)
-    return make_backlight(height, width, leds, sigma, psf), {"leakage": leakage, "lcd_bits": bits}
+    positions = spec.positions if spec is not None and args.leds is None else None
+    return make_backlight(height, width, leds, sigma, psf, positions), {"leakage": leakage, "lcd_bits": bits}
 
 
 def cmd_hdr_synth(args: argparse.Namespace) -> int:

@@ -128,15 +128,18 @@ def numbered_exrs(folder: Path) -> list[str]:
 
 
 def make_backlight(height: int, width: int, leds: tuple[int, int], psf_sigma: float = 1.0,
-                   psf: np.ndarray | None = None) -> Backlight:
-    """The backlight for an LCD of ``height × width``: a ``leds = (columns, rows)`` grid with a Gaussian PSF
-    of ``psf_sigma`` LED pitches, or the measured kernel ``psf`` (at LCD pixel resolution)."""
-    cols, rows = leds
-    if psf is None:
-        return Backlight.gaussian(height, width, rows, cols, psf_sigma)
+                   psf: np.ndarray | None = None, positions: np.ndarray | None = None) -> Backlight:
+    """The backlight for an LCD of ``height × width``: a ``leds = (columns, rows)`` grid, its LEDs at the cell
+    centres or at measured ``positions`` ``(K, 2)`` (LCD pixel ``(x, y)``, wire order), with a Gaussian PSF of
+    ``psf_sigma`` LED pitches or the measured kernel ``psf`` (at LCD pixel resolution)."""
     from hwdisplay.displays.backlight import grid_positions
 
-    return Backlight(height, width, grid_positions(rows, cols, height, width), psf, (rows, cols))
+    cols, rows = leds
+    yx = None if positions is None else np.asarray(positions, dtype=np.float64)[:, ::-1]
+    if psf is None:
+        return Backlight.gaussian(height, width, rows, cols, psf_sigma, yx)
+    return Backlight(height, width, grid_positions(rows, cols, height, width) if yx is None else yx, psf,
+                     (rows, cols))
 
 
 def walking_led(backlights: np.ndarray, frames: np.ndarray, floor: float = 1e-5) -> float:

@@ -238,3 +238,26 @@ def test_hdr_play_solves_numbered_exr_frames_first(tmp_path, capsys):
     (folder / "frame_001.exr").unlink()
     assert main(["hdr", "play", str(folder), "--virtual"]) == 2
     assert "gap" in capsys.readouterr().err
+
+
+def test_measured_led_positions_from_the_prototype(tmp_path, capsys):
+    xy = np.array([[4.0, 4.0], [28.0, 6.0], [10.0, 20.0], [26.0, 18.0]])
+    np.savetxt(tmp_path / "leds.csv", xy, delimiter=",")
+    proto = tmp_path / "hdr.toml"
+    proto.write_text('[[panels]]\nname = "lcd"\nresolution = [32, 24]\nrefresh_hz = 60\n\n'
+                     '[backlight]\nleds = [2, 2]\npositions = "leds.csv"\n')
+    from drivers.prototype import load_prototype
+    from hwdisplay.hdr import make_backlight
+
+    spec = load_prototype(proto).backlight
+    b = make_backlight(24, 32, spec.leds, spec.psf_sigma, positions=spec.positions)
+    np.testing.assert_array_equal(b.positions, [[4, 4], [6, 28], [20, 10], [18, 26]])  # (y, x), wire order
+    one = np.zeros(4)
+    one[1] = 1.0
+    assert np.unravel_index(np.argmax(b.image(one)), (24, 32)) == (6, 28)
+    np.savetxt(tmp_path / "leds.csv", xy[:3], delimiter=",")
+    with pytest.raises(InputError, match="3 lines"):
+        load_prototype(proto)
+    np.savetxt(tmp_path / "leds.csv", np.r_[xy[:3], [[40.0, 1.0]]], delimiter=",")
+    with pytest.raises(InputError, match="outside"):
+        load_prototype(proto)

@@ -82,14 +82,16 @@ class Backlight:
         self.psf = psf / float(self.image(np.ones(self.count)).max())
 
     @classmethod
-    def gaussian(cls, height: int, width: int, rows: int, cols: int, sigma: float = 1.0) -> Backlight:
-        """A ``rows × cols`` grid with a Gaussian PSF of ``sigma`` LED pitches, cut at 3σ (at most the image
-        size, which is all a 1×1 grid needs)."""
+    def gaussian(cls, height: int, width: int, rows: int, cols: int, sigma: float = 1.0,
+                 positions: np.ndarray | None = None) -> Backlight:
+        """A ``rows × cols`` grid (LEDs at the cell centres, or at ``positions`` ``(K, 2)`` as ``(y, x)``) with
+        a Gaussian PSF of ``sigma`` LED pitches, cut at 3σ (at most the image size, which is all a 1×1 grid
+        needs)."""
         pitch = max(height / rows, width / cols)
         sigma_px = sigma * pitch
         radius = int(min(np.ceil(3 * sigma_px), max(height, width)))
-        return cls(height, width, grid_positions(rows, cols, height, width), gaussian_psf(sigma_px, radius),
-                   (rows, cols))
+        where = grid_positions(rows, cols, height, width) if positions is None else positions
+        return cls(height, width, where, gaussian_psf(sigma_px, radius), (rows, cols))
 
     @property
     def count(self) -> int:
