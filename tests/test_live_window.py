@@ -548,3 +548,184 @@ def test_monitors_lists_the_x_screen_and_says_why_when_there_is_none(xvfb):
     headless = subprocess.run([*HWDISPLAY, "monitors"], env=display_env(None), capture_output=True, text=True,
                               timeout=60)
     assert headless.returncode == 0 and "unavailable: no display" in headless.stdout
+
+
+# -- 4. HDR playback: the LCD in a real window, the LEDs on the backlight emulator ------------------------
+HDR_FRAMES, HDR_GRID, HDR_MAX_TOTAL, HDR_MAX_PER_LED = 3, (4, 2), 0.5, 0.9
+HDR_LEDS = HDR_GRID[0] * HDR_GRID[1]
+HDR_POSITION = POSITIONS["front"]
+
+
+def write_hdr_result(directory: Path) -> tuple[list[np.ndarray], np.ndarray]:
+    """An HDR result (``hdr synth``'s format) of ``HDR_FRAMES`` distinct WIDTH × HEIGHT LCD frames (16-bit RGB)
+    and ``leds.csv`` for the ``HDR_GRID``; returns (LCD levels per frame, LED levels per frame)."""
+    rng = np.random.default_rng(7)
+    (directory / "lcd").mkdir(parents=True)
+    lcd = []
+    for f in range(HDR_FRAMES):
+        levels = rng.integers(0, 65536, (HEIGHT, WIDTH, 3), dtype=np.int64).astype(np.uint16)
+        write_png_levels(directory / "lcd" / f"lcd_{f:03d}.png", levels)
+        lcd.append(levels)
+    leds = np.round(rng.uniform(0.3, 1.0, (HDR_FRAMES, HDR_LEDS)), 6)
+    leds[:, 0] = (np.arange(HDR_FRAMES) + 1) / 10  # LED 0 names the frame
+    np.savetxt(directory / "leds.csv", leds, delimiter=",", fmt="%.6f")
+    (directory / "result.json").write_text(json.dumps({"display": "hdr", "frames": HDR_FRAMES,
+                                                       "led_grid": list(HDR_GRID), "lcd_size": [WIDTH, HEIGHT]}))
+    return lcd, leds
+
+
+def write_hdr_prototype(path: Path, url: str) -> Path:
+    """One windowed LCD panel ``lcd`` on the Xvfb screen and a native-protocol backlight at ``url``."""
+    x, y = HDR_POSITION
+    path.write_text(f'name = "xvfb-hdr"\n\n[[panels]]\nname = "lcd"\nmonitor = "screen"\n'
+                    f"resolution = [{WIDTH}, {HEIGHT}]\nrefresh_hz = 60\nbit_depth = 8\nfullscreen = false\n"
+                    f"window_position = [{x}, {y}]\n\n[backlight]\nurl = {json.dumps(url)}\n"
+                    f'protocol = "native"\nleds = [{HDR_GRID[0]}, {HDR_GRID[1]}]\n'
+                    f"max_total = {HDR_MAX_TOTAL}\nmax_per_led = {HDR_MAX_PER_LED}\n")
+    return path
+
+
+def start_hdr_play(result: Path, prototype: Path, backlight: str, env: dict[str, str],
+                   *extra: str) -> subprocess.Popen:
+    return subprocess.Popen([*HWDISPLAY, "hdr", "play", str(result), "--prototype", str(prototype),
+                             "--backlight", backlight, *extra],
+                            env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+@pytest.fixture
+def led_emulator(tmp_path):
+    """The backlight emulator (the firmware core on a pty) with the HDR grid's LED count, under ``tmp_path``."""
+    from drivers.backlight.emulator import DeviceEmulator
+
+    (tmp_path / "dev").mkdir()
+    with DeviceEmulator(HDR_LEDS, directory=tmp_path / "dev") as emulator:
+        yield emulator
+
+
+def test_hdr_play_shows_lcd_frames_in_the_window_and_led_levels_on_the_backlight(xvfb, tmp_path, led_emulator):
+    from drivers.backlight.driver import power_cap
+
+    emu = led_emulator
+    result = tmp_path / "result"
+    lcd, leds = write_hdr_result(result)
+    prototype_path = write_hdr_prototype(tmp_path / "hdr.toml", "virtual")  # the emulator comes by --backlight
+    calibration = load_prototype(prototype_path).panel("lcd").calibration
+    expected_lcd = [calibration.scanout(levels, (HEIGHT, WIDTH)) for levels in lcd]
+    expected_leds = [power_cap(row, HDR_LEDS, HDR_MAX_TOTAL, HDR_MAX_PER_LED) for row in leds]
+    assert len({image.tobytes() for image in expected_lcd}) == HDR_FRAMES  # distinct on the screen
+    assert len({row.tobytes() for row in expected_leds}) == HDR_FRAMES  # and on the LEDs
+    assert any(int(np.rint(row * 65535).sum()) > HDR_MAX_TOTAL * 65535 * HDR_LEDS for row in leds)  # the cap acts
+    assert emu.blanked and emu.frames == []
+
+    # 10 frames/s: each LCD frame stays up for 6 refreshes (only so screenshots can catch several of them)
+    proc = start_hdr_play(result, prototype_path, emu.path, display_env(xvfb), "--loop", "--frame-rate", "10")
+    try:
+        [window] = wait_for_windows(xvfb, 1, proc)
+        assert (window.x, window.y, window.width, window.height) == (*HDR_POSITION, WIDTH, HEIGHT)
+
+        # the LCD: a screenshot shows one frame's scan-out exactly; keep looking until two different frames
+        # were seen (the first mapped frame may not be drawn yet)
+        x, y = HDR_POSITION
+        seen: set[int] = set()
+        deadline = time.monotonic() + SHOW_S
+        while len(seen) < 2:
+            shot = screenshot(xvfb)
+            view = shot[y : y + HEIGHT, x : x + WIDTH]
+            shown = shown_subframe(view, expected_lcd)
+            if shown is not None:
+                seen.add(shown)
+            elif seen:  # once a frame was drawn, every screenshot must show one of them exactly
+                write_png(tmp_path / "screenshot.png", shot / 255.0, bits=8)
+                wrong = [int(np.count_nonzero(np.any(view != e, axis=-1))) for e in expected_lcd]
+                pytest.fail(f"the window shows no LCD frame exactly (differing pixels per frame {wrong}; "
+                            f"screenshot: {tmp_path / 'screenshot.png'})")
+            if len(seen) < 2 and (time.monotonic() > deadline or proc.poll() is not None):
+                write_png(tmp_path / "screenshot.png", shot / 255.0, bits=8)
+                pytest.fail(f"the window showed LCD frames {sorted(seen)} only (exit status {proc.poll()}; "
+                            f"screenshot: {tmp_path / 'screenshot.png'})")
+            time.sleep(0.02)
+
+        # the LEDs: every frame the device showed is one row of leds.csv after the power cap, all rows appear
+        def all_rows_shown() -> bool:
+            return {row.tobytes() for row in expected_leds} <= {s.levels.tobytes() for s in list(emu.frames)}
+
+        assert emu.wait_for(all_rows_shown, SHOW_S), f"the device showed {len(emu.frames)} frame(s), not every row"
+        assert not emu.blanked
+        send_key(xvfb, window, XK_ESCAPE)
+        try:
+            out, err = proc.communicate(timeout=STARTUP_S)
+        except subprocess.TimeoutExpired:
+            pytest.fail("hwdisplay hdr play did not quit on Esc")
+    finally:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)
+        stop(proc)
+
+    assert proc.returncode == 0, f"exit {proc.returncode}: {out}{err}"
+    assert re.search(r"^hdr play: \d+ frame\(s\) \(6 refresh\(es\) each\).*backlight: \d+ frame\(s\) sent", out,
+                     re.MULTILINE), out
+    # after the process exits the LEDs are blank: a BLANK from the driver, not the device's keep-alive timeout
+    assert emu.wait_for(lambda: emu.blanked, 3.0), "the LEDs were left lit"
+    assert emu.blanks[-1].reason == "blank", emu.blanks
+    shown = list(emu.frames)
+    rows = [next((f for f, e in enumerate(expected_leds) if np.array_equal(s.levels, e)), None) for s in shown]
+    assert None not in rows, f"the device showed levels that are no capped row of leds.csv: {shown[rows.index(None)]}"
+    # in the order sent: each shown frame newer than the last (the driver may supersede frames it could not send
+    # in time, and Xvfb flips far faster than a real 60 Hz panel, so frames can be skipped, never reordered)
+    assert all(0 < (b.seq - a.seq) % 65536 < 32768 for a, b in zip(shown, shown[1:], strict=False)), \
+        [s.seq for s in shown]  # 16-bit sequence numbers
+    assert emu.counters()["stale"] == 0 and emu.counters()["bad_crc"] == 0, emu.counters()
+    assert all(int(s.levels.astype(np.int64).sum()) <= int(HDR_MAX_TOTAL * 65535 * HDR_LEDS) for s in shown)
+    no_hwdisplay_window(xvfb)
+
+
+def test_hdr_play_with_a_missing_backlight_fails_naming_it_and_opens_no_window(xvfb, tmp_path):
+    result = tmp_path / "result"
+    write_hdr_result(result)
+    missing = str(tmp_path / "ttyMISSING0")
+    prototype = write_hdr_prototype(tmp_path / "hdr.toml", "virtual")
+    with RootWatcher(xvfb) as watcher:
+        proc = start_hdr_play(result, prototype, f"serial://{missing}", display_env(xvfb), "--loop")
+        try:
+            out, err = proc.communicate(timeout=STARTUP_S)
+        finally:
+            stop(proc)
+
+        def client_gone():
+            w = watcher.poll()
+            return w if set(w.created) <= w.destroyed else None
+
+        watch = eventually(client_gone, lambda: f"the client's windows were not all destroyed: {watcher.watch}")
+    lines = err.strip().splitlines()
+    assert proc.returncode == 1, f"{out}{err}"
+    assert len(lines) == 1 and lines[0].startswith("hwdisplay hdr: device error: "), err
+    assert missing in lines[0]
+    assert watch.opened == set(), watch  # the backlight is opened before any window, so none ever appeared
+    assert hwdisplay_windows(xvfb) == []
+
+
+@pytest.mark.xfail(strict=True, raises=AssertionError,
+                   reason="hwdisplay/cli.py main() turns SIGTERM into KeyboardInterrupt for `play` only: `hdr play` "
+                          "dies by the signal, sends no BLANK, and the LEDs stay lit until the device's keep-alive "
+                          "timeout (none on adalight/tpm2 controllers)")
+def test_hdr_play_stopped_by_sigterm_blanks_the_leds(xvfb, tmp_path, led_emulator):
+    emu = led_emulator
+    result = tmp_path / "result"
+    write_hdr_result(result)
+    prototype = write_hdr_prototype(tmp_path / "hdr.toml", "virtual")
+    proc = start_hdr_play(result, prototype, emu.path, display_env(xvfb), "--loop")
+    try:
+        wait_for_windows(xvfb, 1, proc)
+        assert emu.wait_frames(HDR_FRAMES, SHOW_S) and not emu.blanked
+        proc.send_signal(signal.SIGTERM)
+        try:
+            out, err = proc.communicate(timeout=STARTUP_S)
+        except subprocess.TimeoutExpired:
+            pytest.fail("hwdisplay hdr play did not quit on SIGTERM")
+    finally:
+        stop(proc)
+    no_hwdisplay_window(xvfb)
+    assert emu.wait_for(lambda: emu.blanked, 3.0), "the LEDs were left lit"
+    assert emu.blanks[-1].reason == "blank", f"blanked by {emu.blanks[-1].reason}, not by the driver (exit " \
+                                             f"{proc.returncode}: {out}{err})"
+    assert proc.returncode in (0, 130), f"exit {proc.returncode}: {out}{err}"
