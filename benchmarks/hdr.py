@@ -3,9 +3,10 @@ walking-LED metric on the comet animation.
 
 ``python -m benchmarks.hdr``:
 
-- Stills: ``builtin:hdr`` (480 × 270, about 10⁶:1 before exposure) on 32 × 18 LEDs with a Gaussian PSF of one
-  LED pitch and leakage 1/1000, for an 8-bit and a 10-bit LCD. ``adaptive`` and ``uniform`` stop at 25 % of
-  the pixels in the LED subproblem; ``full`` solves on every pixel. PSNR on log luminance.
+- Stills: ``builtin:hdr`` written to an EXR and read back (480 × 270, about 2·10⁶:1 in the file) on 32 × 18
+  LEDs with a Gaussian PSF of one LED pitch and leakage 1/1000, for an 8-bit and a 10-bit LCD. ``adaptive``
+  and ``uniform`` stop at 25 % of the pixels in the LED subproblem; ``full`` solves on every pixel. PSNR on
+  log luminance.
 - Animation: ``builtin:comet`` (12 frames, 256 × 144, 16 × 9 LEDs, 10-bit LCD): greedy per frame, adaptive
   solves per frame alone (``independent``), then jointly over the sequence (``smoothed``), or tied to the
   previous frame only (``filtered``, causal), at several weights of the temporal term; the walking-LED
@@ -14,10 +15,16 @@ walking-LED metric on the comet animation.
 
 from __future__ import annotations
 
+import tempfile
+from pathlib import Path
+
 import numpy as np
 
 from benchmarks.common import machine, table
+from hwdisplay.displays.hdr import luminance
 from hwdisplay.hdr import make_backlight, open_hdr_target, run_hdr
+from hwdisplay.io.images import write_exr
+from hwdisplay.scenes.hdr import interior
 from hwdisplay.synthesis import SynthesisOptions
 
 SIGMA = (0.0, 0.0, 0.0, 3.0, 3.0)
@@ -30,7 +37,12 @@ def _options(method: str, per_iteration: int, iterations: int = 30) -> Synthesis
 
 
 def stills() -> None:
-    target = open_hdr_target(["builtin:hdr"])
+    with tempfile.TemporaryDirectory() as work:  # through an EXR file, as a user's HDR image comes
+        exr = Path(work) / "interior.exr"
+        image = interior()
+        write_exr(exr, image)
+        target = open_hdr_target([str(exr)])
+    y = luminance(image)
     _, height, width, _ = target.frames.shape
     backlight = make_backlight(height, width, (32, 18))
     rows = []
@@ -42,7 +54,8 @@ def stills() -> None:
             f = run.frames[0]
             rows.append([bits, method, f["psnr_db"], f["relative_error"], 100 * f["backlight_power"],
                          100 * f["pixels_used_fraction"], run.wall_s])
-    print(f"builtin:hdr {width}x{height}, 32x18 LEDs, exposure {target.exposure:.4g}, "
+    print(f"builtin:hdr as EXR, {width}x{height}, {y.max() / y.min():.2g}:1, 32x18 LEDs, "
+          f"exposure {target.exposure:.4g}, "
           f"{100 * target.clipped:.2f} % of the pixels clip")
     print(table(["LCD bits", "method", "log-lum PSNR dB", "rel. error", "power %", "% pixels", "time s"], rows))
 

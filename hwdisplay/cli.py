@@ -466,7 +466,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     started = time.perf_counter()
-    if args.command == "play":  # a window manager or a test stopping playback gets the desktop restored
+    if args.command in ("play", "hdr"):  # stopping playback (SIGTERM) restores the desktop and blanks the LEDs
         signal.signal(signal.SIGTERM, _interrupt)
     try:
         return COMMANDS[args.command](args)

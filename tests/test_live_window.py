@@ -704,10 +704,6 @@ def test_hdr_play_with_a_missing_backlight_fails_naming_it_and_opens_no_window(x
     assert hwdisplay_windows(xvfb) == []
 
 
-@pytest.mark.xfail(strict=True, raises=AssertionError,
-                   reason="hwdisplay/cli.py main() turns SIGTERM into KeyboardInterrupt for `play` only: `hdr play` "
-                          "dies by the signal, sends no BLANK, and the LEDs stay lit until the device's keep-alive "
-                          "timeout (none on adalight/tpm2 controllers)")
 def test_hdr_play_stopped_by_sigterm_blanks_the_leds(xvfb, tmp_path, led_emulator):
     emu = led_emulator
     result = tmp_path / "result"
