@@ -78,12 +78,16 @@ def greedy_leds(target_y: np.ndarray, backlight: Backlight, mode: str = "max",
 
 @dataclass
 class HDRDesign:
-    """A sample set of pixels: their indices, target luminance and the rows ``H_S`` of the blur (``None``
-    when the set is the whole image: then H is applied by FFT)."""
+    """A sample set of pixels: their indices, target luminance Y and ``log10(Y + δ)``, the weights
+    ``c / (Y + δ)²`` of the LCD's rounding error, and the rows ``H_S`` of the blur with their transpose
+    (``None`` when the set is the whole image: then H is applied by FFT)."""
 
     pixels: np.ndarray
     target_y: np.ndarray
+    log_target: np.ndarray
+    rounding: np.ndarray
     rows: sparse.csr_matrix | None
+    rows_t: sparse.csr_matrix | None
 
 
 class HDRDisplay(DisplayModel):
@@ -147,6 +151,7 @@ class HDRDisplay(DisplayModel):
         self.static: np.ndarray | None = None
         step = 1.0 / ((1 << self.lcd_bits) - 1) if self.lcd_bits else 0.0
         self._rounding = (step * (1.0 - self.leakage)) ** 2 / (12.0 * _LN10 ** 2)
+        self._row_cache = (np.zeros(0, np.int64), sparse.csr_matrix((0, backlight.count)))
         self._cells = led_cells(backlight)
         self.leds = greedy_leds(self.target_y, backlight, greedy, self._cells)
 
@@ -220,8 +225,25 @@ class HDRDisplay(DisplayModel):
     def prepare(self, index: np.ndarray) -> HDRDesign:
         """The pixels of a sample set and their rows of H (Algorithm 2, line 6)."""
         index = np.asarray(index, dtype=np.int64)
-        rows = None if index.size == self.backlight.pixels else self.backlight.rows(index)
-        return HDRDesign(index, self.target_y[index], rows)
+        rows = None if index.size == self.backlight.pixels else self._rows(index)
+        y = self.target_y[index]
+        return HDRDesign(index, y, np.log10(y + self.floor), self._rounding / (y + self.floor) ** 2, rows,
+                         None if rows is None else rows.T.tocsr())
+
+    def _rows(self, index: np.ndarray) -> sparse.csr_matrix:
+        """Rows of H for ``index``, computed once per pixel: the sample set only grows between iterations."""
+        known, rows = self._row_cache
+        if known.size:
+            pos = np.minimum(np.searchsorted(known, index), known.size - 1)
+            new = np.unique(index[known[pos] != index])
+        else:
+            new = np.unique(index)
+        if new.size:
+            merged = np.concatenate([known, new])
+            order = np.argsort(merged, kind="stable")
+            known, rows = merged[order], sparse.vstack([rows, self.backlight.rows(new)]).tocsr()[order]
+            self._row_cache = (known, rows)
+        return rows[np.searchsorted(known, index)]
 
     def set_previous(self, backlight_image: np.ndarray | None, static: np.ndarray | None = None) -> None:
         """The previous frame's backlight ``(height, width)``, or ``None``, and where the target did not
@@ -244,24 +266,25 @@ class HDRDisplay(DisplayModel):
         whole = design.rows is None
         image = self.backlight.image(levels).ravel() if whole else design.rows @ levels
         y, floor, leak = design.target_y, self.floor, self.leakage
-        emitted = np.clip(y, leak * image, image)
-        slope = np.where(image < y, 1.0, np.where(leak * image > y, leak, 0.0))
-        u = np.log10(emitted + floor) - np.log10(y + floor)
+        dark, bright = image < y, leak * image > y  # LCD fully open / fully closed
+        emitted = np.where(dark, image, np.where(bright, leak * image, y))
+        slope = np.where(dark, 1.0, np.where(bright, leak, 0.0))
+        u = np.log10(emitted + floor) - design.log_target
         n = self.backlight.pixels
         value = float(u @ u) / n
-        grad_b = 2.0 * u * slope / ((emitted + floor) * _LN10 * n)
+        grad_b = (2.0 / (_LN10 * n)) * u * slope / (emitted + floor)
         if self.lcd_bits:  # expected rounding error of the LCD where it is not saturated
-            in_band = slope == 0.0
-            w = np.where(in_band, 1.0 / (y + floor) ** 2, 0.0) * self._rounding
-            value += float(w @ (image * image)) / n
-            grad_b += 2.0 * w * image / n
+            w = np.where(dark | bright, 0.0, design.rounding)
+            wi = w * image
+            value += float(wi @ image) / n
+            grad_b += (2.0 / n) * wi
         if self.temporal and self.previous is not None:
             v = np.log10(image + floor) - np.log10(self.previous[design.pixels] + floor)
             v *= self.static[design.pixels]
             value += self.temporal * float(v @ v) / n
             grad_b += self.temporal * 2.0 * v / ((image + floor) * _LN10 * n)
         grad = (self.backlight.adjoint(grad_b.reshape(self.backlight.height, self.backlight.width)) if whole
-                else design.rows.T @ grad_b)
+                else design.rows_t @ grad_b)
         value += self.power * float(levels.mean())
         grad += self.power / levels.size
         if self.smooth and self.pairs.size:
