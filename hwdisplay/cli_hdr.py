@@ -14,6 +14,8 @@ def _leds(text: str) -> tuple[int, int]:
         cols, rows = (int(v) for v in text.lower().split("x"))
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected COLUMNSxROWS, e.g. 32x18, got {text!r}") from None
+    if cols < 1 or rows < 1:
+        raise argparse.ArgumentTypeError(f"the LED grid needs at least 1x1 LEDs, got {text!r}")
     return cols, rows
 
 
@@ -87,39 +89,51 @@ def add_hdr_parser(sub) -> None:
                    help="animation frames per second (default: one frame per refresh)")
 
 
-def _backlight_settings(args: argparse.Namespace, height: int, width: int):
+def _prototype_backlight(path: Path | None):
+    """The prototype's ``[backlight]`` table and its LCD panel, or ``(None, None)`` without a prototype."""
+    if path is None:
+        return None, None
+    from drivers.prototype import load_prototype
+
+    prototype = load_prototype(path)
+    if prototype.backlight is None:
+        raise InputError(f"--prototype {path}: has no [backlight] table")
+    return prototype.backlight, prototype.panel(prototype.backlight.lcd)
+
+
+def _backlight_settings(args: argparse.Namespace, spec, panel, height: int, width: int):
     """The backlight and display options from the prototype's [backlight] table and the options."""
     from hwdisplay.hdr import make_backlight
 
-    spec, panel_bits = None, None
-    if args.prototype is not None:
-        from drivers.prototype import load_prototype
-
-        prototype = load_prototype(args.prototype)
-        spec = prototype.backlight
-        if spec is None:
-            raise InputError(f"--prototype {args.prototype}: has no [backlight] table")
-        panel_bits = prototype.panel(spec.lcd).bit_depth
     leds = args.leds or (tuple(spec.leds) if spec else (32, 18))
     sigma = args.psf_sigma if args.psf_sigma is not None else (spec.psf_sigma if spec else 1.0)
     psf = spec.psf_kernel() if spec is not None and args.psf_sigma is None else None
     leakage = args.leakage if args.leakage is not None else (spec.leakage if spec else 1e-3)
-    bits = args.lcd_bits if args.lcd_bits is not None else (panel_bits or 10)
+    bits = args.lcd_bits if args.lcd_bits is not None else (panel.bit_depth if panel else 10)
     positions = spec.positions if spec is not None and args.leds is None else None
     return make_backlight(height, width, leds, sigma, psf, positions), {"leakage": leakage, "lcd_bits": bits}
 
 
 def cmd_hdr_synth(args: argparse.Namespace) -> int:
     """``hwdisplay hdr synth``."""
-    from hwdisplay.hdr import check_exposure_warning, open_hdr_target, run_hdr, write_hdr_result
+    import sys
+
+    from hwdisplay.hdr import check_exposure_warning, open_hdr_target, resize_target, run_hdr, write_hdr_result
     from hwdisplay.io.results import check_output_path
     from hwdisplay.synthesis import SynthesisOptions
 
     check_output_path(args.out)
+    if not 0 < args.pixel_budget <= 1:
+        raise InputError(f"--pixel-budget is a fraction of the pixels in (0, 1], got {args.pixel_budget}")
+    spec, panel = _prototype_backlight(args.prototype)
     target = open_hdr_target(args.targets, args.exposure)
+    if panel is not None and (target.frames.shape[2], target.frames.shape[1]) != panel.resolution:
+        print(f"hdr synth: resampling {target.frames.shape[2]}x{target.frames.shape[1]} to the LCD's "
+              f"{panel.width}x{panel.height}", file=sys.stderr)
+        target = resize_target(target, panel.resolution)
     check_exposure_warning(target)
     _, height, width, _ = target.frames.shape
-    backlight, display = _backlight_settings(args, height, width)
+    backlight, display = _backlight_settings(args, spec, panel, height, width)
     pixels = height * width
     options = SynthesisOptions(method=args.method if args.method != "greedy" else "full",
                                samples_per_iteration=max(1000, pixels // 32), solver_iterations=20,

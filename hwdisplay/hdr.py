@@ -108,6 +108,19 @@ def open_hdr_target(specs: list[str], exposure: float | None = None) -> HDRTarge
     return HDRTarget(np.minimum(frames, 1.0), float(exposure), name, clipped)
 
 
+def resize_target(target: HDRTarget, size: tuple[int, int]) -> HDRTarget:
+    """``target`` resampled to ``size = (width, height)`` (area averaging when shrinking, linear when
+    growing), e.g. to the LCD of a prototype."""
+    import cv2
+
+    width, height = size
+    shrink = width * height < target.frames.shape[1] * target.frames.shape[2]
+    method = cv2.INTER_AREA if shrink else cv2.INTER_LINEAR
+    frames = np.stack([cv2.resize(f, (width, height), interpolation=method).reshape(height, width, -1)
+                       for f in target.frames.astype(np.float32)]).astype(np.float64)
+    return HDRTarget(np.clip(frames, 0.0, 1.0), target.exposure, target.name, target.clipped)
+
+
 def numbered_exrs(folder: Path) -> list[str]:
     """The EXR files of a folder of numbered frames (``frame_000.exr``, ``frame_001.exr``, … — any names
     ending in their number), in order; a gap in the numbering or a repeated number is an error."""

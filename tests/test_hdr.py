@@ -261,3 +261,18 @@ def test_measured_led_positions_from_the_prototype(tmp_path, capsys):
     np.savetxt(tmp_path / "leds.csv", np.r_[xy[:3], [[40.0, 1.0]]], delimiter=",")
     with pytest.raises(InputError, match="outside"):
         load_prototype(proto)
+
+
+def test_hdr_synth_for_a_prototype_resamples_to_its_lcd(tmp_path, capsys):
+    proto = tmp_path / "hdr.toml"
+    proto.write_text('[[panels]]\nname = "lcd"\nresolution = [80, 45]\nrefresh_hz = 60\nbit_depth = 8\n\n'
+                     '[backlight]\nleds = [8, 4]\nleakage = 0.002\n')
+    out = tmp_path / "res"
+    assert main(["hdr", "synth", "builtin:hdr?height=90&width=160", "--out", str(out), "--prototype", str(proto),
+                 "--method", "greedy", "--quiet"]) == 0
+    record = json.loads((out / "result.json").read_text())
+    assert record["lcd_size"] == [80, 45] and record["led_grid"] == [8, 4]
+    assert record["display_config"]["lcd_bits"] == 8 and record["display_config"]["leakage"] == 0.002
+    assert "resampling 160x90" in capsys.readouterr().err
+    assert main(["hdr", "play", str(out), "--prototype", str(proto), "--virtual", "--backlight", "virtual"]) == 0
+    assert main(["hdr", "synth", "builtin:hdr", "--out", str(tmp_path / "o"), "--pixel-budget", "2"]) == 2

@@ -87,6 +87,8 @@ class Backlight:
         """A ``rows × cols`` grid (LEDs at the cell centres, or at ``positions`` ``(K, 2)`` as ``(y, x)``) with
         a Gaussian PSF of ``sigma`` LED pitches, cut at 3σ (at most the image size, which is all a 1×1 grid
         needs)."""
+        if rows < 1 or cols < 1:
+            raise InputError(f"the LED grid must be at least 1x1, got {cols}x{rows}")
         pitch = max(height / rows, width / cols)
         sigma_px = sigma * pitch
         radius = int(min(np.ceil(3 * sigma_px), max(height, width)))
