@@ -60,6 +60,22 @@ def stills() -> None:
     print(table(["LCD bits", "method", "log-lum PSNR dB", "rel. error", "power %", "% pixels", "time s"], rows))
 
 
+def budgets() -> None:
+    """The pixel budget of the LED subproblem, the knob that trades time for accuracy (8-bit LCD)."""
+    target = open_hdr_target(["builtin:hdr"])
+    _, height, width, _ = target.frames.shape
+    backlight = make_backlight(height, width, (32, 18))
+    rows = []
+    for budget in (0.05, 0.1, 0.25, 0.5):
+        options = _options("adaptive", height * width // 32)
+        options.ray_budget = budget
+        run = run_hdr(target, backlight, "adaptive", options=options, lcd_bits=8)
+        f = run.frames[0]
+        rows.append([f"{100 * budget:g}", f["psnr_db"], 100 * f["pixels_used_fraction"], run.wall_s])
+    print("builtin:hdr, 8-bit LCD, adaptive: pixel budget of the LED subproblem")
+    print(table(["budget %", "log-lum PSNR dB", "% pixels used", "time s"], rows))
+
+
 def animation() -> None:
     target = open_hdr_target(["builtin:comet"], exposure=1.0)
     frames, height, width, _ = target.frames.shape
@@ -83,6 +99,7 @@ def animation() -> None:
 def main() -> None:
     print(f"machine: {machine()}")
     stills()
+    budgets()
     animation()
 
 
