@@ -163,7 +163,7 @@ def test_temporal_term_lowers_the_walking_led_metric():
 
 
 def test_sequence_objective_gradient():
-    from hwdisplay.displays.hdr import sequence_objective
+    from hwdisplay.displays.hdr import sequence_design, sequence_objective
     from hwdisplay.hdr import static_pixels
 
     frames = comet(frames=3, height=24, width=40, speed=0.1).astype(np.float64)
@@ -171,7 +171,7 @@ def test_sequence_objective_gradient():
     models = [HDRDisplay(f, b, lcd_bits=8) for f in frames]
     rng = np.random.default_rng(2)
     designs = [m.prepare(rng.choice(b.pixels, 300, replace=False)) for m in models]
-    static = [static_pixels(frames[t - 1], frames[t]) for t in (1, 2)]
+    static = sequence_design(b, [static_pixels(frames[t - 1], frames[t]) for t in (1, 2)])
     x = 0.1 + 0.8 * rng.random(3 * b.count)
     value, grad = sequence_objective(x, models, designs, static, 0.5)
     step = 1e-7 * rng.standard_normal(x.size)

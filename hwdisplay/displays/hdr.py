@@ -356,49 +356,73 @@ class HDRDisplay(DisplayModel):
                 "backlight_power_greedy": greedy["backlight_power"]}
 
 
+@dataclass
+class SequenceDesign:
+    """Where the temporal term of an animation is measured: pixels on a grid of ``stride`` (the backlight is
+    smooth on the scale of an LED pitch, so a coarse grid sees its change), their rows of H (and transpose),
+    whether each is static between consecutive frames ``(F - 1, n)``, and the pixels each one stands for."""
+
+    pixels: np.ndarray
+    rows: sparse.csr_matrix
+    rows_t: sparse.csr_matrix
+    static: np.ndarray
+    weight_per_pixel: float
+
+
+def sequence_design(backlight: Backlight, static: list[np.ndarray]) -> SequenceDesign:
+    """The temporal term's grid: every ``stride``-th pixel in both directions, ``stride`` a quarter of the
+    LED pitch (at least 1); ``static`` are the per-transition masks ``(H, W)``."""
+    rows, cols = backlight.grid or (1, 1)
+    stride = max(1, int(min(backlight.height / rows, backlight.width / cols) // 4))
+    yy, xx = np.meshgrid(np.arange(0, backlight.height, stride), np.arange(0, backlight.width, stride),
+                         indexing="ij")
+    pixels = (yy * backlight.width + xx).ravel()
+    h = backlight.rows(pixels)
+    masks = np.array([np.asarray(m, bool).ravel()[pixels] for m in static]).reshape(len(static), pixels.size)
+    return SequenceDesign(pixels, h, h.T.tocsr(), masks, backlight.pixels / pixels.size)
+
+
 def sequence_objective(levels: np.ndarray, models: list[HDRDisplay], designs: list[HDRDesign],
-                       static: list[np.ndarray], weight: float) -> tuple[float, np.ndarray]:
+                       sequence: SequenceDesign, weight: float) -> tuple[float, np.ndarray]:
     """Eq. 12 over a whole animation, with the spatio-temporal PSF h(x, t), and its gradient.
 
     ``levels`` ``(F·K,)`` stacks the LED levels of the F frames. The value is ``Σ_t E_t(ξ_t)`` (each
     frame's data term and Γ on its own sample, as :meth:`HDRDisplay.objective`) plus the temporal term
     ``weight · Σ_{t ≥ 1} Σ_{x static_t} (log10(B_t(x) + δ) - log10(B_{t-1}(x) + δ))² / N``: the backlight seen
     through the spatial PSF and a two-tap temporal kernel, where the target did not change between the
-    frames (``static[t - 1]``, boolean per pixel, for frames 1 … F-1), over every pixel (by FFT). It is
+    frames, over the image (on the grid of ``sequence``, each grid pixel standing for its cell). It is
     non-causal: frame t is pulled towards t - 1 and t + 1 alike, so LEDs ramp before a bright object
     arrives and fade after it leaves, instead of switching (the "walking LED").
     """
     frames, count = len(models), models[0].backlight.count
     x = levels.reshape(frames, count)
-    backlight = models[0].backlight
-    floor, pixels = models[0].floor, backlight.pixels
+    floor, pixels = models[0].floor, models[0].backlight.pixels
     value, grad = 0.0, np.zeros_like(x)
-    logs = []
+    images = sequence.rows @ x.T  # (grid pixels, F): the backlight of every frame on the grid
+    logs = np.log10(images + floor)
     for t, (model, design) in enumerate(zip(models, designs, strict=True)):
         v, g = model._objective(x[t], design)
         value += v
         grad[t] += g
-        image = backlight.image(x[t]).ravel()
-        logs.append((np.log10(image + floor), image))
-    for t in range(1, frames):
-        (log_now, now), (log_before, before) = logs[t], logs[t - 1]
-        u = (log_now - log_before) * static[t - 1].ravel()
-        value += weight * float(u @ u) / pixels
-        g = 2.0 * weight * u / (_LN10 * pixels)
-        shape = (backlight.height, backlight.width)
-        grad[t] += backlight.adjoint((g / (now + floor)).reshape(shape))
-        grad[t - 1] -= backlight.adjoint((g / (before + floor)).reshape(shape))
+    scale = weight * sequence.weight_per_pixel / pixels
+    u = (logs[:, 1:] - logs[:, :-1]) * sequence.static.T  # (grid pixels, F - 1)
+    value += scale * float(np.sum(u * u))
+    g = 2.0 * scale * u / _LN10
+    grad[1:] += (sequence.rows_t @ (g / (images[:, 1:] + floor))).T
+    grad[:-1] -= (sequence.rows_t @ (g / (images[:, :-1] + floor))).T
     return value, grad.ravel()
 
 
 def solve_sequence(models: list[HDRDisplay], designs: list[HDRDesign], static: list[np.ndarray], weight: float,
                    iterations: int) -> None:
     """Minimise :func:`sequence_objective` jointly over the frames' LED levels with L-BFGS-B (bounds
-    ``[0, 1]``), from the models' current levels; the result is set on the models."""
+    ``[0, 1]``), from the models' current levels; the result is set on the models. ``static`` are the
+    per-transition masks ``(H, W)`` of where the target did not change."""
     pixels = float(models[0].backlight.pixels)
+    sequence = sequence_design(models[0].backlight, static)
 
     def total(levels: np.ndarray) -> tuple[float, np.ndarray]:
-        value, grad = sequence_objective(levels, models, designs, static, weight)
+        value, grad = sequence_objective(levels, models, designs, sequence, weight)
         return value * pixels, grad * pixels
 
     start = np.concatenate([m.leds for m in models])
