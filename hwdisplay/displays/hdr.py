@@ -18,9 +18,11 @@ on a sample S of the pixels (all pixels for ``full``), Y being the target's lumi
 the data term as ``‖1 - ξ_f ∘ H ξ_b‖²``, the target normalised to 1 per pixel: the relative error, which
 to first order is this log-luminance error; the log form treats too dark and too bright alike and is what
 ``psnr_db`` measures. Γ (``penalty`` weights, documented in :class:`HDRDisplay`) biases towards lower LED
-levels (power) and smooth LED patterns; for animations a temporal term ties the backlight to the previous
-frame's (the spatio-temporal PSF h(x, t) of Eq. 12, see :meth:`HDRDisplay.set_previous`). The problem is
-solved with L-BFGS-B (bounds enforced exactly); the LCD is quantised only when the display is evaluated.
+levels (power) and smooth LED patterns. The LCD's rounding to its bit depth enters as its expected error
+where the LCD is not saturated. For animations a temporal term (the spatio-temporal PSF h(x, t) of Eq. 12)
+ties each frame's backlight to its neighbours' where the target is static: jointly over the sequence
+(:func:`sequence_objective`) or causally to the previous frame (:meth:`HDRDisplay.set_previous`). The
+problem is solved with L-BFGS-B (bounds enforced exactly).
 
 The greedy heuristic (Seetzen et al. 2004), the baseline and the solvers' starting point: each LED is set
 from the target's maximum luminance over its cell (or the square root of it), then the LCD divides.
