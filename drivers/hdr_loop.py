@@ -151,6 +151,17 @@ def _lcd_levels(image: np.ndarray, shape: tuple[int, int], k: int) -> np.ndarray
     return np.rint(np.clip(a.astype(np.float32), 0.0, 1.0) * FULL_SCALE).astype(np.uint16)
 
 
+def _read_keys(output: PanelOutput, paused: bool) -> tuple[bool, bool]:
+    """The keys pressed since the last flip: ``(quit, paused)`` after Esc/Q (quit) and Space (pause toggle)."""
+    quit_now = False
+    for key in output.keys():
+        if key in ("escape", "q"):
+            quit_now = True
+        elif key == "space":
+            paused = not paused
+    return quit_now, paused
+
+
 def play_hdr(output: PanelOutput, lcd_frames: Sequence[np.ndarray], leds: np.ndarray,
              driver: BacklightDriver | None, lcd_panel: str = "lcd", frames: int | None = None, loop: bool = False,
              frame_rate: float | None = None, on_flip: Callable[[HdrFlip], None] | None = None) -> HdrPlayback:
@@ -231,12 +242,7 @@ def play_hdr(output: PanelOutput, lcd_frames: Sequence[np.ndarray], leds: np.nda
         k, flips, paused = 0, 0, False
         while total is None or k < total:
             f = k % count
-            quit_now = False
-            for key in output.keys():
-                if key in ("escape", "q"):
-                    quit_now = True
-                elif key == "space":
-                    paused = not paused
+            quit_now, paused = _read_keys(output, paused)
             if quit_now:
                 break
             row = levels[f]
@@ -258,11 +264,7 @@ def play_hdr(output: PanelOutput, lcd_frames: Sequence[np.ndarray], leds: np.nda
                 upload(k + 1)  # the next frame into the other slot, while this one is held
             held = 1
             while held < hold or paused:
-                for key in output.keys():
-                    if key in ("escape", "q"):
-                        quit_now = True
-                    elif key == "space":
-                        paused = not paused
+                quit_now, paused = _read_keys(output, paused)
                 if quit_now:
                     break
                 output.show(k % 2)

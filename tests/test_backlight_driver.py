@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from ptys import drain
 
 from drivers.backlight.driver import BacklightDriver, LedCountMismatch, power_cap
 from drivers.backlight.emulator import DeviceEmulator
@@ -354,14 +355,7 @@ def test_8bit_protocols_write_the_exact_bytes(name):
             driver.submit(f)
             assert driver.flush(5.0)
         driver.close()
-        while True:
-            try:
-                chunk = os.read(master, 4096)
-            except BlockingIOError:
-                break
-            if not chunk:
-                break
-            got += chunk
+        got += drain(master)
     finally:
         os.close(slave)
         os.close(master)

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from ptys import drain
 
 from drivers.backlight.driver import power_cap
 from drivers.backlight.emulator import DeviceEmulator
@@ -161,14 +162,7 @@ def test_adalight_over_a_plain_pty(result, tmp_path):
     try:
         proto = write_prototype(tmp_path / "p.toml", os.ttyname(slave), protocol="native")
         report = play_result(out, proto, protocol="adalight", virtual=True, frame_rate=20)
-        while True:
-            try:
-                chunk = os.read(master, 4096)
-            except BlockingIOError:
-                break
-            if not chunk:
-                break
-            got += chunk
+        got += drain(master)
     finally:
         os.close(slave)
         os.close(master)
