@@ -1,12 +1,17 @@
-"""Optical pixel sharing (Eq. 13) on ``builtin:edges`` (256 × 192, 2 × 2): full vs adaptive vs uniform
-against the plain low-resolution display (block means upsampled), in PSNR and in the edge regions.
+"""Optical pixel sharing (Eq. 13), 2 × 2: full vs adaptive vs uniform against the plain low-resolution
+display (block means upsampled), in PSNR and in the edge regions, on ``builtin:edges`` (256 × 192, fine
+edges on a smooth ground) and on a high-resolution textured image (the planes scene's centre view, 1024 ×
+768).
 
-``python -m benchmarks.pixel_sharing``: ``full`` solves on every pixel; ``adaptive`` and ``uniform`` stop at
-30 % of the pixels rendered.
+``python -m benchmarks.pixel_sharing``: ``full`` solves on every pixel; ``adaptive`` and ``uniform`` stop
+when the solver's sample set holds 30 % of the pixels (``sample_budget``; the pre-pass that makes step 1's
+low-resolution image reads every pixel once, so rendering is not what the samples cost) or after their
+iteration limit. "% used" is the pixels in the solve, "% rendered" the pixels the chains evaluated.
 """
 
 from __future__ import annotations
 
+import argparse
 import time
 
 from benchmarks.common import machine, table
@@ -14,27 +19,46 @@ from hwdisplay.displays.pixel_sharing import PixelSharingDisplay
 from hwdisplay.scenes import open_scene
 from hwdisplay.synthesis import SynthesisOptions, synthesize
 
-SCENE = "builtin:edges"
+#: name -> (scene, samples per iteration, iterations of the sampled methods)
+CASES = {
+    "edges": ("builtin:edges", 5000, 60),
+    "planes-1024": ("builtin:planes?views_y=1&views_x=1&height=768&width=1024", 40000, 80),
+}
 
 
-def main() -> None:
+def compare(name: str) -> list[list[object]]:
+    """Full, adaptive and uniform on one case; the table rows."""
+    spec, per_iteration, iterations = CASES[name]
     rows = []
+    sampled = dict(samples_per_iteration=per_iteration, chain_length=10, solver_iterations=20,
+                   max_iterations=iterations, sample_budget=0.3)
+    full_psnr = None
     for method, options in (("full", dict(solver_iterations=20, max_iterations=10)),
-                            ("adaptive", dict(samples_per_iteration=1000, solver_iterations=20, max_iterations=400,
-                                              ray_budget=0.3)),
-                            ("uniform", dict(samples_per_iteration=1000, solver_iterations=20, max_iterations=400,
-                                             ray_budget=0.3))):
-        scene = open_scene(SCENE)
+                            ("adaptive", sampled), ("uniform", sampled)):
+        scene = open_scene(spec)
         start = time.perf_counter()
         result = synthesize(scene, PixelSharingDisplay(scene.lattice),
                             SynthesisOptions(method=method, evaluate="final", seed=0, **options))
+        seconds = time.perf_counter() - start
+        full_psnr = result.psnr_db if full_psnr is None else full_psnr
         e = result.evaluation
-        rows.append([method, result.psnr_db, e["baseline_psnr_db"], e["edge_psnr_db"], e["baseline_edge_psnr_db"],
-                     100 * scene.rays_rendered / scene.lattice.size, time.perf_counter() - start])
+        rows.append([name, method, result.psnr_db, result.psnr_db - full_psnr, e["baseline_psnr_db"],
+                     e["edge_psnr_db"], e["baseline_edge_psnr_db"], 100 * result.sample_index.size / scene.lattice.size,
+                     100 * scene.rays_rendered / scene.lattice.size, len(result.history), seconds])
+    return rows
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("cases", nargs="*", default=list(CASES), help=f"any of {', '.join(CASES)}")
+    args = parser.parse_args()
+    unknown = set(args.cases) - set(CASES)
+    if unknown:
+        parser.error(f"unknown cases {sorted(unknown)}; known: {', '.join(CASES)}")
+    rows = [row for name in args.cases for row in compare(name)]
     print(f"machine: {machine()}")
-    print(f"{SCENE}, 2 x 2 pixel sharing, edges = {100 * e['edge_fraction']:.0f} % of the pixels")
-    print(table(["method", "PSNR dB", "low-res PSNR dB", "edge PSNR dB", "low-res edge dB", "% pixels", "time s"],
-                rows))
+    print(table(["image", "method", "PSNR dB", "vs full", "low-res dB", "edge dB", "low-res edge dB", "% used",
+                 "% rendered", "iters", "time s"], rows))
 
 
 if __name__ == "__main__":

@@ -77,8 +77,11 @@ def _add_synthesis_options(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("display (optical pixel sharing, Eq. 13)")
     g.add_argument("--factor", type=int, default=2, metavar="K",
                    help="super-resolution per axis: K x K target pixels per panel pixel (default 2)")
-    g.add_argument("--sparsity", type=float, default=0.05, metavar="LAMBDA",
-                   help="L1 weight on the edge image's front panel: open it only where samples agree (default 0.05)")
+    g.add_argument("--low-resolution", choices=("min", "mean"), default="min",
+                   help="step 1's low-resolution image from each K x K block of the target, subtracted before the "
+                        "edge image is fitted: min leaves a remainder >= 0 the edge image can add (default min)")
+    g.add_argument("--sparsity", type=float, default=0.0, metavar="LAMBDA",
+                   help="L1 weight per sampled pixel on the edge image's front panel (default 0)")
     g = p.add_argument_group("synthesis loop (Algorithms 1–3)")
     g.add_argument("--method", choices=("adaptive", "uniform", "full"), default=d.method,
                    help="adaptive: Algorithm 2 with Metropolis–Hastings chains; uniform: the same loop with "
@@ -96,6 +99,9 @@ def _add_synthesis_options(p: argparse.ArgumentParser) -> None:
                    help="stop when the PSNR estimated on the validation rays reaches DB")
     g.add_argument("--ray-budget", type=float, default=None, metavar="FRACTION",
                    help="stop when this fraction of all rays has been rendered, e.g. 0.1")
+    g.add_argument("--sample-budget", type=float, default=None, metavar="FRACTION",
+                   help="stop when the solver's sample set holds this fraction of all rays (pixel sharing, whose "
+                        "pre-pass reads the whole image: there the samples cost solve time, not rendering)")
     g.add_argument("--time-budget", type=float, default=None, metavar="SECONDS",
                    help="stop after this many seconds")
     g.add_argument("--epsilon", type=float, default=d.epsilon, metavar="EPS",
@@ -105,9 +111,11 @@ def _add_synthesis_options(p: argparse.ArgumentParser) -> None:
                         f"(default {d.sigma})")
     g.add_argument("--temper", type=float, default=d.temper, metavar="BETA",
                    help=f"chains target residual^BETA; 1 is the paper's Eq. 4 (default {d.temper})")
-    g.add_argument("--accepted-only", dest="record_rejected", action="store_false",
-                   help="solve only on accepted chain moves (Algorithm 3, line 10) instead of every "
-                        "rendered ray")
+    record = g.add_mutually_exclusive_group()
+    record.add_argument("--accepted-only", dest="record_rejected", action="store_const", const=False, default=None,
+                        help="solve only on accepted chain moves (Algorithm 3, line 10; the default for pixel sharing)")
+    record.add_argument("--all-proposals", dest="record_rejected", action="store_const", const=True,
+                        help="solve on every rendered ray, rejected proposals included (the default otherwise)")
     g.add_argument("--validation-rays", type=int, default=None, metavar="N",
                    help="uniform rays held out to estimate PSNR (default 1%% of the rays, 256–16384)")
     g.add_argument("--seed", type=int, default=0, help="seed of every random process (default 0)")
@@ -242,7 +250,8 @@ def _make_display(args: argparse.Namespace, scene):
     if getattr(args, "display", "dual-layer") == "pixel-sharing":
         from hwdisplay.displays.pixel_sharing import PixelSharingDisplay
 
-        return PixelSharingDisplay(scene.lattice, args.factor, sparsity=args.sparsity, seed=args.seed)
+        return PixelSharingDisplay(scene.lattice, args.factor, low_resolution=args.low_resolution,
+                                   sparsity=args.sparsity)
     if getattr(args, "display", "dual-layer") == "multilayer":
         if args.layer_depths is not None and len(args.layer_depths) != args.layers:
             raise InputError(f"--layer-depths gives {len(args.layer_depths)} depths for --layers {args.layers}")
@@ -262,7 +271,8 @@ def _options(args: argparse.Namespace, **overrides):
     from hwdisplay.synthesis import SynthesisOptions
 
     fields = ("method", "samples_per_iteration", "chain_length", "solver_iterations", "max_iterations",
-              "target_psnr", "ray_budget", "time_budget", "epsilon", "sigma", "temper", "record_rejected",
+              "target_psnr", "ray_budget", "sample_budget", "time_budget", "epsilon", "sigma", "temper",
+              "record_rejected",
               "validation_rays", "evaluate", "seed")
     values = {name: getattr(args, name) for name in fields}
     values.update(overrides)

@@ -4,8 +4,12 @@ Algorithm 2 alternates sampling new rays (line 4; :mod:`hwdisplay.sampling`), fi
 parameters they touch (line 6; ``DisplayModel.prepare``) and solving the small problem of Eq. 5 on all rays
 sampled so far (line 8; ``DisplayModel.update``). Algorithm 1 renders every ray first and then solves.
 Both are measured the same way: rays rendered (the validation rays included), rays used by the solver,
-a PSNR estimated on a small uniform validation set held out of the solve, and optionally the PSNR
-against the whole target. The target is scaled into the display's range first (the scale is reported).
+a PSNR estimated on a small uniform validation set held out of the solve (unless the display solves
+whole groups of rays, ``DisplayModel.companions``: a validation ray in a solved group joins it), and
+optionally the PSNR against the whole target. The target is scaled into the display's range first (the
+scale is reported).
+A display may first read the whole target in a pre-pass for parameters it fixes outright (pixel sharing's
+low-resolution image); those reads are reported apart, as ``prepass_rays``, not as rendered samples.
 """
 
 from __future__ import annotations
@@ -50,6 +54,9 @@ class SynthesisOptions:
     ray_budget
         Stop once this fraction of the lattice's rays has been rendered (proposals are capped so the
         budget is not exceeded).
+    sample_budget
+        Stop once the solver's sample set holds this fraction of the lattice's rays (for a display that
+        read the whole target in a pre-pass, where what the samples cost is the solve, not rendering).
     time_budget
         Stop after this many seconds.
     epsilon
@@ -62,7 +69,7 @@ class SynthesisOptions:
         β: the chains target ``b ∝ ρ^β`` (1 is Eq. 4; see :class:`~hwdisplay.sampling.MetropolisSampler`).
     record_rejected
         Solve on every rendered ray, rejected proposals included (``False``: accepted moves only, as in
-        Algorithm 3, line 10).
+        Algorithm 3, line 10); ``None``: the display's choice (``DisplayModel.records_rejected``).
     validation_rays
         Size of the held-out uniform validation set; ``None`` picks 1 % of the lattice, 256 to 16384.
     evaluate
@@ -79,12 +86,13 @@ class SynthesisOptions:
     max_iterations: int = 30
     target_psnr: float | None = None
     ray_budget: float | None = None
+    sample_budget: float | None = None
     time_budget: float | None = None
     epsilon: float = 1e-4
     sigma: float | tuple[float, ...] = 3.0
     restart_below: float = 0.3
     temper: float = 0.5
-    record_rejected: bool = True
+    record_rejected: bool | None = None
     validation_rays: int | None = None
     evaluate: str = "none"
     seed: int = 0
@@ -103,6 +111,8 @@ class SynthesisOptions:
             raise InputError(f"--target-psnr must be a finite number of dB, got {self.target_psnr}")
         if self.ray_budget is not None and not 0 < self.ray_budget <= 1:
             raise InputError(f"--ray-budget is a fraction of the rays in (0, 1], got {self.ray_budget}")
+        if self.sample_budget is not None and not 0 < self.sample_budget <= 1:
+            raise InputError(f"--sample-budget is a fraction of the rays in (0, 1], got {self.sample_budget}")
         if self.time_budget is not None and not self.time_budget > 0:
             raise InputError(f"--time-budget must be > 0 seconds, got {self.time_budget}")
         if self.validation_rays is not None and self.validation_rays < 0:
@@ -145,6 +155,9 @@ class SynthesisResult:
     render_s: float = 0.0
     sample_s: float = 0.0
     optimize_s: float = 0.0
+    #: Rays the display read in a pre-pass over the whole target (``DisplayModel.prepass``), and its time.
+    prepass_rays: int = 0
+    prepass_s: float = 0.0
     stop_reason: str = ""
 
     @property
@@ -169,6 +182,8 @@ class SynthesisResult:
             "rays_rendered": self.scene.rays_rendered,
             "rays_used": int(self.sample_index.size),
             "rays_rendered_fraction": self.scene.rays_rendered / self.rays_total,
+            "prepass_rays": self.prepass_rays,
+            "prepass_s": self.prepass_s,
             "validation_rays": int(self.validation_index.size),
             "psnr_db": self.psnr_db,
             "psnr_estimate_db": self.psnr_estimate_db,
@@ -209,12 +224,13 @@ def _validation_size(options: SynthesisOptions, total: int) -> int:
     return int(min(max(total // 100, min(256, total // 4)), 16384))
 
 
-def make_sampler(options: SynthesisOptions, scene: Scene) -> Sampler:
+def make_sampler(options: SynthesisOptions, scene: Scene, display: DisplayModel) -> Sampler:
     """The sampler of ``options.method`` (uniform for ``full``, which takes every ray anyway)."""
     if options.method == "adaptive":
         chains = max(1, options.samples_per_iteration // options.chain_length)
+        record = display.records_rejected if options.record_rejected is None else options.record_rejected
         return MetropolisSampler(scene.lattice, chains, options.chain_length, options.epsilon, options.sigma,
-                                 options.restart_below, options.temper, options.record_rejected,
+                                 options.restart_below, options.temper, record,
                                  seed=options.seed)
     return UniformSampler(scene.lattice, options.samples_per_iteration, scene.cache.contains,
                           seed=options.seed)
@@ -255,6 +271,9 @@ def synthesize(scene: Scene, display: DisplayModel, options: SynthesisOptions,
         peak = float(np.quantile(validation_raw, 0.999)) if validation_raw.size else 1.0
     scale = display.target_scale(peak)
     validation_target = validation_raw * scale
+    tick = time.perf_counter()
+    prepass_rays = display.prepass(lattice.chunks(), lambda i: scene.reference(i) * scale)
+    prepass_s = time.perf_counter() - tick
 
     def residual(index: np.ndarray) -> np.ndarray:
         return display.penalty(scene.render(index) * scale, display.forward(index))
@@ -267,9 +286,10 @@ def synthesize(scene: Scene, display: DisplayModel, options: SynthesisOptions,
         return chunked_psnr(lattice.chunks(), display.forward, lambda i: scene.reference(i) * scale,
                             display.psnr_peak, display.squared_error)
 
-    sampler = make_sampler(options, scene)
+    sampler = make_sampler(options, scene, display)
     samples = RayStore(lattice.channels)
-    result = SynthesisResult(display, scene, options, scale, samples.keys, validation)
+    result = SynthesisResult(display, scene, options, scale, samples.keys, validation, prepass_rays=prepass_rays,
+                             prepass_s=prepass_s)
     bar = Progress(options.max_iterations, f"{display.name}/{options.method}", enabled=progress)
     sample_s = optimize_s = 0.0
     try:
@@ -288,7 +308,9 @@ def synthesize(scene: Scene, display: DisplayModel, options: SynthesisOptions,
                     known = display.initial_samples()
                     proposed = np.concatenate([known[:max(budget - scene.rays_rendered - proposed.size, 0)],
                                                proposed])
-                new = np.unique(proposed[~np.isin(proposed, validation)])
+                # validation rays stay out of the solve, unless the display solves whole groups of rays
+                groups = display.companions(proposed)
+                new = np.unique(proposed[~np.isin(proposed, validation)] if groups is None else groups)
                 new = new[~samples.contains(new)]
                 samples.add(new, scene.render(new) * scale)
                 acceptance, restarts = batch.acceptance, batch.restarts
@@ -308,7 +330,7 @@ def synthesize(scene: Scene, display: DisplayModel, options: SynthesisOptions,
                                             time.perf_counter() - start, acceptance, restarts))
             bar.update(k, f"rays {100 * scene.rays_rendered / total:5.2f}%  PSNR~ {estimate:6.2f} dB")
             reason = "ray-budget" if exhausted else _stop_reason(
-                options, estimate, scene.rays_rendered, budget, total, time.perf_counter() - start)
+                options, estimate, scene.rays_rendered, samples.keys.size, budget, total, time.perf_counter() - start)
             if reason:
                 result.stop_reason = reason
                 break
@@ -328,12 +350,14 @@ def synthesize(scene: Scene, display: DisplayModel, options: SynthesisOptions,
     return result
 
 
-def _stop_reason(options: SynthesisOptions, estimate: float, rendered: int, budget: int, total: int,
+def _stop_reason(options: SynthesisOptions, estimate: float, rendered: int, used: int, budget: int, total: int,
                  elapsed: float) -> str:
     if options.target_psnr is not None and estimate >= options.target_psnr:
         return "target-psnr"
     if options.method != "full" and rendered >= min(budget, total):
         return "ray-budget"
+    if options.method != "full" and options.sample_budget is not None and used >= options.sample_budget * total:
+        return "sample-budget"
     if options.time_budget is not None and elapsed >= options.time_budget:
         return "time-budget"
     return ""

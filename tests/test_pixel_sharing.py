@@ -47,17 +47,65 @@ def test_beats_it_on_a_high_resolution_image_file(tmp_path):
     assert result.psnr_db > e["baseline_psnr_db"] + 2 and e["edge_psnr_db"] > e["baseline_edge_psnr_db"] + 2
 
 
-def test_adaptive_samples_concentrate_on_edges():
-    scene = open_scene("builtin:edges")
+def test_companions_are_whole_blocks_also_at_a_ragged_border():
+    display = PixelSharingDisplay(RayLattice(1, 1, 5, 7), factor=2)
+    assert display.companions(np.array([0])).tolist() == [0, 1, 7, 8]
+    assert display.companions(np.array([34, 33])).tolist() == [32, 33, 34]  # the last row: blocks of 2 and 1
+    front, _ = display.panel_pixels(np.arange(35))
+    for pixel in range(35):
+        group = display.companions(np.array([pixel]))
+        assert set(group.tolist()) == set(np.flatnonzero(front == front[pixel]).tolist())
+
+
+def test_the_prepass_sets_the_block_mean_and_samples_drop_it_to_the_block_minimum():
+    scene = open_scene("builtin:edges?height=48&width=64")
     display = PixelSharingDisplay(scene.lattice)
-    options = SynthesisOptions(method="adaptive", samples_per_iteration=1000, solver_iterations=10,
-                               max_iterations=100, ray_budget=0.3, seed=0)
-    result = synthesize(scene, display, options)
+    result = synthesize(scene, display, SynthesisOptions(method="adaptive", samples_per_iteration=200, max_iterations=3,
+                                                         solver_iterations=5, seed=0))
+    image = scene.reference(np.arange(48 * 64)).reshape(24, 2, 32, 2, 3) * result.scale
+    mean, low = image.mean(axis=(1, 3)).reshape(-1, 3), image.min(axis=(1, 3)).reshape(-1, 3)
+    seen = np.zeros(24 * 32, dtype=bool)
+    seen[display.panel_pixels(result.sample_index)[0]] = True
+    assert result.prepass_rays == 48 * 64 and result.summary()["prepass_rays"] == 48 * 64
+    assert 0 < seen.sum() < seen.size
+    np.testing.assert_allclose(display.front[0][seen], low[seen], atol=1e-6)
+    np.testing.assert_allclose(display.front[0][~seen], mean[~seen], atol=1e-6)
+    assert np.all(display.front[1][~seen] == 0)  # the edge image stays closed where no sample has been
+
+
+def test_adaptive_matches_full_on_a_tenth_of_the_pixels_and_its_samples_sit_on_edges():
+    """Sec. 5.5: within 0.3 dB of the full solve with at most 30 % of the pixels (measured: 30.08 vs
+    30.08 dB on 10 % of the pixels; uniform at 31 %: 21.98 dB)."""
+    scene = open_scene("builtin:edges")
+    full = synthesize(scene, PixelSharingDisplay(scene.lattice), FULL)
+    scene = open_scene("builtin:edges")
+    options = SynthesisOptions(method="adaptive", samples_per_iteration=5000, chain_length=10, solver_iterations=20,
+                               max_iterations=60, sample_budget=0.3, evaluate="final", seed=0)
+    result = synthesize(scene, PixelSharingDisplay(scene.lattice), options)
     lat = scene.lattice
+    assert result.sample_index.size <= 0.3 * lat.size
+    assert result.psnr_db >= full.psnr_db - 0.3
+    assert result.evaluation["edge_psnr_db"] > result.evaluation["baseline_edge_psnr_db"] + 5
     image = scene.reference(np.arange(lat.size)).reshape(lat.height, lat.width, 3).mean(axis=2)
     edges = np.hypot(*np.gradient(image)) > 0.1
     density = np.bincount(result.sample_index, minlength=lat.size).reshape(lat.height, lat.width)
-    assert density[edges].mean() > 1.5 * density[~edges].mean()
+    assert density[edges].mean() > 5 * density[~edges].mean()
+
+
+@pytest.mark.parametrize("value", [0.0, 0.4, 1.0])
+def test_flat_images_are_shown_exactly_and_stay_in_bounds(tmp_path, value):
+    write_png(tmp_path / "flat.png", np.full((16, 24, 3), value), bits=16, srgb=False)
+    for method in ("adaptive", "full"):
+        scene = open_image(str(tmp_path / "flat.png"))
+        display = PixelSharingDisplay(scene.lattice)
+        result = synthesize(scene, display, SynthesisOptions(method=method, samples_per_iteration=100,
+                                                             max_iterations=3, evaluate="final", seed=0))
+        shown = display.forward(np.arange(scene.lattice.size))
+        assert np.all(np.isfinite(shown)) and np.all(shown >= 0) and np.all(shown <= 2)
+        target = scene.reference(np.arange(scene.lattice.size)) * result.scale
+        np.testing.assert_allclose(shown, target, atol=2e-3)
+        for layer in display.layers().values():
+            assert np.all((layer >= 0) & (layer <= 1))
 
 
 def test_synth_writes_both_time_steps_plays_them_in_sequence_and_the_observer_agrees(tmp_path):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Callable, Iterable
 from typing import Any
 
 import numpy as np
@@ -28,10 +29,15 @@ class DisplayModel(ABC):
         The display family, as given on the command line.
     reach : float
         The largest radiance the display emits; the synthesis scales the target into ``[0, reach]``.
+    records_rejected : bool
+        The display's default of ``SynthesisOptions.record_rejected``.
     """
 
     name: str = ""
     reach: float = 1.0
+    #: Whether the adaptive sampler solves on every rendered ray (``True``) or on accepted chain moves
+    #: only (Algorithm 3, line 10), unless the options say.
+    records_rejected: bool = True
 
     def __init__(self, lattice: RayLattice) -> None:
         self.lattice = lattice
@@ -62,6 +68,18 @@ class DisplayModel(ABC):
         """Rays the display knows matter before any residual exists (rendered and solved on in the first
         iteration of Algorithm 2, and counted like every other sample); none by default."""
         return np.zeros(0, dtype=np.int64)
+
+    def prepass(self, chunks: Iterable[np.ndarray], target: Callable[[np.ndarray], np.ndarray]) -> int:
+        """Set parameters that a pass over the whole target determines outright, before any sampling (e.g.
+        pixel sharing's low-resolution image, Sec. 5.5); ``target`` gives the radiance of each chunk of
+        rays. Returns the number of rays read (0: no pre-pass, the default)."""
+        return 0
+
+    def companions(self, index: np.ndarray) -> np.ndarray | None:
+        """For a display whose parameters only whole groups of rays pin down: the groups of the rays
+        ``index``, all rendered and solved on together (validation rays in them too). ``None`` (the
+        default): each ray stands alone, and the validation rays stay out of the solve."""
+        return None
 
     @abstractmethod
     def prepare(self, index: np.ndarray) -> Any:

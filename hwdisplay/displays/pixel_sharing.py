@@ -12,6 +12,15 @@ edge image: the front panel, semi-transparent (relaxed from the binary blocker o
 times the back panel replicated over it by the jumbling function h. ``u`` upsamples by ``factor`` (each
 front pixel covers a ``factor × factor`` block). ξ → ``front`` ``(2, …)`` and ``back`` ``(1, …)``.
 
+The first term is handled as Sec. 5.5 says: a low-resolution version of the image is computed in one pass
+over the target (:meth:`PixelSharingDisplay.prepass`) and subtracted, and the edge image is fitted to the
+remainder ``r = l - u⊗Ξ^(f,1)`` on the sampled pixels only. The low-resolution version is the block
+minimum by default (``low_resolution="min"``): then ``r ≥ 0``, which the non-negative edge term can add,
+and ``r = 0`` on flat blocks, so the residual the sampler follows lives on the edges. The block mean
+(``"mean"``, the plain low-resolution display itself) leaves a signed remainder whose negative half the
+edge term cannot show (measured on ``builtin:edges``, all pixels: 29.6 dB with the minimum, 22.6 dB
+with the mean, 19.9 dB for the plain display).
+
 The jumbling function implemented (``jumble="tile"``) images the back panel, at the target's pixel pitch,
 ``factor × factor`` times side by side over the front panel, so target pixel ``(y, x)`` sees back pixel
 ``(y mod H_b, x mod W_b)``, ``H_b × W_b`` being the panel size. For factor 2 and a 4×4 target::
@@ -22,14 +31,14 @@ The jumbling function implemented (``jumble="tile"``) images the back panel, at 
 
 Every back pixel appears in ``factor²`` places, one per tile, and every front block holds ``factor²``
 different back pixels; the front pixel of a block gates which of its back pixels' light passes. h is a
-convolution with ``factor²`` deltas, as in the paper. The structure of the problem is that of the HDR
-display (Eq. 12): bounded least squares in ``[0, 1]``, solved here with multiplicative updates on the
-sampled pixels (the first term is fitted with them, not subtracted from a separately rendered
-low-resolution image, which would cost ``1 / factor²`` of the pixels up front).
+convolution with ``factor²`` deltas, as in the paper. With the first term fixed the problem has the
+structure of the HDR display's (Eq. 12): a product of two bounded images fitted in the least-squares
+sense, here with multiplicative updates on the sampled pixels.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 
 import numpy as np
@@ -41,7 +50,12 @@ from hwdisplay.metrics import psnr
 from hwdisplay.rays import RayLattice
 
 JUMBLES = ("tile",)
+#: How the low-resolution image of step 1 is made from each ``factor × factor`` block of the target.
+LOW_RESOLUTION = ("min", "mean")
 _TINY = 1e-12
+#: The least transmittance of a panel pixel the samples have reached: 0 is absorbing under multiplicative
+#: updates, so a back pixel closed for one block could never open for another sharing it.
+_FLOOR = 1e-3
 
 
 @dataclass
@@ -63,14 +77,20 @@ class PixelSharingDisplay(DisplayModel):
         Super-resolution per axis (2: 2×2, the default).
     jumble
         The jumbling function h (``tile``; see the module docstring).
-    seed
-        Seed of the initial panels (0.5 plus N(0, 0.01)).
+    low_resolution
+        Step 1's image from each block of the target: ``min`` or ``mean`` (see the module docstring).
+    sparsity
+        λ of the L1 term ``Γ = λ ‖Ξ^(f,2)‖₁`` on the edge image's front panel (per sampled pixel).
     """
 
     name = "pixel-sharing"
+    #: Accepted chain moves only (Algorithm 3, line 10): a rejected proposal lies mostly on a flat block,
+    #: which would join the solve whole (measured on ``builtin:edges``: 30.1 dB on 10 % of the pixels,
+    #: against 21.9 dB on 31 % when every rendered pixel is kept).
+    records_rejected = False
 
-    def __init__(self, lattice: RayLattice, factor: int = 2, jumble: str = "tile", sparsity: float = 0.05,
-                 seed: int = 0) -> None:
+    def __init__(self, lattice: RayLattice, factor: int = 2, jumble: str = "tile", low_resolution: str = "min",
+                 sparsity: float = 0.0) -> None:
         super().__init__(lattice)
         if lattice.views != 1 or lattice.frames != 1:
             raise InputError(f"pixel sharing shows an image: the target has {lattice.views_y}x{lattice.views_x} "
@@ -79,19 +99,22 @@ class PixelSharingDisplay(DisplayModel):
             raise InputError(f"--factor must be 2-8, got {factor}")
         if jumble not in JUMBLES:
             raise InputError(f"--jumble must be one of {', '.join(JUMBLES)}, got {jumble!r}")
+        if low_resolution not in LOW_RESOLUTION:
+            raise InputError(f"--low-resolution must be one of {', '.join(LOW_RESOLUTION)}, got {low_resolution!r}")
         if not sparsity >= 0:
             raise InputError(f"--sparsity must be >= 0, got {sparsity}")
-        self.factor, self.jumble, self.sparsity = int(factor), jumble, float(sparsity)
+        self.factor, self.jumble, self.low_resolution = int(factor), jumble, low_resolution
+        self.sparsity = float(sparsity)
         #: ``(rows, columns)`` of both panels.
         self.panel_shape = (-(-lattice.height // self.factor), -(-lattice.width // self.factor))
-        rng = np.random.default_rng(seed)
         pixels, channels = self.panel_shape[0] * self.panel_shape[1], lattice.channels
-        #: ``Ξ^(f,1)``, ``Ξ^(f,2)``: the front panel in the two steps, ``(2, pixels, channels)``; step 2
-        #: starts nearly closed, so only edges the samples find open it.
-        self.front = np.clip(np.stack([np.full((pixels, channels), 0.5), np.full((pixels, channels), 0.05)])
-                             + 0.01 * rng.standard_normal((2, pixels, channels)), 1e-3, 1)
-        #: ``Ξ^(b,2)``: the back panel in step 2, ``(pixels, channels)``.
-        self.back = np.clip(0.5 + 0.01 * rng.standard_normal((pixels, channels)), 0, 1)
+        #: ``Ξ^(f,1)``, ``Ξ^(f,2)``: the front panel in the two steps, ``(2, pixels, channels)``. Step 1 is
+        #: set by :meth:`prepass`; step 2 stays closed (0) where no sample has been, so it adds nothing there.
+        self.front = np.zeros((2, pixels, channels))
+        #: ``Ξ^(b,2)``: the back panel in step 2, ``(pixels, channels)``, closed where no sample has been.
+        self.back = np.zeros((pixels, channels))
+        self._seen_front = np.zeros(pixels, dtype=bool)
+        self._seen_back = np.zeros(pixels, dtype=bool)
 
     # -- geometry ---------------------------------------------------------------------------------------
     def panel_pixels(self, index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -107,6 +130,37 @@ class PixelSharingDisplay(DisplayModel):
         return self.front[0, f] + self.front[1, f] * self.back[b]
 
     # -- solver -----------------------------------------------------------------------------------------
+    def prepass(self, chunks: Iterable[np.ndarray], target: Callable[[np.ndarray], np.ndarray]) -> int:
+        """Step 1's low-resolution images, the block mean and the block minimum of the target, computed in
+        one pass over ``chunks`` of its pixels (Sec. 5.5); the panel shows the mean until samples reach a
+        block (see :meth:`update`). Returns the number of target pixels read."""
+        pixels, channels = self.front.shape[1:]
+        low, total = np.full((pixels, channels), np.inf), np.zeros((pixels, channels))
+        read = 0
+        for index in chunks:
+            values = np.asarray(target(index), dtype=np.float64)
+            f, _ = self.panel_pixels(index)
+            np.minimum.at(low, f, values)
+            total += self._sum(f, values)
+            read += index.size
+        f, _ = self.panel_pixels(np.arange(self.lattice.size))
+        self._mean = np.clip(total / np.bincount(f, minlength=pixels)[:, None], 0.0, 1.0)
+        self._min = np.clip(low, 0.0, 1.0)
+        self.front[0] = self._mean
+        return read
+
+    def companions(self, index: np.ndarray) -> np.ndarray:
+        """Every target pixel of the blocks ``index`` falls in: a block's front pixel and the back pixels
+        it gates are pinned down only by all ``factor²`` pixels together, and a pixel left out would show
+        whatever light the fit gave its back pixel elsewhere."""
+        _, _, _, y, x = self.lattice.coords(np.asarray(index, dtype=np.int64))
+        k = self.factor
+        dy, dx = np.divmod(np.arange(k * k), k)
+        rows = (y // k * k)[:, None] + dy
+        cols = (x // k * k)[:, None] + dx
+        inside = (rows < self.lattice.height) & (cols < self.lattice.width)
+        return np.unique(rows[inside] * self.lattice.width + cols[inside])
+
     def prepare(self, index: np.ndarray) -> SharingDesign:
         """The panel pixels of the sample set."""
         return SharingDesign(*self.panel_pixels(index))
@@ -119,51 +173,48 @@ class PixelSharingDisplay(DisplayModel):
         return np.bincount(flat, weights=values.ravel(), minlength=size * channels).reshape(size, channels)
 
     def update(self, design: SharingDesign, target: np.ndarray, iterations: int) -> None:
-        """Multiplicative updates of the three panel images on the sample set, each kept in ``[0, 1]``:
-        ``Ξ ← Ξ · Σ l ∂f/∂Ξ / Σ f ∂f/∂Ξ`` (Lee–Seung for a sum of non-negative terms), with the sparsity
-        term ``λ`` in the denominator of the edge image's front panel."""
-        target = np.asarray(target, dtype=np.float64)
+        """Fit the edge image to the remainder ``r = l - u⊗Ξ^(f,1)`` on the sample set (Eq. 12's structure),
+        each panel kept in ``[0, 1]``, by multiplicative updates for a signed target: with ``r = r⁺ - r⁻``,
+        ``Ξ ← Ξ · Σ r⁺ ∂f/∂Ξ / Σ (e + r⁻) ∂f/∂Ξ`` for the edge term ``e``, and the sparsity λ in the
+        denominator of the edge image's front panel. Pixels the samples reach for the first time open half
+        way (0.5), and there step 1 drops from the block mean to the block minimum (``low_resolution="min"``);
+        the rest stay closed and show the plain low-resolution display (Algorithm 2, line 6)."""
         f, b = design.front, design.back
+        for seen, pixels in ((self._seen_front, f), (self._seen_back, b)):
+            fresh = np.zeros_like(seen)
+            fresh[pixels] = True
+            fresh &= ~seen
+            if seen is self._seen_front:
+                self.front[1, fresh] = 0.5
+                if self.low_resolution == "min":
+                    self.front[0, fresh] = self._min[fresh]
+            else:
+                self.back[fresh] = 0.5
+            seen |= fresh
+        remainder = np.asarray(target, dtype=np.float64) - self.front[0, f]
+        above, below = np.maximum(remainder, 0.0), np.maximum(-remainder, 0.0)
         for _ in range(iterations):
-            self._step(self.front[0], f, 1.0, design, target)  # step 1: ∂f/∂Ξ^(f,1) = 1
-            self._step(self.front[1], f, self.back[b], design, target, self.sparsity)  # Γ = λ ‖Ξ^(f,2)‖₁
-            self._step(self.back, b, self.front[1, f], design, target)
-        self._fill_low_resolution(f)
+            self._step(self.front[1], self._seen_front, f, self.back[b], design, above, below, self.sparsity)
+            self._step(self.back, self._seen_back, b, self.front[1, f], design, above, below)
 
-    def _step(self, layer: np.ndarray, pixels: np.ndarray, grad: np.ndarray | float, design: SharingDesign,
-              target: np.ndarray, penalty: float = 0.0) -> None:
+    def _step(self, layer: np.ndarray, seen: np.ndarray, pixels: np.ndarray, grad: np.ndarray,
+              design: SharingDesign, above: np.ndarray, below: np.ndarray, penalty: float = 0.0) -> None:
         """One multiplicative update of ``layer`` (in place) from the samples seeing its ``pixels``, with
-        ``∂f/∂Ξ = grad`` per sample and an L1 ``penalty`` in the denominator."""
-        estimate = self.forward_design(design)
-        grad = np.broadcast_to(grad, target.shape)
-        numerator, denominator = self._sum(pixels, target * grad), self._sum(pixels, estimate * grad) + penalty
+        ``∂f/∂Ξ = grad`` per sample, the remainder split into ``above - below`` and an L1 ``penalty``."""
+        edge = self.front[1, design.front] * self.back[design.back]
+        numerator = self._sum(pixels, above * grad)
+        denominator = self._sum(pixels, (edge + below) * grad + penalty)
         ratio = np.divide(numerator, denominator, out=np.ones_like(numerator), where=denominator > _TINY)
-        np.clip(layer * ratio, 0.0, 1.0, out=layer)
-
-    def _fill_low_resolution(self, sampled: np.ndarray) -> None:
-        """Fill the step-1 image where no sample fell from the sampled pixels around it (normalised
-        Gaussian interpolation, σ = 1.5 panel pixels): the "remaining parameters filled in using only the
-        regularisation term" of Sec. 4 (Algorithm 2, line 6)."""
-        h, w = self.panel_shape
-        seen = np.zeros(h * w, dtype=bool)
-        seen[sampled] = True
-        if seen.all() or not seen.any():
-            return
-        weight = ndimage.gaussian_filter(seen.reshape(h, w).astype(np.float64), 1.5, mode="nearest")
-        image = self.front[0].reshape(h, w, -1) * seen.reshape(h, w, 1)
-        smooth = np.stack([ndimage.gaussian_filter(image[..., c], 1.5, mode="nearest")
-                           for c in range(image.shape[2])], axis=-1)
-        filled = np.divide(smooth, weight[..., None], out=np.full_like(smooth, 0.5), where=weight[..., None] > 1e-6)
-        self.front[0, ~seen] = np.clip(filled.reshape(h * w, -1)[~seen], 0.0, 1.0)
+        layer[seen] = np.clip(layer[seen] * ratio[seen], _FLOOR, 1.0)
 
     def forward_design(self, design: SharingDesign) -> np.ndarray:
         """:meth:`forward` for a prepared sample set."""
         return self.front[0, design.front] + self.front[1, design.front] * self.back[design.back]
 
     def objective(self, design: SharingDesign, target: np.ndarray) -> float:
-        """``Σ_S ‖l - f‖²`` on the sample set."""
-        return float(np.sum((np.asarray(target, dtype=np.float64) - self.forward_design(design)) ** 2))
-
+        """``Σ_S ‖l - f‖² + λ Σ_S Ξ^(f,2)`` on the sample set."""
+        data = float(np.sum((np.asarray(target, dtype=np.float64) - self.forward_design(design)) ** 2))
+        return data + self.sparsity * float(np.sum(self.front[1, design.front]))
     # -- parameters and evaluation --------------------------------------------------------------------------
     def layers(self) -> dict[str, np.ndarray]:
         """The two time steps of both panels: ``front`` ``(2, h, w, c)``; ``back`` ``(2, h, w, c)``, open in

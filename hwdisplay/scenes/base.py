@@ -16,7 +16,7 @@ class Scene(ABC):
     Subclasses implement :meth:`_radiance`. Callers use :meth:`render`, which renders each ray at most once
     (a :class:`~hwdisplay.rays.RayStore` keeps what was rendered), counts rendered rays and calls, and
     times the work; :meth:`reference` renders without counting or caching, for evaluation against the
-    ground truth only.
+    ground truth and for a display's pre-pass over the whole target (which the synthesis reports apart).
 
     Attributes
     ----------
@@ -61,7 +61,7 @@ class Scene(ABC):
         return values[inverse.ravel()]
 
     def reference(self, index: np.ndarray) -> np.ndarray:
-        """Ground-truth radiance of rays, neither cached nor counted (for evaluation only)."""
+        """Ground-truth radiance of rays, neither cached nor counted here (evaluation, pre-passes)."""
         index = self.lattice.check(index)
         return np.asarray(self._radiance(index), dtype=np.float32).reshape(index.size, -1)
 
