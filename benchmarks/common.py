@@ -28,14 +28,15 @@ def machine() -> str:
     return f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}"
 
 
-def run(spec: str, rank: int = 3, display: str = "dual-layer", **options) -> SynthesisResult:
-    """One synthesis of ``spec`` (rank-``rank`` dual-layer, or a 4-layer ``multilayer`` stack) with the
-    given :class:`SynthesisOptions` fields."""
+def run(spec: str, rank: int = 3, display: str = "dual-layer", depths: tuple[float, ...] | None = None,
+        **options) -> SynthesisResult:
+    """One synthesis of ``spec`` (rank-``rank`` dual-layer, or a 4-layer ``multilayer`` stack, with layers
+    at ``depths`` or at the scene's depth range) with the given :class:`SynthesisOptions` fields."""
     scene = open_scene(spec)
     if display == "multilayer":
-        model = MultilayerDisplay.for_scene(scene, 4)
+        model = MultilayerDisplay.for_scene(scene, 4, depths)
     else:
-        model = DualLayerDisplay.for_scene(scene, rank=rank, seed=options.get("seed", 0))
+        model = DualLayerDisplay.for_scene(scene, depths, rank=rank, seed=options.get("seed", 0))
     return synthesize(scene, model, SynthesisOptions(**options))
 
 

@@ -1,39 +1,74 @@
-"""Adaptive vs uniform vs full (Algorithms 1 and 2) on the 2D slice and the built-in 4D scene (dual-layer),
-and on the 4D scene with a 4-layer tomographic stack (SART).
+"""Adaptive vs uniform vs full (Algorithms 1 and 2): the dual-layer display on the 2D slice and on the
+built-in 4D scene, and a 4-layer tomographic stack (SART) on the 4D scene and on the same light field
+read back from an EXR file.
 
-``python -m benchmarks.compare`` prints, per scene, the PSNR against the whole target, the rays rendered
-and used, and where the time went, and writes a convergence plot of the three methods to
-``benchmarks/out/``. ``full`` runs first; ``adaptive`` stops at 0.5 dB below full's PSNR (estimated on
-its validation rays) or at the ray budget; ``uniform`` gets exactly adaptive's ray budget.
+``python -m benchmarks.compare`` prints, per case, the PSNR against the whole target, the rays rendered
+and used, and where the time went, then a budget sweep of adaptive against uniform, and writes a
+convergence plot of the three methods to ``benchmarks/out/``. ``full`` runs first; ``adaptive`` and
+``uniform`` stop at the case's ray budget. (A stop at full's PSNR less 0.5 dB, as estimated on the
+validation rays, fires up to 0.15 dB early on the 4D cases: the 1 % validation set is that noisy where the
+error sits on depth edges.)
+
+The 4D cases use the planes scene at 41 × 41 views of 48 × 32 pixels with a disparity of 0.075 px per
+view step: the default scene's depth range (±1.5 px over the views) sampled twice as densely in angle,
+the regime of the paper (Sec. 5.2: dense angular sampling). ``planes4d-21`` is the default 21 × 21
+views, where 10 % of the rays leave about 44 rays per pixel for the 6 unknowns of a rank-3 layer pair.
 """
 
 from __future__ import annotations
 
 import argparse
+import tempfile
+from pathlib import Path
+
+import numpy as np
 
 from benchmarks.common import OUT, machine, run, table
+from hwdisplay.io.images import write_exr
 from hwdisplay.plots import convergence_plot
+from hwdisplay.scenes import open_scene
 
-#: name -> (scene, options shared by the methods, full's options, the sampled methods' options, budget)
+DENSE = "builtin:planes?views_y=41&views_x=41&height=32&width=48&depth=0.075"
+#: The stack's depths for the file case: the scene's planes (a file carries no depth range).
+FILE_DEPTHS = tuple(np.linspace(0.075, -0.075, 4))
+
+DUAL_FULL = {"solver_iterations": 30, "max_iterations": 10}
+DUAL_SAMPLED = {"samples_per_iteration": 40_000, "solver_iterations": 30, "max_iterations": 200}
+STACK_FULL = {"display": "multilayer", "solver_iterations": 10, "max_iterations": 3}
+STACK_SAMPLED = {"display": "multilayer", "samples_per_iteration": 40_000, "solver_iterations": 10,
+                 "max_iterations": 200}
+
+#: name -> (scene, full's options, the sampled methods' options, budget)
 CASES = {
-    "slice2d": ("builtin:slice2d", {}, {"solver_iterations": 30, "max_iterations": 20},
+    "slice2d": ("builtin:slice2d", {"solver_iterations": 30, "max_iterations": 20},
                 {"samples_per_iteration": 500, "solver_iterations": 30, "sigma": 8.0, "max_iterations": 200}, 0.20),
-    "planes4d": ("builtin:planes?height=32&width=48", {}, {"solver_iterations": 30, "max_iterations": 10},
-                 {"samples_per_iteration": 10_000, "solver_iterations": 30, "max_iterations": 200}, 0.10),
-    "multilayer4d": ("builtin:planes?height=32&width=48", {"display": "multilayer"},
-                     {"solver_iterations": 10, "max_iterations": 3},
-                     {"samples_per_iteration": 10_000, "solver_iterations": 10, "max_iterations": 200}, 0.15),
+    "planes4d": (DENSE, DUAL_FULL, DUAL_SAMPLED, 0.10),
+    "planes4d-21": ("builtin:planes?height=32&width=48", DUAL_FULL,
+                    {**DUAL_SAMPLED, "samples_per_iteration": 10_000}, 0.10),
+    "multilayer4d": (DENSE, STACK_FULL, STACK_SAMPLED, 0.15),
+    "multilayer-file": ("FILE", {**STACK_FULL, "depths": FILE_DEPTHS}, {**STACK_SAMPLED, "depths": FILE_DEPTHS}, 0.15),
 }
+#: Budget sweep: case -> ray budgets at which adaptive and uniform run without a target PSNR.
+SWEEP = {"planes4d": (0.02, 0.04, 0.07, 0.10), "multilayer4d": (0.03, 0.06, 0.10, 0.15)}
 
-def compare(name: str) -> list[list[object]]:
+
+def light_field_file(folder: Path) -> str:
+    """The dense planes light field written as one EXR of tiled views; its scene spec."""
+    scene = open_scene(DENSE)
+    lat = scene.lattice
+    views = scene.reference(np.arange(lat.size)).reshape(lat.views_y, lat.views_x, lat.height, lat.width, 3)
+    path = folder / "planes41.exr"
+    tiled = views.transpose(0, 2, 1, 3, 4).reshape(lat.views_y * lat.height, lat.views_x * lat.width, 3)
+    write_exr(path, tiled, {"views_y": lat.views_y, "views_x": lat.views_x})
+    return str(path)
+
+
+def compare(name: str, spec: str) -> list[list[object]]:
     """Run the three methods on one case; return the table rows."""
-    spec, shared, full_opts, sampled_opts, budget = CASES[name]
-    full = run(spec, method="full", evaluate="every", **shared, **full_opts)
-    goal = full.psnr_db - 0.5
-    adaptive = run(spec, method="adaptive", evaluate="every", target_psnr=goal, ray_budget=budget, **shared,
-                   **sampled_opts)
-    same_budget = adaptive.scene.rays_rendered / adaptive.rays_total
-    uniform = run(spec, method="uniform", evaluate="every", ray_budget=same_budget, **shared, **sampled_opts)
+    _, full_opts, sampled_opts, budget = CASES[name]
+    full = run(spec, method="full", evaluate="every", **full_opts)
+    adaptive = run(spec, method="adaptive", evaluate="every", ray_budget=budget, **sampled_opts)
+    uniform = run(spec, method="uniform", evaluate="every", ray_budget=budget, **sampled_opts)
     OUT.mkdir(exist_ok=True)
     runs = [(r.options.method, r.summary()["history"]) for r in (full, adaptive, uniform)]
     convergence_plot(OUT / f"compare_{name}.png", runs, full.rays_total, f"{full.display.name} on {spec}")
@@ -48,17 +83,37 @@ def compare(name: str) -> list[list[object]]:
     return rows
 
 
+def sweep(name: str, spec: str) -> list[list[object]]:
+    """Adaptive and uniform at each budget of ``SWEEP[name]``; the table rows."""
+    _, _, sampled_opts, _ = CASES[name]
+    rows = []
+    for budget in SWEEP[name]:
+        psnr = {method: run(spec, method=method, evaluate="final", ray_budget=budget, **sampled_opts).psnr_db
+                for method in ("adaptive", "uniform")}
+        rows.append([name, 100 * budget, psnr["adaptive"], psnr["uniform"], psnr["adaptive"] - psnr["uniform"]])
+    return rows
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("cases", nargs="*", default=list(CASES), help=f"any of {', '.join(CASES)}")
+    parser.add_argument("--no-sweep", action="store_true", help="skip the budget sweep")
     args = parser.parse_args()
     unknown = set(args.cases) - set(CASES)
     if unknown:
         parser.error(f"unknown cases {sorted(unknown)}; known: {', '.join(CASES)}")
-    rows = [row for name in args.cases for row in compare(name)]
+    with tempfile.TemporaryDirectory() as tmp:
+        specs = {name: light_field_file(Path(tmp)) if CASES[name][0] == "FILE" else CASES[name][0]
+                 for name in args.cases}
+        rows = [row for name in args.cases for row in compare(name, specs[name])]
+        sweeps = [] if args.no_sweep else [row for name in args.cases if name in SWEEP
+                                            for row in sweep(name, specs[name])]
     print(f"machine: {machine()}")
     print(table(["case", "method", "PSNR dB", "vs full", "% rendered", "% used", "iters", "time s", "render s",
                  "sample s", "solve s"], rows))
+    if sweeps:
+        print("\nbudget sweep (no target PSNR):")
+        print(table(["case", "% rendered", "adaptive dB", "uniform dB", "adaptive - uniform"], sweeps))
     print(f"plots: {OUT}/compare_*.png")
 
 

@@ -33,8 +33,10 @@ def compare(name: str) -> list[list[object]]:
     sampled = dict(samples_per_iteration=per_iteration, chain_length=10, solver_iterations=20,
                    max_iterations=iterations, sample_budget=0.3)
     full_psnr = None
+    # uniform draws a tenth as many pixels per iteration: whole blocks join the solve, 4 pixels a draw
+    uniform = {**sampled, "samples_per_iteration": per_iteration // 10}
     for method, options in (("full", dict(solver_iterations=20, max_iterations=10)),
-                            ("adaptive", sampled), ("uniform", sampled)):
+                            ("adaptive", sampled), ("uniform", uniform)):
         scene = open_scene(spec)
         start = time.perf_counter()
         result = synthesize(scene, PixelSharingDisplay(scene.lattice),

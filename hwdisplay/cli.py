@@ -78,8 +78,9 @@ def _add_synthesis_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--factor", type=int, default=2, metavar="K",
                    help="super-resolution per axis: K x K target pixels per panel pixel (default 2)")
     g.add_argument("--low-resolution", choices=("min", "mean"), default="min",
-                   help="step 1's low-resolution image from each K x K block of the target, subtracted before the "
-                        "edge image is fitted: min leaves a remainder >= 0 the edge image can add (default min)")
+                   help="step 1's low-resolution image, subtracted before the edge image is fitted: min is each "
+                        "K x K block's minimum where the edge image is fitted (its mean elsewhere), leaving a "
+                        "remainder >= 0 the edge image can add; mean is the block mean everywhere (default min)")
     g.add_argument("--sparsity", type=float, default=0.0, metavar="LAMBDA",
                    help="L1 weight per sampled pixel on the edge image's front panel (default 0)")
     g = p.add_argument_group("synthesis loop (Algorithms 1–3)")

@@ -14,12 +14,13 @@ front pixel covers a ``factor × factor`` block). ξ → ``front`` ``(2, …)`` 
 
 The first term is handled as Sec. 5.5 says: a low-resolution version of the image is computed in one pass
 over the target (:meth:`PixelSharingDisplay.prepass`) and subtracted, and the edge image is fitted to the
-remainder ``r = l - u⊗Ξ^(f,1)`` on the sampled pixels only. The low-resolution version is the block
-minimum by default (``low_resolution="min"``): then ``r ≥ 0``, which the non-negative edge term can add,
-and ``r = 0`` on flat blocks, so the residual the sampler follows lives on the edges. The block mean
-(``"mean"``, the plain low-resolution display itself) leaves a signed remainder whose negative half the
-edge term cannot show (measured on ``builtin:edges``, all pixels: 29.6 dB with the minimum, 22.6 dB
-with the mean, 19.9 dB for the plain display).
+remainder ``r = l - u⊗Ξ^(f,1)`` on the sampled pixels only. Where no sample has been, step 1 is the block
+mean (the plain low-resolution display) and the edge image is closed. Where the edge image is fitted,
+step 1 is the block minimum by default (``low_resolution="min"``): then ``r ≥ 0``, which the
+non-negative edge term can add, and ``r = 0`` on flat blocks. With the block mean there too (``"mean"``)
+the remainder is signed and the edge term cannot show its negative half (measured on ``builtin:edges``,
+all pixels: 29.6 dB with the minimum, 22.6 dB with the mean, 19.9 dB for the plain display). A sample
+brings its whole block into the solve (:meth:`PixelSharingDisplay.companions`).
 
 The jumbling function implemented (``jumble="tile"``) images the back panel, at the target's pixel pitch,
 ``factor × factor`` times side by side over the front panel, so target pixel ``(y, x)`` sees back pixel
