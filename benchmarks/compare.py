@@ -1,6 +1,6 @@
 """Adaptive vs uniform vs full (Algorithms 1 and 2): the dual-layer display on the 2D slice and on the
 built-in 4D scene, and a 4-layer tomographic stack (SART) on the 4D scene and on the same light field
-read back from an EXR file.
+read back from a folder in the HCI benchmark layout (16-bit sRGB PNGs).
 
 ``python -m benchmarks.compare`` prints, per case, the PSNR against the whole target, the rays rendered
 and used, and where the time went, then a budget sweep of adaptive against uniform, and writes a
@@ -24,12 +24,12 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks.common import OUT, machine, run, table
-from hwdisplay.io.images import write_exr
+from hwdisplay.io.images import write_png
 from hwdisplay.plots import convergence_plot
 from hwdisplay.scenes import open_scene
 
 DENSE = "builtin:planes?views_y=41&views_x=41&height=32&width=48&depth=0.075"
-#: The stack's depths for the file case: the scene's planes (a file carries no depth range).
+#: The stack's depths for the folder case: the scene's planes (the folder carries no depth range).
 FILE_DEPTHS = tuple(np.linspace(0.075, -0.075, 4))
 
 DUAL_FULL = {"solver_iterations": 30, "max_iterations": 10}
@@ -46,21 +46,22 @@ CASES = {
     "planes4d-21": ("builtin:planes?height=32&width=48", DUAL_FULL,
                     {**DUAL_SAMPLED, "samples_per_iteration": 10_000}, 0.10),
     "multilayer4d": (DENSE, STACK_FULL, STACK_SAMPLED, 0.15),
-    "multilayer-file": ("FILE", {**STACK_FULL, "depths": FILE_DEPTHS}, {**STACK_SAMPLED, "depths": FILE_DEPTHS}, 0.15),
+    "multilayer-folder": ("FOLDER", {**STACK_FULL, "depths": FILE_DEPTHS},
+                          {**STACK_SAMPLED, "depths": FILE_DEPTHS}, 0.15),
 }
 #: Budget sweep: case -> ray budgets at which adaptive and uniform run without a target PSNR.
 SWEEP = {"planes4d": (0.02, 0.04, 0.07, 0.10), "multilayer4d": (0.03, 0.06, 0.10, 0.15)}
 
 
-def light_field_file(folder: Path) -> str:
-    """The dense planes light field written as one EXR of tiled views; its scene spec."""
+def light_field_folder(folder: Path) -> str:
+    """The dense planes light field written as an HCI folder (``input_CamNNN.png`` + ``parameters.cfg``)."""
     scene = open_scene(DENSE)
     lat = scene.lattice
-    views = scene.reference(np.arange(lat.size)).reshape(lat.views_y, lat.views_x, lat.height, lat.width, 3)
-    path = folder / "planes41.exr"
-    tiled = views.transpose(0, 2, 1, 3, 4).reshape(lat.views_y * lat.height, lat.views_x * lat.width, 3)
-    write_exr(path, tiled, {"views_y": lat.views_y, "views_x": lat.views_x})
-    return str(path)
+    (folder / "parameters.cfg").write_text(f"[extrinsics]\nnum_cams_x = {lat.views_x}\nnum_cams_y = {lat.views_y}\n")
+    for view in range(lat.views):
+        image = scene.reference(lat.view_indices(0, *divmod(view, lat.views_x))).reshape(lat.height, lat.width, 3)
+        write_png(folder / f"input_Cam{view:03d}.png", image, bits=16, srgb=True)
+    return str(folder)
 
 
 def compare(name: str, spec: str) -> list[list[object]]:
@@ -103,7 +104,7 @@ def main() -> None:
     if unknown:
         parser.error(f"unknown cases {sorted(unknown)}; known: {', '.join(CASES)}")
     with tempfile.TemporaryDirectory() as tmp:
-        specs = {name: light_field_file(Path(tmp)) if CASES[name][0] == "FILE" else CASES[name][0]
+        specs = {name: light_field_folder(Path(tmp)) if CASES[name][0] == "FOLDER" else CASES[name][0]
                  for name in args.cases}
         rows = [row for name in args.cases for row in compare(name, specs[name])]
         sweeps = [] if args.no_sweep else [row for name in args.cases if name in SWEEP
