@@ -31,8 +31,8 @@ def test_beats_the_plain_low_resolution_display_on_the_builtin_image():
     display = PixelSharingDisplay(scene.lattice)
     result = synthesize(scene, display, FULL)
     e = result.evaluation
-    assert result.psnr_db > e["baseline_psnr_db"] + 5  # measured 31.2 vs 20.4 dB
-    assert e["edge_psnr_db"] > e["baseline_edge_psnr_db"] + 5  # measured 24.5 vs 13.6 dB
+    assert result.psnr_db > e["baseline_psnr_db"] + 5  # measured 30.1 vs 20.4 dB
+    assert e["edge_psnr_db"] > e["baseline_edge_psnr_db"] + 5  # measured 23.5 vs 13.6 dB
     for layer in display.layers().values():
         assert np.all(np.isfinite(layer) & (layer >= 0) & (layer <= 1))
 
