@@ -19,18 +19,18 @@ from hwdisplay.displays.pixel_sharing import PixelSharingDisplay
 from hwdisplay.scenes import open_scene
 from hwdisplay.synthesis import SynthesisOptions, synthesize
 
-#: name -> (scene, samples per iteration, iterations of the sampled methods)
+#: name -> (scene, samples per iteration, iterations and solver iterations per step of the sampled methods)
 CASES = {
-    "edges": ("builtin:edges", 5000, 60),
-    "planes-1024": ("builtin:planes?views_y=1&views_x=1&height=768&width=1024", 40000, 80),
+    "edges": ("builtin:edges", 5000, 60, 5),
+    "planes-1024": ("builtin:planes?views_y=1&views_x=1&height=768&width=1024", 80000, 40, 5),
 }
 
 
 def compare(name: str) -> list[list[object]]:
     """Full, adaptive and uniform on one case; the table rows."""
-    spec, per_iteration, iterations = CASES[name]
+    spec, per_iteration, iterations, steps = CASES[name]
     rows = []
-    sampled = dict(samples_per_iteration=per_iteration, chain_length=10, solver_iterations=20,
+    sampled = dict(samples_per_iteration=per_iteration, chain_length=10, solver_iterations=steps,
                    max_iterations=iterations, sample_budget=0.3)
     full_psnr = None
     # uniform draws a tenth as many pixels per iteration: whole blocks join the solve, 4 pixels a draw
