@@ -59,6 +59,15 @@ _TINY = 1e-12
 _FLOOR = 1e-3
 
 
+def _reach(seen: np.ndarray, pixels: np.ndarray) -> np.ndarray:
+    """Mark ``pixels`` as reached by samples in ``seen`` (in place); the mask of those reached just now."""
+    fresh = np.zeros_like(seen)
+    fresh[pixels] = True
+    fresh &= ~seen
+    seen |= fresh
+    return fresh
+
+
 @dataclass
 class SharingDesign:
     """A sample set of target pixels: which front and back panel pixel each one sees."""
@@ -116,6 +125,8 @@ class PixelSharingDisplay(DisplayModel):
         self.back = np.zeros((pixels, channels))
         self._seen_front = np.zeros(pixels, dtype=bool)
         self._seen_back = np.zeros(pixels, dtype=bool)
+        #: The block minimum of the target, ``(pixels, channels)``, set by :meth:`prepass`.
+        self._min: np.ndarray | None = None
 
     # -- geometry ---------------------------------------------------------------------------------------
     def panel_pixels(self, index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -145,9 +156,8 @@ class PixelSharingDisplay(DisplayModel):
             total += self._sum(f, values)
             read += index.size
         f, _ = self.panel_pixels(np.arange(self.lattice.size))
-        self._mean = np.clip(total / np.bincount(f, minlength=pixels)[:, None], 0.0, 1.0)
+        self.front[0] = np.clip(total / np.bincount(f, minlength=pixels)[:, None], 0.0, 1.0)
         self._min = np.clip(low, 0.0, 1.0)
-        self.front[0] = self._mean
         return read
 
     def companions(self, index: np.ndarray) -> np.ndarray:
@@ -180,18 +190,14 @@ class PixelSharingDisplay(DisplayModel):
         denominator of the edge image's front panel. Pixels the samples reach for the first time open half
         way (0.5), and there step 1 drops from the block mean to the block minimum (``low_resolution="min"``);
         the rest stay closed and show the plain low-resolution display (Algorithm 2, line 6)."""
+        if self._min is None:
+            raise RuntimeError("PixelSharingDisplay.prepass must set step 1 before the edge image is fitted")
         f, b = design.front, design.back
-        for seen, pixels in ((self._seen_front, f), (self._seen_back, b)):
-            fresh = np.zeros_like(seen)
-            fresh[pixels] = True
-            fresh &= ~seen
-            if seen is self._seen_front:
-                self.front[1, fresh] = 0.5
-                if self.low_resolution == "min":
-                    self.front[0, fresh] = self._min[fresh]
-            else:
-                self.back[fresh] = 0.5
-            seen |= fresh
+        fresh = _reach(self._seen_front, f)
+        self.front[1, fresh] = 0.5
+        if self.low_resolution == "min":
+            self.front[0, fresh] = self._min[fresh]
+        self.back[_reach(self._seen_back, b)] = 0.5
         remainder = np.asarray(target, dtype=np.float64) - self.front[0, f]
         above, below = np.maximum(remainder, 0.0), np.maximum(-remainder, 0.0)
         for _ in range(iterations):
