@@ -24,7 +24,9 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks.common import OUT, machine, run, table
+from hwdisplay.displays.dual_layer import DualLayerDisplay
 from hwdisplay.io.images import write_png
+from hwdisplay.metrics import chunked_psnr
 from hwdisplay.plots import convergence_plot
 from hwdisplay.scenes import open_scene
 
@@ -95,6 +97,22 @@ def sweep(name: str, spec: str) -> list[list[object]]:
     return rows
 
 
+def fewer_views(views: int = 13) -> list[object]:
+    """The conventional pipeline at the same ray count (the paper's Fig. 7b): Algorithm 1 on ``views ×
+    views`` views spanning the dense case's angles (13 × 13 = 10 % of its rays), its layers then shown
+    to all 41 × 41 views. Returns one table row."""
+    step = 0.075 * 40 / (views - 1)  # the same disparity range over the views
+    coarse = run(f"builtin:planes?views_y={views}&views_x={views}&height=32&width=48&depth={step}",
+                 method="full", **DUAL_FULL)
+    scene = open_scene(DENSE)
+    dense = DualLayerDisplay.for_scene(scene, rank=3)
+    if dense.layer_shape != coarse.display.layer_shape:
+        raise RuntimeError("the coarse and dense layers differ in shape")
+    dense.front[:], dense.back[:] = coarse.display.front, coarse.display.back
+    psnr = chunked_psnr(scene.lattice.chunks(), dense.forward, scene.reference, dense.psnr_peak)
+    return [f"full on {views} x {views} views", 100 * coarse.rays_total / scene.lattice.size, psnr]
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("cases", nargs="*", default=list(CASES), help=f"any of {', '.join(CASES)}")
@@ -109,12 +127,16 @@ def main() -> None:
         rows = [row for name in args.cases for row in compare(name, specs[name])]
         sweeps = [] if args.no_sweep else [row for name in args.cases if name in SWEEP
                                             for row in sweep(name, specs[name])]
+    conventional = fewer_views() if "planes4d" in args.cases else None
     print(f"machine: {machine()}")
     print(table(["case", "method", "PSNR dB", "vs full", "% rendered", "% used", "iters", "time s", "render s",
                  "sample s", "solve s"], rows))
     if sweeps:
         print("\nbudget sweep (no target PSNR):")
         print(table(["case", "% rendered", "adaptive dB", "uniform dB", "adaptive - uniform"], sweeps))
+    if conventional:
+        print("\nthe conventional pipeline on fewer views, shown to all 41 x 41 (planes4d):")
+        print(table(["method", "% of the rays", "PSNR dB"], [conventional]))
     print(f"plots: {OUT}/compare_*.png")
 
 
