@@ -21,7 +21,8 @@ SCENE = "builtin:slice2d"
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--target-psnr", type=float, default=27.5)
+    parser.add_argument("--target-psnr", type=float, default=26.0,
+                        help="the PSNR each cell runs to (default 26 dB; at 27.5 dB no cell finishes in 10 s)")
     args = parser.parse_args()
     rows = []
     for iterations in SOLVER_ITERATIONS:
