@@ -296,7 +296,9 @@ def cmd_synth(args: argparse.Namespace) -> int:
     write_result(result, args.out, args.print_dpi, args.print_dots)
     s = result.summary()
     psnr = "not evaluated" if s["psnr_db"] is None else f"{s['psnr_db']:.2f} dB"
-    print(f"{s['method']}: PSNR {psnr} (estimate {s['psnr_estimate_db']:.2f} dB), "
+    se = s["psnr_estimate_se_db"]
+    spread = "" if se is None else f" ± {se:.2f}"
+    print(f"{s['method']}: PSNR {psnr} (estimate {s['psnr_estimate_db']:.2f}{spread} dB), "
           f"{100 * s['rays_rendered_fraction']:.2f}% of {s['rays_total']} rays rendered, "
           f"{s['rays_used']} used, {s['iterations']} iterations, {s['wall_s']:.1f} s "
           f"(stop: {s['stop_reason']}) -> {args.out}")

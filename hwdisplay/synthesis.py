@@ -22,7 +22,7 @@ import numpy as np
 
 from hwdisplay.displays.base import DisplayModel
 from hwdisplay.errors import InputError
-from hwdisplay.metrics import chunked_psnr, psnr_from_mse
+from hwdisplay.metrics import chunked_psnr, psnr_from_mse, psnr_standard_error
 from hwdisplay.progress import Progress
 from hwdisplay.rays import RayStore
 from hwdisplay.sampling import MetropolisSampler, Sampler, UniformSampler
@@ -131,6 +131,9 @@ class Iteration:
     elapsed_s: float
     acceptance: float
     restarts: int
+    #: Standard error of ``psnr_estimate_db`` (the validation rays are a random sample; heavy-tailed
+    #: errors, such as a few badly fitted edges, make it an underestimate).
+    psnr_estimate_se_db: float = float("nan")
 
 
 @dataclass
@@ -187,6 +190,7 @@ class SynthesisResult:
             "validation_rays": int(self.validation_index.size),
             "psnr_db": self.psnr_db,
             "psnr_estimate_db": self.psnr_estimate_db,
+            "psnr_estimate_se_db": self.history[-1].psnr_estimate_se_db if self.history else None,
             "target_scale": self.scale,
             "wall_s": self.wall_s,
             "render_s": self.render_s,
@@ -278,9 +282,10 @@ def synthesize(scene: Scene, display: DisplayModel, options: SynthesisOptions,
     def residual(index: np.ndarray) -> np.ndarray:
         return display.penalty(scene.render(index) * scale, display.forward(index))
 
-    def estimate_psnr() -> float:
+    def estimate_psnr() -> tuple[float, float]:
         error = display.squared_error(display.forward(validation), validation_target)
-        return psnr_from_mse(float(np.mean(error)) if error.size else 0.0, display.psnr_peak)
+        mse = float(np.mean(error)) if error.size else 0.0
+        return psnr_from_mse(mse, display.psnr_peak), psnr_standard_error(error)
 
     def full_psnr() -> float:
         return chunked_psnr(lattice.chunks(), display.forward, lambda i: scene.reference(i) * scale,
@@ -324,10 +329,10 @@ def synthesize(scene: Scene, display: DisplayModel, options: SynthesisOptions,
                 display.update(display.prepare(samples.keys), samples.values, options.solver_iterations)
             optimize_s += time.perf_counter() - tick
 
-            estimate = estimate_psnr()
+            estimate, estimate_se = estimate_psnr()
             true_psnr = full_psnr() if options.evaluate == "every" else None
             result.history.append(Iteration(k, scene.rays_rendered, samples.keys.size, estimate, true_psnr,
-                                            time.perf_counter() - start, acceptance, restarts))
+                                            time.perf_counter() - start, acceptance, restarts, estimate_se))
             bar.update(k, f"rays {100 * scene.rays_rendered / total:5.2f}%  PSNR~ {estimate:6.2f} dB")
             reason = "ray-budget" if exhausted else _stop_reason(
                 options, estimate, scene.rays_rendered, samples.keys.size, budget, total, time.perf_counter() - start)

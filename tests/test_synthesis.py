@@ -7,6 +7,7 @@ import pytest
 
 from hwdisplay.displays.dual_layer import DualLayerDisplay
 from hwdisplay.errors import InputError
+from hwdisplay.metrics import psnr_standard_error
 from hwdisplay.scenes import open_scene
 from hwdisplay.synthesis import SynthesisOptions, synthesize
 
@@ -34,6 +35,21 @@ def test_accounting_rendered_used_and_validation():
     for key in ("display", "method", "scene", "seed", "rays_total", "psnr_estimate_db", "wall_s", "render_s",
                 "sample_s", "optimize_s", "iterations"):
         assert key in s
+
+
+def test_the_estimate_reports_its_standard_error_which_shrinks_with_more_validation_rays():
+    errors = np.random.default_rng(0).exponential(0.01, size=(400, 3))
+    expected = 10 / np.log(10) * errors.mean(axis=1).std(ddof=1) / 20 / errors.mean()
+    assert psnr_standard_error(errors) == pytest.approx(expected)
+    assert np.isnan(psnr_standard_error(np.zeros((10, 3)))) and np.isnan(psnr_standard_error(np.ones((1, 3))))
+    spread = {}
+    for rays in (256, 4096):
+        s = run(method="uniform", samples_per_iteration=2000, max_iterations=3, validation_rays=rays,
+                evaluate="final").summary()
+        assert s["psnr_estimate_se_db"] == s["history"][-1]["psnr_estimate_se_db"] > 0
+        assert abs(s["psnr_estimate_db"] - s["psnr_db"]) < 4 * s["psnr_estimate_se_db"]
+        spread[rays] = s["psnr_estimate_se_db"]
+    assert spread[4096] < 0.5 * spread[256]  # about 1/4: the standard error falls as 1/sqrt(n)
 
 
 def test_ray_budget_is_never_exceeded():
