@@ -130,6 +130,25 @@ def test_bad_input():
         PixelSharingDisplay(RayLattice(1, 1, 8, 8), factor=1)
     with pytest.raises(InputError, match="not a PNG or EXR image"):
         open_image("picture.tiff")
+    with pytest.raises(InputError, match="--low-resolution must be one of min, mean"):
+        PixelSharingDisplay(RayLattice(1, 1, 8, 8), low_resolution="median")
+    with pytest.raises(RuntimeError, match="prepass"):  # the edge image needs step 1 first
+        display = PixelSharingDisplay(RayLattice(1, 1, 8, 8))
+        display.update(display.prepare(np.arange(4)), np.zeros((4, 3)), 1)
+
+
+def test_cli_refuses_bad_pixel_sharing_options_with_one_line(tmp_path, capsys):
+    for args, message in ((["--low-resolution", "median"], "invalid choice"),
+                          (["--accepted-only", "--all-proposals"], "not allowed with"),
+                          (["--sample-budget", "0"], "--sample-budget is a fraction")):
+        out = tmp_path / "never"
+        try:  # argparse exits; the option checks return
+            code = main(["synth", "--display", "pixel-sharing", "--scene", "builtin:edges", "--out", str(out), *args])
+        except SystemExit as stop:
+            code = stop.code
+        err = capsys.readouterr().err
+        last = err.strip().splitlines()[-1]  # (argparse prints its usage above)
+        assert code == 2 and message in last and "Traceback" not in err and not out.exists()
 
 
 def test_dryrun_from_an_image_file_and_replay_reopen_it(tmp_path):

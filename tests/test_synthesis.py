@@ -111,7 +111,8 @@ def test_adaptive_path_memory_scales_with_samples_not_the_lattice():
     ({"method": "magic"}, "--method"), ({"samples_per_iteration": 0}, "--samples-per-iteration"),
     ({"ray_budget": 1.5}, "--ray-budget"), ({"ray_budget": 0}, "--ray-budget"),
     ({"max_iterations": -2}, "--max-iterations"), ({"target_psnr": float("nan")}, "--target-psnr"),
-    ({"time_budget": 0}, "--time-budget"),
+    ({"time_budget": 0}, "--time-budget"), ({"sample_budget": 0}, "--sample-budget"),
+    ({"sample_budget": 2.0}, "--sample-budget"),
 ])
 def test_nonsensical_options(options, message):
     with pytest.raises(InputError, match=message):
