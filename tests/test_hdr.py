@@ -216,10 +216,16 @@ def test_hdr_synth_then_play_on_the_virtual_panel_with_the_emulated_backlight(tm
         assert main(["hdr", "play", str(out), "--prototype", str(proto), "--virtual", "--backlight", device.path]) == 0
         assert device.wait_for(lambda: device.blanked, timeout=5.0)  # blank after playback
         shown = [f.levels for f in device.frames]
-    assert len(shown) >= 3
-    last = shown[-1].astype(np.float64) / 65535
-    want = leds[-1] * min(1.0, 0.5 * 32 / leds[-1].sum())  # the power cap scales a frame down uniformly
-    np.testing.assert_allclose(last, want, atol=2 / 65535)
+    # the power cap scales a frame down uniformly; the sender keeps only the newest frame, so a busy link
+    # may skip one, but what is shown is solved frames in order, ending with the last
+    want = [row * min(1.0, 0.5 * 32 / row.sum()) for row in leds]
+    order = []
+    for frame in shown:
+        levels = frame.astype(np.float64) / 65535
+        matches = [i for i, w in enumerate(want) if np.max(np.abs(levels - w)) <= 2 / 65535]
+        assert matches, levels
+        order.append(matches[0])
+    assert order == sorted(order) and order[-1] == len(want) - 1 and len(want) == 3
     assert all(f.astype(np.float64).sum() / 65535 <= 0.5 * 32 + 1e-9 for f in shown)
     capsys.readouterr()
     assert main(["hdr", "play", str(out), "--prototype", str(proto), "--virtual",
