@@ -29,6 +29,7 @@ from hwdisplay.io.images import write_png
 from hwdisplay.metrics import chunked_psnr
 from hwdisplay.plots import convergence_plot
 from hwdisplay.scenes import open_scene
+from hwdisplay.synthesis import SynthesisResult
 
 DENSE = "builtin:planes?views_y=41&views_x=41&height=32&width=48&depth=0.075"
 #: The stack's depths for the folder case: the scene's planes (the folder carries no depth range).
@@ -52,7 +53,8 @@ CASES = {
                           {**STACK_SAMPLED, "depths": FILE_DEPTHS}, 0.15),
 }
 #: Budget sweep: case -> ray budgets at which adaptive and uniform run without a target PSNR.
-SWEEP = {"planes4d": (0.02, 0.04, 0.07, 0.10), "multilayer4d": (0.03, 0.06, 0.10, 0.15)}
+SWEEP = {"slice2d": (0.05, 0.10, 0.20), "planes4d": (0.02, 0.04, 0.07, 0.10),
+         "multilayer4d": (0.03, 0.06, 0.10, 0.15)}
 
 
 def light_field_folder(folder: Path) -> str:
@@ -64,6 +66,16 @@ def light_field_folder(folder: Path) -> str:
         image = scene.reference(lat.view_indices(0, *divmod(view, lat.views_x))).reshape(lat.height, lat.width, 3)
         write_png(folder / f"input_Cam{view:03d}.png", image, bits=16, srgb=True)
     return str(folder)
+
+
+def error_share(result: SynthesisResult, top: float = 0.1) -> float:
+    """Share of a solution's squared error (summed over colour) on its worst ``top`` fraction of rays:
+    how concentrated the residual a sampler could follow is."""
+    scene, display = result.scene, result.display
+    error = np.concatenate([np.sum(display.squared_error(display.forward(i), scene.reference(i) * result.scale),
+                                   axis=-1) for i in scene.lattice.chunks()])
+    worst = np.sort(error)[::-1][: max(1, int(top * error.size))]
+    return float(worst.sum() / max(error.sum(), 1e-30))
 
 
 def compare(name: str, spec: str) -> list[list[object]]:
@@ -82,19 +94,39 @@ def compare(name: str, spec: str) -> list[list[object]]:
         rows.append([name, s["method"], s["psnr_db"], s["psnr_db"] - full.psnr_db,
                      100 * s["rays_rendered_fraction"], 100 * s["rays_used"] / s["rays_total"], s["iterations"],
                      s["render_s"] + s["sample_s"] + s["optimize_s"], s["render_s"], s["sample_s"],
-                     s["optimize_s"]])
+                     s["optimize_s"], 100 * error_share(r)])
     return rows
 
 
-def sweep(name: str, spec: str) -> list[list[object]]:
-    """Adaptive and uniform at each budget of ``SWEEP[name]``; the table rows."""
+def sweep(name: str, spec: str, seeds: int) -> list[list[object]]:
+    """Adaptive against uniform at each budget of ``SWEEP[name]``, over ``seeds`` seeds; the table rows.
+
+    Chains revisit rays they rendered before, so at the same ``samples_per_iteration`` adaptive adds fewer
+    new rays per iteration than uniform and gets more solves out of the same budget. The *matched* uniform
+    run takes adaptive's mean new rays per iteration as its batch, so both have as many solves: the
+    difference is then what following the residual buys.
+    """
     _, _, sampled_opts, _ = CASES[name]
     rows = []
     for budget in SWEEP[name]:
-        psnr = {method: run(spec, method=method, evaluate="final", ray_budget=budget, **sampled_opts).psnr_db
-                for method in ("adaptive", "uniform")}
-        rows.append([name, 100 * budget, psnr["adaptive"], psnr["uniform"], psnr["adaptive"] - psnr["uniform"]])
+        psnr: dict[str, list[float]] = {"adaptive": [], "uniform": [], "matched": []}
+        for seed in range(seeds):
+            common = {**sampled_opts, "evaluate": "final", "ray_budget": budget, "seed": seed}
+            adaptive = run(spec, method="adaptive", **common)
+            s = adaptive.summary()
+            batch = max(1, round((s["rays_rendered"] - s["validation_rays"]) / s["iterations"]))
+            psnr["adaptive"].append(adaptive.psnr_db)
+            psnr["uniform"].append(run(spec, method="uniform", **common).psnr_db)
+            psnr["matched"].append(run(spec, method="uniform", **{**common, "samples_per_iteration": batch}).psnr_db)
+        a, u, m = (np.asarray(psnr[k]) for k in ("adaptive", "uniform", "matched"))
+        rows.append([name, 100 * budget, a.mean(), u.mean(), m.mean(), _spread(a - u), _spread(a - m)])
     return rows
+
+
+def _spread(difference: np.ndarray) -> str:
+    """Mean ± standard error of per-seed differences, and how many seeds are ahead: ``+0.12 ± 0.05 (4/5)``."""
+    se = difference.std(ddof=1) / np.sqrt(difference.size) if difference.size > 1 else float("nan")
+    return f"{difference.mean():+.2f} ± {se:.2f} ({int(np.sum(difference > 0))}/{difference.size})"
 
 
 def fewer_views(views: int = 13) -> list[object]:
@@ -117,6 +149,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("cases", nargs="*", default=list(CASES), help=f"any of {', '.join(CASES)}")
     parser.add_argument("--no-sweep", action="store_true", help="skip the budget sweep")
+    parser.add_argument("--seeds", type=int, default=5, help="seeds per budget in the sweep (default 5)")
     args = parser.parse_args()
     unknown = set(args.cases) - set(CASES)
     if unknown:
@@ -126,14 +159,16 @@ def main() -> None:
                  for name in args.cases}
         rows = [row for name in args.cases for row in compare(name, specs[name])]
         sweeps = [] if args.no_sweep else [row for name in args.cases if name in SWEEP
-                                            for row in sweep(name, specs[name])]
+                                            for row in sweep(name, specs[name], args.seeds)]
     conventional = fewer_views() if "planes4d" in args.cases else None
     print(f"machine: {machine()}")
     print(table(["case", "method", "PSNR dB", "vs full", "% rendered", "% used", "iters", "time s", "render s",
-                 "sample s", "solve s"], rows))
+                 "sample s", "solve s", "% error on worst 10 % rays"], rows))
     if sweeps:
-        print("\nbudget sweep (no target PSNR):")
-        print(table(["case", "% rendered", "adaptive dB", "uniform dB", "adaptive - uniform"], sweeps))
+        print(f"\nbudget sweep (no target PSNR; means over {args.seeds} seeds; "
+              "matched: uniform in adaptive's batches):")
+        print(table(["case", "% rendered", "adaptive dB", "uniform dB", "matched dB", "adaptive - uniform",
+                     "adaptive - matched"], sweeps))
     if conventional:
         print("\nthe conventional pipeline on fewer views, shown to all 41 x 41 (planes4d):")
         print(table(["method", "% of the rays", "PSNR dB"], [conventional]))
