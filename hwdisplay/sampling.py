@@ -118,8 +118,9 @@ class MetropolisSampler(Sampler):
 
     - ``temper`` β: the chains target ``b ∝ P^β``; β = 1 is Eq. 4. β = 0.5 spreads the samples over the
       whole residual rather than piling them on its peaks, which helps short chains that are far from
-      their stationary state. Together with ``record_rejected`` and short chains this gave 1.0 dB (4D)
-      and 2.8 dB (2D slice) more than the paper's settings at the same ray budget.
+      their stationary state. Together with ``record_rejected`` and short chains (5, not 20) this gave
+      0.32 dB (4D, 5 % of the rays) and 0.71 dB (2D slice, 20 %) more than the paper's settings at the
+      same ray budget, averaged over seeds 0–2.
     - ``record_rejected``: every rendered ray (chain seeds and rejected proposals too) joins the sample
       set, and ε then only stops chains from moving onto low residual; ``False`` records only accepted
       moves (line 10). Rejected proposals have been rendered anyway (line 5); the paper is itself of two
