@@ -164,18 +164,22 @@ def write_png(path: str | Path, rgb: np.ndarray, bits: int = 16, srgb: bool = Fa
     InputError
         If the image has an unsupported shape or the file cannot be written.
     """
+    write_png_levels(path, png_levels(rgb, bits, srgb, Path(path)))
+
+
+def png_levels(rgb: np.ndarray, bits: int = 16, srgb: bool = False, path: Path = Path("image")) -> np.ndarray:
+    """The integer levels :func:`write_png` writes for ``rgb``: (H, W) grey or (H, W, 3), uint8 or uint16.
+
+    Values are clipped to [0, 1] (NaN taken as 0), sRGB-encoded if ``srgb``, and rounded to the nearest level;
+    ``path`` only names the image in errors.
+    """
     if bits not in (8, 16):
         raise ValueError(f"PNG bit depth must be 8 or 16, got {bits}")
-    path = Path(path)
     a = np.clip(np.nan_to_num(_float(_grey_or_rgb(rgb, path)), nan=0.0), 0.0, 1.0)
     if srgb:
         a = linear_to_srgb(a)
     dtype = np.uint8 if bits == 8 else np.uint16
-    q = np.rint(a * np.iinfo(dtype).max).astype(dtype)
-    if q.ndim == 3:
-        q = np.ascontiguousarray(q[:, :, ::-1])
-    if not cv2.imwrite(str(path), q):
-        raise InputError(f"{path}: cannot write PNG file")
+    return np.rint(a * np.iinfo(dtype).max).astype(dtype)
 
 
 def read_exr_with_attributes(path: str | Path) -> tuple[np.ndarray, dict[str, str]]:
