@@ -1,7 +1,7 @@
 """Optical pixel sharing (Eq. 13), 2 × 2: full vs adaptive vs uniform against the plain low-resolution
 display (block means upsampled), in PSNR and in the edge regions, on ``builtin:edges`` (256 × 192, fine
-edges on a smooth ground) and on a high-resolution textured image (the planes scene's centre view, 1024 ×
-768).
+edges on a smooth ground; also with the ``mirror`` jumbling function) and on a high-resolution textured
+image (the planes scene's centre view, 1024 × 768).
 
 ``python -m benchmarks.pixel_sharing``: ``full`` solves on every pixel; ``adaptive`` and ``uniform`` stop
 when the solver's sample set holds 30 % of the pixels (``sample_budget``; the pre-pass that makes step 1's
@@ -19,16 +19,18 @@ from hwdisplay.displays.pixel_sharing import PixelSharingDisplay
 from hwdisplay.scenes import open_scene
 from hwdisplay.synthesis import SynthesisOptions, synthesize
 
-#: name -> (scene, samples per iteration, iterations and solver iterations per step of the sampled methods)
+#: name -> (scene, jumbling function, samples per iteration, iterations and solver iterations per step of the
+#: sampled methods)
 CASES = {
-    "edges": ("builtin:edges", 5000, 60, 5),
-    "planes-1024": ("builtin:planes?views_y=1&views_x=1&height=768&width=1024", 80000, 40, 5),
+    "edges": ("builtin:edges", "tile", 5000, 60, 5),
+    "edges-mirror": ("builtin:edges", "mirror", 5000, 60, 5),
+    "planes-1024": ("builtin:planes?views_y=1&views_x=1&height=768&width=1024", "tile", 80000, 40, 5),
 }
 
 
 def compare(name: str) -> list[list[object]]:
     """Full, adaptive and uniform on one case; the table rows."""
-    spec, per_iteration, iterations, steps = CASES[name]
+    spec, jumble, per_iteration, iterations, steps = CASES[name]
     rows = []
     sampled = dict(samples_per_iteration=per_iteration, chain_length=10, solver_iterations=steps,
                    max_iterations=iterations, sample_budget=0.3)
@@ -39,7 +41,7 @@ def compare(name: str) -> list[list[object]]:
                             ("adaptive", sampled), ("uniform", uniform)):
         scene = open_scene(spec)
         start = time.perf_counter()
-        result = synthesize(scene, PixelSharingDisplay(scene.lattice),
+        result = synthesize(scene, PixelSharingDisplay(scene.lattice, jumble=jumble),
                             SynthesisOptions(method=method, evaluate="final", seed=0, **options))
         seconds = time.perf_counter() - start
         full_psnr = result.psnr_db if full_psnr is None else full_psnr

@@ -146,46 +146,59 @@ class Observer(_HeadlessRenderer):
 
 
 class SharingObserver(_HeadlessRenderer):
-    """What a viewer sees of an optical pixel-sharing projector (``shaders/sharing.frag``): one image.
+    """What a viewer sees of an optical pixel-sharing projector (``shaders/sharing.frag``, Eq. 13): one image.
 
     Parameters
     ----------
     lattice
         The target image's lattice (one view).
     factor
-        Target pixels per panel pixel, per axis.
+        Target pixels per panel pixel, per axis (the upsampling ``u``).
     front, back
         Transmittance of each panel in each time step, ``(steps, h, w, 3)``.
+    back_pixel
+        The jumbling function h: the flat back pixel ``by · w + bx`` each target pixel sees, ``(height,
+        width)`` integers (:func:`hwdisplay.displays.pixel_sharing.back_pixel_map`), uploaded as an integer
+        texture, so the observer shows whatever jumble the numpy model defines.
     ctx
         A GL context; by default a virtual one, closed with the observer.
     """
 
     def __init__(self, lattice: RayLattice, factor: int, front: np.ndarray, back: np.ndarray,
-                 ctx: moderngl.Context | None = None) -> None:
+                 back_pixel: np.ndarray, ctx: moderngl.Context | None = None) -> None:
         if np.shape(front) != np.shape(back) or np.ndim(front) != 4:
             raise InputError(f"observer: front and back must both be (steps, h, w, 3), got {np.shape(front)}, "
                              f"{np.shape(back)}")
+        steps, h, w = np.shape(front)[:3]
+        back_pixel = np.asarray(back_pixel)
+        if back_pixel.shape != (lattice.height, lattice.width) or not np.issubdtype(back_pixel.dtype, np.integer):
+            raise InputError(f"observer: the jumble map must be ({lattice.height}, {lattice.width}) integers, got "
+                             f"{back_pixel.shape} {back_pixel.dtype}")
+        if back_pixel.size and (back_pixel.min() < 0 or back_pixel.max() >= h * w):
+            raise InputError(f"observer: the jumble map points outside the {h}x{w} back panel")
         self.lattice = lattice
         super().__init__(ctx)
-        steps, h, w = np.shape(front)[:3]
         self.textures = [self._own(self.ctx.texture_array((w, h, steps), 3,
                                                           np.ascontiguousarray(a, dtype=np.float32).tobytes(),
                                                           dtype="f4")) for a in (front, back)]
-        for texture in self.textures:
+        self.textures.append(self._own(self.ctx.texture((lattice.width, lattice.height), 1,
+                                                        np.ascontiguousarray(back_pixel, dtype=np.int32).tobytes(),
+                                                        dtype="i4")))
+        for texture in self.textures:  # (an integer texture is incomplete with linear filtering)
             texture.filter = (moderngl.NEAREST, moderngl.NEAREST)
         self.program = self._own(self.ctx.program(vertex_shader=shaders.source("panel.vert"),
                                                   fragment_shader=shaders.source("sharing.frag")))
         self.vao = self._own(self.ctx.vertex_array(self.program, []))
-        self.program["front"], self.program["back"], self.program["steps"] = 0, 1, steps
-        self.program["factor"] = int(factor)
+        self.program["front"], self.program["back"], self.program["jumble"] = 0, 1, 2
+        self.program["steps"], self.program["factor"] = steps, int(factor)
         colour = self._own(self.ctx.texture((lattice.width, lattice.height), 4, dtype="f4"))
         self.fbo = self._own(self.ctx.framebuffer(color_attachments=[colour]))
 
     def views(self) -> Iterator[tuple[int, np.ndarray]]:
         """The one view: ``(0, image (1, h, w, 3))``."""
         self.fbo.use()
-        self.textures[0].use(0)
-        self.textures[1].use(1)
+        for unit, texture in enumerate(self.textures):
+            texture.use(unit)
         self.vao.render(moderngl.TRIANGLES, vertices=3)
         data = self.fbo.read(components=3, dtype="f4", alignment=1)
         yield 0, np.frombuffer(data, dtype=np.float32).reshape(1, self.lattice.height, self.lattice.width, 3)

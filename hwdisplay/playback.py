@@ -183,7 +183,12 @@ def observe(scanned: dict[str, list[np.ndarray]], prototype: Prototype, lattice:
         spec = prototype.panel(name)
         layers[name] = np.stack([spec.calibration.transmittance(im, im.shape[:2]) for im in images])
     if "factor" in display_config:  # a pixel-sharing projector: its time steps add up
-        observer = SharingObserver(lattice, int(display_config["factor"]), layers["front"], layers["back"])
+        from hwdisplay.displays.pixel_sharing import back_pixel_map
+
+        # (a result.json from before the jumble was configurable used the tiled one)
+        jumble = back_pixel_map(str(display_config.get("jumble", "tile")), lattice.height, lattice.width,
+                                layers["back"].shape[1:3])
+        observer = SharingObserver(lattice, int(display_config["factor"]), layers["front"], layers["back"], jumble)
     else:
         observer = Observer(lattice, LayerGeometry.from_config(display_config), list(layers.values()))
     with observer:

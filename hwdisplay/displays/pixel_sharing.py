@@ -18,23 +18,42 @@ remainder ``r = l - u⊗Ξ^(f,1)`` on the sampled pixels only. Where no sample h
 mean (the plain low-resolution display) and the edge image is closed. Where the edge image is fitted,
 step 1 is the block minimum by default (``low_resolution="min"``): then ``r ≥ 0``, which the
 non-negative edge term can add, and ``r = 0`` on flat blocks. With the block mean there too (``"mean"``)
-the remainder is signed and the edge term cannot show its negative half (measured on ``builtin:edges``,
-all pixels: 29.6 dB with the minimum, 22.6 dB with the mean, 19.9 dB for the plain display). A sample
-brings its whole block into the solve (:meth:`PixelSharingDisplay.companions`).
+the remainder is signed and the edge term cannot show its negative half (measured on ``builtin:edges``
+256 × 192, factor 2, ``hwdisplay synth --display pixel-sharing --scene builtin:edges --method full --evaluate
+final``, all pixels, 30 iterations: 30.08 dB with the minimum, 23.06 dB with ``--low-resolution mean``, 20.39 dB
+for the plain display). A sample brings its whole block into the solve (:meth:`PixelSharingDisplay.companions`).
 
-The jumbling function implemented (``jumble="tile"``) images the back panel, at the target's pixel pitch,
-``factor × factor`` times side by side over the front panel, so target pixel ``(y, x)`` sees back pixel
-``(y mod H_b, x mod W_b)``, ``H_b × W_b`` being the panel size. For factor 2 and a 4×4 target::
+The jumbling function h maps each target pixel to the back pixel it sees (:func:`jumble_pixels`; the
+virtual observer shows the same map, :func:`back_pixel_map`). ``H_b × W_b`` is the panel size, and
+``ty = y // H_b``, ``ly = y mod H_b`` the tile and the row within it (``x`` likewise with ``W_b``).
 
-    target pixel x:   0 1 2 3          front pixel (u):  0 0 1 1          back pixel (h):  0 1 0 1
-                      │ │ │ │                            └┬┘ └┬┘                           a b a b
-                                                     one block each                 a, b each seen twice
+``jumble="tile"`` images the back panel, at the target's pixel pitch, ``factor × factor`` times side by
+side over the front panel, so target pixel ``(y, x)`` sees back pixel ``(y mod H_b, x mod W_b)``. h is a
+convolution with ``factor²`` deltas (shifts by multiples of ``(H_b, W_b)``), as in the paper.
 
-Every back pixel appears in ``factor²`` places, one per tile, and every front block holds ``factor²``
-different back pixels; the front pixel of a block gates which of its back pixels' light passes. h is a
-convolution with ``factor²`` deltas, as in the paper. With the first term fixed the problem has the
-structure of the HDR display's (Eq. 12): a product of two bounded images fitted in the least-squares
-sense, here with multiplicative updates on the sampled pixels.
+``jumble="mirror"`` images it ``factor × factor`` times too, but every odd tile (in y, and independently in
+x) mirrored, as folding optics or a kaleidoscope would: row ``ly`` if ``ty`` is even, else ``H_b - 1 - ly``.
+Neighbouring tiles then meet at a fold, not at a seam. h is no longer shift-invariant: it is the same sum of
+``factor²`` deltas applied to the back panel's even (mirror) extension of period ``2 H_b × 2 W_b``, i.e. a
+linear map sending each back pixel to ``factor²`` places, one per tile, reflected in the odd ones.
+
+For factor 2 and a 4×4 target (``W_b = 2``), along x::
+
+    target pixel x:   0 1 2 3          front pixel (u):  0 0 1 1
+                      │ │ │ │                            └┬┘ └┬┘
+                                                     one block each
+
+    back pixel (h), tile:    0 1 0 1          back pixel (h), mirror:  0 1 1 0
+                             a b a b                                   a b│b a
+                      a, b each seen twice                       folded at the tile border
+
+Every back pixel appears in ``factor²`` places, one per tile (where the image is ``factor`` times the
+panel size), and every front block holds ``factor²`` different back pixels where ``factor`` divides the
+panel size (for ``tile`` it suffices that ``H_b, W_b ≥ factor``; with ``mirror`` a block straddling a fold
+sees the fold's row or column twice); the front pixel of a block gates which of its back pixels' light
+passes. With the first term fixed the problem has the structure of the HDR display's (Eq. 12): a product
+of two bounded images fitted in the least-squares sense, here with multiplicative updates on the sampled
+pixels.
 """
 
 from __future__ import annotations
@@ -50,7 +69,26 @@ from hwdisplay.errors import InputError
 from hwdisplay.metrics import psnr
 from hwdisplay.rays import RayLattice
 
-JUMBLES = ("tile",)
+
+def _tile(y: np.ndarray, x: np.ndarray, panel_shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """``jumble="tile"``: the back panel repeated side by side."""
+    return y % panel_shape[0], x % panel_shape[1]
+
+
+def _fold(t: np.ndarray, size: int) -> np.ndarray:
+    """Position within the tile along one axis, reversed in every odd tile."""
+    tile, local = np.divmod(t, size)
+    return np.where(tile % 2 == 0, local, size - 1 - local)
+
+
+def _mirror(y: np.ndarray, x: np.ndarray, panel_shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """``jumble="mirror"``: the back panel repeated, every odd tile (per axis) mirrored."""
+    return _fold(y, panel_shape[0]), _fold(x, panel_shape[1])
+
+
+#: The built-in jumbling functions h (Eq. 13): ``(y, x, panel_shape) -> (back row, back column)``.
+JUMBLES: dict[str, Callable[[np.ndarray, np.ndarray, tuple[int, int]], tuple[np.ndarray, np.ndarray]]] = {
+    "tile": _tile, "mirror": _mirror}
 #: How the low-resolution image of step 1 is made from each ``factor × factor`` block of the target.
 LOW_RESOLUTION = ("min", "mean")
 _TINY = 1e-12
@@ -66,6 +104,38 @@ def _reach(seen: np.ndarray, pixels: np.ndarray) -> np.ndarray:
     fresh &= ~seen
     seen |= fresh
     return fresh
+
+
+def jumble_pixels(jumble: str, y: np.ndarray, x: np.ndarray,
+                  panel_shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """The back pixel that target pixel ``(y, x)`` sees through the jumbling function h (Eq. 13).
+
+    Parameters
+    ----------
+    jumble
+        The jumbling function: one of :data:`JUMBLES` (``tile``, ``mirror``; see the module docstring).
+    y, x
+        Target pixel rows and columns (integer arrays of one shape).
+    panel_shape
+        ``(H_b, W_b)``, rows and columns of the back panel.
+
+    Returns
+    -------
+    tuple of numpy.ndarray
+        ``(by, bx)``, the back pixel's row and column, each of the shape of ``y``.
+    """
+    if jumble not in JUMBLES:
+        raise InputError(f"--jumble must be one of {', '.join(JUMBLES)}, got {jumble!r}")
+    return JUMBLES[jumble](np.asarray(y, dtype=np.int64), np.asarray(x, dtype=np.int64),
+                           (int(panel_shape[0]), int(panel_shape[1])))
+
+
+def back_pixel_map(jumble: str, height: int, width: int, panel_shape: tuple[int, int]) -> np.ndarray:
+    """h of Eq. 13 as an image: the flat back pixel ``by · W_b + bx`` every target pixel sees, ``(height,
+    width)`` int32 (what :class:`drivers.observer.SharingObserver` shows through)."""
+    y, x = np.mgrid[0:height, 0:width]
+    by, bx = jumble_pixels(jumble, y, x, panel_shape)
+    return (by * int(panel_shape[1]) + bx).astype(np.int32)
 
 
 @dataclass
@@ -86,7 +156,7 @@ class PixelSharingDisplay(DisplayModel):
     factor
         Super-resolution per axis (2: 2×2, the default).
     jumble
-        The jumbling function h (``tile``; see the module docstring).
+        The jumbling function h (``tile`` or ``mirror``; see the module docstring).
     low_resolution
         Step 1's image from each block of the target: ``min`` or ``mean`` (see the module docstring).
     sparsity
@@ -107,12 +177,15 @@ class PixelSharingDisplay(DisplayModel):
                              f"views and {lattice.frames} frames")
         if not 2 <= int(factor) <= 8:
             raise InputError(f"--factor must be 2-8, got {factor}")
+        if lattice.height < int(factor) or lattice.width < int(factor):
+            raise InputError(f"--factor {int(factor)} needs an image of at least {int(factor)}x{int(factor)} pixels, "
+                             f"got {lattice.height}x{lattice.width}")
         if jumble not in JUMBLES:
             raise InputError(f"--jumble must be one of {', '.join(JUMBLES)}, got {jumble!r}")
         if low_resolution not in LOW_RESOLUTION:
             raise InputError(f"--low-resolution must be one of {', '.join(LOW_RESOLUTION)}, got {low_resolution!r}")
-        if not sparsity >= 0:
-            raise InputError(f"--sparsity must be >= 0, got {sparsity}")
+        if not (np.isfinite(sparsity) and sparsity >= 0):
+            raise InputError(f"--sparsity must be finite and >= 0, got {sparsity}")
         self.factor, self.jumble, self.low_resolution = int(factor), jumble, low_resolution
         self.sparsity = float(sparsity)
         #: ``(rows, columns)`` of both panels.
@@ -130,10 +203,16 @@ class PixelSharingDisplay(DisplayModel):
 
     # -- geometry ---------------------------------------------------------------------------------------
     def panel_pixels(self, index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Flat front pixel (``u``: the block) and back pixel (``h``: the tile) each target pixel sees."""
+        """Flat front pixel (``u``: the block) and back pixel (``h``: :func:`jumble_pixels`) each target
+        pixel sees."""
         _, _, _, y, x = self.lattice.coords(index)
-        hb, wb = self.panel_shape
-        return (y // self.factor) * wb + x // self.factor, (y % hb) * wb + x % wb
+        wb = self.panel_shape[1]
+        by, bx = jumble_pixels(self.jumble, y, x, self.panel_shape)
+        return (y // self.factor) * wb + x // self.factor, by * wb + bx
+
+    def back_pixel_map(self) -> np.ndarray:
+        """The flat back pixel every target pixel sees, ``(height, width)`` (:func:`back_pixel_map`)."""
+        return back_pixel_map(self.jumble, self.lattice.height, self.lattice.width, self.panel_shape)
 
     # -- image formation --------------------------------------------------------------------------------
     def forward(self, index: np.ndarray) -> np.ndarray:
@@ -236,19 +315,27 @@ class PixelSharingDisplay(DisplayModel):
 
     def config(self) -> dict[str, object]:
         """The display's configuration, for ``result.json``."""
-        return {"rank": 2, "factor": self.factor, "jumble": self.jumble, "layer_shape": list(self.panel_shape)}
+        return {"rank": 2, "factor": self.factor, "jumble": self.jumble, "layer_shape": list(self.panel_shape),
+                "low_resolution": self.low_resolution, "sparsity": self.sparsity}
+
+    def baseline(self, image: np.ndarray) -> np.ndarray:
+        """The plain low-resolution display of ``image`` ``(height, width, channels)``: each block's mean over
+        its existing pixels (a ragged block at the border has fewer than ``factor²``), upsampled by ``u``;
+        what step 1 shows before any sample (:meth:`prepass`), unclipped."""
+        lat = self.lattice
+        values = np.asarray(image, dtype=np.float64).reshape(lat.height * lat.width, -1)
+        f, _ = self.panel_pixels(np.arange(lat.size))
+        means = self._sum(f, values) / np.bincount(f, minlength=self.front.shape[1])[:, None]
+        return means[f].reshape(np.shape(image))
 
     def evaluation(self, target) -> dict[str, float]:
-        """``baseline_psnr_db`` (the plain low-resolution display: block means, upsampled), and PSNR in the
+        """``baseline_psnr_db`` (the plain low-resolution display, :meth:`baseline`), and PSNR in the
         edge regions (target gradient over 0.1, dilated by a pixel) of both, against the whole target."""
         lat = self.lattice
         index = np.arange(lat.size)
         image = np.asarray(target(index), dtype=np.float64).reshape(lat.height, lat.width, -1)
         shown = self.forward(index).reshape(image.shape)
-        k, (hb, wb) = self.factor, self.panel_shape
-        padded = np.pad(image, ((0, hb * k - lat.height), (0, wb * k - lat.width), (0, 0)), mode="edge")
-        means = padded.reshape(hb, k, wb, k, -1).mean(axis=(1, 3))
-        baseline = np.repeat(np.repeat(means, k, axis=0), k, axis=1)[: lat.height, : lat.width]
+        baseline = self.baseline(image)
         gradient = np.hypot(*np.gradient(image.mean(axis=2)))
         edges = ndimage.binary_dilation(gradient > 0.1)
         out = {"baseline_psnr_db": psnr(baseline, image), "edge_fraction": float(edges.mean())}
