@@ -13,6 +13,7 @@ import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
+from typing import NoReturn
 
 import numpy as np
 
@@ -45,10 +46,11 @@ def _sigma(text: str) -> float | tuple[float, ...]:
 
 
 def _add_synthesis_options(p: argparse.ArgumentParser) -> None:
+    from hwdisplay.displays.pixel_sharing import JUMBLES
     from hwdisplay.synthesis import SynthesisOptions
 
     d = SynthesisOptions()
-    g = p.add_argument_group("display (dual-layer, Eq. 8)")
+    g = p.add_argument_group("display (dual-layer, Eq. 8; the layer geometry also for multilayer)")
     g.add_argument("--rank", type=int, default=3, metavar="M",
                    help="time-multiplexed subframes M (default 3)")
     g.add_argument("--layer-depths", type=_depths, default=None, metavar="D1,D2",
@@ -59,11 +61,12 @@ def _add_synthesis_options(p: argparse.ArgumentParser) -> None:
                    help="layer pixels per target pixel: the layers' resolution relative to the target "
                         "(default 1)")
     g.add_argument("--regularization", type=float, default=1e-4, metavar="LAMBDA",
-                   help="Tikhonov weight λ of Γ = λ(‖F‖² + ‖G‖²) (default 1e-4)")
+                   help="Tikhonov weight λ of Γ = λM(‖F‖² + ‖G‖²) over the layer pixels the samples touch, "
+                        "M the rank (default 1e-4)")
     g.add_argument("--dtype", choices=("float32", "float64"), default="float32",
                    help="floating type of the solver (default float32)")
     g = p.add_argument_group("display (multilayer, Eq. 6–7)")
-    g.add_argument("--layers", type=int, default=4, metavar="N", help="attenuation layers N, 1-8 (default 4)")
+    g.add_argument("--layers", type=int, default=4, metavar="N", help="attenuation layers N, 2-8 (default 4)")
     g.add_argument("--min-transmittance", type=float, default=1e-3, metavar="T",
                    help="the darkest a layer gets and the floor of the target, so -log stays finite (default 1e-3)")
     g.add_argument("--relaxation", type=float, default=1.0, metavar="LAMBDA",
@@ -81,6 +84,10 @@ def _add_synthesis_options(p: argparse.ArgumentParser) -> None:
                    help="step 1's low-resolution image, subtracted before the edge image is fitted: min is each "
                         "K x K block's minimum where the edge image is fitted (its mean elsewhere), leaving a "
                         "remainder >= 0 the edge image can add; mean is the block mean everywhere (default min)")
+    g.add_argument("--jumble", choices=tuple(JUMBLES), default="tile",
+                   help="the jumbling function h that images the back panel over the front: tile (side by side "
+                        "K x K times) or mirror (every other tile flipped, as folding optics image it); diagrams in "
+                        "hwdisplay/displays/pixel_sharing.py (default tile)")
     g.add_argument("--sparsity", type=float, default=0.0, metavar="LAMBDA",
                    help="L1 weight per sampled pixel on the edge image's front panel (default 0)")
     g = p.add_argument_group("synthesis loop (Algorithms 1–3)")
@@ -93,7 +100,8 @@ def _add_synthesis_options(p: argparse.ArgumentParser) -> None:
                    help=f"proposals per Markov chain per iteration, I of Algorithm 3 (default {d.chain_length}); "
                         "chains = samples-per-iteration / I")
     g.add_argument("--solver-iterations", type=int, default=d.solver_iterations, metavar="N",
-                   help=f"multiplicative-update iterations per step (default {d.solver_iterations})")
+                   help="solver iterations per step of Algorithm 2 (line 8): multiplicative updates (dual-layer, "
+                        f"pixel sharing) or SART sweeps over all subsets (multilayer) (default {d.solver_iterations})")
     g.add_argument("--max-iterations", type=int, default=d.max_iterations, metavar="K",
                    help=f"iterations K of Algorithm 2 (default {d.max_iterations})")
     g.add_argument("--target-psnr", type=float, default=None, metavar="DB",
@@ -106,10 +114,15 @@ def _add_synthesis_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--time-budget", type=float, default=None, metavar="SECONDS",
                    help="stop after this many seconds")
     g.add_argument("--epsilon", type=float, default=d.epsilon, metavar="EPS",
-                   help=f"residual threshold ε below which proposals are not kept (default {d.epsilon})")
+                   help="residual threshold ε of Algorithm 3, line 8: a chain does not move onto a proposal whose "
+                        "residual is at or below it, and with --accepted-only such a proposal is not solved on "
+                        f"either (default {d.epsilon})")
     g.add_argument("--sigma", type=_sigma, default=d.sigma, metavar="S",
                    help="σ of the Gaussian proposal in lattice units, one value or frame,view_y,view_x,y,x "
                         f"(default {d.sigma})")
+    g.add_argument("--restart-below", type=float, default=d.restart_below, metavar="RATE",
+                   help="a chain whose acceptance over an iteration falls below RATE is re-seeded uniformly "
+                        f"(Sec. 4.2; default {d.restart_below})")
     g.add_argument("--temper", type=float, default=d.temper, metavar="BETA",
                    help=f"chains target residual^BETA; 1 is the paper's Eq. 4 (default {d.temper})")
     record = g.add_mutually_exclusive_group()
@@ -159,9 +172,17 @@ def _add_playback_options(p: argparse.ArgumentParser) -> None:
                    help="where to write the timing record (default RESULT_DIR/timing.json)")
 
 
+class _Parser(argparse.ArgumentParser):
+    """An argument parser whose errors are one line and exit 2, like every other input error (the usage
+    stays in ``--help``)."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of every subcommand."""
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="hwdisplay",
         description="Adaptive image synthesis for compressive displays (Heide et al. 2013) and their drivers.")
     parser.add_argument("--debug", action="store_true", help="show tracebacks instead of one-line errors")
@@ -236,34 +257,38 @@ def build_parser() -> argparse.ArgumentParser:
                                    "the same ray budget, print a summary table, and play the adaptive result "
                                    "briefly on the virtual panel.")
     p.add_argument("--out", type=Path, default=Path("hwdisplay-demo"), metavar="DIR",
-                   help="where the two result directories go (default ./hwdisplay-demo)")
+                   help="where the two result directories go, DIR/adaptive and DIR/uniform, with the table in "
+                        "DIR/demo.json; written atomically (default ./hwdisplay-demo)")
     p.add_argument("--scene", default=DEMO_SCENE, metavar="SPEC", help=f"scene (default {DEMO_SCENE})")
     p.add_argument("--seed", type=int, default=0, help="seed (default 0)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     add_hdr_parser(sub)
+    for p in sub.choices.values():  # --debug also after the subcommand
+        p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
+                       help="show tracebacks instead of one-line errors")
     return parser
 
 
 def _make_display(args: argparse.Namespace, scene):
     from hwdisplay.displays.dual_layer import DualLayerDisplay
     from hwdisplay.displays.multilayer import MultilayerDisplay
+    from hwdisplay.io.transparencies import check_print
 
     if getattr(args, "display", "dual-layer") == "pixel-sharing":
         from hwdisplay.displays.pixel_sharing import PixelSharingDisplay
 
-        return PixelSharingDisplay(scene.lattice, args.factor, low_resolution=args.low_resolution,
+        return PixelSharingDisplay(scene.lattice, args.factor, args.jumble, low_resolution=args.low_resolution,
                                    sparsity=args.sparsity)
     if getattr(args, "display", "dual-layer") == "multilayer":
         if args.layer_depths is not None and len(args.layer_depths) != args.layers:
             raise InputError(f"--layer-depths gives {len(args.layer_depths)} depths for --layers {args.layers}")
-        if not 1 <= args.layers <= 8:
-            raise InputError(f"--layers must be 1-8, got {args.layers}")
-        if not (args.print_dpi > 0 and args.print_dots >= 1):
-            raise InputError(f"--print-dpi must be positive and --print-dots at least 1, got {args.print_dpi}, "
-                             f"{args.print_dots}")
-        return MultilayerDisplay.for_scene(scene, args.layers, args.layer_depths, layer_scale=args.layer_scale,
-                                           min_transmittance=args.min_transmittance, relaxation=args.relaxation,
-                                           subsets=args.sart_subsets)
+        if not 2 <= args.layers <= 8:
+            raise InputError(f"--layers must be 2-8, got {args.layers}")
+        display = MultilayerDisplay.for_scene(scene, args.layers, args.layer_depths, layer_scale=args.layer_scale,
+                                              min_transmittance=args.min_transmittance, relaxation=args.relaxation,
+                                              subsets=args.sart_subsets)
+        check_print(args.print_dpi, args.print_dots, display.stack.shape)  # before any work
+        return display
     return DualLayerDisplay.for_scene(scene, args.layer_depths, rank=args.rank, layer_scale=args.layer_scale,
                             regularization=args.regularization, dtype=np.dtype(args.dtype), seed=args.seed)
 
@@ -272,9 +297,8 @@ def _options(args: argparse.Namespace, **overrides):
     from hwdisplay.synthesis import SynthesisOptions
 
     fields = ("method", "samples_per_iteration", "chain_length", "solver_iterations", "max_iterations",
-              "target_psnr", "ray_budget", "sample_budget", "time_budget", "epsilon", "sigma", "temper",
-              "record_rejected",
-              "validation_rays", "evaluate", "seed")
+              "target_psnr", "ray_budget", "sample_budget", "time_budget", "epsilon", "sigma", "restart_below",
+              "temper", "record_rejected", "validation_rays", "evaluate", "seed")
     values = {name: getattr(args, name) for name in fields}
     values.update(overrides)
     options = SynthesisOptions(**values)
@@ -295,10 +319,12 @@ def cmd_synth(args: argparse.Namespace) -> int:
     result = synthesize(scene, display, options, progress=not args.quiet)
     write_result(result, args.out, args.print_dpi, args.print_dots)
     s = result.summary()
-    psnr = "not evaluated" if s["psnr_db"] is None else f"{s['psnr_db']:.2f} dB"
-    se = s["psnr_estimate_se_db"]
-    spread = "" if se is None else f" ± {se:.2f}"
-    print(f"{s['method']}: PSNR {psnr} (estimate {s['psnr_estimate_db']:.2f}{spread} dB), "
+    psnr = "not evaluated" if result.psnr_db is None else f"{result.psnr_db:.2f} dB"
+    se = result.history[-1].psnr_estimate_se_db if result.history else float("nan")
+    spread = f" ± {se:.2f}" if np.isfinite(se) else ""
+    estimate = "no estimate" if np.isnan(result.psnr_estimate_db) else \
+        f"estimate {result.psnr_estimate_db:.2f}{spread} dB"
+    print(f"{s['method']}: PSNR {psnr} ({estimate}), "
           f"{100 * s['rays_rendered_fraction']:.2f}% of {s['rays_total']} rays rendered, "
           f"{s['rays_used']} used, {s['iterations']} iterations, {s['wall_s']:.1f} s "
           f"(stop: {s['stop_reason']}) -> {args.out}")
@@ -308,11 +334,11 @@ def cmd_synth(args: argparse.Namespace) -> int:
 def _print_playback(report, quality, numpy_psnr: float | None) -> None:
     print(f"virtual panel ({report.backend}): {report.timing.text()}")
     if quality is not None:
-        s = quality.summary()
+        v = quality.view_psnr_db
+        centre = v[(v.shape[0] - 1) // 2, (v.shape[1] - 1) // 2]
         against = "" if numpy_psnr is None else f" (numpy forward model on the float layers: {numpy_psnr:.2f} dB)"
-        print(f"virtual observer on the 8-bit panels: PSNR {s['psnr_db']:.2f} dB over all views{against}; "
-              f"views {s['view_psnr_min_db']:.2f}-{s['view_psnr_max_db']:.2f} dB, centre "
-              f"{s['view_psnr_centre_db']:.2f} dB")
+        print(f"virtual observer on the 8-bit panels: PSNR {quality.psnr_db:.2f} dB over all views{against}; "
+              f"views {v.min():.2f}-{v.max():.2f} dB, centre {centre:.2f} dB")
 
 
 def cmd_animate(args: argparse.Namespace) -> int:
@@ -425,44 +451,52 @@ def cmd_monitors(args: argparse.Namespace) -> int:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    """``hwdisplay demo``: adaptive, then uniform at the same ray budget, on the built-in 4D scene."""
-    from hwdisplay.displays.dual_layer import DualLayerDisplay
-    from hwdisplay.io.results import check_output_path, write_result
-    from hwdisplay.scenes import open_scene
-    from hwdisplay.synthesis import SynthesisOptions, synthesize
+    """``hwdisplay demo``: adaptive, then uniform at the same ray budget, on the built-in 4D scene, then the
+    adaptive result on the virtual panel; all of it written atomically to ``--out``."""
+    import json
 
-    check_output_path(args.out)
-    args.out.mkdir(exist_ok=True)
-    rows = []
-    budget = None
-    for method in ("adaptive", "uniform"):
-        scene = open_scene(args.scene)
-        display = DualLayerDisplay.for_scene(scene, seed=args.seed)
-        options = SynthesisOptions(method=method, samples_per_iteration=max(1000, scene.lattice.size // 140),
-                                   solver_iterations=30, max_iterations=200, ray_budget=budget if budget else 0.1,
-                                   evaluate="final", seed=args.seed)
-        result = synthesize(scene, display, options, progress=not args.quiet)
-        write_result(result, args.out / method)
-        s = result.summary()
-        budget = s["rays_rendered_fraction"]
-        rows.append((method, s["psnr_db"], s["psnr_estimate_db"], 100 * s["rays_rendered_fraction"],
-                     100 * s["rays_used"] / s["rays_total"], s["wall_s"]))
-    print(f"\ndual-layer rank-3 display, scene {args.scene} ({scene.lattice.size} rays)")
-    print(f"{'method':<10}{'PSNR dB':>9}{'estimate':>10}{'% rendered':>12}{'% used':>8}{'time s':>8}")
-    for method, p, e, r, u, t in rows:
-        print(f"{method:<10}{p:>9.2f}{e:>10.2f}{r:>12.2f}{u:>8.2f}{t:>8.1f}")
-    print(f"adaptive - uniform at the same ray budget: {rows[0][1] - rows[1][1]:+.2f} dB; "
-          f"results in {args.out}/adaptive and {args.out}/uniform")
     from drivers.prototype import Prototype
     from drivers.sequence import read_result_layers
+    from hwdisplay.displays.dual_layer import DualLayerDisplay
+    from hwdisplay.io.results import atomic_directory, check_output_path, write_result
     from hwdisplay.playback import virtual_report
+    from hwdisplay.scenes import open_scene
+    from hwdisplay.synthesis import SynthesisOptions, json_ready, synthesize
 
-    sequence = read_result_layers(args.out / "adaptive")
-    print(f"\nplaying {args.out}/adaptive on the virtual panel (2 panels, 60 Hz, 8 bit):")
-    report, quality, numpy_psnr = virtual_report(args.out / "adaptive", sequence, Prototype.virtual(sequence.shapes),
-                                                 frames=10, clock="realtime")
-    report.timing.write(args.out / "adaptive" / "timing.json")
-    _print_playback(report, quality, numpy_psnr)
+    check_output_path(args.out)
+    scene = open_scene(args.scene)  # a bad scene fails before anything is written
+    rows = []
+    budget = None
+    with atomic_directory(args.out) as work:
+        for method in ("adaptive", "uniform"):
+            if rows:
+                scene = open_scene(args.scene)  # fresh render counters
+            display = DualLayerDisplay.for_scene(scene, seed=args.seed)
+            options = SynthesisOptions(method=method, samples_per_iteration=max(1000, scene.lattice.size // 140),
+                                       solver_iterations=30, max_iterations=200, ray_budget=budget or 0.1,
+                                       evaluate="final", seed=args.seed)
+            result = synthesize(scene, display, options, progress=not args.quiet)
+            write_result(result, work / method)
+            s = result.summary()
+            budget = s["rays_rendered_fraction"]
+            rows.append({"method": method, "psnr_db": result.psnr_db, "psnr_estimate_db": result.psnr_estimate_db,
+                         "rays_rendered_percent": 100 * budget,
+                         "rays_used_percent": 100 * s["rays_used"] / s["rays_total"], "wall_s": s["wall_s"]})
+        print(f"\ndual-layer rank-3 display, scene {args.scene} ({scene.lattice.size} rays)")
+        print(f"{'method':<10}{'PSNR dB':>9}{'estimate':>10}{'% rendered':>12}{'% used':>8}{'time s':>8}")
+        for r in rows:
+            print(f"{r['method']:<10}{r['psnr_db']:>9.2f}{r['psnr_estimate_db']:>10.2f}"
+                  f"{r['rays_rendered_percent']:>12.2f}{r['rays_used_percent']:>8.2f}{r['wall_s']:>8.1f}")
+        print(f"adaptive - uniform at the same ray budget: {rows[0]['psnr_db'] - rows[1]['psnr_db']:+.2f} dB; "
+              f"results in {args.out}/adaptive and {args.out}/uniform")
+        sequence = read_result_layers(work / "adaptive")
+        print(f"\nplaying {args.out}/adaptive on the virtual panel (2 panels, 60 Hz, 8 bit):")
+        report, quality, numpy_psnr = virtual_report(work / "adaptive", sequence, Prototype.virtual(sequence.shapes),
+                                                     frames=10, clock="realtime")
+        report.timing.write(work / "adaptive" / "timing.json")
+        _print_playback(report, quality, numpy_psnr)
+        (work / "demo.json").write_text(json.dumps(json_ready({"scene": args.scene, "seed": args.seed,
+                                                                "runs": rows}), indent=1) + "\n")
     return 0
 
 
@@ -493,9 +527,14 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise
         print(f"hwdisplay {args.command}: device error: {error}", file=sys.stderr)
         return 1
+    except OSError as error:  # a file system or system error mid-run (disk full, permissions)
+        if args.debug:
+            raise
+        print(f"hwdisplay {args.command}: error: {error}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print(f"hwdisplay {args.command}: interrupted after {time.perf_counter() - started:.1f} s; "
-              "nothing was written", file=sys.stderr)
+              "no partial result was left behind", file=sys.stderr)
         return 130
 
 

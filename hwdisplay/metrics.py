@@ -22,8 +22,10 @@ def psnr_standard_error(errors: np.ndarray) -> float:
     """Standard error in dB of a PSNR estimated from the squared errors of ``n`` random rays, ``(n, …)``:
     by the delta method, ``10 / ln 10 · se(MSE) / MSE`` with ``se(MSE) = std / √n`` of the per-ray means.
     NaN for fewer than two rays or a zero MSE."""
+    if len(errors) < 2:
+        return float("nan")
     per_ray = np.asarray(errors, dtype=np.float64).reshape(len(errors), -1).mean(axis=1)
-    if per_ray.size < 2 or not per_ray.mean() > 0:
+    if not per_ray.mean() > 0:
         return float("nan")
     return float(10.0 / np.log(10.0) * per_ray.std(ddof=1) / np.sqrt(per_ray.size) / per_ray.mean())
 

@@ -43,7 +43,11 @@ def convergence_plot(path: str | Path, runs: Sequence[tuple[str, list[dict]]], r
     for ax in (ax_rays, ax_time):
         ax.set_ylabel("PSNR (dB)")
         ax.grid(alpha=0.3)
-    ax_rays.legend(fontsize=7, loc="lower right")
+    if ax_rays.lines:
+        ax_rays.legend(fontsize=7, loc="lower right")
+    else:  # neither evaluated nor estimated (no validation rays)
+        ax_rays.text(0.5, 0.5, "no PSNR recorded: run with --evaluate or validation rays", ha="center",
+                     transform=ax_rays.transAxes)
     if title:
         fig.suptitle(title)
     fig.savefig(path, dpi=110)

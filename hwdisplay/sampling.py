@@ -162,7 +162,7 @@ class MetropolisSampler(Sampler):
         if np.any(~np.isfinite(sigma_arr)) or np.any(sigma_arr < 0):
             raise InputError(f"--sigma must be finite and >= 0, got {sigma}")
         if not 0 <= restart_below <= 1:
-            raise InputError(f"restart threshold must be in [0, 1], got {restart_below}")
+            raise InputError(f"--restart-below must be in [0, 1], got {restart_below}")
         if not 0 < temper <= 4:
             raise InputError(f"--temper must be in (0, 4], got {temper}")
         self.temper = float(temper)

@@ -4,12 +4,12 @@ Algorithm 2 alternates sampling new rays (line 4; :mod:`hwdisplay.sampling`), fi
 parameters they touch (line 6; ``DisplayModel.prepare``) and solving the small problem of Eq. 5 on all rays
 sampled so far (line 8; ``DisplayModel.update``). Algorithm 1 renders every ray first and then solves.
 Both are measured the same way: rays rendered (the validation rays included), rays used by the solver,
-a PSNR estimated on a small uniform validation set held out of the solve (unless the display solves
-whole groups of rays, ``DisplayModel.companions``: a validation ray in a solved group joins it), and
-optionally the PSNR against the whole target. The target is scaled into the display's range first (the
-scale is reported).
+a PSNR estimated on a small uniform validation set held out of the solve, and optionally the PSNR against
+the whole target. The target is scaled into the display's range first (the scale is reported).
 A display may first read the whole target in a pre-pass for parameters it fixes outright (pixel sharing's
-low-resolution image); those reads are reported apart, as ``prepass_rays``, not as rendered samples.
+low-resolution image); those reads are reported apart, as ``prepass_rays``, not as rendered samples, and
+such a display's PSNR is then measured on the whole target at every iteration instead of estimated (its
+solve takes whole groups of rays, ``DisplayModel.companions``, so validation rays could not stay out).
 """
 
 from __future__ import annotations
@@ -60,7 +60,8 @@ class SynthesisOptions:
     time_budget
         Stop after this many seconds.
     epsilon
-        ``ε`` of Algorithm 3: residual threshold below which proposals are not recorded.
+        ``ε`` of Algorithm 3, line 8: chains do not move onto proposals whose residual is at or below it
+        (nor are those recorded, when only accepted moves are, ``record_rejected=False``).
     sigma
         σ of the Gaussian proposal, lattice units (one value or one per dimension).
     restart_below
@@ -116,7 +117,14 @@ class SynthesisOptions:
         if self.time_budget is not None and not self.time_budget > 0:
             raise InputError(f"--time-budget must be > 0 seconds, got {self.time_budget}")
         if self.validation_rays is not None and self.validation_rays < 0:
-            raise InputError(f"validation rays must be >= 0, got {self.validation_rays}")
+            raise InputError(f"--validation-rays must be >= 0, got {self.validation_rays}")
+        if self.target_psnr is not None and self.validation_rays is not None and self.validation_rays < 2:
+            raise InputError(f"--target-psnr needs at least 2 validation rays to estimate PSNR on, got "
+                             f"--validation-rays {self.validation_rays}")
+        if self.method == "full" and (self.ray_budget is not None or self.sample_budget is not None):
+            raise InputError("--ray-budget and --sample-budget apply to adaptive and uniform; full renders every ray")
+        if not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
+            raise InputError(f"--seed must be an integer >= 0, got {self.seed!r}")
 
 
 @dataclass
@@ -228,10 +236,12 @@ def _validation_size(options: SynthesisOptions, total: int) -> int:
     return int(min(max(total // 100, min(256, total // 4)), 16384))
 
 
-def make_sampler(options: SynthesisOptions, scene: Scene, display: DisplayModel) -> Sampler:
-    """The sampler of ``options.method`` (uniform for ``full``, which takes every ray anyway)."""
+def make_sampler(options: SynthesisOptions, scene: Scene, display: DisplayModel, budget: int | None = None) -> Sampler:
+    """The sampler of ``options.method`` (uniform for ``full``, which takes every ray anyway). Chains number
+    ``samples_per_iteration / chain_length``, at most one per ray of the lattice or of the ``budget``."""
     if options.method == "adaptive":
-        chains = max(1, options.samples_per_iteration // options.chain_length)
+        cap = scene.lattice.size if budget is None else min(budget, scene.lattice.size)
+        chains = max(1, min(options.samples_per_iteration // options.chain_length, cap))
         record = display.records_rejected if options.record_rejected is None else options.record_rejected
         return MetropolisSampler(scene.lattice, chains, options.chain_length, options.epsilon, options.sigma,
                                  options.restart_below, options.temper, record,
@@ -282,16 +292,26 @@ def synthesize(scene: Scene, display: DisplayModel, options: SynthesisOptions,
     def residual(index: np.ndarray) -> np.ndarray:
         return display.penalty(scene.render(index) * scale, display.forward(index))
 
-    def estimate_psnr() -> tuple[float, float]:
-        error = display.squared_error(display.forward(validation), validation_target)
-        mse = float(np.mean(error)) if error.size else 0.0
-        return psnr_from_mse(mse, display.psnr_peak), psnr_standard_error(error)
-
     def full_psnr() -> float:
         return chunked_psnr(lattice.chunks(), display.forward, lambda i: scene.reference(i) * scale,
                             display.psnr_peak, display.squared_error)
 
-    sampler = make_sampler(options, scene, display)
+    # a display that read the whole target in its pre-pass is measured on all of it: exact, at no rendering
+    # cost, and free of the bias of validation rays that a solve on whole groups of rays takes in
+    exact = prepass_rays >= total
+    if options.method != "full" and not exact and validation.size >= budget:
+        raise InputError(f"the ray budget ({budget} of {total} rays) leaves nothing to solve on beyond the "
+                         f"{validation.size} validation rays: raise --ray-budget or lower --validation-rays")
+
+    def estimate_psnr() -> tuple[float, float]:
+        if exact:
+            return full_psnr(), 0.0
+        if not validation.size:
+            return float("nan"), float("nan")
+        error = display.squared_error(display.forward(validation), validation_target)
+        return psnr_from_mse(float(np.mean(error)), display.psnr_peak), psnr_standard_error(error)
+
+    sampler = make_sampler(options, scene, display, budget)
     samples = RayStore(lattice.channels)
     result = SynthesisResult(display, scene, options, scale, samples.keys, validation, prepass_rays=prepass_rays,
                              prepass_s=prepass_s)
@@ -330,7 +350,7 @@ def synthesize(scene: Scene, display: DisplayModel, options: SynthesisOptions,
             optimize_s += time.perf_counter() - tick
 
             estimate, estimate_se = estimate_psnr()
-            true_psnr = full_psnr() if options.evaluate == "every" else None
+            true_psnr = estimate if exact else full_psnr() if options.evaluate == "every" else None
             result.history.append(Iteration(k, scene.rays_rendered, samples.keys.size, estimate, true_psnr,
                                             time.perf_counter() - start, acceptance, restarts, estimate_se))
             bar.update(k, f"rays {100 * scene.rays_rendered / total:5.2f}%  PSNR~ {estimate:6.2f} dB")
@@ -345,11 +365,11 @@ def synthesize(scene: Scene, display: DisplayModel, options: SynthesisOptions,
         bar.close()
     result.sample_index = samples.keys
     result.sample_s, result.optimize_s, result.render_s = sample_s, optimize_s, scene.render_s
-    if options.evaluate == "every" and result.history:
+    if (options.evaluate == "every" or exact) and result.history:
         result.psnr_db = result.history[-1].psnr_db
-    elif options.evaluate == "final":
+    elif options.evaluate == "final" or exact:
         result.psnr_db = full_psnr()
-    if options.evaluate != "none":  # display-specific measures
+    if options.evaluate != "none" or exact:  # display-specific measures
         result.evaluation = display.evaluation(lambda i: scene.reference(i) * scale)
     result.wall_s = time.perf_counter() - start
     return result

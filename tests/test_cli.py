@@ -71,6 +71,14 @@ def test_2d_slice_writes_epipolar_images(tmp_path):
     (["--samples-per-iteration", "0"], "--samples-per-iteration"),
     (["--layer-scale", "-1"], "--layer-scale"),
     (["--epsilon", "-1"], "--epsilon"),
+    (["--seed", "-1"], "--seed"),
+    (["--restart-below", "2"], "--restart-below"),
+    (["--validation-rays", "100000"], "--validation-rays"),
+    (["--ray-budget", "1e-9"], "--ray-budget"),
+    (["--method", "full", "--ray-budget", "0.5"], "full renders every ray"),
+    (["--target-psnr", "30", "--validation-rays", "1"], "--target-psnr needs at least 2 validation rays"),
+    (["--layer-depths=1e12,0"], "--layer-depths"),
+    (["--scene", "/no/such/folder"], "no such file or folder"),
 ])
 def test_bad_input_is_one_line_exit_2_and_nothing_written(tmp_path, capsys, args, message):
     out = tmp_path / "out"
@@ -118,3 +126,60 @@ def test_console_script_help_and_error_without_traceback(tmp_path):
     debug = subprocess.run([exe, "--debug", "synth", "--scene", "builtin:nope", "--out", str(tmp_path / "o")],
                            capture_output=True, text=True)
     assert debug.returncode != 0 and "Traceback" in debug.stderr
+
+
+@pytest.mark.parametrize("args", [["--layer-depths", "a,b"], ["--method", "magic"], ["--rank", "x"], ["--bogus"]])
+def test_parser_errors_are_one_line(tmp_path, capsys, args):
+    with pytest.raises(SystemExit) as exit_:
+        main(["synth", "--scene", SCENE, "--out", str(tmp_path / "o"), *args])
+    err = capsys.readouterr().err.strip()
+    assert exit_.value.code == 2 and len(err.splitlines()) == 1 and err.startswith("hwdisplay") and ": error: " in err
+
+
+def test_out_never_replaces_a_directory_that_holds_no_result(tmp_path, capsys, monkeypatch):
+    precious = tmp_path / "data"
+    precious.mkdir()
+    (precious / "thesis.txt").write_text("mine")
+    monkeypatch.chdir(precious)
+    for out in (str(precious), ".", str(tmp_path)):
+        assert main(["synth", "--scene", SCENE, "--out", out, "--quiet", "--max-iterations", "1"]) == 2
+        assert "--out" in capsys.readouterr().err
+    assert (precious / "thesis.txt").read_text() == "mine" and sorted(p.name for p in tmp_path.iterdir()) == ["data"]
+    empty = tmp_path / "data" / "empty"
+    empty.mkdir()
+    assert main(["synth", "--scene", SCENE, "--out", str(empty), "--quiet", "--max-iterations", "1"]) == 0
+    assert (empty / "result.json").is_file()
+
+
+def test_out_in_an_unwritable_place_fails_before_any_work(tmp_path, capsys):
+    assert main(["synth", "--scene", SCENE, "--out", "/proc/hwdisplay-out", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "cannot write in /proc" in err and len(err.strip().splitlines()) == 1
+
+
+def test_an_exact_fit_reports_infinite_psnr(tmp_path, capsys):
+    path = tmp_path / "black.exr"
+    write_exr(path, np.zeros((3 * 4, 3 * 5, 3), dtype=np.float32), {"views_y": 3, "views_x": 3})
+    out = tmp_path / "out"
+    assert main(["synth", "--scene", str(path), "--method", "full", "--evaluate", "--max-iterations", "3",
+                 "--out", str(out), "--quiet"]) == 0
+    assert "PSNR inf dB" in capsys.readouterr().out
+    result = json.loads((out / "result.json").read_text())
+    assert result["psnr_db"] is None and np.all(np.asarray(read_exr(out / "layers" / "front_00.exr")) >= 0)
+
+
+def test_no_validation_rays_means_no_estimate(tmp_path, capsys):
+    code, out = synth(tmp_path, "--validation-rays", "0")
+    assert code == 0 and "no estimate" in capsys.readouterr().out
+    result = json.loads((out / "result.json").read_text())
+    assert result["validation_rays"] == 0 and result["psnr_estimate_db"] is None
+
+
+def test_huge_hci_grid_is_refused_before_allocating(tmp_path, capsys):
+    folder = tmp_path / "hci"
+    folder.mkdir()
+    (folder / "parameters.cfg").write_text("[extrinsics]\nnum_cams_x = 100000\nnum_cams_y = 100000\n")
+    for view in range(2):
+        cv2.imwrite(str(folder / f"input_Cam{view:03d}.png"), np.zeros((4, 4, 3), np.uint8))
+    assert main(["synth", "--scene", str(folder), "--out", str(tmp_path / "o"), "--quiet"]) == 2
+    assert "input_Cam002.png: missing" in capsys.readouterr().err

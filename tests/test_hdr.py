@@ -88,9 +88,10 @@ def test_adaptive_reaches_full_with_a_quarter_of_the_pixels_and_beats_greedy():
 # --- numerical extremes -------------------------------------------------------------------------------------
 
 def test_all_black_and_all_white():
-    black = _still(np.zeros((24, 32, 3)), (4, 3), "adaptive", iterations=3)
+    # (768 pixels: a quarter would all go to the 192 validation pixels, so the budget is half)
+    black = _still(np.zeros((24, 32, 3)), (4, 3), "adaptive", iterations=3, budget=0.5)
     assert black["psnr_db"] == float("inf") and black["backlight_power"] == 0.0
-    white = _still(np.ones((24, 32, 3)), (4, 3), "adaptive", iterations=3)
+    white = _still(np.ones((24, 32, 3)), (4, 3), "adaptive", iterations=3, budget=0.5)
     # every LED at full drive: white is reached wherever the all-on backlight reaches 1 (the edges fall off)
     assert white["backlight_power"] > 0.99 and np.isfinite(white["psnr_db"])
     assert white["psnr_db"] >= white["psnr_greedy_db"] - 1e-9

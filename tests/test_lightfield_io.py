@@ -255,7 +255,7 @@ def test_hci_empty_or_missing_folder(tmp_path):
     (tmp_path / "empty").mkdir()
     with pytest.raises(InputError, match="empty: no input_Cam"):
         load_hci(tmp_path / "empty")
-    with pytest.raises(InputError, match="empty: not a light-field folder"):
+    with pytest.raises(InputError, match="empty: empty folder"):
         open_lightfield(str(tmp_path / "empty"), {})
     with pytest.raises(InputError, match="gone: no such folder"):
         load_hci(tmp_path / "gone")

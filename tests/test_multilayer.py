@@ -10,6 +10,7 @@ import pytest
 from hwdisplay.cli import main
 from hwdisplay.displays.multilayer import MultilayerDisplay
 from hwdisplay.io.images import read_png_levels, write_exr
+from hwdisplay.io.transparencies import label_box
 from hwdisplay.metrics import psnr
 from hwdisplay.rays import RayLattice
 from hwdisplay.scenes import open_scene
@@ -20,7 +21,7 @@ SCENE = "builtin:planes?views_y=5&views_x=5&height=16&width=24"
 
 def solve_constant(value, layers=4, views=5):
     lattice = RayLattice(views, views, 8, 8)
-    display = MultilayerDisplay(lattice, tuple(np.linspace(0.2, -0.2, layers)) if layers > 1 else (0.0,))
+    display = MultilayerDisplay(lattice, tuple(np.linspace(0.2, -0.2, layers)))
     index = np.arange(lattice.size)
     target = np.full((index.size, 3), value)
     design = display.prepare(index)
@@ -87,11 +88,15 @@ def test_synth_multilayer_writes_layers_transparencies_and_plays(tmp_path):
         assert sheet.dtype == np.uint16 and sheet.shape == (2 * h + 2 * border, 2 * w + 2 * border, 3)
         layer = read_png_levels(out / "layers" / f"layer_{n}_00.png")
         np.testing.assert_array_equal(sheet[border : border + 2 * h : 2, border : border + 2 * w : 2], layer)
-        assert np.array_equal(sheet[:border] == 0, sheets[0][:border] == 0)  # the same marks on every sheet
-        assert (sheet[:border] == 0).any()
+        marks, first = sheet[:border] == 0, sheets[0][:border] == 0
+        rows, cols = label_box(2 * h, 2 * w, border)
+        marks[rows, cols] = first[rows, cols] = False  # all but the layer's number: the same marks on every sheet
+        assert np.array_equal(marks, first) and marks.any()
     data = (out / "transparencies" / "layer_0.png").read_bytes()
     at = data.find(b"pHYs")
     assert struct.unpack(">IIB", data[at + 4 : at + 13]) == (11811, 11811, 1)  # 300 dpi in pixels per metre
+    at = data.find(b"gAMA")
+    assert struct.unpack(">I", data[at + 4 : at + 8]) == (100000,) and at < data.find(b"IDAT")  # linear values
     assert main(["play", str(out), "--virtual", "--observe", "--frames", "1", "--clock", "simulated"]) == 0
     observed = json.loads((out / "observer.json").read_text())
     assert abs(observed["psnr_db"] - summary["psnr_db"]) < 0.1  # the observer multiplies all N layers
@@ -99,10 +104,13 @@ def test_synth_multilayer_writes_layers_transparencies_and_plays(tmp_path):
 
 @pytest.mark.parametrize("args, message", [
     (["--layers", "3", "--layer-depths=0.1,-0.1"], "gives 2 depths for --layers 3"),
-    (["--layers", "9"], "--layers must be 1-8"),
+    (["--layers", "9"], "--layers must be 2-8"),
+    (["--layers", "1"], "--layers must be 2-8"),
     (["--relaxation", "2.5"], "--relaxation must be in \\(0, 2\\)"),
     (["--min-transmittance", "0"], "--min-transmittance must be in \\(0, 1\\)"),
-    (["--print-dots", "0"], "--print-dots at least 1"),
+    (["--print-dots", "0"], "--print-dots must be an integer in \\[1, 64\\]"),
+    (["--print-dpi", "inf"], "--print-dpi"),
+    (["--print-dpi", "1e6"], "--print-dpi"),
 ])
 def test_bad_multilayer_options(tmp_path, capsys, args, message):
     out = tmp_path / "o"

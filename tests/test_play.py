@@ -121,6 +121,17 @@ def test_demo_ends_with_a_virtual_playback(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "virtual panel (" in out and "virtual observer on the 8-bit panels" in out
     assert json.loads((tmp_path / "demo" / "adaptive" / "timing.json").read_text())["frames"] == 30
+    table = json.loads((tmp_path / "demo" / "demo.json").read_text())
+    assert [r["method"] for r in table["runs"]] == ["adaptive", "uniform"]
+    adaptive, uniform = table["runs"]
+    assert adaptive["rays_rendered_percent"] == pytest.approx(uniform["rays_rendered_percent"], abs=0.5)
+    assert main(["demo", "--scene", SCENE, "--out", str(tmp_path / "demo"), "--quiet"]) == 0  # replaces its own
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["demo"]
+
+
+def test_demo_with_a_bad_scene_writes_nothing(tmp_path, capsys):
+    code, err = run_bad(capsys, ["demo", "--scene", "builtin:nope", "--out", str(tmp_path / "demo"), "--quiet"])
+    assert code == 2 and "builtin:nope" in err and list(tmp_path.iterdir()) == []
 
 
 def test_shaders_ship_in_a_non_editable_install(tmp_path):

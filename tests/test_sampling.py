@@ -31,6 +31,29 @@ def test_chains_concentrate_where_the_residual_is():
     assert sum(b.restarts for b in batches) > 0
 
 
+def test_fifty_thousand_chains_advance_together():
+    # the 10^4–10^5 parallel chains, vectorised: one call moves all of them
+    lattice = RayLattice(16, 16, 64, 64)
+    sampler = MetropolisSampler(lattice, chains=50_000, chain_length=4, epsilon=0.01, temper=1.0,
+                                record_rejected=False, seed=3)
+    residual = bump_residual(lattice, centre_x=40, width=2.0)
+    batches = [sampler.sample(residual, max_proposals=10**7) for _ in range(3)]
+    assert sampler.positions.shape == (50_000, 5) and all(b.proposals == 50_000 * 4 for b in batches)
+    x = lattice.coords(batches[-1].index)[4]
+    assert np.mean(np.abs(x - 40) < 6) > 0.8  # 17 % of the pixels; the chains found the band
+
+
+def test_chains_never_outnumber_the_rays():
+    from hwdisplay.displays.dual_layer import DualLayerDisplay
+    from hwdisplay.scenes import open_scene
+    from hwdisplay.synthesis import SynthesisOptions, make_sampler
+
+    scene = open_scene("builtin:planes?views_y=3&views_x=3&height=8&width=8")
+    display = DualLayerDisplay.for_scene(scene)
+    sampler = make_sampler(SynthesisOptions(samples_per_iteration=10**9), scene, display, budget=100)
+    assert sampler.chains == 100
+
+
 def test_epsilon_drops_low_residual_samples():
     sampler = MetropolisSampler(LATTICE, chains=200, chain_length=10, epsilon=0.5, record_rejected=False, seed=2)
     batch = sampler.sample(bump_residual(LATTICE), max_proposals=10**6)

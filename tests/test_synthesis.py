@@ -117,3 +117,24 @@ def test_adaptive_path_memory_scales_with_samples_not_the_lattice():
 def test_nonsensical_options(options, message):
     with pytest.raises(InputError, match=message):
         SynthesisOptions(**options).check()
+
+
+def test_a_display_that_read_the_whole_target_is_measured_not_estimated():
+    # pixel sharing reads every pixel in its pre-pass and solves whole blocks, which would take validation
+    # pixels in: its PSNR is the exact one at every iteration, with --evaluate or without
+    from hwdisplay.displays.pixel_sharing import PixelSharingDisplay
+
+    scene = open_scene("builtin:edges?height=48&width=64")
+    display = PixelSharingDisplay(scene.lattice)
+    result = synthesize(scene, display, SynthesisOptions(samples_per_iteration=300, sample_budget=0.3,
+                                                         max_iterations=20))
+    assert result.psnr_db is not None and result.psnr_estimate_db == pytest.approx(result.psnr_db)
+    assert all(h.psnr_estimate_se_db == 0 and h.psnr_db == h.psnr_estimate_db for h in result.history)
+    assert "baseline_psnr_db" in result.evaluation and result.psnr_db > result.evaluation["baseline_psnr_db"]
+
+
+def test_no_validation_rays_gives_no_estimate_and_a_zero_ray_estimate_is_nan():
+    assert np.isnan(psnr_standard_error(np.zeros((0, 3))))
+    result = run(validation_rays=0, max_iterations=2)
+    assert result.validation_index.size == 0 and np.isnan(result.psnr_estimate_db)
+    assert np.all(np.isfinite(result.display.front)) and result.stop_reason == "max-iterations"

@@ -92,8 +92,8 @@ class DualLayerDisplay(DisplayModel):
     layer_scale
         Layer pixels per target pixel (the layers' resolution relative to the target's).
     regularization
-        λ of the Tikhonov regulariser ``Γ = λ‖F‖² + λ‖G‖²`` (per ray of the sample set, see
-        :meth:`objective`).
+        λ of the Tikhonov regulariser ``Γ = λ M (‖F_S‖² + ‖G_S‖²)`` on the layer pixels the sample set
+        touches (see :meth:`objective`).
     dtype
         Floating type of the layers and of the arithmetic (float32 or float64).
     seed

@@ -14,6 +14,9 @@ import numpy as np
 from hwdisplay.errors import InputError
 from hwdisplay.rays import RayLattice
 
+#: The most pixels a layer may have (a 16k × 8k panel): larger means depths given in the wrong unit.
+MAX_LAYER_PIXELS = 1 << 27
+
 
 class LayerStack:
     """Layers at disparities ``depths`` (front first) over ``lattice``, each ``layer_shape`` pixels.
@@ -41,6 +44,11 @@ class LayerStack:
         #: ``(height, width)`` of each layer in layer pixels.
         self.shape = (max(1, int(np.ceil((lattice.height + 2 * self.margin[0]) * self.layer_scale))),
                       max(1, int(np.ceil((lattice.width + 2 * self.margin[1]) * self.layer_scale))))
+        if self.shape[0] * self.shape[1] > MAX_LAYER_PIXELS:
+            raise InputError(f"--layer-depths {','.join(f'{d:g}' for d in depths)} with --layer-scale {layer_scale:g} "
+                             f"make each layer {self.shape[0]} x {self.shape[1]} pixels (a margin of "
+                             f"{max(self.margin)} target pixels), more than {MAX_LAYER_PIXELS}; depths are disparities "
+                             "in target pixels per view step")
 
     @property
     def pixels(self) -> int:

@@ -70,14 +70,14 @@ class MultilayerDisplay(DisplayModel):
         super().__init__(lattice)
         if lattice.frames != 1:
             raise InputError(f"multilayer synthesis takes one frame, the target has {lattice.frames}")
-        if not 1 <= len(depths) <= 8:
-            raise InputError(f"--layers must be 1-8, got {len(depths)} layer depths")
+        if not 2 <= len(depths) <= 8:
+            raise InputError(f"--layers must be 2-8, got {len(depths)} layer depths")
         if not 0 < min_transmittance < 1:
             raise InputError(f"--min-transmittance must be in (0, 1), got {min_transmittance}")
         if not 0 < relaxation < 2:
             raise InputError(f"--relaxation must be in (0, 2), got {relaxation}")
         if subsets < 1:
-            raise InputError(f"SART subsets must be at least 1, got {subsets}")
+            raise InputError(f"--sart-subsets must be at least 1, got {subsets}")
         self.stack = LayerStack(lattice, depths, layer_scale)
         self.min_transmittance, self.relaxation = float(min_transmittance), float(relaxation)
         self.subsets = min(int(subsets), lattice.views)
@@ -93,7 +93,7 @@ class MultilayerDisplay(DisplayModel):
         else ±0.5 px per view), or at ``depths``."""
         if depths is None:
             near, far = scene.depth_range() or (0.5, -0.5)
-            depths = tuple(np.linspace(near, far, layers)) if layers > 1 else ((near + far) / 2,)
+            depths = tuple(np.linspace(near, far, layers))
         return cls(scene.lattice, tuple(depths), **kwargs)
 
     @property

@@ -12,7 +12,7 @@ Layout::
 
 Everything is written into a hidden sibling directory that is renamed onto ``out`` at the end, so an
 error or an interrupt never leaves a partial result behind (an older result at ``out`` is replaced only
-once the new one is complete).
+once the new one is complete; a directory that holds no result is never replaced).
 """
 
 from __future__ import annotations
@@ -33,14 +33,33 @@ from hwdisplay.io.transparencies import write_transparency
 from hwdisplay.plots import convergence_plot, grid_plot, perceived_timeline_plot
 from hwdisplay.synthesis import SynthesisResult, json_ready
 
+#: Files that mark a directory as one hwdisplay wrote, which a new run may replace.
+RECORDS = ("result.json", "demo.json")
+
 
 def check_output_path(out: str | Path) -> None:
-    """Raise ``InputError`` unless ``out`` can become a result directory (checked before any work)."""
+    """Raise ``InputError`` unless ``out`` can become a result directory (checked before any work).
+
+    ``out`` may be new, an empty directory or an earlier result (it holds one of :data:`RECORDS`), which
+    the new result replaces; anything else is refused rather than deleted, as are the working directory and
+    its ancestors. Its parent must exist and be writable.
+    """
     out = Path(out)
+    resolved = out.resolve()
     if out.exists() and not out.is_dir():
         raise InputError(f"--out {out}: exists and is not a directory")
-    if not out.resolve().parent.is_dir():
-        raise InputError(f"--out {out}: parent directory {out.resolve().parent} does not exist")
+    if resolved == Path.cwd().resolve() or resolved in Path.cwd().resolve().parents:
+        raise InputError(f"--out {out}: is the working directory or one of its parents; name a new directory")
+    if out.is_dir() and any(out.iterdir()) and not any((out / name).is_file() for name in RECORDS):
+        raise InputError(f"--out {out}: is a non-empty directory that holds no hwdisplay result "
+                         f"({' or '.join(RECORDS)}); it would be replaced, so name a new or empty directory")
+    parent = resolved.parent
+    if not parent.is_dir():
+        raise InputError(f"--out {out}: parent directory {parent} does not exist")
+    try:
+        Path(tempfile.mkdtemp(prefix=f".{out.name}.check-", dir=parent)).rmdir()
+    except OSError as error:
+        raise InputError(f"--out {out}: cannot write in {parent} ({error.strerror or error})") from None
 
 
 @contextmanager
@@ -101,8 +120,8 @@ def write_result(result: SynthesisResult, out: str | Path, print_dpi: float = 60
                 write_exr(work / "layers" / f"{name}_{m:02d}.exr", frame.astype(np.float32))
         if display.name == "multilayer":  # printed and stacked: print-ready sheets with registration marks
             (work / "transparencies").mkdir()
-            for name, frames in display.parameters().items():
-                write_transparency(work / "transparencies" / f"{name}.png", frames[0], print_dpi, print_dots)
+            for n, (name, frames) in enumerate(display.parameters().items()):
+                write_transparency(work / "transparencies" / f"{name}.png", frames[0], print_dpi, print_dots, label=n)
         if lat.height == 1:  # a 2D slice: show the epipolar image, views × pixels
             vx, x = np.mgrid[0 : lat.views_x, 0 : lat.width]
             index = lat.index(0, 0, vx.ravel(), 0, x.ravel())

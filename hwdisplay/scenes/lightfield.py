@@ -27,6 +27,8 @@ from hwdisplay.scenes.base import Scene
 
 _HCI_VIEW = re.compile(r"input_Cam(\d+)\.png")
 _OPTIONS = ("views_x", "views_y")
+#: The most views of a light field given as a grid of files (a list of that many paths is built first).
+MAX_VIEWS = 1 << 20
 
 
 class LightFieldScene(Scene):
@@ -147,13 +149,12 @@ def load_hci(folder: str | Path) -> LightFieldScene:
     views_y, views_x = _hci_grid(folder / "parameters.cfg")
     n_views = views_y * views_x
     grid = f"parameters.cfg gives {views_y} × {views_x} = {n_views} views"
-    missing = sorted(set(range(n_views)) - found.keys())
-    if missing:
-        absent = folder / f"input_Cam{missing[0]:03d}.png"
-        raise InputError(f"{absent}: missing ({grid}, {len(missing)} missing)")
-    extra = sorted(found.keys() - set(range(n_views)))
+    extra = sorted(i for i in found if i >= n_views)
     if extra:
         raise InputError(f"{found[extra[0]]}: view index {extra[0]} beyond the grid ({grid})")
+    if len(found) < n_views:  # all found views lie in the grid, so some are missing
+        first = next(i for i in range(n_views) if i not in found)
+        raise InputError(f"{folder / f'input_Cam{first:03d}.png'}: missing ({grid}, {n_views - len(found)} missing)")
     views = _stack_views([found[i] for i in range(n_views)], views_y, views_x, read_png)
     return LightFieldScene(views, str(folder))
 
@@ -187,7 +188,7 @@ def load_grid(pattern: str, views_y: int | None = None, views_x: int | None = No
     """
     try:
         names = {_grid_path(pattern, y, x) for y, x in ((0, 0), (1, 0), (0, 1))}
-    except (KeyError, IndexError, ValueError) as error:
+    except (KeyError, IndexError, ValueError, TypeError, AttributeError) as error:
         raise InputError(f"{pattern}: bad image pattern ({error!r}); use {{y}} and {{x}} fields") from error
     if len(names) != 3:
         raise InputError(f"{pattern}: image pattern must use both a {{y}} and an {{x}} field")
@@ -200,6 +201,8 @@ def load_grid(pattern: str, views_y: int | None = None, views_x: int | None = No
         views_x = next(x for x in count(1) if not _grid_path(pattern, 0, x).is_file())
     views_y = _positive_int(views_y, f"{pattern}: views_y")
     views_x = _positive_int(views_x, f"{pattern}: views_x")
+    if views_y * views_x > MAX_VIEWS:
+        raise InputError(f"{pattern}: a grid of {views_y} × {views_x} views is more than {MAX_VIEWS}")
     files = [_grid_path(pattern, y, x) for y in range(views_y) for x in range(views_x)]
     absent = next((path for path in files if not path.is_file()), None)
     if absent is not None:
@@ -293,6 +296,10 @@ def open_lightfield(path: str, options: dict[str, str]) -> LightFieldScene:
         return load_hci(folder)
     if folder.suffix.lower() == ".exr":
         return load_exr_tiled(folder, **grid)
+    if not folder.exists():
+        raise InputError(f"{path}: no such file or folder")
+    if folder.is_dir() and not any(folder.iterdir()):
+        raise InputError(f"{path}: empty folder (an HCI light field needs input_Cam*.png and parameters.cfg)")
     raise InputError(f"{path}: not a light-field folder, image pattern or EXR file")
 
 
