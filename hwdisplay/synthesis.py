@@ -305,7 +305,10 @@ def synthesize(scene: Scene, display: DisplayModel, options: SynthesisOptions,
 
     def estimate_psnr() -> tuple[float, float]:
         if exact:
-            return full_psnr(), 0.0
+            error = display.total_error(samples.keys, samples.values)
+            if error is None:
+                return full_psnr(), 0.0
+            return psnr_from_mse(error / (total * lattice.channels), display.psnr_peak), 0.0
         if not validation.size:
             return float("nan"), float("nan")
         error = display.squared_error(display.forward(validation), validation_target)

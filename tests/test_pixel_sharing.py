@@ -287,3 +287,16 @@ def test_dryrun_from_an_image_file_and_replay_reopen_it(tmp_path):
     assert abs(first["psnr_db"] - first["numpy_psnr_db"]) < 0.1
     assert main(["play", str(out), "--virtual", "--observe", "--frames", "1", "--clock", "simulated"]) == 0
     assert json.loads((out / "observer.json").read_text())["psnr_db"] == pytest.approx(first["psnr_db"], abs=1e-6)
+
+
+@pytest.mark.parametrize("jumble", ["tile", "mirror"])
+def test_the_error_over_the_whole_image_is_kept_from_the_prepass_and_the_samples(jumble):
+    # what the loop reports at every iteration without reading the image again equals a pass over it
+    scene = open_scene("builtin:edges?height=45&width=61")  # ragged blocks at the border too
+    display = PixelSharingDisplay(scene.lattice, jumble=jumble)
+    result = synthesize(scene, display, SynthesisOptions(samples_per_iteration=400, sample_budget=0.3,
+                                                         max_iterations=6, seed=2))
+    index = np.arange(scene.lattice.size)
+    brute = np.sum((display.forward(index) - scene.reference(index) * result.scale) ** 2)
+    kept = display.total_error(result.sample_index, scene.reference(result.sample_index) * result.scale)
+    assert 0 < result.sample_index.size < 0.5 * index.size and kept == pytest.approx(brute, rel=1e-9)

@@ -75,6 +75,13 @@ class DisplayModel(ABC):
         rays. Returns the number of rays read (0: no pre-pass, the default)."""
         return 0
 
+    def total_error(self, index: np.ndarray, target: np.ndarray) -> float | None:
+        """The squared error summed over every ray of the whole target (and its channels) at the current ξ,
+        from what :meth:`prepass` kept and the sample set ``index`` with its radiance ``target`` (the rays
+        whose output the solve changed): an exact PSNR without reading the target again. ``None`` (the
+        default) where the display cannot tell."""
+        return None
+
     def companions(self, index: np.ndarray) -> np.ndarray | None:
         """For a display whose parameters only whole groups of rays pin down: the groups of the rays
         ``index``, all rendered and solved on together (validation rays in them too). ``None`` (the

@@ -200,6 +200,9 @@ class PixelSharingDisplay(DisplayModel):
         self._seen_back = np.zeros(pixels, dtype=bool)
         #: The block minimum of the target, ``(pixels, channels)``, set by :meth:`prepass`.
         self._min: np.ndarray | None = None
+        #: Each block's squared error (over its pixels and channels) while it shows the mean, set by
+        #: :meth:`prepass`.
+        self._mean_error: np.ndarray | None = None
 
     # -- geometry ---------------------------------------------------------------------------------------
     def panel_pixels(self, index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -226,18 +229,33 @@ class PixelSharingDisplay(DisplayModel):
         one pass over ``chunks`` of its pixels (Sec. 5.5); the panel shows the mean until samples reach a
         block (see :meth:`update`). Returns the number of target pixels read."""
         pixels, channels = self.front.shape[1:]
-        low, total = np.full((pixels, channels), np.inf), np.zeros((pixels, channels))
+        low = np.full((pixels, channels), np.inf)
+        total, squares = np.zeros((pixels, channels)), np.zeros((pixels, channels))
         read = 0
         for index in chunks:
             values = np.asarray(target(index), dtype=np.float64)
             f, _ = self.panel_pixels(index)
             np.minimum.at(low, f, values)
             total += self._sum(f, values)
+            squares += self._sum(f, values * values)
             read += index.size
         f, _ = self.panel_pixels(np.arange(self.lattice.size))
-        self.front[0] = np.clip(total / np.bincount(f, minlength=pixels)[:, None], 0.0, 1.0)
+        count = np.bincount(f, minlength=pixels)[:, None]
+        shown = self.front[0] = np.clip(total / count, 0.0, 1.0)
         self._min = np.clip(low, 0.0, 1.0)
+        # each block's squared error while it shows the mean: Σ (l - c)² = Σ l² - 2 c Σ l + n c²
+        self._mean_error = np.maximum(squares - 2 * shown * total + count * shown * shown, 0.0).sum(axis=1)
         return read
+
+    def total_error(self, index: np.ndarray, target: np.ndarray) -> float | None:
+        """The squared error over the whole image (Eq. 13): a block no sample has reached still shows the
+        block mean of :meth:`prepass`, whose error it kept; the reached ones are whole blocks of the sample
+        set (:meth:`companions`), summed from ``index`` and its radiance ``target``."""
+        if self._mean_error is None:
+            return None
+        f, _ = self.panel_pixels(index)
+        diff = np.asarray(target, dtype=np.float64) - self.forward(index)
+        return float(self._mean_error.sum() - self._mean_error[np.unique(f)].sum() + np.sum(diff * diff))
 
     def companions(self, index: np.ndarray) -> np.ndarray:
         """Every target pixel of the blocks ``index`` falls in: a block's front pixel and the back pixels
