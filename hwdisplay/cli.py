@@ -11,6 +11,7 @@ import argparse
 import signal
 import sys
 import time
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 from typing import NoReturn
@@ -508,11 +509,17 @@ def _interrupt(signum: int, frame) -> None:
     raise KeyboardInterrupt
 
 
+def _one_line_warning(message, category, filename, lineno, line=None) -> str:
+    """Warnings as ``hwdisplay: warning: …``, one line, like the errors."""
+    return f"hwdisplay: warning: {message}\n"
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``hwdisplay`` console script; returns the exit status."""
     parser = build_parser()
     args = parser.parse_args(argv)
     started = time.perf_counter()
+    warnings.formatwarning = _one_line_warning
     if args.command in ("play", "hdr"):  # stopping playback (SIGTERM) restores the desktop and blanks the LEDs
         signal.signal(signal.SIGTERM, _interrupt)
     try:

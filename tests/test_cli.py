@@ -183,3 +183,17 @@ def test_huge_hci_grid_is_refused_before_allocating(tmp_path, capsys):
         cv2.imwrite(str(folder / f"input_Cam{view:03d}.png"), np.zeros((4, 4, 3), np.uint8))
     assert main(["synth", "--scene", str(folder), "--out", str(tmp_path / "o"), "--quiet"]) == 2
     assert "input_Cam002.png: missing" in capsys.readouterr().err
+
+
+def test_a_hot_pixel_that_would_darken_the_target_is_warned_about(tmp_path):
+    views = np.full((3 * 16, 3 * 20, 3), 0.5, dtype=np.float32)
+    views[5, 7] = 1e4
+    path = tmp_path / "hot.exr"
+    write_exr(path, views, {"views_y": 3, "views_x": 3})
+    exe = Path(sys.executable).with_name("hwdisplay")
+    run = subprocess.run([exe, "synth", "--scene", str(path), "--out", str(tmp_path / "o"), "--quiet",
+                          "--max-iterations", "1"], capture_output=True, text=True)
+    err = run.stderr.strip().splitlines()
+    assert run.returncode == 0 and len(err) == 1 and err[0].startswith("hwdisplay: warning:")
+    assert "99.9th percentile" in err[0]
+    assert json.loads((tmp_path / "o" / "result.json").read_text())["target_scale"] == pytest.approx(1e-4)

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import configparser
 import re
+import warnings
 from collections.abc import Callable, Sequence
 from itertools import count
 from pathlib import Path
@@ -29,6 +30,8 @@ _HCI_VIEW = re.compile(r"input_Cam(\d+)\.png")
 _OPTIONS = ("views_x", "views_y")
 #: The most views of a light field given as a grid of files (a list of that many paths is built first).
 MAX_VIEWS = 1 << 20
+#: A peak radiance this many times the 99.9th percentile gets a warning: the scale to the display follows it.
+HOT_PEAK = 8.0
 
 
 class LightFieldScene(Scene):
@@ -55,8 +58,16 @@ class LightFieldScene(Scene):
         return self.views[view_y, view_x, y, x]
 
     def peak(self) -> float:
-        """The largest radiance of the light field."""
-        return float(self.views.max())
+        """The largest radiance of the light field (what the display's brightest ray is scaled to); warns
+        where it stands far above the rest (a few hot pixels that would leave the whole target dark)."""
+        peak = float(self.views.max())
+        sample = self.views.reshape(-1)[:: max(1, self.views.size // (1 << 20))]
+        typical = float(np.quantile(sample, 0.999))
+        if peak > HOT_PEAK * typical:
+            warnings.warn(f"{self.name}: the peak radiance {peak:g} is {peak / max(typical, 1e-30):.0f}× the 99.9th "
+                          f"percentile {typical:g}, and the target is scaled by the peak: clip or tone-map the "
+                          "input, or most of it will look dark", stacklevel=2)
+        return peak
 
 
 def _read_view(path: Path) -> np.ndarray:
