@@ -43,6 +43,7 @@ All panels share one refresh rate: each presented subframe shows subframe m on e
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -234,7 +235,8 @@ class Prototype:
         raise KeyError(name)
 
     def check_layers(self, layer_shapes: dict[str, tuple[int, int]]) -> None:
-        """Raise ``InputError`` unless each panel has a layer of exactly its resolution.
+        """Raise ``InputError`` unless each panel has a layer of exactly its resolution and every layer a
+        panel (a stack shown without one of its layers shows something else).
 
         ``layer_shapes`` maps a layer name to its ``(height, width)``.
         """
@@ -248,6 +250,10 @@ class Prototype:
                 raise InputError(f"{where}: panel {p.name!r} is {p.width}x{p.height} but the result's "
                                  f"{p.name} layer is {w}x{h} (synthesize for the panel, e.g. with "
                                  "--layer-scale, or fix resolution)")
+        unshown = [name for name in layer_shapes if name not in {p.name for p in self.panels}]
+        if unshown:
+            raise InputError(f"{where}: no panel shows the result's layer(s) {', '.join(unshown)} (its panels: "
+                             f"{', '.join(p.name for p in self.panels)})")
 
     @classmethod
     def virtual(cls, layer_shapes: dict[str, tuple[int, int]], refresh_hz: float = 60.0,
@@ -258,8 +264,8 @@ class Prototype:
 
 
 def _number(value: Any, where: str, positive: bool = True) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise InputError(f"{where} must be a number, got {value!r}")
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise InputError(f"{where} must be a finite number, got {value!r}")
     if positive and not value > 0:
         raise InputError(f"{where} must be positive, got {value!r}")
     return float(value)

@@ -15,6 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
+from hwdisplay.errors import InputError
+
 #: An interval longer than this many refresh periods is a dropped frame.
 DROP_FACTOR = 1.2
 #: An interval shorter than this many periods: the swap did not wait for a vblank (vsync not in effect,
@@ -83,6 +85,18 @@ class TimingRecord:
         return (f"{s['frames']} flips at {self.refresh_hz:g} Hz, {s['dropped']} dropped{early}, interval "
                 f"{1e3 * s['interval_mean_s']:.3f} ± {1e3 * s['interval_std_s']:.3f} ms "
                 f"(nominal {1e3 * self.period:.3f} ms)")
+
+    @staticmethod
+    def check_path(path: str | Path) -> None:
+        """Raise ``InputError`` unless a timing record may be written to ``path`` (checked before playing):
+        its folder exists, and it is new or an earlier timing record (``timing.json``), never another file."""
+        path = Path(path)
+        if path.is_dir():
+            raise InputError(f"--timing {path}: is a directory; give a file name such as {path / 'timing.json'}")
+        if not path.resolve().parent.is_dir():
+            raise InputError(f"--timing {path}: parent directory {path.resolve().parent} does not exist")
+        if path.exists() and path.name != "timing.json":
+            raise InputError(f"--timing {path}: exists and is not a timing record (timing.json); not overwritten")
 
     def write(self, path: str | Path) -> None:
         """Write the summary and every timestamp as JSON."""

@@ -170,7 +170,8 @@ def _add_playback_options(p: argparse.ArgumentParser) -> None:
                    help="perceived frames to show (N × M flips); default: until quit when live, 10 virtual")
     _add_virtual_options(g, "with --virtual: ")
     g.add_argument("--timing", type=Path, metavar="FILE",
-                   help="where to write the timing record (default RESULT_DIR/timing.json)")
+                   help="where to write the timing record (default RESULT_DIR/timing.json); a new file or an "
+                        "earlier timing.json, never another existing file")
 
 
 class _Parser(argparse.ArgumentParser):
@@ -233,7 +234,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_playback_options(p)
     p.add_argument("--observe", action="store_true",
                    help="with --virtual: reopen the result's scene and report the perceived PSNR of every view "
-                        "(virtual observer on the read-back panels)")
+                        "(virtual observer on the read-back panels), written to RESULT_DIR/observer.json and "
+                        "RESULT_DIR/view_psnr.png")
 
     p = sub.add_parser("dryrun", help="synthesis, then virtual playback, then a report",
                        description="Synthesize display parameters (as hwdisplay synth), play them on the virtual "
@@ -351,10 +353,12 @@ def cmd_animate(args: argparse.Namespace) -> int:
 
     check_output_path(args.out)
     options = _options(args, evaluate="none")
+    if args.rank < 1:
+        raise InputError(f"--rank must be at least 1, got {args.rank}")
     filt = TemporalFilter.parse(args.filter, args.rank)
     for name in ("still_weight", "warm_prior"):
-        if not getattr(args, name) >= 0:
-            raise InputError(f"--{name.replace('_', '-')} must be >= 0, got {getattr(args, name)}")
+        if not (np.isfinite(getattr(args, name)) and getattr(args, name) >= 0):
+            raise InputError(f"--{name.replace('_', '-')} must be finite and >= 0, got {getattr(args, name)}")
     frames = open_sequence(args.scene)
     animation = animate(frames, options, args.temporal, filt, lambda scene: _make_display(args, scene),
                         still_weight=args.still_weight, warm_prior=args.warm_prior, progress=not args.quiet)
@@ -376,6 +380,7 @@ def cmd_play(args: argparse.Namespace) -> int:
     """``hwdisplay play``: a result on live panels or on the virtual panel."""
     from drivers.prototype import Prototype, load_prototype
     from drivers.sequence import read_result_layers
+    from drivers.timing import TimingRecord
     from hwdisplay.playback import check_record_dir, play_live, play_virtual, virtual_report
 
     if args.prototype is None and not args.virtual:
@@ -390,6 +395,7 @@ def cmd_play(args: argparse.Namespace) -> int:
     prototype = load_prototype(args.prototype) if args.prototype else Prototype.virtual(sequence.shapes)
     prototype.check_layers(sequence.shapes)
     timing_path = args.timing or args.result / "timing.json"
+    TimingRecord.check_path(timing_path)  # before playing
     if args.virtual:
         if args.observe:
             report, quality, numpy_psnr = virtual_report(args.result, sequence, prototype, args.frames or 10,
@@ -411,7 +417,7 @@ def cmd_dryrun(args: argparse.Namespace) -> int:
     """``hwdisplay dryrun``: synthesis, virtual playback of the written result, observer report."""
     from drivers.prototype import Prototype, load_prototype
     from drivers.sequence import read_result_layers
-    from hwdisplay.io.results import check_output_path, write_result
+    from hwdisplay.io.results import atomic_directory, check_output_path, write_result
     from hwdisplay.playback import check_record_dir, virtual_report
     from hwdisplay.scenes import open_target
     from hwdisplay.synthesis import synthesize
@@ -421,6 +427,8 @@ def cmd_dryrun(args: argparse.Namespace) -> int:
         raise InputError(f"--frames must be at least 1, got {args.frames}")
     if args.record is not None:
         check_record_dir(args.record)
+        if args.record.resolve() == args.out.resolve() or args.out.resolve() in args.record.resolve().parents:
+            raise InputError(f"--record {args.record}: lies in --out {args.out}, which the result replaces")
     options = _options(args, evaluate="final" if args.evaluate == "none" else args.evaluate)
     prototype = load_prototype(args.prototype) if args.prototype else None
     scene = open_target(args.scene, args.display)
@@ -429,12 +437,13 @@ def cmd_dryrun(args: argparse.Namespace) -> int:
     if prototype is not None:
         prototype.check_layers(shapes)  # before any work
     result = synthesize(scene, display, options, progress=not args.quiet)
-    write_result(result, args.out, args.print_dpi, args.print_dots)
-    sequence = read_result_layers(args.out)  # play exactly what was written
-    prototype = prototype or Prototype.virtual(sequence.shapes)
-    report, quality, numpy_psnr = virtual_report(args.out, sequence, prototype, args.frames, args.clock,
-                                                 args.record, scene=scene)
-    report.timing.write(args.out / "timing.json")
+    with atomic_directory(args.out) as work:  # the result and its playback report, all or nothing
+        write_result(result, work, args.print_dpi, args.print_dots)
+        sequence = read_result_layers(work)  # play exactly what was written
+        prototype = prototype or Prototype.virtual(sequence.shapes)
+        report, quality, numpy_psnr = virtual_report(work, sequence, prototype, args.frames, args.clock,
+                                                     args.record, scene=scene)
+        report.timing.write(work / "timing.json")
     s = result.summary()
     print(f"{s['method']}: {100 * s['rays_rendered_fraction']:.2f}% of {s['rays_total']} rays rendered, "
           f"{s['iterations']} iterations, {s['wall_s']:.1f} s -> {args.out}")
@@ -520,8 +529,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     started = time.perf_counter()
     warnings.formatwarning = _one_line_warning
-    if args.command in ("play", "hdr"):  # stopping playback (SIGTERM) restores the desktop and blanks the LEDs
-        signal.signal(signal.SIGTERM, _interrupt)
+    # SIGTERM as Ctrl-C: playback restores the desktop and blanks the LEDs, and no partial result is left
+    signal.signal(signal.SIGTERM, _interrupt)
     try:
         return COMMANDS[args.command](args)
     except InputError as error:

@@ -195,6 +195,17 @@ def observe(scanned: dict[str, list[np.ndarray]], prototype: Prototype, lattice:
         return perceived_quality(observer, target)
 
 
+def _check_observable(summary: dict, path: Path) -> None:
+    """Raise ``InputError`` unless a result record has what the observer needs (checked before playing)."""
+    if not isinstance(summary.get("scene"), str):
+        raise InputError(f"{path}: no 'scene' to reopen for the observer")
+    scale = summary.get("target_scale")
+    if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not (np.isfinite(scale) and scale > 0):
+        raise InputError(f"{path}: 'target_scale' must be a positive number, got {scale!r}")
+    if not isinstance(summary.get("display_config"), dict) or not isinstance(summary.get("lattice"), dict):
+        raise InputError(f"{path}: no 'display_config' or 'lattice' for the observer (not a light-field result?)")
+
+
 def virtual_report(result_dir: Path, sequence: SubframeSequence, prototype: Prototype, frames: int,
                    clock: str = "realtime", record: Path | None = None, scene: Scene | None = None
                    ) -> tuple[PlaybackReport, PerceivedQuality, float | None]:
@@ -219,6 +230,7 @@ def virtual_report(result_dir: Path, sequence: SubframeSequence, prototype: Prot
         model on the float layers), for comparison.
     """
     summary = json.loads((result_dir / "result.json").read_text())
+    _check_observable(summary, result_dir / "result.json")
     if scene is None:
         scene = open_target(summary["scene"], summary.get("display", "dual-layer"))
     lattice = summary.get("lattice", {})

@@ -197,3 +197,14 @@ def test_a_hot_pixel_that_would_darken_the_target_is_warned_about(tmp_path):
     assert run.returncode == 0 and len(err) == 1 and err[0].startswith("hwdisplay: warning:")
     assert "99.9th percentile" in err[0]
     assert json.loads((tmp_path / "o" / "result.json").read_text())["target_scale"] == pytest.approx(1e-4)
+
+
+@pytest.mark.parametrize("args, message", [(["--still-weight=inf"], "--still-weight must be finite"),
+                                           (["--warm-prior=nan"], "--warm-prior must be finite"),
+                                           (["--rank", "0"], "--rank must be at least 1")])
+def test_bad_animate_options(tmp_path, capsys, args, message):
+    out = tmp_path / "anim"
+    assert main(["animate", "--scene", "builtin:moving?frames=2&views_y=3&views_x=3&height=8&width=8", "--out",
+                 str(out), "--quiet", *args]) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and len(err.splitlines()) == 1 and not out.exists()

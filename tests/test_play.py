@@ -13,6 +13,7 @@ import pytest
 from drivers.calibration import PanelCalibration
 from drivers.sequence import read_result_layers
 from hwdisplay.cli import main
+from hwdisplay.errors import DeviceError
 from hwdisplay.io.images import read_png_levels
 
 SCENE = "builtin:planes?views_y=5&views_x=5&height=24&width=32"
@@ -152,3 +153,61 @@ def test_shaders_ship_in_a_non_editable_install(tmp_path):
                           env={"PYTHONPATH": str(target), "PATH": "/usr/bin:/bin"})
     assert done.returncode == 0, done.stderr
     assert int(done.stdout) > 2000
+
+
+def _copy_result(result, where):
+    shutil.copytree(result, where)
+    return where
+
+
+def test_timing_never_overwrites_another_file(result, tmp_path, capsys):
+    mine = tmp_path / "notes.txt"
+    mine.write_text("mine")
+    for target, message in ((mine, "not a timing record"), (tmp_path, "is a directory"),
+                            (tmp_path / "gone" / "timing.json", "does not exist")):
+        code, err = run_bad(capsys, ["play", str(result), "--virtual", "--frames", "1", "--timing", str(target),
+                                     "--record", str(tmp_path / "rec")])
+        assert code == 2 and message in err and len(err.splitlines()) == 1
+    assert mine.read_text() == "mine" and not (tmp_path / "rec").exists()
+
+
+def test_prototype_files_that_are_not_text_or_not_finite_or_miss_a_layer(result, tmp_path, capsys):
+    h, w = json.loads((result / "result.json").read_text())["display_config"]["layer_shape"]
+    binary, infinite, front_only = tmp_path / "b.toml", tmp_path / "i.toml", tmp_path / "f.toml"
+    binary.write_bytes(b"\xff\xfe[[panels]]")
+    infinite.write_text("".join(f"[[panels]]\nname = '{n}'\nresolution = [{w}, {h}]\nrefresh_hz = inf\n"
+                                for n in ("front", "back")))
+    front_only.write_text(f"[[panels]]\nname = 'front'\nresolution = [{w}, {h}]\n")
+    for proto, message in ((binary, "not a UTF-8 text file"), (infinite, "refresh_hz must be a finite number"),
+                           (front_only, "no panel shows the result's layer(s) back")):
+        code, err = run_bad(capsys, ["play", str(result), "--virtual", "--prototype", str(proto), "--frames", "1",
+                                     "--record", str(tmp_path / "rec")])
+        assert code == 2 and message in err and len(err.splitlines()) == 1
+    assert not (tmp_path / "rec").exists()
+
+
+def test_observe_checks_the_result_record_before_playing(result, tmp_path, capsys):
+    copy = _copy_result(result, tmp_path / "r")
+    summary = json.loads((copy / "result.json").read_text())
+    del summary["target_scale"]
+    (copy / "result.json").write_text(json.dumps(summary))
+    code, err = run_bad(capsys, ["play", str(copy), "--virtual", "--observe", "--frames", "1",
+                                 "--record", str(tmp_path / "rec")])
+    assert code == 2 and "'target_scale'" in err and not (tmp_path / "rec").exists()
+
+
+def test_a_dryrun_that_fails_while_playing_leaves_the_earlier_one_whole(tmp_path, capsys, monkeypatch):
+    out = tmp_path / "dry"
+    args = ["dryrun", "--scene", SCENE, "--out", str(out), "--quiet", "--max-iterations", "2", "--frames", "1"]
+    assert main(args) == 0
+    before = sorted(p.name for p in out.iterdir())
+    assert {"observer.json", "timing.json", "view_psnr.png", "result.json"} <= set(before)
+
+    def fail(*_, **__):
+        raise DeviceError("the virtual panel went away")
+
+    monkeypatch.setattr("hwdisplay.playback.play_virtual", fail)
+    assert main(args) == 1
+    assert sorted(p.name for p in out.iterdir()) == before and sorted(p.name for p in tmp_path.iterdir()) == ["dry"]
+    code, err = run_bad(capsys, [*args, "--record", str(out / "rec")])
+    assert code == 2 and "--record" in err

@@ -19,3 +19,5 @@ def read_toml(path: Path, missing: str) -> dict[str, Any]:
             return tomllib.load(f)
     except tomllib.TOMLDecodeError as error:
         raise InputError(f"{path}: not valid TOML ({error})") from None
+    except UnicodeDecodeError as error:
+        raise InputError(f"{path}: not a UTF-8 text file, so not TOML ({error.reason} at byte {error.start})") from None
