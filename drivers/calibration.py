@@ -34,7 +34,7 @@ import cv2
 import numpy as np
 
 from hwdisplay.errors import InputError
-from hwdisplay.io.config import read_toml
+from hwdisplay.io.config import read_csv, read_toml
 
 #: The 8×8 Bayer threshold matrix (indices 0…63), as in ``shaders/panel.frag``.
 BAYER8 = np.array(
@@ -197,12 +197,7 @@ def lut_from_gamma(gamma: float | list[float]) -> np.ndarray:
 
 def lut_from_table(path: Path) -> np.ndarray:
     """The inverse-response LUT from a CSV of N rows ``r,g,b`` (drive in [0, 1] for transmittance i/(N-1))."""
-    if not path.is_file():
-        raise InputError(f"{path}: LUT file not found")
-    try:
-        table = np.loadtxt(path, delimiter=",", ndmin=2, dtype=np.float64)
-    except ValueError as error:
-        raise InputError(f"{path}: not a CSV of numbers ({error})") from None
+    table = read_csv(path, "LUT")
     if table.shape[1] == 1:
         table = np.repeat(table, 3, axis=1)
     if table.shape[0] < 2 or table.shape[1] != 3:

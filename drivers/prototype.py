@@ -52,7 +52,7 @@ import numpy as np
 
 from drivers.calibration import PanelCalibration, calibration_from_table, load_profile
 from hwdisplay.errors import InputError
-from hwdisplay.io.config import read_toml
+from hwdisplay.io.config import read_csv, read_toml
 
 LAYOUTS = ("span", "windows")
 BACKLIGHT_PROTOCOLS = ("native", "adalight", "tpm2")  # drivers.backlight.protocol.PROTOCOLS
@@ -334,12 +334,7 @@ def _led_positions(table: dict[str, Any], where: str, path: Path, count: int, pa
     if not isinstance(file, str) or not file:
         raise InputError(f"{where}.positions must be the path of a CSV file, got {file!r}")
     csv = path.parent / file
-    if not csv.is_file():
-        raise InputError(f"{where}.positions: file not found: {csv}")
-    try:
-        xy = np.loadtxt(csv, delimiter=",", ndmin=2, dtype=np.float64)
-    except ValueError as error:
-        raise InputError(f"{where}.positions {csv}: not lines of x,y numbers ({error})") from None
+    xy = read_csv(csv, f"{where}.positions")
     if xy.shape != (count, 2):
         raise InputError(f"{where}.positions {csv}: {xy.shape[0]} lines of {xy.shape[1]} values, expected {count} "
                          "lines of x,y (one per LED)")

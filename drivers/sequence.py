@@ -85,9 +85,13 @@ def read_result_layers(result_dir: str | Path, memory_limit: int = MEMORY_LIMIT)
         raise InputError(f"{result_dir}: not a result directory (no result.json)")
     try:
         summary = json.loads(record.read_text())
-        rank = int(summary["display_config"]["rank"])
+        config = summary["display_config"]
+        rank = config["rank"]
     except (ValueError, KeyError, TypeError) as error:
-        raise InputError(f"{record}: unreadable result record ({error!r})") from None
+        hint = " (an HDR result? play it with hwdisplay hdr play)" if "'rank'" in repr(error) else ""
+        raise InputError(f"{record}: unreadable result record ({error!r}){hint}") from None
+    if isinstance(rank, bool) or not isinstance(rank, int) or rank < 1:
+        raise InputError(f"{record}: display_config.rank must be an integer >= 1, got {rank!r}")
     if (result_dir / "frames").is_dir():
         return _read_animation(result_dir, memory_limit)
     names = sorted({p.name.rsplit("_", 1)[0] for p in (result_dir / "layers").glob("*_[0-9][0-9].png")},
@@ -105,6 +109,11 @@ def read_result_layers(result_dir: str | Path, memory_limit: int = MEMORY_LIMIT)
             frames.append(levels.astype(np.uint16) * 257 if levels.dtype == np.uint8 else levels)
         if len({f.shape for f in frames}) != 1:
             raise InputError(f"{result_dir}/layers: the subframes of {name!r} differ in size")
+        expected = config.get("layer_shape")
+        if expected is not None and list(frames[0].shape[:2]) != list(expected):
+            h, w = frames[0].shape[:2]
+            raise InputError(f"{result_dir}/layers/{name}_00.png: is {w}x{h}, but result.json's layer_shape is "
+                             f"{expected[1]}x{expected[0]}")
         layers[name] = np.stack(frames)[None]
     return SubframeSequence(layers)
 

@@ -211,3 +211,24 @@ def test_a_dryrun_that_fails_while_playing_leaves_the_earlier_one_whole(tmp_path
     assert sorted(p.name for p in out.iterdir()) == before and sorted(p.name for p in tmp_path.iterdir()) == ["dry"]
     code, err = run_bad(capsys, [*args, "--record", str(out / "rec")])
     assert code == 2 and "--record" in err
+
+
+def test_result_records_that_disagree_with_their_layers_are_refused(result, tmp_path, capsys):
+    for edit, message in (({"rank": 1.7}, "rank must be an integer >= 1"), ({"rank": True}, "rank must be"),
+                          ({"layer_shape": [5, 22]}, "layer_shape is 22x5")):
+        copy = _copy_result(result, tmp_path / f"r{len(list(tmp_path.iterdir()))}")
+        summary = json.loads((copy / "result.json").read_text())
+        summary["display_config"].update(edit)
+        (copy / "result.json").write_text(json.dumps(summary))
+        code, err = run_bad(capsys, ["play", str(copy), "--virtual", "--frames", "1"])
+        assert code == 2 and message in err and len(err.splitlines()) == 1
+
+
+def test_an_empty_lut_file_is_one_line(result, tmp_path, capsys):
+    h, w = json.loads((result / "result.json").read_text())["display_config"]["layer_shape"]
+    (tmp_path / "empty.csv").write_text("")
+    (tmp_path / "profile.toml").write_text("[front]\nlut = 'empty.csv'\n")
+    (tmp_path / "p.toml").write_text("calibration = 'profile.toml'\n" + "".join(
+        f"[[panels]]\nname = '{n}'\nresolution = [{w}, {h}]\n" for n in ("front", "back")))
+    code, err = run_bad(capsys, ["play", str(result), "--virtual", "--prototype", str(tmp_path / "p.toml")])
+    assert code == 2 and "empty.csv" in err and len(err.splitlines()) == 1

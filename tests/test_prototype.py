@@ -63,7 +63,7 @@ def test_bad_prototype_files(tmp_path, text, message):
 @pytest.mark.parametrize("profile, message", [
     ("[a]\ngamma = -1\n", "gamma must be positive"),
     ("[a]\ngamma = 2.2\nlut = 'x.csv'\n", "gamma or lut, not both"),
-    ("[a]\nlut = 'x.csv'\n", "x.csv: LUT file not found"),
+    ("[a]\nlut = 'x.csv'\n", "x.csv: file not found"),
     ("[a]\nhomography = [[1, 0], [0, 1]]\n", "finite 3x3"),
     ("[a]\nhomography = [[0, 0, 0], [0, 0, 0], [0, 0, 1]]\n", "singular"),
     ("[a]\ndither = 'random'\n", "dither must be one of ordered, none"),

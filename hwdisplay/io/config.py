@@ -1,10 +1,13 @@
-"""TOML configuration files (prototype descriptions, calibration profiles)."""
+"""Configuration files: TOML (prototype descriptions, calibration profiles) and the CSV tables they name."""
 
 from __future__ import annotations
 
 import tomllib
+import warnings
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from hwdisplay.errors import InputError
 
@@ -21,3 +24,16 @@ def read_toml(path: Path, missing: str) -> dict[str, Any]:
         raise InputError(f"{path}: not valid TOML ({error})") from None
     except UnicodeDecodeError as error:
         raise InputError(f"{path}: not a UTF-8 text file, so not TOML ({error.reason} at byte {error.start})") from None
+
+
+def read_csv(path: Path, what: str) -> np.ndarray:
+    """A CSV table of numbers, at least 2-D (one row per line); ``InputError`` naming ``what`` (the file's
+    role, e.g. ``"LUT"``) where it is missing or not numbers. An empty file is a table with no rows."""
+    if not path.is_file():
+        raise InputError(f"{what} {path}: file not found")
+    try:
+        with warnings.catch_warnings():  # an empty file is reported by the caller's shape check, not a warning
+            warnings.simplefilter("ignore", UserWarning)
+            return np.loadtxt(path, delimiter=",", ndmin=2, dtype=np.float64)
+    except (ValueError, UnicodeDecodeError) as error:
+        raise InputError(f"{what} {path}: not a CSV of numbers ({error})") from None
