@@ -119,6 +119,9 @@ def animate(frames: list[Scene], options: SynthesisOptions, temporal: str, filt:
         raise InputError(f"--temporal must be one of {', '.join(TEMPORAL)}, got {temporal!r}")
     if not frames:
         raise InputError("the animation has no frames")
+    for option, value in (("--still-weight", still_weight), ("--warm-prior", warm_prior)):
+        if not (np.isfinite(value) and value >= 0):
+            raise InputError(f"{option} must be a finite number >= 0, got {value}")
     records: list[FrameRecord] = []
     scale = 1.0
     probe = UniformSampler(frames[0].lattice, 1, frames[0].cache.contains, seed=options.seed + 2).draw(
@@ -147,15 +150,24 @@ def animate(frames: list[Scene], options: SynthesisOptions, temporal: str, filt:
 def _carry(records: list[FrameRecord], filt: TemporalFilter, rank: int,
            with_still: bool) -> Callable[[np.ndarray], np.ndarray]:
     """``C``: what earlier frames' subframes add to ``P`` at each subframe time of this frame, ``(n, M, c)``
-    (before the first frame, frame 0 cycling)."""
+    (before the first frame, frame 0 cycling). A filter that reaches no earlier frame (``box:K`` with
+    ``K <= M``, a short ``exp``) carries nothing: ``C = 0``."""
     back = filt.frames_reached(rank)
-    weights = filt.carry_matrix(rank, back)  # (time i, frame back b - 1, subframe m')
     n = len(records)
-    displays = [records[max(n - b, 0)].display for b in range(1, back + 1)]
+    # frame n - b for b = 1 … back; before the first frame, frame 0: sum the weights of repeated frames
+    source = np.maximum(n - np.arange(1, back + 1), 0)
+    shown = np.unique(source)
+    weights = np.zeros((rank, shown.size, rank))  # (time i, earlier frame shown, subframe m')
+    np.add.at(weights, (slice(None), np.searchsorted(shown, source)), filt.carry_matrix(rank, back))
+    displays = [records[k].display for k in shown]
+    channels = records[-1].display.lattice.channels
 
     def carry(index: np.ndarray) -> np.ndarray:
-        images = np.stack([d.subframes(index) for d in displays], axis=1)  # (rays, b, m', c)
-        out = np.einsum("nbmc,ibm->nic", images.astype(np.float64), weights)
+        if not displays:
+            out = np.zeros((np.size(index), rank, channels), dtype=np.float64)
+        else:
+            images = np.stack([d.subframes(index) for d in displays], axis=1)  # (rays, b, m', c)
+            out = np.einsum("nbmc,ibm->nic", images.astype(np.float64), weights)
         if with_still:  # the still row: the frame's own average, nothing carried
             out = np.concatenate([out, np.zeros_like(out[:, :1])], axis=1)
         return out

@@ -114,6 +114,40 @@ def _backlight_settings(args: argparse.Namespace, spec, panel, height: int, widt
     return make_backlight(height, width, leds, sigma, psf, positions), {"leakage": leakage, "lcd_bits": bits}
 
 
+#: ``--lcd-bits``: 1 … 16 (the LCD frames are 16-bit PNGs; 0, no quantisation, is the library's model only).
+LCD_BITS = (1, 16)
+
+
+def check_synth_options(args: argparse.Namespace) -> None:
+    """Refuse ``hdr synth``'s out-of-range options before anything is read or solved.
+
+    Raises
+    ------
+    InputError
+        Naming the option: ``--pixel-budget`` outside (0, 1], ``--iterations`` or ``--sequence-iterations``
+        below 1, ``--lcd-bits`` outside :data:`LCD_BITS`, ``--psf-sigma`` not finite > 0, ``--leakage``
+        outside [0, 1), ``--power``, ``--smooth`` or ``--temporal-weight`` not finite >= 0.
+    """
+    import math
+
+    if not 0 < args.pixel_budget <= 1:
+        raise InputError(f"--pixel-budget is a fraction of the pixels in (0, 1], got {args.pixel_budget}")
+    for option, value in (("--iterations", args.iterations), ("--sequence-iterations", args.sequence_iterations)):
+        if value < 1:
+            raise InputError(f"{option} must be a positive integer, got {value}")
+    low, high = LCD_BITS
+    if args.lcd_bits is not None and not low <= args.lcd_bits <= high:
+        raise InputError(f"--lcd-bits must be {low}-{high}, got {args.lcd_bits}")
+    if args.psf_sigma is not None and not (math.isfinite(args.psf_sigma) and args.psf_sigma > 0):
+        raise InputError(f"--psf-sigma must be a finite number > 0 of LED pitches, got {args.psf_sigma}")
+    if args.leakage is not None and not 0 <= args.leakage < 1:
+        raise InputError(f"--leakage must be in [0, 1), got {args.leakage}")
+    for option, value in (("--power", args.power), ("--smooth", args.smooth),
+                          ("--temporal-weight", args.temporal_weight)):
+        if value is not None and not (math.isfinite(value) and value >= 0):
+            raise InputError(f"{option} must be a finite number >= 0, got {value}")
+
+
 def cmd_hdr_synth(args: argparse.Namespace) -> int:
     """``hwdisplay hdr synth``."""
     import sys
@@ -123,8 +157,7 @@ def cmd_hdr_synth(args: argparse.Namespace) -> int:
     from hwdisplay.synthesis import SynthesisOptions
 
     check_output_path(args.out)
-    if not 0 < args.pixel_budget <= 1:
-        raise InputError(f"--pixel-budget is a fraction of the pixels in (0, 1], got {args.pixel_budget}")
+    check_synth_options(args)
     spec, panel = _prototype_backlight(args.prototype)
     target = open_hdr_target(args.targets, args.exposure)
     if panel is not None and (target.frames.shape[2], target.frames.shape[1]) != panel.resolution:
@@ -158,9 +191,13 @@ def cmd_hdr_play(args: argparse.Namespace) -> int:
     """``hwdisplay hdr play``: a result directory, or frames solved into a temporary one first."""
     import tempfile
 
+    from hwdisplay.hdr_play import check_play_options
 
     if args.prototype is None and not args.virtual:
         raise InputError("--prototype FILE is needed to play on the panels (or use --virtual)")
+    # before any solve: the backlight URL and protocol (the prototype's or the options'), --frames, --frame-rate
+    check_play_options(args.prototype, backlight_url=args.backlight, protocol=args.protocol, frames=args.frames,
+                       frame_rate=args.frame_rate)
     given = Path(args.frames_in[0])
     if len(args.frames_in) == 1 and (given / "result.json").is_file():
         return _play(args, given)

@@ -221,8 +221,11 @@ def run_hdr(target: HDRTarget, backlight: Backlight, method: str = "adaptive", t
     if temporal not in TEMPORAL:
         raise InputError(f"--temporal must be one of {', '.join(TEMPORAL)}, got {temporal!r}")
     weight = TEMPORAL_WEIGHT[temporal] if temporal_weight is None else float(temporal_weight)
-    if not weight >= 0:
-        raise InputError(f"--temporal-weight must be >= 0, got {weight}")
+    if not (np.isfinite(weight) and weight >= 0):
+        raise InputError(f"--temporal-weight must be a finite number >= 0, got {weight}")
+    if isinstance(sequence_iterations, bool) or not isinstance(sequence_iterations, (int, np.integer)) \
+            or sequence_iterations < 1:
+        raise InputError(f"--sequence-iterations must be a positive integer, got {sequence_iterations!r}")
     options = options or SynthesisOptions()
     start = time.perf_counter()
     run = HDRRun(target, method, temporal)

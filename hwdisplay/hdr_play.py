@@ -26,7 +26,8 @@ from drivers.hdr_loop import HdrFlip, HdrPlayback, play_hdr
 from drivers.prototype import BacklightSpec, PanelSpec, Prototype, load_prototype
 from hwdisplay.errors import DeviceError, InputError
 
-__all__ = ["HdrResult", "open_backlight", "play_result", "read_hdr_result"]
+__all__ = ["HdrResult", "check_backlight_url", "check_play_options", "open_backlight", "play_result",
+           "read_hdr_result"]
 
 PROTOCOLS = ("native", "adalight", "tpm2")
 CLOCKS = ("realtime", "simulated")
@@ -60,6 +61,12 @@ class HdrResult:
     def frames(self) -> int:
         """Animation frames F."""
         return len(self.lcd)
+
+
+def _positive_pair(value: object) -> bool:
+    """Whether ``value`` (from JSON) is a list of two positive integers."""
+    return (isinstance(value, list) and len(value) == 2
+            and all(isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in value))
 
 
 def read_hdr_result(result_dir: str | Path) -> HdrResult:
@@ -98,8 +105,11 @@ def read_hdr_result(result_dir: str | Path) -> HdrResult:
         lcd.append(levels)
     h, w = lcd[0].shape[:2]
     size = meta.get("lcd_size")
-    if size is not None and list(size) != [w, h]:
-        raise InputError(f"{meta_path}: lcd_size {size} but the LCD frames are {w}x{h}")
+    if size is not None:
+        if not _positive_pair(size):
+            raise InputError(f"{meta_path}: lcd_size must be [width, height], two positive integers, got {size!r}")
+        if list(size) != [w, h]:
+            raise InputError(f"{meta_path}: lcd_size {size} but the LCD frames are {w}x{h}")
     leds_path = root / "leds.csv"
     if not leds_path.is_file():
         raise InputError(f"{leds_path}: file not found")
@@ -114,14 +124,66 @@ def read_hdr_result(result_dir: str | Path) -> HdrResult:
     grid = meta.get("led_grid")
     led_grid = None
     if grid is not None:
-        if (not isinstance(grid, list) or len(grid) != 2
-                or not all(isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in grid)):
+        if not _positive_pair(grid):
             raise InputError(f"{meta_path}: led_grid must be [columns, rows], got {grid!r}")
         led_grid = (grid[0], grid[1])
         if grid[0] * grid[1] != leds.shape[1]:
             raise InputError(f"{leds_path}: {leds.shape[1]} LEDs per row, result.json's led_grid {grid} is "
                              f"{grid[0] * grid[1]}")
     return HdrResult(lcd, leds, led_grid, (w, h), meta)
+
+
+def check_backlight_url(url: str) -> None:
+    """Parse a backlight URL as :func:`drivers.backlight.transport.open_transport` does, without opening it.
+
+    Raises
+    ------
+    InputError
+        If ``url`` cannot be parsed (the same message as ``open_transport``'s).
+    """
+    from drivers.backlight.transport import parse_transport_url
+
+    parse_transport_url(url)
+
+
+def check_play_options(prototype: str | Path | Prototype | None, backlight_url: str | None = None,
+                       protocol: str | None = None, frames: int | None = None,
+                       frame_rate: float | None = None) -> None:
+    """Check ``hdr play``'s options before anything is solved, read or opened.
+
+    Parameters
+    ----------
+    prototype
+        The prototype (or its file; loaded here); ``None``: the virtual one (its backlight URL ``virtual``).
+    backlight_url, protocol
+        ``--backlight`` and ``--protocol`` (``None``: the prototype's).
+    frames, frame_rate
+        ``--frames`` (a positive integer) and ``--frame-rate`` (a finite number > 0 of frames per second).
+
+    Raises
+    ------
+    InputError
+        Naming the option (or the prototype file) that is wrong.
+    """
+    if frames is not None and (isinstance(frames, bool) or not isinstance(frames, int) or frames < 1):
+        raise InputError(f"--frames must be a positive integer, got {frames!r}")
+    if frame_rate is not None and (isinstance(frame_rate, bool) or not isinstance(frame_rate, (int, float))
+                                   or not (np.isfinite(frame_rate) and frame_rate > 0)):
+        raise InputError(f"--frame-rate must be a finite number > 0 of frames per second, got {frame_rate!r}")
+    if protocol is not None and protocol not in PROTOCOLS:
+        raise InputError(f"--protocol must be one of {', '.join(PROTOCOLS)}, got {protocol!r}")
+    url, where = backlight_url, "--backlight"
+    if prototype is not None:
+        loaded = prototype if isinstance(prototype, Prototype) else load_prototype(prototype)
+        if loaded.backlight is None:
+            raise InputError(f"{loaded.source or 'prototype'}: has no [backlight] table (an HDR display needs one)")
+        if url is None:
+            url, where = loaded.backlight.url, f"{loaded.source or 'prototype'} [backlight].url"
+    if url is not None:
+        try:
+            check_backlight_url(url)
+        except InputError as error:
+            raise InputError(f"{where}: {error}") from None
 
 
 def open_backlight(spec: BacklightSpec, url_override: str | None = None,
@@ -239,13 +301,12 @@ def play_result(result_dir: str | Path, prototype_path: str | Path | None, backl
 
     if clock not in CLOCKS:
         raise InputError(f"--clock must be one of {', '.join(CLOCKS)}, got {clock!r}")
+    if prototype_path is None and not virtual:
+        raise InputError("hdr play: --prototype is needed for the real panels (or use --virtual)")
+    loaded = None if prototype_path is None else load_prototype(prototype_path)
+    check_play_options(loaded, backlight_url, protocol, frames, frame_rate)
     result = read_hdr_result(result_dir)
-    if prototype_path is None:
-        if not virtual:
-            raise InputError("hdr play: --prototype is needed for the real panels (or use --virtual)")
-        prototype = _virtual_prototype(result)
-    else:
-        prototype = load_prototype(prototype_path)
+    prototype = _virtual_prototype(result) if loaded is None else loaded
     check_result(result, prototype)
     spec = prototype.backlight
     driver = open_backlight(spec, backlight_url, protocol)

@@ -17,6 +17,7 @@ frame is solved so that every ``P_i`` matches its target.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -27,6 +28,10 @@ from hwdisplay.errors import InputError
 DEFAULT_SUBFRAME_HZ = 180.0
 #: The default time constant of ``exp``: the eye's integration at 50 Hz (the paper's 40-60 Hz), 1/50 s.
 DEFAULT_TAU_S = 1 / 50
+#: Most taps a filter may have: 1024 subframes, 5.7 s at 180 Hz (``exp:TAU`` up to about 0.82 s there),
+#: far past the eye's integration; longer filters only cost memory and time (the solver and the metrics
+#: carry every earlier subframe the filter reaches).
+MAX_TAPS = 1024
 
 
 @dataclass(frozen=True)
@@ -46,25 +51,47 @@ class TemporalFilter:
 
     @classmethod
     def parse(cls, spec: str, rank: int, subframe_hz: float = DEFAULT_SUBFRAME_HZ) -> TemporalFilter:
-        """``box:K`` (K subframes; ``box`` alone: K = M) or ``exp:TAU`` (seconds; ``exp`` alone: 1/50 s)."""
+        """``box:K`` (K subframes; ``box`` alone: K = M) or ``exp:TAU`` (seconds; ``exp`` alone: 1/50 s).
+
+        Parameters
+        ----------
+        spec
+            The filter, as ``--filter`` takes it.
+        rank
+            Subframes per frame, ``M`` (the default ``box``).
+        subframe_hz
+            Subframe rate, for ``exp``'s time constant.
+
+        Raises
+        ------
+        InputError
+            (Naming ``--filter``) a malformed spec, or a filter of more than :data:`MAX_TAPS` taps.
+        """
         kind, _, value = spec.partition(":")
         try:
             if kind == "box":
                 k = int(value) if value else rank
                 if k < 1:
                     raise ValueError
-                taps = np.full(k, 1.0 / k)
+                length = float(k)
             elif kind == "exp":
                 tau = float(value) if value else DEFAULT_TAU_S
                 if not (tau > 0 and np.isfinite(tau)):
                     raise ValueError
-                length = max(1, int(np.ceil(-np.log(1e-3) * tau * subframe_hz)))
-                taps = np.exp(-np.arange(length) / (tau * subframe_hz))
-                taps /= taps.sum()
+                length = max(1.0, float(np.ceil(-math.log(1e-3) * tau * subframe_hz)))  # may be inf: no int yet
             else:
                 raise ValueError
         except ValueError:
             raise InputError(f"--filter {spec!r}: expected box:K (K >= 1 subframes) or exp:TAU (seconds > 0)") from None
+        if length > MAX_TAPS:
+            longest = MAX_TAPS / (-math.log(1e-3) * subframe_hz)
+            raise InputError(f"--filter {spec!r}: spans {length:.0f} subframes, at most {MAX_TAPS} "
+                             f"(box:{MAX_TAPS}, exp:{longest:.3g} at {subframe_hz:g} Hz subframes)")
+        if kind == "box":
+            taps = np.full(int(length), 1.0 / length)
+        else:
+            taps = np.exp(-np.arange(int(length)) / (tau * subframe_hz))
+            taps /= taps.sum()
         return cls(taps, spec)
 
     @property
@@ -99,10 +126,16 @@ class TemporalFilter:
         Before the first subframe the eye is taken to have watched frame 0 (its M subframes cycling), as
         when a still frame precedes the animation.
         """
-        pad = self.length - 1
-        before = np.concatenate([images[:rank]] * (pad // rank + 1))[-pad:] if pad else images[:0]
-        padded = np.concatenate([before, images])
+        images = np.asarray(images)
+        count = len(images)
         out = np.zeros(images.shape, dtype=np.float64)
-        for j, g in enumerate(self.taps):
-            out += g * padded[pad - j : pad - j + len(images)]
+        for j, g in enumerate(self.taps[:count]):  # lags within the sequence
+            out[j:] += g * images[: count - j]
+        # lags before subframe 0 see frame 0 cycling: time s - j < 0 shows subframe (s - j) mod M
+        s, j = np.mgrid[0:count, 0 : self.length]
+        before = np.where(j > s, self.taps[j], 0.0)  # (S, taps)
+        if before.any():
+            weights = np.zeros((count, rank))
+            np.add.at(weights, (s, (s - j) % rank), before)
+            out += np.tensordot(weights, images[:rank], axes=1)
         return out

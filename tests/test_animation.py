@@ -143,3 +143,31 @@ def test_bad_sequences_are_clear_errors_before_any_work(tmp_path, capsys):
     with pytest.raises(InputError, match="no numbered frame folders"):
         open_sequence(str(tmp_path))
     assert main(["animate", "--scene", "builtin:moving", "--out", str(tmp_path / "o"), "--filter", "box:0"]) == 2
+
+
+@pytest.mark.parametrize("spec", ["box:1", "exp:1e-30"])
+def test_a_filter_that_reaches_no_earlier_frame_is_solved(tmp_path, spec):
+    """``box:1`` or a tiny ``exp`` sees only the current subframe: nothing is carried from earlier frames."""
+    assert TemporalFilter.parse(spec, 3).frames_reached(3) == 0
+    out = tmp_path / "anim"
+    assert main(["animate", "--scene", "builtin:moving?frames=2&views_y=3&views_x=3&height=16&width=16",
+                 "--out", str(out), "--max-iterations", "2", "--quiet", "--filter", spec]) == 0
+    metrics = json.loads((out / "result.json").read_text())["metrics"]
+    assert metrics["temporal_model"] == [False, True]
+    assert all(np.isfinite(metrics["subframe_psnr_db"])) and len(metrics["subframe_psnr_db"]) == 6
+
+
+def test_long_filters_are_refused_before_any_work(tmp_path, capsys):
+    for spec in ("exp:1e9", "box:1000000000"):
+        out = tmp_path / "o"
+        assert main(["animate", "--scene", "builtin:moving", "--out", str(out), "--filter", spec]) == 2
+        assert "--filter" in capsys.readouterr().err and not out.exists()
+
+
+@pytest.mark.parametrize("option", ["still_weight", "warm_prior"])
+@pytest.mark.parametrize("value", [np.inf, np.nan, -1.0])
+def test_animate_refuses_weights_that_are_not_finite(option, value):
+    frames = open_sequence("builtin:moving?frames=2&views_y=3&views_x=3&height=8&width=8")
+    with pytest.raises(InputError, match=f"--{option.replace('_', '-')}"):
+        animate(frames, SynthesisOptions(**OPTIONS), "filtered", TemporalFilter.parse("box", 3),
+                lambda s: DualLayerDisplay.for_scene(s, seed=0), **{option: value})

@@ -283,3 +283,46 @@ def test_hdr_synth_for_a_prototype_resamples_to_its_lcd(tmp_path, capsys):
     assert "resampling 160x90" in capsys.readouterr().err
     assert main(["hdr", "play", str(out), "--prototype", str(proto), "--virtual", "--backlight", "virtual"]) == 0
     assert main(["hdr", "synth", "builtin:hdr", "--out", str(tmp_path / "o"), "--pixel-budget", "2"]) == 2
+
+
+@pytest.mark.parametrize("sigma", [np.nan, np.inf, 0.0, -1.0])
+def test_backlight_refuses_a_psf_sigma_that_is_not_finite_and_positive(sigma):
+    with pytest.raises(InputError, match="--psf-sigma"):
+        Backlight.gaussian(24, 40, 3, 5, sigma)
+    with pytest.raises(InputError, match="sigma"):
+        gaussian_psf(sigma, 3)
+
+
+@pytest.mark.parametrize("option, value", [("--psf-sigma", "nan"), ("--psf-sigma", "inf"), ("--psf-sigma", "0"),
+                                           ("--sequence-iterations", "0"), ("--sequence-iterations", "-1"),
+                                           ("--lcd-bits", "0"), ("--lcd-bits", "17"), ("--iterations", "0"),
+                                           ("--leakage", "nan"), ("--power", "inf"), ("--smooth", "nan"),
+                                           ("--temporal-weight", "inf")])
+def test_hdr_synth_refuses_out_of_range_options(tmp_path, capsys, option, value):
+    out = tmp_path / "o"
+    assert main(["hdr", "synth", "builtin:comet?frames=2&height=36&width=64", "--out", str(out), "--quiet",
+                 option, value]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and option in err[0] and "Traceback" not in err[0], err
+    assert not out.exists()
+
+
+def test_run_hdr_refuses_bad_sequence_settings():
+    from hwdisplay.hdr import HDRTarget, make_backlight
+
+    target = HDRTarget(np.full((2, 8, 8, 3), 0.5), 1.0, "test")
+    backlight = make_backlight(8, 8, (2, 2))
+    with pytest.raises(InputError, match="--sequence-iterations"):
+        run_hdr(target, backlight, "greedy", sequence_iterations=0)
+    with pytest.raises(InputError, match="--temporal-weight"):
+        run_hdr(target, backlight, "greedy", temporal_weight=float("inf"))
+
+
+def test_hdr_play_checks_its_options_before_solving(tmp_path, capsys):
+    spec = "builtin:comet?frames=1&height=36&width=64"
+    for option, value in (("--backlight", "zzz"), ("--backlight", "socket://host:0"), ("--frame-rate", "inf"),
+                          ("--frame-rate", "0"), ("--frames", "0")):
+        assert main(["hdr", "play", spec, "--virtual", option, value]) == 2
+        captured = capsys.readouterr()
+        assert option in captured.err and len(captured.err.strip().splitlines()) == 1, captured.err
+        assert "hdr adaptive" not in captured.out and "log-luminance PSNR" not in captured.out  # nothing solved

@@ -229,3 +229,61 @@ def test_an_error_mid_run_blanks_the_leds_and_closes_the_output(result, tmp_path
         assert output.closed and emu.wait_for(lambda: emu.blanked, 2.0) and emu.blanks[-1].reason == "blank"
         with pytest.raises(DeviceError, match="closed"):
             driver.submit(leds[0])
+
+
+@pytest.mark.parametrize("size", [5, [64], [64, 36, 3], [64, "36"], [0, 36], [64, True], "64x36", None])
+def test_a_malformed_lcd_size_is_an_input_error(result, size):
+    out, _, _ = result
+    meta = json.loads((out / "result.json").read_text())
+    meta["lcd_size"] = size
+    (out / "result.json").write_text(json.dumps(meta))
+    if size is None:  # optional
+        assert read_hdr_result(out).lcd_size == (W, H)
+        return
+    with pytest.raises(InputError, match=r"result\.json: lcd_size must be \[width, height\]"):
+        read_hdr_result(out)
+
+
+def test_hdr_play_of_a_malformed_result_exits_2(result, capsys):
+    from hwdisplay.cli import main
+
+    out, _, _ = result
+    meta = json.loads((out / "result.json").read_text())
+    (out / "result.json").write_text(json.dumps({**meta, "lcd_size": 5}))
+    assert main(["hdr", "play", str(out), "--virtual"]) == 2
+    assert "result.json: lcd_size" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("url", ["zzz", "", "usb:xyz", "serial://", "loop://x", "socket://host", "socket://h:0",
+                                 "rfc2217://h:70000", "ftp://x"])
+def test_bad_backlight_urls_are_refused_before_the_result_is_read(tmp_path, url):
+    from drivers.backlight.transport import open_transport
+
+    with pytest.raises(InputError):  # the transport refuses it too, with the same reasons
+        open_transport(url)
+    proto = write_prototype(tmp_path / "p.toml", "virtual")
+    missing = tmp_path / "no-result"  # reading it would be an error of its own
+    with pytest.raises(InputError, match="--backlight: backlight URL"):
+        play_result(missing, proto, backlight_url=url, virtual=True)
+
+
+@pytest.mark.parametrize("url", ["virtual", "usb", "usb:16c0:05dc", "/dev/ttyACM0", "COM3", "serial:///dev/ttyACM0",
+                                 "loop://", "socket://localhost:5000", "rfc2217://[::1]:4000"])
+def test_good_backlight_urls_pass_the_check(url):
+    from hwdisplay.hdr_play import check_backlight_url
+
+    check_backlight_url(url)
+
+
+def test_a_bad_url_in_the_prototype_is_named(result, tmp_path):
+    out, _, _ = result
+    proto = write_prototype(tmp_path / "p.toml", "zzz")
+    with pytest.raises(InputError, match=r"p\.toml \[backlight\]\.url: backlight URL 'zzz'"):
+        play_result(out, proto, virtual=True)
+
+
+@pytest.mark.parametrize("rate", [float("inf"), float("nan"), 0, -5])
+def test_frame_rate_must_be_finite_and_positive(result, tmp_path, rate):
+    out, _, _ = result
+    with pytest.raises(InputError, match="--frame-rate"):
+        play_result(out, write_prototype(tmp_path / "p.toml", "virtual"), virtual=True, frame_rate=rate)

@@ -79,3 +79,24 @@ def test_static_sequence_skips_the_temporal_model_and_agrees():
     independent, filtered = solve(spec, "independent"), solve(spec, "filtered")
     assert filtered.metrics["temporal_model"] == [False, False, False]
     assert abs(filtered.metrics["mean_frame_psnr_db"] - independent.metrics["mean_frame_psnr_db"]) < 0.1
+
+
+@pytest.mark.parametrize("spec", ["exp:1e9", "box:1000000000", "box:1025", "exp:1e308"])
+def test_filters_longer_than_the_cap_are_refused(spec):
+    with pytest.raises(InputError, match=r"--filter .*at most 1024"):
+        TemporalFilter.parse(spec, rank=3)
+    assert TemporalFilter.parse("box:1024", rank=3).length == 1024
+
+
+@pytest.mark.parametrize("spec", ["box:1", "exp:1e-30", "box:2", "box:7", "exp:0.05"])
+def test_perceived_matches_the_sum_over_earlier_subframes(spec):
+    """Eq. 10 term by term, with frame 0 cycling before the first subframe."""
+    rank, rng = 3, np.random.default_rng(1)
+    images = rng.random((4 * rank, 5, 2))
+    f = TemporalFilter.parse(spec, rank=rank)
+    want = np.zeros_like(images)
+    for s in range(len(images)):
+        for j, g in enumerate(f.taps):
+            want[s] += g * (images[s - j] if s - j >= 0 else images[(s - j) % rank])
+    np.testing.assert_allclose(f.perceived(images, rank=rank), want)
+    assert f.frames_reached(rank) == int(np.ceil((f.length - 1) / rank))

@@ -25,6 +25,7 @@ import re
 import threading
 import time
 from abc import ABC, abstractmethod
+from dataclasses import dataclass
 from typing import Any
 
 from hwdisplay.errors import DeviceError, InputError
@@ -382,9 +383,85 @@ def parse_vid_pid(text: str) -> tuple[int, int]:
     return int(match["vid"], 16), int(match["pid"], 16)
 
 
+@dataclass(frozen=True)
+class TransportAddress:
+    """Where a backlight controller is, parsed from its URL (see the module's table); nothing is opened.
+
+    Attributes
+    ----------
+    url
+        The URL as given (stripped).
+    kind
+        ``virtual``, ``usb`` or ``serial`` (pyserial's ports and URLs: device paths, ``loop://``,
+        ``socket://``, ``rfc2217://``).
+    port
+        For ``serial``: what pyserial opens.
+    vid, pid
+        For ``usb``: the device's id.
+    """
+
+    url: str
+    kind: str
+    port: str = ""
+    vid: int = 0
+    pid: int = 0
+
+
+def parse_transport_url(url: str, vid_pid: tuple[int, int] | str | None = None) -> TransportAddress:
+    """Parse a backlight URL without opening anything (so a command can check it before any work).
+
+    Parameters
+    ----------
+    url : str
+        Where the controller is.
+    vid_pid : (int, int) or str, optional
+        The USB id for a bare ``usb`` URL; default :data:`DEFAULT_VID_PID`.
+
+    Raises
+    ------
+    InputError
+        If ``url`` cannot be parsed.
+    """
+    if not isinstance(url, str) or not url.strip():
+        raise InputError(f"backlight URL {url!r}: empty")
+    url = url.strip()
+    if url == "virtual":
+        return TransportAddress(url, "virtual")
+    if url == "usb":
+        vid, pid = parse_vid_pid(vid_pid) if isinstance(vid_pid, str) else (vid_pid or DEFAULT_VID_PID)
+        return TransportAddress(url, "usb", vid=vid, pid=pid)
+    if url.startswith("usb:"):
+        match = _USB.match(url)
+        if match is None:
+            raise InputError(f"backlight URL {url!r}: expected usb:VID:PID in hex, e.g. usb:16c0:05dc")
+        return TransportAddress(url, "usb", vid=int(match["vid"], 16), pid=int(match["pid"], 16))
+    scheme, sep, rest = url.partition("://")
+    if not sep:
+        if url.startswith(("/", "./", "../")) or _WINDOWS_PORT.match(url):
+            return TransportAddress(url, "serial", url)
+        raise InputError(f"backlight URL {url!r}: expected a device path (/dev/ttyACM0), serial:///dev/ttyACM0, "
+                         "loop://, socket://host:port, rfc2217://host:port, usb:VID:PID or virtual")
+    scheme = scheme.lower()
+    if scheme == "serial":
+        if not rest or rest.startswith("?"):
+            raise InputError(f"backlight URL {url!r}: no device path (serial:///dev/ttyACM0)")
+        return TransportAddress(url, "serial", rest)
+    if scheme == "loop":
+        if rest and not rest.startswith("?"):
+            raise InputError(f"backlight URL {url!r}: loop:// takes no address")
+        return TransportAddress(url, "serial", url)
+    if scheme in ("socket", "rfc2217"):
+        match = _HOST_PORT.match(rest)
+        if match is None or not 0 < int(match["port"]) < 65536:
+            raise InputError(f"backlight URL {url!r}: expected {scheme}://host:port with a port in 1…65535")
+        return TransportAddress(url, "serial", url)
+    raise InputError(f"backlight URL {url!r}: unknown scheme {scheme!r} (serial, loop, socket, rfc2217, usb, "
+                     "virtual)")
+
+
 def open_transport(url: str, *, vid_pid: tuple[int, int] | str | None = None, baudrate: int = DEFAULT_BAUDRATE,
                    write_timeout: float = 0.5, read_timeout: float = 0.01, usb_backend: Any = None) -> Transport:
-    """Open the backlight controller at ``url`` (see the module's table).
+    """Open the backlight controller at ``url`` (see the module's table; parsed by :func:`parse_transport_url`).
 
     Parameters
     ----------
@@ -405,41 +482,11 @@ def open_transport(url: str, *, vid_pid: tuple[int, int] | str | None = None, ba
         If the port or device cannot be reached or opened (the message names it; for a USB permission error
         it points to the udev rule).
     """
-    if not isinstance(url, str) or not url.strip():
-        raise InputError(f"backlight URL {url!r}: empty")
-    url = url.strip()
-    serial_args = {"baudrate": baudrate, "write_timeout": write_timeout, "read_timeout": read_timeout}
-    if url == "virtual":
-        return VirtualTransport(url)
-    if url == "usb" or url.startswith("usb:"):
-        if url == "usb":
-            vid, pid = (parse_vid_pid(vid_pid) if isinstance(vid_pid, str) else (vid_pid or DEFAULT_VID_PID))
-        else:
-            match = _USB.match(url)
-            if match is None:
-                raise InputError(f"backlight URL {url!r}: expected usb:VID:PID in hex, e.g. usb:16c0:05dc")
-            vid, pid = int(match["vid"], 16), int(match["pid"], 16)
-        return USBTransport(url, vid, pid, backend=usb_backend, write_timeout=write_timeout,
+    address = parse_transport_url(url, vid_pid)
+    if address.kind == "virtual":
+        return VirtualTransport(address.url)
+    if address.kind == "usb":
+        return USBTransport(address.url, address.vid, address.pid, backend=usb_backend, write_timeout=write_timeout,
                             read_timeout=read_timeout)
-    scheme, sep, rest = url.partition("://")
-    if not sep:
-        if url.startswith(("/", "./", "../")) or _WINDOWS_PORT.match(url):
-            return SerialTransport(url, url, **serial_args)
-        raise InputError(f"backlight URL {url!r}: expected a device path (/dev/ttyACM0), serial:///dev/ttyACM0, "
-                         "loop://, socket://host:port, rfc2217://host:port, usb:VID:PID or virtual")
-    scheme = scheme.lower()
-    if scheme == "serial":
-        if not rest or rest.startswith("?"):
-            raise InputError(f"backlight URL {url!r}: no device path (serial:///dev/ttyACM0)")
-        return SerialTransport(url, rest, **serial_args)
-    if scheme == "loop":
-        if rest and not rest.startswith("?"):
-            raise InputError(f"backlight URL {url!r}: loop:// takes no address")
-        return SerialTransport(url, url, **serial_args)
-    if scheme in ("socket", "rfc2217"):
-        match = _HOST_PORT.match(rest)
-        if match is None or not 0 < int(match["port"]) < 65536:
-            raise InputError(f"backlight URL {url!r}: expected {scheme}://host:port with a port in 1…65535")
-        return SerialTransport(url, url, **serial_args)
-    raise InputError(f"backlight URL {url!r}: unknown scheme {scheme!r} (serial, loop, socket, rfc2217, usb, "
-                     "virtual)")
+    return SerialTransport(address.url, address.port, baudrate=baudrate, write_timeout=write_timeout,
+                           read_timeout=read_timeout)

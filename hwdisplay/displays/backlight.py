@@ -37,8 +37,8 @@ def grid_positions(rows: int, cols: int, height: int, width: int) -> np.ndarray:
 
 def gaussian_psf(sigma: float, radius: int) -> np.ndarray:
     """A Gaussian PSF ``exp(-r² / 2σ²)`` sampled on ``(2 radius + 1)²`` pixels (unnormalised)."""
-    if not sigma > 0:
-        raise InputError(f"the PSF's sigma must be > 0 pixels, got {sigma}")
+    if not (np.isfinite(sigma) and sigma > 0):
+        raise InputError(f"the PSF's sigma must be a finite number > 0 pixels, got {sigma}")
     d = np.arange(-radius, radius + 1, dtype=np.float64)
     g = np.exp(-0.5 * (d / sigma) ** 2)
     return np.outer(g, g)
@@ -89,6 +89,8 @@ class Backlight:
         needs)."""
         if rows < 1 or cols < 1:
             raise InputError(f"the LED grid must be at least 1x1, got {cols}x{rows}")
+        if not (np.isfinite(sigma) and sigma > 0):
+            raise InputError(f"--psf-sigma must be a finite number > 0 of LED pitches, got {sigma}")
         pitch = max(height / rows, width / cols)
         sigma_px = sigma * pitch
         radius = int(min(np.ceil(3 * sigma_px), max(height, width)))
