@@ -89,14 +89,20 @@ class TimingRecord:
     @staticmethod
     def check_path(path: str | Path) -> None:
         """Raise ``InputError`` unless a timing record may be written to ``path`` (checked before playing):
-        its folder exists, and it is new or an earlier timing record (``timing.json``), never another file."""
+        its folder exists, and it is new or an earlier timing record (JSON with ``interval_mean_s`` and
+        ``timestamps_s``), never another file."""
         path = Path(path)
         if path.is_dir():
             raise InputError(f"--timing {path}: is a directory; give a file name such as {path / 'timing.json'}")
         if not path.resolve().parent.is_dir():
             raise InputError(f"--timing {path}: parent directory {path.resolve().parent} does not exist")
-        if path.exists() and path.name != "timing.json":
-            raise InputError(f"--timing {path}: exists and is not a timing record (timing.json); not overwritten")
+        if path.exists():
+            try:
+                record = json.loads(path.read_text())
+            except (OSError, UnicodeDecodeError, ValueError):
+                record = None
+            if not (isinstance(record, dict) and {"interval_mean_s", "timestamps_s"} <= record.keys()):
+                raise InputError(f"--timing {path}: exists and is not a timing record; not overwritten")
 
     def write(self, path: str | Path) -> None:
         """Write the summary and every timestamp as JSON."""

@@ -208,3 +208,11 @@ def test_bad_animate_options(tmp_path, capsys, args, message):
                  str(out), "--quiet", *args]) == 2
     err = capsys.readouterr().err.strip()
     assert message in err and len(err.splitlines()) == 1 and not out.exists()
+
+
+def test_missing_parent_folders_of_out_are_made_when_the_result_is_written(tmp_path):
+    out = tmp_path / "results" / "run1"
+    code = main(["synth", "--scene", SCENE, "--out", str(out), "--quiet", "--max-iterations", "1"])
+    assert code == 0 and (out / "result.json").is_file()
+    (tmp_path / "file").write_text("")
+    assert main(["synth", "--scene", SCENE, "--out", str(tmp_path / "file" / "x"), "--quiet"]) == 2

@@ -169,6 +169,13 @@ def test_timing_never_overwrites_another_file(result, tmp_path, capsys):
                                      "--record", str(tmp_path / "rec")])
         assert code == 2 and message in err and len(err.splitlines()) == 1
     assert mine.read_text() == "mine" and not (tmp_path / "rec").exists()
+    (tmp_path / "timing.json").write_text("{}")  # the name alone does not make a timing record
+    code, err = run_bad(capsys, ["play", str(result), "--virtual", "--timing", str(tmp_path / "timing.json")])
+    assert code == 2 and "not a timing record" in err
+    again = tmp_path / "t1.json"  # an earlier record, under any name, is replaced
+    for _ in range(2):
+        assert main(["play", str(result), "--virtual", "--frames", "1", "--clock", "simulated",
+                     "--timing", str(again)]) == 0
 
 
 def test_prototype_files_that_are_not_text_or_not_finite_or_miss_a_layer(result, tmp_path, capsys):

@@ -42,7 +42,8 @@ def check_output_path(out: str | Path) -> None:
 
     ``out`` may be new, an empty directory or an earlier result (it holds one of :data:`RECORDS`), which
     the new result replaces; anything else is refused rather than deleted, as are the working directory and
-    its ancestors. Its parent must exist and be writable.
+    its ancestors. Missing parent folders are made when the result is written (:func:`atomic_directory`); the
+    nearest existing one must be a writable directory.
     """
     out = Path(out)
     resolved = out.resolve()
@@ -53,9 +54,9 @@ def check_output_path(out: str | Path) -> None:
     if out.is_dir() and any(out.iterdir()) and not any((out / name).is_file() for name in RECORDS):
         raise InputError(f"--out {out}: is a non-empty directory that holds no hwdisplay result "
                          f"({' or '.join(RECORDS)}); it would be replaced, so name a new or empty directory")
-    parent = resolved.parent
+    parent = next(p for p in resolved.parents if p.exists())
     if not parent.is_dir():
-        raise InputError(f"--out {out}: parent directory {parent} does not exist")
+        raise InputError(f"--out {out}: {parent} is not a directory")
     try:
         Path(tempfile.mkdtemp(prefix=f".{out.name}.check-", dir=parent)).rmdir()
     except OSError as error:
@@ -68,6 +69,7 @@ def atomic_directory(out: str | Path) -> Iterator[Path]:
     out = Path(out)
     check_output_path(out)
     parent = out.resolve().parent
+    parent.mkdir(parents=True, exist_ok=True)
     work = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=parent))
     try:
         yield work
