@@ -22,12 +22,12 @@ from pathlib import Path
 import numpy as np
 
 from drivers.backlight.driver import BacklightDriver
+from drivers.backlight.transport import parse_transport_url
 from drivers.hdr_loop import HdrFlip, HdrPlayback, play_hdr
 from drivers.prototype import BacklightSpec, PanelSpec, Prototype, load_prototype
 from hwdisplay.errors import DeviceError, InputError
 
-__all__ = ["HdrResult", "check_backlight_url", "check_play_options", "open_backlight", "play_result",
-           "read_hdr_result"]
+__all__ = ["HdrResult", "check_play_options", "open_backlight", "play_result", "read_hdr_result"]
 
 PROTOCOLS = ("native", "adalight", "tpm2")
 CLOCKS = ("realtime", "simulated")
@@ -133,19 +133,6 @@ def read_hdr_result(result_dir: str | Path) -> HdrResult:
     return HdrResult(lcd, leds, led_grid, (w, h), meta)
 
 
-def check_backlight_url(url: str) -> None:
-    """Parse a backlight URL as :func:`drivers.backlight.transport.open_transport` does, without opening it.
-
-    Raises
-    ------
-    InputError
-        If ``url`` cannot be parsed (the same message as ``open_transport``'s).
-    """
-    from drivers.backlight.transport import parse_transport_url
-
-    parse_transport_url(url)
-
-
 def check_play_options(prototype: str | Path | Prototype | None, backlight_url: str | None = None,
                        protocol: str | None = None, frames: int | None = None,
                        frame_rate: float | None = None) -> None:
@@ -181,7 +168,7 @@ def check_play_options(prototype: str | Path | Prototype | None, backlight_url: 
             url, where = loaded.backlight.url, f"{loaded.source or 'prototype'} [backlight].url"
     if url is not None:
         try:
-            check_backlight_url(url)
+            parse_transport_url(url)  # as open_transport will, without opening it
         except InputError as error:
             raise InputError(f"{where}: {error}") from None
 

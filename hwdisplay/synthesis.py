@@ -370,7 +370,7 @@ def synthesize(scene: Scene, display: DisplayModel, options: SynthesisOptions,
     result.sample_s, result.optimize_s, result.render_s = sample_s, optimize_s, scene.render_s
     if (options.evaluate == "every" or exact) and result.history:
         result.psnr_db = result.history[-1].psnr_db
-    elif options.evaluate == "final" or exact:
+    elif options.evaluate == "final":
         result.psnr_db = full_psnr()
     if options.evaluate != "none" or exact:  # display-specific measures
         result.evaluation = display.evaluation(lambda i: scene.reference(i) * scale)

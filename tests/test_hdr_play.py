@@ -270,9 +270,9 @@ def test_bad_backlight_urls_are_refused_before_the_result_is_read(tmp_path, url)
 @pytest.mark.parametrize("url", ["virtual", "usb", "usb:16c0:05dc", "/dev/ttyACM0", "COM3", "serial:///dev/ttyACM0",
                                  "loop://", "socket://localhost:5000", "rfc2217://[::1]:4000"])
 def test_good_backlight_urls_pass_the_check(url):
-    from hwdisplay.hdr_play import check_backlight_url
+    from drivers.backlight.transport import parse_transport_url
 
-    check_backlight_url(url)
+    parse_transport_url(url)
 
 
 def test_a_bad_url_in_the_prototype_is_named(result, tmp_path):
