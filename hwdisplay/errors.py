@@ -1,4 +1,4 @@
-"""The one exception type the command line turns into a one-line error message."""
+"""The exception types the command line turns into one-line error messages: bad input and failed devices."""
 
 from __future__ import annotations
 

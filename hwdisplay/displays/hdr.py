@@ -12,12 +12,14 @@ The optimisation (Eq. 12). The LCD is not a free variable: for a given backlight
 closed form, ``ξ_f = clip((l / B - ℓ) / (1 - ℓ), 0, 1)``, and then reproduces the target exactly wherever
 ``ℓ B ≤ l ≤ B``. What is left is a bounded problem in the K LED levels alone::
 
-    min_{0 ≤ ξ_b ≤ 1}  1/|S| Σ_{x ∈ S} (log10(clip(Y(x), ℓB(x), B(x)) + δ) - log10(Y(x) + δ))²  + Γ(ξ_b)
+    min_{0 ≤ ξ_b ≤ 1}  1/N Σ_{x ∈ S} (log10(clip(Y(x), ℓB(x), B(x)) + δ) - log10(Y(x) + δ))²  + Γ(ξ_b)
 
-on a sample S of the pixels (all pixels for ``full``), Y being the target's luminance. The paper writes
+on a sample S of the pixels (all pixels for ``full``), Y being the target's luminance and N the image's
+pixel count. Every term, the temporal one of animations included, is divided by N, so the data term on a
+sample weighs |S|/N of the whole image's against Γ. The paper writes
 the data term as ``‖1 - ξ_f ∘ H ξ_b‖²``, the target normalised to 1 per pixel: the relative error, which
 to first order is this log-luminance error; the log form treats too dark and too bright alike and is what
-``psnr_db`` measures. Γ (``penalty`` weights, documented in :class:`HDRDisplay`) biases towards lower LED
+``psnr_db`` measures. Γ (weights ``power`` and ``smooth``, documented in :class:`HDRDisplay`) biases towards lower LED
 levels (power) and smooth LED patterns. The LCD's rounding to its bit depth enters as its expected error
 where the LCD is not saturated. For animations a temporal term (the spatio-temporal PSF h(x, t) of Eq. 12)
 ties each frame's backlight to its neighbours' where the target is static: jointly over the sequence
@@ -108,8 +110,8 @@ class HDRDisplay(DisplayModel):
     lcd_bits
         Bit depth of the LCD (0: continuous).
     power
-        Weight of the power-saving term of Γ, ``power · mean(ξ_b)``. The default 1e-4 keeps LEDs low where
-        the LCD can open instead, at a cost below 0.05 dB (benchmarks/hdr.py measures it).
+        Weight of the power-saving term of Γ, ``power · mean(ξ_b)`` (0 by default). A small weight keeps
+        LEDs low where the LCD can open instead.
     smooth
         Weight of the smoothness term of Γ, ``smooth · mean((ξ_i - ξ_j)²)`` over neighbouring LEDs.
     temporal
