@@ -136,7 +136,7 @@ def animate(frames: list[Scene], options: SynthesisOptions, temporal: str, filt:
         if temporal == "filtered" and moved:
             rank = display.rank
             weights = np.vstack([filt.own_matrix(rank), np.full((1, rank), 1.0 / rank)])
-            display.set_temporal(weights, _carry(records, filt, rank, with_still=True),
+            display.set_temporal(weights, _carry(records, filt, rank),
                                  np.r_[np.ones(rank), still_weight])
         result = synthesize(frame, display, options, progress=progress)
         if n == 0:
@@ -147,11 +147,12 @@ def animate(frames: list[Scene], options: SynthesisOptions, temporal: str, filt:
     return animation
 
 
-def _carry(records: list[FrameRecord], filt: TemporalFilter, rank: int,
-           with_still: bool) -> Callable[[np.ndarray], np.ndarray]:
-    """``C``: what earlier frames' subframes add to ``P`` at each subframe time of this frame, ``(n, M, c)``
-    (before the first frame, frame 0 cycling). A filter that reaches no earlier frame (``box:K`` with
-    ``K <= M``, a short ``exp``) carries nothing: ``C = 0``."""
+def _carry(records: list[FrameRecord], filt: TemporalFilter, rank: int) -> Callable[[np.ndarray], np.ndarray]:
+    """``C``: what earlier frames' subframes add to ``P`` at each subframe time of this frame (Eq. 10 with
+    the previous frames' contribution subtracted, Sec. 5.3), ``(n, M + 1, c)``: the M subframe times (before
+    the first frame, frame 0 cycling) and the still row, the frame's own average, to which nothing is
+    carried. A filter that reaches no earlier frame (``box:K`` with ``K <= M``, a short ``exp``) carries
+    nothing: ``C = 0``."""
     back = filt.frames_reached(rank)
     n = len(records)
     # frame n - b for b = 1 … back; before the first frame, frame 0: sum the weights of repeated frames
@@ -168,9 +169,7 @@ def _carry(records: list[FrameRecord], filt: TemporalFilter, rank: int,
         else:
             images = np.stack([d.subframes(index) for d in displays], axis=1)  # (rays, b, m', c)
             out = np.einsum("nbmc,ibm->nic", images.astype(np.float64), weights)
-        if with_still:  # the still row: the frame's own average, nothing carried
-            out = np.concatenate([out, np.zeros_like(out[:, :1])], axis=1)
-        return out
+        return np.concatenate([out, np.zeros_like(out[:, :1])], axis=1)  # the still row
 
     return carry
 

@@ -30,7 +30,6 @@ Result directory::
 from __future__ import annotations
 
 import json
-import re
 import time
 import warnings
 from dataclasses import dataclass, field
@@ -44,6 +43,7 @@ from hwdisplay.displays.backlight import Backlight
 from hwdisplay.displays.hdr import HDRDesign, HDRDisplay, luminance, solve_sequence
 from hwdisplay.errors import InputError
 from hwdisplay.io.images import check_finite_nonnegative, read_exr, write_exr, write_png
+from hwdisplay.io.numbered import numbered
 from hwdisplay.scenes.lightfield import LightFieldScene
 from hwdisplay.synthesis import SynthesisOptions, json_ready, synthesize
 
@@ -124,20 +124,9 @@ def resize_target(target: HDRTarget, size: tuple[int, int]) -> HDRTarget:
 def numbered_exrs(folder: Path) -> list[str]:
     """The EXR files of a folder of numbered frames (``frame_000.exr``, ``frame_001.exr``, … — any names
     ending in their number), in order; a gap in the numbering or a repeated number is an error."""
-    numbered: dict[int, Path] = {}
-    for file in folder.iterdir():
-        match = re.search(r"(\d+)$", file.stem)
-        if file.suffix.lower() == ".exr" and match:
-            number = int(match.group(1))
-            if number in numbered:
-                raise InputError(f"{folder}: two frames numbered {number}: {numbered[number].name}, {file.name}")
-            numbered[number] = file
-    if not numbered:
-        raise InputError(f"{folder}: no numbered EXR frames (frame_000.exr, frame_001.exr, …)")
-    missing = sorted(set(range(min(numbered), max(numbered) + 1)) - set(numbered))
-    if missing:
-        raise InputError(f"{folder}: frame numbering has a gap: no frame {missing[0]}")
-    return [str(numbered[n]) for n in sorted(numbered)]
+    files = (f for f in folder.iterdir() if f.suffix.lower() == ".exr")
+    return [str(f) for f in numbered(files, lambda f: f.stem, str(folder),
+                                     "numbered EXR frames (frame_000.exr, frame_001.exr, …)")]
 
 
 def make_backlight(height: int, width: int, leds: tuple[int, int], psf_sigma: float = 1.0,

@@ -15,9 +15,18 @@ import numpy as np
 import pytest
 from ptys import drain
 
-from drivers.backlight.driver import BacklightDriver, LedCountMismatch, power_cap
+from drivers.backlight.driver import BacklightDriver, IncompatibleDevice, LedCountMismatch, power_cap
 from drivers.backlight.emulator import DeviceEmulator
-from drivers.backlight.protocol import SYNC, TYPE_FRAME, crc16_ccitt, make_protocol
+from drivers.backlight.protocol import (
+    HEADER_SIZE,
+    SYNC,
+    TYPE_FRAME,
+    TYPE_HELLO,
+    TYPE_INFO,
+    crc16_ccitt,
+    encode_packet,
+    make_protocol,
+)
 from drivers.backlight.transport import open_transport
 from hwdisplay.errors import DeviceError
 
@@ -269,6 +278,31 @@ def test_no_answer_to_hello_is_a_device_error():
         with pytest.raises(DeviceError, match="did not answer HELLO"):
             BacklightDriver(open_transport(os.ttyname(slave)), make_protocol("native", N), N, retries=1,
                             ack_timeout=0.05)
+    finally:
+        os.close(slave)
+        os.close(master)
+
+
+def test_a_device_of_another_protocol_version_is_refused():
+    """A controller that answers HELLO with INFO of protocol version 2 (this host speaks 1) is refused with
+    the version named, and the transport is closed."""
+    master, slave = os.openpty()
+
+    def device() -> None:  # answer the first HELLO read from the wire
+        got = b""
+        while len(got) < HEADER_SIZE + 2:
+            got += os.read(master, 64)
+        start = got.index(SYNC)
+        ptype, seq = got[start + 2], struct.unpack_from("<H", got, start + 3)[0]
+        assert ptype == TYPE_HELLO
+        os.write(master, encode_packet(TYPE_INFO, seq, struct.pack("<HBBH", N, 16, 2, 500)))
+
+    thread = threading.Thread(target=device, daemon=True)
+    thread.start()
+    try:
+        with pytest.raises(IncompatibleDevice, match="speaks protocol version 2; this host speaks version 1"):
+            BacklightDriver(open_transport(os.ttyname(slave)), make_protocol("native", N), N, ack_timeout=0.5)
+        thread.join(5.0)
     finally:
         os.close(slave)
         os.close(master)

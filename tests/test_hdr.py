@@ -69,6 +69,24 @@ def test_objective_gradient_matches_finite_differences():
         assert d._objective(x + step, design)[0] - value == pytest.approx(grad @ step, rel=1e-3)
 
 
+def test_the_led_solve_never_increases_the_sampled_objective():
+    """Each L-BFGS-B call on Eq. 12 (data term, rounding error and Γ) starts from the current LED levels and
+    ends no higher, on a sample of pixels as on the whole image."""
+    target = interior(36, 64)
+    target = np.minimum(target / np.quantile(luminance(target), 0.99), 1.0)
+    b = Backlight.gaussian(36, 64, 4, 8)
+    rng = np.random.default_rng(2)
+    for index in (np.arange(b.pixels), rng.choice(b.pixels, 500, replace=False)):
+        d = HDRDisplay(target, b, lcd_bits=8, power=1e-3, smooth=1e-2)
+        design = d.prepare(index)
+        values = [d.objective(design, target)]
+        for _ in range(5):
+            d.update(design, target, 3)
+            values.append(d.objective(design, target))
+        assert np.all(np.diff(values) <= 1e-12)
+        assert values[-1] < 0.9 * values[0]
+
+
 # --- claims on real HDR content ---------------------------------------------------------------------------
 
 @pytest.mark.slow

@@ -187,6 +187,26 @@ def test_the_prepass_sets_the_block_mean_and_samples_drop_it_to_the_block_minimu
     assert np.all(display.front[1][~seen] == 0)  # the edge image stays closed where no sample has been
 
 
+@pytest.mark.parametrize("sparsity", [0.0, 1e-3])
+def test_the_update_never_increases_the_sampled_objective(sparsity):
+    """The multiplicative updates of Eq. 13's edge image descend ``Σ_S ‖l - f‖² + λ Σ_S Ξ^(f,2)``: after
+    the first update (which opens the reached pixels and drops step 1 to the block minimum) every further
+    one lowers it or keeps it."""
+    scene = open_scene("builtin:edges?height=48&width=64")
+    display = PixelSharingDisplay(scene.lattice, sparsity=sparsity)
+    display.prepass([np.arange(scene.lattice.size)], scene.reference)
+    rng = np.random.default_rng(4)
+    index = display.companions(rng.choice(scene.lattice.size, 300, replace=False))
+    design, target = display.prepare(index), scene.reference(index)
+    display.update(design, target, 1)
+    values = [display.objective(design, target)]
+    for _ in range(30):
+        display.update(design, target, 1)
+        values.append(display.objective(design, target))
+    assert np.all(np.diff(values) <= 1e-9 * values[0])
+    assert values[-1] < 0.9 * values[0]
+
+
 def test_adaptive_matches_full_on_a_tenth_of_the_pixels_and_its_samples_sit_on_edges():
     """Sec. 5.5: within 0.3 dB of the full solve with at most 30 % of the pixels (measured: 30.08 vs
     30.08 dB on 10 % of the pixels; uniform at 31 %: 21.98 dB)."""

@@ -37,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-from drivers.backlight.protocol import Protocol, Reply, ReplyParser
+from drivers.backlight.protocol import ACK_TIMEOUT_S, MAX_RESENDS, VERSION, Protocol, Reply, ReplyParser
 from drivers.backlight.transport import Transport, TransportLost, TransportTimeout
 from hwdisplay.errors import DeviceError
 
@@ -50,7 +50,12 @@ OK, BAD_CRC, BAD_LENGTH, BAD_TYPE, LED_COUNT, STALE = range(6)
 _NAKS = (BAD_CRC, BAD_LENGTH, BAD_TYPE)
 
 
-class LedCountMismatch(DeviceError):
+class IncompatibleDevice(DeviceError):
+    """The device's INFO does not fit this host: another protocol version or LED count. Fatal at the first
+    HELLO and after a re-open alike."""
+
+
+class LedCountMismatch(IncompatibleDevice):
     """The device reports a different LED count from the prototype's LED grid."""
 
 
@@ -187,13 +192,14 @@ class BacklightDriver:
     Raises
     ------
     DeviceError
-        If the device does not answer HELLO, or answers with a different LED count
-        (:class:`LedCountMismatch`); the transport is closed.
+        If the device does not answer HELLO, or answers with another protocol version or LED count
+        (:class:`IncompatibleDevice`, :class:`LedCountMismatch`); the transport is closed.
     """
 
     def __init__(self, transport: Transport | Callable[[], Transport], protocol: Protocol,
                  led_count: int | None = None, *, max_total: float = 1.0, max_per_led: float = 1.0,
-                 ack_timeout: float = 0.1, retries: int = 3, settle_s: float = 0.5, keepalive_s: float | None = None):
+                 ack_timeout: float = ACK_TIMEOUT_S, retries: int = MAX_RESENDS, settle_s: float = 0.5,
+                 keepalive_s: float | None = None):
         led_count = protocol.led_count if led_count is None else int(led_count)
         if led_count != protocol.led_count:
             raise ValueError(f"protocol encodes {protocol.led_count} LEDs, the driver was given {led_count}")
@@ -452,11 +458,11 @@ class BacklightDriver:
         """After STALE for a seq just numbered: a new session (HELLO resets the device's last seq, PROTOCOL.md).
 
         A device that does not answer is left to the frame's re-sends and ACK timeouts (counted, not fatal);
-        a different LED count is fatal as at the first HELLO.
+        a different LED count or protocol version is fatal as at the first HELLO.
         """
         try:
             self._hello()
-        except LedCountMismatch:
+        except IncompatibleDevice:
             raise
         except DeviceError as error:
             log.warning("backlight re-HELLO after STALE: %s", error)
@@ -543,6 +549,10 @@ class BacklightDriver:
                           f"({self.retries + 1} tries, {wait} s each): not running the native protocol?")
 
     def _check_info(self, info: Reply) -> None:
+        if info.version != VERSION:
+            raise IncompatibleDevice(f"backlight at {self.transport.describe()} speaks protocol version "
+                                     f"{info.version}; this host speaks version {VERSION}: update the firmware "
+                                     "or hwdisplay")
         if info.led_count != self.led_count:
             raise LedCountMismatch(f"backlight at {self.transport.describe()} has {info.led_count} LEDs; "
                                    f"the prototype's LED grid has {self.led_count}")
@@ -568,7 +578,7 @@ class BacklightDriver:
                     self.transport.reopen()
                 self._hello()
                 break
-            except LedCountMismatch:
+            except IncompatibleDevice:
                 raise
             except (DeviceError, OSError) as again:
                 log.debug("backlight re-open %d failed: %s", tries, again)

@@ -105,7 +105,6 @@ def load_core() -> ctypes.CDLL:
                 "hdrled_crc16": ([u8p, ctypes.c_size_t], u16),
                 "hdrled_led_count": ([p], u16),
                 "hdrled_shown": ([p], ctypes.POINTER(u16)),
-                "hdrled_shown_seq": ([p], u16),
                 "hdrled_is_blank": ([p], ctypes.c_int),
                 "hdrled_has_pending": ([p], ctypes.c_int),
                 "hdrled_counter": ([p, ctypes.c_int], u32),
@@ -158,10 +157,6 @@ class Core:
     @property
     def shown(self) -> np.ndarray:
         return np.ctypeslib.as_array(self.lib.hdrled_shown(self._ptr), (self.led_count,)).copy()
-
-    @property
-    def shown_seq(self) -> int:
-        return self.lib.hdrled_shown_seq(self._ptr)
 
     @property
     def blank(self) -> bool:

@@ -352,7 +352,6 @@ class _Workspace:
         self.other = np.empty((rays, k), dtype=dtype)
         self.estimate = np.empty((rays, k), dtype=dtype)
         self.weighted = np.empty((2, rays, k), dtype=dtype)
-        self.channels = channels
         #: ``(k, k)``: ``M Σ_i W_im W_im'`` per channel (the mean over subframes, repeated, for a still frame).
         self.subframe_mean = np.kron(rank * weights.T @ (rows[:, None] * weights), np.eye(channels)).astype(dtype)
         #: ``(T, M)``: ``M r_i W_im``, what maps the targets at T times to each subframe's target.

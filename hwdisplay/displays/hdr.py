@@ -41,6 +41,7 @@ from scipy.spatial import cKDTree
 from hwdisplay.displays.backlight import Backlight
 from hwdisplay.displays.base import DisplayModel
 from hwdisplay.errors import InputError
+from hwdisplay.metrics import psnr_from_mse
 from hwdisplay.rays import RayLattice
 
 #: Brightest and darkest pixels per LED cell in the first sample set (:meth:`HDRDisplay.initial_samples`).
@@ -345,7 +346,7 @@ class HDRDisplay(DisplayModel):
         err = float(np.mean(log_error(emitted, self.target_y, self.floor)))
         norm = float(np.linalg.norm(self.target_y))
         relative = float(np.linalg.norm(emitted - self.target_y) / norm) if norm > 0 else float(np.linalg.norm(emitted))
-        psnr = float("inf") if err <= 0 else float(10 * np.log10(self.psnr_peak ** 2 / err))
+        psnr = psnr_from_mse(err, self.psnr_peak)
         return {"psnr_db": psnr, "relative_error": relative, "backlight_power": float(self._leds.mean())}
 
     def evaluation(self, target) -> dict[str, float]:

@@ -126,6 +126,17 @@ class PlanesScene(Scene):
         return max(disparities), min(disparities)
 
 
+def _three_planes(depth: float, occluder: Mask, card: Mask, velocity: tuple[float, float] = (0.0, 0.0)) -> list[Plane]:
+    """The planes of the built-in light fields, nearest first: a striped occluder at ``+depth`` pixels/view
+    (moving by ``velocity`` image widths per frame), a card with a radial grating at the screen plane and a
+    colour checkerboard background at ``-depth``; ``occluder`` and ``card`` are their outlines."""
+    return [
+        Plane(depth, _stripes(1 / 8, np.array([0.85, 0.35, 0.15])), occluder, velocity),
+        Plane(0.0, _grating(1 / 24, np.array([0.2, 0.7, 0.55]), 0.7), card),
+        Plane(-depth, _checker(12.0, np.array([0.12, 0.1, 0.3]), np.array([0.8, 0.8, 0.65]))),
+    ]
+
+
 def planes4d(views_y: int = 21, views_x: int = 21, height: int = 48, width: int = 64, depth: float = 0.15,
              channels: int = 3, name: str = "builtin:planes") -> PlanesScene:
     """The default 4D scene: a textured background, a textured card and an occluder.
@@ -135,24 +146,16 @@ def planes4d(views_y: int = 21, views_x: int = 21, height: int = 48, width: int 
     there are depth edges between all three and fine texture on each.
     """
     lattice = RayLattice(views_y, views_x, height, width, channels=channels)
-    planes = [
-        Plane(depth, _stripes(1 / 8, np.array([0.85, 0.35, 0.15])), _disc(0.16, (0.17, 0.05))),
-        Plane(0.0, _grating(1 / 24, np.array([0.2, 0.7, 0.55]), 0.7), _box(0.26, 0.2, (-0.06, 0.0))),
-        Plane(-depth, _checker(12.0, np.array([0.12, 0.1, 0.3]), np.array([0.8, 0.8, 0.65]))),
-    ]
-    return PlanesScene(lattice, planes, name)
+    return PlanesScene(lattice, _three_planes(depth, _disc(0.16, (0.17, 0.05)), _box(0.26, 0.2, (-0.06, 0.0))), name)
 
 
 def moving(frames: int = 8, speed: float = 0.02, views_y: int = 9, views_x: int = 9, height: int = 32,
            width: int = 48, depth: float = 0.3, channels: int = 3, name: str = "builtin:moving") -> PlanesScene:
-    """The animated scene: the planes of :func:`planes4d` with the striped occluder moving to the right by
-    ``speed`` image widths per frame (``speed=0``: a static sequence), over ``frames`` frames."""
+    """The animated scene: the planes of :func:`planes4d`, the striped occluder starting at the centre and
+    moving to the right by ``speed`` image widths per frame (``speed=0``: a static sequence), over ``frames``
+    frames."""
     lattice = RayLattice(views_y, views_x, height, width, frames=frames, channels=channels)
-    planes = [
-        Plane(depth, _stripes(1 / 8, np.array([0.85, 0.35, 0.15])), _disc(0.16, (0.0, 0.05)), (speed, 0.0)),
-        Plane(0.0, _grating(1 / 24, np.array([0.2, 0.7, 0.55]), 0.7), _box(0.26, 0.2, (-0.06, 0.0))),
-        Plane(-depth, _checker(12.0, np.array([0.12, 0.1, 0.3]), np.array([0.8, 0.8, 0.65]))),
-    ]
+    planes = _three_planes(depth, _disc(0.16, (0.0, 0.05)), _box(0.26, 0.2, (-0.06, 0.0)), (speed, 0.0))
     return PlanesScene(lattice, planes, name)
 
 
@@ -164,12 +167,7 @@ def slice2d(views: int = 256, width: int = 256, depth: float = 0.05, channels: i
     slopes, textured, with occlusion edges where they cross.
     """
     lattice = RayLattice(1, views, 1, width, channels=channels)
-    planes = [
-        Plane(depth, _stripes(1 / 8, np.array([0.85, 0.35, 0.15])), _box(0.12, 1.0, (0.2, 0.0))),
-        Plane(0.0, _grating(1 / 24, np.array([0.2, 0.7, 0.55]), 0.7), _box(0.22, 1.0, (-0.08, 0.0))),
-        Plane(-depth, _checker(12.0, np.array([0.12, 0.1, 0.3]), np.array([0.8, 0.8, 0.65]))),
-    ]
-    return PlanesScene(lattice, planes, name)
+    return PlanesScene(lattice, _three_planes(depth, _box(0.12, 1.0, (0.2, 0.0)), _box(0.22, 1.0, (-0.08, 0.0))), name)
 
 
 def _edges_texture(s: np.ndarray, t: np.ndarray) -> np.ndarray:

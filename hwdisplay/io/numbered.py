@@ -1,0 +1,47 @@
+"""Numbered frames on disk: files or folders whose names end in their frame number, in order."""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Callable, Iterable
+from pathlib import Path
+
+from hwdisplay.errors import InputError
+
+
+def numbered(entries: Iterable[Path], key: Callable[[Path], str], where: str, what: str) -> list[Path]:
+    """``entries`` ordered by the number that ends ``key(entry)`` (``frame_000``, ``shot7``, …); entries
+    whose key ends in no number are skipped.
+
+    Parameters
+    ----------
+    entries
+        Candidate files or folders.
+    key
+        The part of an entry's name that ends in its number (a file's stem, a folder's name).
+    where
+        What the error messages name first (the folder, or the option that gave it).
+    what
+        What was looked for, for the message when nothing is numbered (``"numbered EXR frames (…)"``).
+
+    Raises
+    ------
+    InputError
+        If no entry is numbered, two share a number, or the numbering has a gap.
+    """
+    found: dict[int, Path] = {}
+    for entry in entries:
+        match = re.search(r"(\d+)$", key(entry))
+        if match:
+            number = int(match.group(1))
+            if number in found:
+                raise InputError(f"{where}: two frames numbered {number}: {found[number].name}, {entry.name}")
+            found[number] = entry
+    if not found:
+        raise InputError(f"{where}: no {what}")
+    first, last = min(found), max(found)
+    missing = sorted(set(range(first, last + 1)) - set(found))
+    if missing:
+        raise InputError(f"{where}: frame numbering has a gap: no frame {missing[0]} between "
+                         f"{found[first].name} and {found[last].name}")
+    return [found[n] for n in range(first, last + 1)]
