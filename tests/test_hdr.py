@@ -12,7 +12,7 @@ from hwdisplay.displays.backlight import Backlight, gaussian_psf, grid_positions
 from hwdisplay.displays.hdr import HDRDisplay, greedy_leds, luminance
 from hwdisplay.errors import InputError
 from hwdisplay.hdr import open_hdr_target, run_hdr, walking_led
-from hwdisplay.io.images import write_exr
+from hwdisplay.io.images import read_exr, read_png_levels, write_exr
 from hwdisplay.scenes.hdr import comet, interior
 from hwdisplay.synthesis import SynthesisOptions
 
@@ -201,6 +201,8 @@ def test_sequence_objective_gradient():
 # --- command line --------------------------------------------------------------------------------------------
 
 def test_hdr_synth_writes_a_result(tmp_path, capsys):
+    """The result directory: the record (beating the greedy baseline), one row of LED levels per frame that
+    follows the moving comet, and the LCD as 16-bit PNG equal to its float EXR."""
     out = tmp_path / "res"
     assert main(["hdr", "synth", "builtin:comet?frames=2&height=36&width=64", "--out", str(out), "--leds", "8x4",
                  "--iterations", "3", "--quiet"]) == 0
@@ -208,9 +210,17 @@ def test_hdr_synth_writes_a_result(tmp_path, capsys):
     assert record["display"] == "hdr" and record["frames"] == 2 and record["led_grid"] == [8, 4]
     for key in ("psnr_db", "relative_error", "backlight_power", "psnr_greedy_db", "walking_led"):
         assert np.isfinite(record[key])
+    assert record["psnr_db"] > record["psnr_greedy_db"] and record["relative_error"] < record["relative_error_greedy"]
     leds = np.loadtxt(out / "leds.csv", delimiter=",")
     assert leds.shape == (2, 32) and leds.min() >= 0 and leds.max() <= 1
-    assert (out / "lcd" / "lcd_001.png").is_file() and (out / "views" / "backlight_000.png").is_file()
+    assert not np.allclose(leds[0], leds[1])  # the comet moved
+    for n in range(2):
+        lcd = read_exr(out / "lcd" / f"lcd_{n:03d}.exr")
+        assert lcd.shape == (36, 64, 3) and lcd.min() >= 0 and lcd.max() <= 1
+        png = read_png_levels(out / "lcd" / f"lcd_{n:03d}.png")
+        assert png.dtype == np.uint16
+        np.testing.assert_array_equal(png, np.rint(lcd * 65535).astype(np.uint16))
+    assert (out / "views" / "backlight_000.png").is_file()
     assert "log-luminance PSNR" in capsys.readouterr().out
 
 
@@ -253,16 +263,28 @@ def test_hdr_synth_then_play_on_the_virtual_panel_with_the_emulated_backlight(tm
 
 
 def test_hdr_play_solves_numbered_exr_frames_first(tmp_path, capsys):
+    """``hdr play FOLDER`` solves the frames as ``hdr synth`` does with its defaults (seeded), then shows
+    them: the emulated backlight receives synth's LED levels, frame by frame, in order."""
+    from drivers.backlight.emulator import DeviceEmulator
+
     frames = comet(frames=3, height=36, width=64)
     folder = tmp_path / "frames"
     folder.mkdir()
     for n, frame in enumerate(frames):
         write_exr(folder / f"frame_{n:03d}.exr", frame)
-    assert main(["hdr", "play", str(folder), "--virtual", "--backlight", "virtual"]) == 0
+    assert main(["hdr", "synth", str(folder), "--out", str(tmp_path / "res"), "--quiet"]) == 0
+    leds = np.loadtxt(tmp_path / "res" / "leds.csv", delimiter=",")
+    with DeviceEmulator(led_count=leds.shape[1], directory=tmp_path) as device:
+        assert main(["hdr", "play", str(folder), "--virtual", "--backlight", device.path]) == 0
+        assert device.wait_for(lambda: device.blanked, timeout=5.0)
+        shown = [f.levels.astype(np.float64) / 65535 for f in device.frames]
     assert "3 frame(s)" in capsys.readouterr().out
+    assert len(shown) == 3
+    for levels, want in zip(shown, leds, strict=True):
+        assert np.max(np.abs(levels - want)) <= 1 / 65535
     (folder / "frame_001.exr").unlink()
     assert main(["hdr", "play", str(folder), "--virtual"]) == 2
-    assert "gap" in capsys.readouterr().err
+    assert "gap: no frame 1 between frame_000.exr and frame_002.exr" in capsys.readouterr().err
 
 
 def test_measured_led_positions_from_the_prototype(tmp_path, capsys):

@@ -267,12 +267,22 @@ def test_bad_backlight_urls_are_refused_before_the_result_is_read(tmp_path, url)
         play_result(missing, proto, backlight_url=url, virtual=True)
 
 
-@pytest.mark.parametrize("url", ["virtual", "usb", "usb:16c0:05dc", "/dev/ttyACM0", "COM3", "serial:///dev/ttyACM0",
-                                 "loop://", "socket://localhost:5000", "rfc2217://[::1]:4000"])
-def test_good_backlight_urls_pass_the_check(url):
+@pytest.mark.parametrize(("url", "kind", "port", "vid_pid"), [
+    ("virtual", "virtual", "", (0, 0)),
+    ("usb", "usb", "", (0x16C0, 0x05DC)),  # the firmware's default VID:PID
+    ("usb:1234:abcd", "usb", "", (0x1234, 0xABCD)),
+    ("/dev/ttyACM0", "serial", "/dev/ttyACM0", (0, 0)),
+    ("COM3", "serial", "COM3", (0, 0)),
+    ("serial:///dev/ttyACM0", "serial", "/dev/ttyACM0", (0, 0)),
+    ("loop://", "serial", "loop://", (0, 0)),
+    ("socket://localhost:5000", "serial", "socket://localhost:5000", (0, 0)),
+    (" rfc2217://[::1]:4000 ", "serial", "rfc2217://[::1]:4000", (0, 0)),
+])
+def test_good_backlight_urls_are_parsed_to_what_is_opened(url, kind, port, vid_pid):
     from drivers.backlight.transport import parse_transport_url
 
-    parse_transport_url(url)
+    address = parse_transport_url(url)
+    assert (address.url, address.kind, address.port, (address.vid, address.pid)) == (url.strip(), kind, port, vid_pid)
 
 
 def test_a_bad_url_in_the_prototype_is_named(result, tmp_path):

@@ -53,14 +53,37 @@ def test_observer_on_the_played_8_bit_panels_within_0_1_db(solved):
     assert abs(quality.psnr_db - result.psnr_db) < 0.1
 
 
-def test_an_eye_between_two_views_sees_between_them(solved):
+def _eye_reference(display, lattice, eye_y: float, eye_x: float) -> np.ndarray:
+    """numpy's view for an eye at a fractional view position: each layer crossed at ``x + d_n ν``, rounded
+    half to even to a layer pixel (as ``LayerStack.crossings``), the product over layers averaged over M."""
+    config = display.config()
+    layers = display.layers()
+    (my, mx), scale = config["margin"], config["layer_scale"]
+    nu_y, nu_x = eye_y - (lattice.views_y - 1) / 2, eye_x - (lattice.views_x - 1) / 2
+    y, x = np.mgrid[0:lattice.height, 0:lattice.width]
+    product = 1.0
+    for name, depth in zip(("front", "back"), config["layer_depths"], strict=True):
+        layer = layers[name]
+        col = np.clip(np.rint((x + mx + depth * nu_x + 0.5) * scale - 0.5), 0, layer.shape[2] - 1).astype(int)
+        row = np.clip(np.rint((y + my + depth * nu_y + 0.5) * scale - 0.5), 0, layer.shape[1] - 1).astype(int)
+        product = product * layer[:, row, col]
+    return product.mean(axis=0)
+
+
+def test_an_eye_between_views_sees_the_rays_of_its_own_position(solved):
+    """A fractional eye position crosses the layers at its own ``x + d ν``: the observer equals numpy there,
+    not the nearest view's."""
     scene, display, _ = solved
     layers = display.layers()
     with Observer(scene.lattice, LayerGeometry.from_config(display.config()), [layers["front"], layers["back"]]) as obs:
-        left, right, middle = obs.view(10, 10), obs.view(10, 11), obs.view(10, 10.5)
-    assert np.all(np.isfinite(middle)) and middle.min() >= 0 and middle.max() <= 1
-    # each pixel of the in-between eye shows what one of the two neighbours' geometry selects per layer
-    assert np.mean(np.abs(middle - left)) < np.mean(np.abs(right - left)) + 1e-6
+        for eye_y, eye_x in [(10.0, 16.3), (3.7, 18.9), (0.2, 1.45)]:
+            middle = obs.view(eye_y, eye_x)
+            np.testing.assert_allclose(middle, _eye_reference(display, scene.lattice, eye_y, eye_x), atol=1e-5)
+        left, middle, right = obs.view(10, 13), obs.view(10, 13.4), obs.view(10, 14)
+    # ν_x = 3, 3.4, 4: both layers are crossed 0.45, 0.51 and 0.6 pixels off, so the eye at 13.4, nearer to
+    # view 13, already meets the layer pixels of view 14: it is not snapped to the nearest view
+    assert np.mean(np.abs(middle - left)) > 1e-3
+    np.testing.assert_allclose(middle, right, atol=1e-6)
 
 
 def test_layer_count_must_match_the_depths():

@@ -57,13 +57,26 @@ def test_play_virtual_observe_reports_perceived_psnr(result, capsys):
 
 
 def test_play_with_a_prototype_on_the_virtual_panel(result, tmp_path):
+    """A prototype of 6-bit, 120 Hz panels: what the virtual panels scan out is the 6-bit reference scanout
+    of the sent subframes (64 levels, dithered), and the timing record has the prototype's rate."""
     h, w = json.loads((result / "result.json").read_text())["display_config"]["layer_shape"]
     proto = tmp_path / "p.toml"
     proto.write_text("".join(f"[[panels]]\nname = '{n}'\nresolution = [{w}, {h}]\nrefresh_hz = 120\nbit_depth = 6\n"
                              for n in ("front", "back")))
-    assert main(["play", str(result), "--virtual", "--prototype", str(proto), "--frames", "2",
-                 "--clock", "simulated", "--timing", str(tmp_path / "t.json")]) == 0
+    record = tmp_path / "record"
+    assert main(["play", str(result), "--virtual", "--prototype", str(proto), "--frames", "2", "--record",
+                 str(record), "--clock", "simulated", "--timing", str(tmp_path / "t.json")]) == 0
     assert json.loads((tmp_path / "t.json").read_text())["refresh_hz"] == 120
+    sequence = read_result_layers(result)
+    six = PanelCalibration(bits=6)
+    index = json.loads((record / "index.json").read_text())
+    assert len(index) == 2 * 3
+    for entry in index:
+        for name in ("front", "back"):
+            shown = read_png_levels(record / f"{name}_{entry['flip']:06d}.png")
+            sent = sequence.get(name, entry["frame"], entry["subframe"])
+            np.testing.assert_array_equal(shown, six.scanout(sent, sent.shape[:2]))
+            assert np.unique(shown).size <= 64
 
 
 def run_bad(capsys, args):

@@ -78,12 +78,22 @@ def test_seeded_runs_repeat_and_different_seeds_differ():
 
 
 def test_chains_persist_and_restart_where_acceptance_drops():
+    """Sec. 4.2: a chain whose acceptance over a call falls below the threshold is re-seeded uniformly; the
+    others go on, so the next call starts exactly where the last one left every chain."""
     sampler = MetropolisSampler(LATTICE, chains=300, chain_length=10, epsilon=0.0, restart_below=0.99, seed=3)
-    sampler.sample(bump_residual(LATTICE), 10**6)
+    first = sampler.sample(bump_residual(LATTICE), 10**6)
+    assert 0 < first.restarts < 300  # some chains were rejected at least once (below 99 %), others never
     kept = sampler.positions.copy()
-    flat = sampler.sample(lambda i: np.ones(i.size), 10**6)  # flat residual: every proposal accepted
-    assert flat.acceptance == 1.0 and flat.restarts == 0
-    assert not np.array_equal(kept, sampler.positions)  # chains moved on from where they were
+    asked = []
+
+    def flat(index):  # every proposal accepted
+        asked.append(index.copy())
+        return np.ones(index.size)
+
+    second = sampler.sample(flat, 10**6)
+    assert second.acceptance == 1.0 and second.restarts == 0
+    assert np.array_equal(asked[0], sampler._index(kept))  # line 2: the residual where each chain stood
+    assert not np.array_equal(kept, sampler.positions)  # and from there the chains moved on
 
 
 def test_proposals_stay_in_the_lattice_and_respect_the_budget():
@@ -96,6 +106,7 @@ def test_proposals_stay_in_the_lattice_and_respect_the_budget():
     batch = sampler.sample(residual, max_proposals=120)
     assert batch.proposals == 50  # the 50 current rays and 1 step of 50 chains fit in 120
     allp = np.concatenate(seen)
+    assert allp.size == 100 <= 120  # what was rendered: the chains' rays and their one step
     assert allp.min() >= 0 and allp.max() < lattice.size
     assert sampler.sample(residual, max_proposals=0).index.size == 0
 

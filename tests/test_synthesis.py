@@ -83,12 +83,25 @@ def test_seeded_runs_are_identical():
     assert np.array_equal(a.display.front, b.display.front)
 
 
-def test_epsilon_zero_and_a_single_ray_budget():
-    result = run(method="adaptive", samples_per_iteration=200, max_iterations=2, epsilon=0.0)
-    assert result.sample_index.size > 0
-    tiny = run("builtin:slice2d?views=2&width=2", method="adaptive", samples_per_iteration=1,
-               chain_length=1, max_iterations=3, validation_rays=1)
-    assert tiny.rays_total == 4 and np.isfinite(tiny.psnr_estimate_db)
+def test_epsilon_zero_keeps_every_residual_and_the_run_improves():
+    """ε = 0 (Algorithm 3, line 8): any ray with a residual may be moved to; the run stays finite, within
+    bounds, and its estimate rises over the iterations."""
+    result = run(method="adaptive", samples_per_iteration=200, max_iterations=4, epsilon=0.0)
+    estimates = [h.psnr_estimate_db for h in result.history]
+    assert np.all(np.isfinite(estimates)) and estimates[-1] > estimates[0] + 1
+    for layer in result.display.parameters().values():
+        assert np.all(np.isfinite(layer)) and layer.min() >= 0 and layer.max() <= 1
+
+
+def test_a_single_sampled_ray_is_fitted_exactly():
+    """A ray budget of 2 rays with 1 for validation leaves one ray in the solve: the chain's seed is
+    rendered and recorded, and the layers reproduce that ray (within bounds)."""
+    tiny = run("builtin:slice2d?views=2&width=2", method="adaptive", samples_per_iteration=1, chain_length=1,
+               max_iterations=3, validation_rays=1, ray_budget=0.5)
+    s = tiny.summary()
+    assert (tiny.rays_total, s["rays_rendered"], s["rays_used"]) == (4, 2, 1)
+    index = tiny.sample_index
+    np.testing.assert_allclose(tiny.display.forward(index), tiny.scene.reference(index) * tiny.scale, atol=2e-3)
     for layer in tiny.display.parameters().values():
         assert np.all(np.isfinite(layer)) and layer.min() >= 0 and layer.max() <= 1
 

@@ -53,7 +53,7 @@ class Scene(ABC):
         found, values = self.cache.lookup(unique)
         missing = unique[~found]
         if missing.size:
-            fresh = np.asarray(self._radiance(missing), dtype=np.float32).reshape(missing.size, -1)
+            fresh = np.asarray(self._radiance(missing), dtype=np.float32).reshape(missing.size, self.lattice.channels)
             values[~found] = fresh
             self.cache.add(missing, fresh)
             self.rays_rendered += missing.size
@@ -63,7 +63,7 @@ class Scene(ABC):
     def reference(self, index: np.ndarray) -> np.ndarray:
         """Ground-truth radiance of rays, neither cached nor counted here (evaluation, pre-passes)."""
         index = self.lattice.check(index)
-        return np.asarray(self._radiance(index), dtype=np.float32).reshape(index.size, -1)
+        return np.asarray(self._radiance(index), dtype=np.float32).reshape(index.size, self.lattice.channels)
 
     def peak(self) -> float | None:
         """The largest radiance of the target if known without rendering it, else ``None``."""
