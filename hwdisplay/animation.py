@@ -151,7 +151,7 @@ def _carry(records: list[FrameRecord], filt: TemporalFilter, rank: int) -> Calla
     """``C``: what earlier frames' subframes add to ``P`` at each subframe time of this frame (Eq. 10 with
     the previous frames' contribution subtracted, Sec. 5.3), ``(n, M + 1, c)``: the M subframe times (before
     the first frame, frame 0 cycling) and the still row, the frame's own average, to which nothing is
-    carried. A filter that reaches no earlier frame (``box:K`` with ``K <= M``, a short ``exp``) carries
+    carried. A filter that reaches no earlier frame (``box:1``, an ``exp`` shorter than a subframe) carries
     nothing: ``C = 0``."""
     back = filt.frames_reached(rank)
     n = len(records)

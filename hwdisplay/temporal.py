@@ -105,13 +105,13 @@ class TemporalFilter:
         return np.where(inside, self.taps[np.clip(lag, 0, self.length - 1)], 0.0)
 
     def own_matrix(self, rank: int) -> np.ndarray:
-        """``W``, ``(M, M)``: the weight of a frame's subframe m in ``P`` at the frame's subframe time i,
+        """``W``, ``(M, M)`` (Eq. 10): the weight of a frame's subframe m in ``P`` at the frame's subframe time i,
         ``W_im = g_{i - m}`` (lower triangular: a subframe is seen from when it is shown)."""
         i, m = np.mgrid[0:rank, 0:rank]
         return self._tap(i - m)
 
     def carry_matrix(self, rank: int, frames_back: int) -> np.ndarray:
-        """``(M, frames_back, M)``: the weight of subframe m' of frame ``n - b`` (index ``b - 1``) in ``P`` at
+        """``(M, frames_back, M)`` (Eq. 10): the weight of subframe m' of frame ``n - b`` (index ``b - 1``) in ``P`` at
         subframe time i of frame n, ``g_{b M + i - m'}``."""
         i, b, m = np.mgrid[0:rank, 1 : frames_back + 1, 0:rank]
         return self._tap(b * rank + i - m)
@@ -121,7 +121,8 @@ class TemporalFilter:
         return int(np.ceil((self.length - 1) / rank))
 
     def perceived(self, images: np.ndarray, rank: int) -> np.ndarray:
-        """``P(s)`` for the subframe images ``(S, ...)`` of a sequence of frames of ``rank`` subframes.
+        """``P(s) = Σ_j g_j I(s - j)``, Eq. 10's ``g(t) ⊗``, for the subframe images ``(S, ...)`` of a sequence
+        of frames of ``rank`` subframes.
 
         Before the first subframe the eye is taken to have watched frame 0 (its M subframes cycling), as
         when a still frame precedes the animation.

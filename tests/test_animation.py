@@ -147,11 +147,23 @@ def test_bad_sequences_are_clear_errors_before_any_work(tmp_path, capsys):
 
 @pytest.mark.parametrize("spec", ["box:1", "exp:1e-30"])
 def test_a_filter_that_reaches_no_earlier_frame_is_solved(tmp_path, spec):
-    """``box:1`` or a tiny ``exp`` sees only the current subframe: nothing is carried from earlier frames."""
+    """``box:1`` or a tiny ``exp`` sees only the current subframe: the carry of earlier frames is zero at
+    every subframe time (and the still row), where ``box:5`` carries something; the command line runs."""
     assert TemporalFilter.parse(spec, 3).frames_reached(3) == 0
+    scene = "builtin:moving?frames=2&views_y=3&views_x=3&height=16&width=16"
+    options = SynthesisOptions(method="adaptive", samples_per_iteration=500, max_iterations=2, seed=0)
+    carried = {}
+    for name in (spec, "box:5"):
+        run = animate(open_sequence(scene), options, "filtered", TemporalFilter.parse(name, 3),
+                      lambda s: DualLayerDisplay.for_scene(s, seed=0))
+        display = run.frames[1].display
+        index = np.arange(display.lattice.size)
+        carried[name] = display.carry(index)
+        assert carried[name].shape == (index.size, 4, 3)
+    assert np.all(carried[spec] == 0) and carried["box:5"][:, 0].max() > 0.05
     out = tmp_path / "anim"
-    assert main(["animate", "--scene", "builtin:moving?frames=2&views_y=3&views_x=3&height=16&width=16",
-                 "--out", str(out), "--max-iterations", "2", "--quiet", "--filter", spec]) == 0
+    assert main(["animate", "--scene", scene, "--out", str(out), "--max-iterations", "2", "--quiet", "--filter",
+                 spec]) == 0
     metrics = json.loads((out / "result.json").read_text())["metrics"]
     assert metrics["temporal_model"] == [False, True]
     assert all(np.isfinite(metrics["subframe_psnr_db"])) and len(metrics["subframe_psnr_db"]) == 6

@@ -11,6 +11,8 @@ import pytest
 
 from hwdisplay.cli import main
 from hwdisplay.io.images import read_exr, read_png, write_exr
+from hwdisplay.metrics import psnr
+from hwdisplay.scenes import open_scene
 
 HISTORY_KEYS = {"iteration", "rays_rendered", "rays_used", "psnr_estimate_db", "psnr_db", "elapsed_s"}
 SCENE = "builtin:planes?views_y=3&views_x=3&height=16&width=20"
@@ -57,9 +59,19 @@ def test_rerun_replaces_a_result_atomically(tmp_path):
 
 
 def test_2d_slice_writes_epipolar_images(tmp_path):
-    code, out = synth(tmp_path, scene="builtin:slice2d?views=16&width=40")
+    """A 2D slice's views are epipolar images, views × pixels: the target's is the scaled scene (rows shift
+    from view to view), and the perceived one against it gives the recorded PSNR (to 8-bit rounding)."""
+    spec = "builtin:slice2d?views=16&width=40"
+    code, out = synth(tmp_path, "--evaluate", scene=spec)
     assert code == 0
-    assert read_png(out / "views" / "perceived_epi.png").shape == (16, 40, 3)
+    record = json.loads((out / "result.json").read_text())
+    perceived, target = (read_png(out / "views" / f"{k}_epi.png") for k in ("perceived", "target"))
+    assert perceived.shape == target.shape == (16, 40, 3)
+    scene = open_scene(spec)
+    want = scene.reference(np.arange(scene.lattice.size)).reshape(16, 40, 3) * record["target_scale"]
+    np.testing.assert_allclose(target, want, atol=0.01)
+    assert not np.allclose(target[0], target[-1], atol=0.05)  # the views see the planes shifted
+    assert psnr(perceived.reshape(-1, 3), target.reshape(-1, 3)) == pytest.approx(record["psnr_db"], abs=0.3)
 
 
 @pytest.mark.parametrize("args, message", [

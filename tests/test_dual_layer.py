@@ -117,7 +117,19 @@ def test_nonsensical_display_options(kwargs, message):
 
 
 def test_half_resolution_layers():
+    """Layers at half the target's resolution: a ray meets layer pixel ``rint((x + margin + d ν + ½) s - ½)``
+    (Eq. 8 with the scale s = ½), so two target pixels share one layer pixel along each axis, and a view
+    shifts the front and back layers' pixels in opposite directions."""
     display = DualLayerDisplay(LATTICE, layer_scale=0.5)
     assert display.margin == (1, 1) and display.layer_shape == (7, 9)  # (12 + 2, 16 + 2) / 2
+    assert display.stack.depths == (0.5, -0.5)
     front, back = display.layer_pixels(ALL)
     assert front.max() < 63 and back.max() < 63
+    pairs = [0, 1, 1, 2, 2, 3, 3, 4, 4, 5, 5, 6, 6, 7, 7, 8]
+    front, back = display.layer_pixels(LATTICE.view_indices(0, 1, 2))  # the central view, ν = 0
+    np.testing.assert_array_equal(front.reshape(12, 16) % 9, np.tile(pairs, (12, 1)))
+    np.testing.assert_array_equal(front.reshape(12, 16) // 9, np.tile(pairs[:12], (16, 1)).T)
+    np.testing.assert_array_equal(back, front)
+    front, back = display.layer_pixels(LATTICE.view_indices(0, 0, 0))  # ν = (-1, -2): x ∓ 1 on the layers
+    np.testing.assert_array_equal(front.reshape(12, 16)[0] % 9, np.repeat(np.arange(8), 2))
+    np.testing.assert_array_equal(back.reshape(12, 16)[0] % 9, np.repeat(np.arange(1, 9), 2))

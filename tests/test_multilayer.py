@@ -126,7 +126,12 @@ def test_a_light_field_file(tmp_path):
     tiled = views.transpose(0, 2, 1, 3, 4).reshape(lat.views_y * lat.height, lat.views_x * lat.width, 3)
     write_exr(tmp_path / "lf.exr", tiled, {"views_y": 5, "views_x": 5})
     out = tmp_path / "stack"
-    assert main(["synth", "--display", "multilayer", "--scene", str(tmp_path / "lf.exr"), "--layer-depths=0.15,0,-0.15",
-                 "--layers", "3", "--method", "full", "--max-iterations", "2", "--evaluate", "final", "--out", str(out),
-                 "--quiet"]) == 0
-    assert json.loads((out / "result.json").read_text())["psnr_db"] > 22
+    common = ["synth", "--display", "multilayer", "--scene", str(tmp_path / "lf.exr"), "--layer-depths=0.15,0,-0.15",
+              "--layers", "3", "--evaluate", "final", "--quiet"]
+    assert main([*common, "--method", "full", "--max-iterations", "2", "--out", str(out)]) == 0
+    full = json.loads((out / "result.json").read_text())
+    assert full["psnr_db"] > 22 and full["display_config"]["layer_depths"] == [0.15, 0.0, -0.15]
+    assert main([*common, "--method", "adaptive", "--ray-budget", "0.3", "--out", str(tmp_path / "adaptive")]) == 0
+    adaptive = json.loads((tmp_path / "adaptive" / "result.json").read_text())
+    assert adaptive["rays_rendered"] <= 0.3 * adaptive["rays_total"] == 0.3 * 5 * 5 * 16 * 24
+    assert adaptive["psnr_db"] > full["psnr_db"] - 1.0

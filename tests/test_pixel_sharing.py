@@ -207,7 +207,7 @@ def test_the_update_never_increases_the_sampled_objective(sparsity):
     assert values[-1] < 0.9 * values[0]
 
 
-def test_adaptive_matches_full_on_a_tenth_of_the_pixels_and_its_samples_sit_on_edges():
+def test_adaptive_matches_full_within_30_percent_of_the_pixels_and_its_samples_sit_on_edges():
     """Sec. 5.5: within 0.3 dB of the full solve with at most 30 % of the pixels (measured: 30.08 vs
     30.08 dB on 10 % of the pixels; uniform at 31 %: 21.98 dB)."""
     scene = open_scene("builtin:edges")

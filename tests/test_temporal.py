@@ -99,4 +99,10 @@ def test_perceived_matches_the_sum_over_earlier_subframes(spec):
         for j, g in enumerate(f.taps):
             want[s] += g * (images[s - j] if s - j >= 0 else images[(s - j) % rank])
     np.testing.assert_allclose(f.perceived(images, rank=rank), want)
-    assert f.frames_reached(rank) == int(np.ceil((f.length - 1) / rank))
+
+
+@pytest.mark.parametrize(("spec", "frames"), [("box:1", 0), ("box:2", 1), ("box:3", 1), ("box:4", 1), ("box:5", 2),
+                                              ("box:7", 2), ("box:8", 3), ("exp:1e-30", 0)])
+def test_frames_reached_counts_the_earlier_frames_the_taps_touch(spec, frames):
+    """At subframe time 0 of a frame of M = 3 subframes, a filter of K taps reaches K - 1 subframes back."""
+    assert TemporalFilter.parse(spec, rank=3).frames_reached(3) == frames

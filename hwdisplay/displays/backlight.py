@@ -119,12 +119,13 @@ class Backlight:
         return np.maximum(signal.fftconvolve(self._impulses(levels), self.psf, mode="same"), 0.0)
 
     def adjoint(self, image: np.ndarray) -> np.ndarray:
-        """``Hᵀ g`` for a per-pixel image g ``(height, width)``: the correlation of g with h at each LED."""
+        """``Hᵀ g`` for a per-pixel image g ``(height, width)``: the correlation of g with h at each LED (for
+        the gradient of Eq. 12 in ξ_b)."""
         correlated = signal.fftconvolve(np.asarray(image, dtype=np.float64), self.psf[::-1, ::-1], mode="same")
         return correlated[self.positions[:, 0], self.positions[:, 1]]
 
     def rows(self, pixels: np.ndarray) -> sparse.csr_matrix:
-        """The rows of H for flat pixel indices ``pixels``: a sparse ``(n, K)`` matrix (the LEDs within the
+        """The rows of H (Eq. 12) for flat pixel indices ``pixels``: a sparse ``(n, K)`` matrix (the LEDs within the
         PSF's reach of each pixel)."""
         pixels = np.asarray(pixels, dtype=np.int64)
         yx = np.stack(np.divmod(pixels, self.width), axis=1)

@@ -185,7 +185,8 @@ class HDRDisplay(DisplayModel):
         return 1.0
 
     def lcd_for(self, target: np.ndarray, backlight: np.ndarray) -> np.ndarray:
-        """ξ_f in closed form for target values ``(n, C)`` over backlight ``(n,)``, quantised."""
+        """ξ_f in closed form (Eq. 11 solved per pixel, Sec. 5.4) for target values ``(n, C)`` over the
+        backlight ``(n,)``, quantised."""
         with np.errstate(divide="ignore", invalid="ignore"):
             ratio = np.where(backlight[:, None] > 0, target / backlight[:, None], 1.0)
         lcd = np.clip((ratio - self.leakage) / (1.0 - self.leakage), 0.0, 1.0)

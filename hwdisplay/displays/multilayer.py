@@ -114,7 +114,7 @@ class MultilayerDisplay(DisplayModel):
         return np.exp(-self._log_attenuation(index)).astype(np.float32)
 
     def log_target(self, target: np.ndarray) -> np.ndarray:
-        """``b = -log max(l, t_min)``: the target in the log domain, floored."""
+        """``b = -log max(l, t_min)``: the target in the log domain of Eq. 7, floored."""
         return -np.log(np.maximum(np.asarray(target, dtype=np.float64), self.min_transmittance))
 
     def penalty(self, target: np.ndarray, emitted: np.ndarray) -> np.ndarray:
@@ -137,7 +137,8 @@ class MultilayerDisplay(DisplayModel):
         return TomographyDesign(touched, np.stack(local, axis=1).astype(np.intp), order, bounds)
 
     def update(self, design: TomographyDesign, target: np.ndarray, iterations: int) -> None:
-        """SART sweeps over the subsets (the samples only), then write the touched pixels back.
+        """SART sweeps on Eq. 7 over the subsets (the samples only: the modified SART of Sec. 5.1, Algorithm
+        2, line 8), then write the touched pixels back.
 
         For each subset, the residual ``e = b - Σ_n a_n`` of its rays is spread back evenly over the N
         layers they cross and averaged per pixel over the subset's rays through it:
