@@ -216,7 +216,7 @@ def test_core_byte_by_byte_with_garbage_and_resync():
     p = make_protocol("native", 3)
     a, b = np.array([1, 2, 3], np.uint16), np.array([4, 5, 65535], np.uint16)
     lost = bytearray(p.frame(a, 1))
-    del lost[9]  # a byte lost in transit: the packet swallows the next one's start, fails its CRC ...
+    del lost[12]  # a level byte lost in transit: the packet swallows the next one's start, fails its CRC ...
     garbage = b"\x00\xff\xa5Ada\n" + b"\xa5\x5a\x01\x00\x00\xff\xff"  # a false sync with N > 8195
     stream = garbage + bytes(lost) + p.frame(b, 2) + b"\xa5" + p.frame(a, 3, latch=False)
     replies = feed_bytewise(core, stream)
@@ -246,10 +246,38 @@ def test_core_keepalive_and_interbyte_timeouts_on_its_own_clock():
     assert core.blank
     assert ReplyParser().feed(core.feed(packet, 6100)) == [Reply("ack", 3, status=OK)]
     assert core.shown.tolist() == [7, 8]
-    # a false sync in line noise, with a plausible N, holds the parser until the inter-byte timeout
-    assert core.feed(b"\xa5\x5a\x00Ada\n" + p.frame(np.array([1, 1], np.uint16), 4), 7000) == b""
+    # a false sync in line noise, with a FRAME type and a plausible N, holds the parser until the
+    # inter-byte timeout, unless its led_count field disagrees with N (then it is refused at once)
+    noise = b"\xa5\x5a\x01\x07\x00\x07\x00\x00\x02\x00"  # FRAME, N = 7 = 3 + 2 * 2: consistent
+    assert core.feed(noise + p.frame(np.array([1, 1], np.uint16), 4)[:4], 7000) == b""
     assert ReplyParser().feed(core.feed(p.frame(np.array([2, 2], np.uint16), 5), 7100))[0].status == OK
     assert core.shown.tolist() == [2, 2] and core.counters()["abandoned"] == 2
+
+
+def test_core_refuses_a_corrupt_length_at_the_header_and_keeps_the_leds_lit():
+    """One flipped bit in a FRAME's N (67 -> 4163 for 32 LEDs) is refused as soon as the led_count field is
+    in, instead of buffering 4 KB behind it: the next frames show at once and the keep-alive never blanks."""
+    shown = []
+    core = Core(32, keepalive_ms=500, on_show=lambda lv, seq, event: shown.append((seq, event)))
+    p = make_protocol("native", 32)
+    frame = np.full(32, 1000, np.uint16)
+    core.feed(p.frame(frame, 1), 0)
+    bad = bytearray(p.frame(frame, 2))
+    bad[6] ^= 0x10  # N's high byte: 67 + 4096
+    assert struct.unpack_from("<H", bad, 5)[0] == 4163
+    replies = []
+    for k, t in enumerate(range(16, 1000, 16)):  # 60 Hz traffic after the corrupt packet
+        data = bytes(bad) if k == 0 else p.frame(frame + k, 2 + k)
+        replies += ReplyParser().feed(core.feed(data, t))
+        core.tick(t)
+    assert replies[0] == Reply("ack", 2, status=BAD_LENGTH)
+    assert all(r.status == OK for r in replies[1:]) and len(replies) == len(range(16, 1000, 16))
+    assert ("timeout" not in {e for _, e in shown}) and core.counters()["timeout_blanks"] == 0
+    assert [s for s, _ in shown] == [1, *range(3, 2 + len(range(16, 1000, 16)))]
+    for header, status in ((b"\xa5\x5a\x02\x09\x00\x01\x00", BAD_LENGTH),  # LATCH with a payload
+                           (b"\xa5\x5a\x77\x0a\x00\x00\x10", BAD_TYPE)):  # unknown type, N = 4096
+        assert ReplyParser().feed(core.feed(header, 2000)) == [Reply("ack", struct.unpack_from("<H", header, 3)[0],
+                                                                      status=status)]
 
 
 def test_core_seq_wraps():

@@ -122,22 +122,17 @@ static void discard(hdrled_core *c, size_t k, int rejected)
     c->len = j < c->len ? c->len - j : 0;
 }
 
-/* A complete packet with a good CRC: apply it and answer. */
+/* A complete packet with a good CRC and a checked header (check_header): apply it and answer. */
 static void handle(hdrled_core *c, replies *r, uint32_t now_ms)
 {
     const uint8_t type = c->buf[2];
     const uint16_t seq = rd16(c->buf + 3);
-    const uint16_t n = rd16(c->buf + 5);
     const uint8_t *p = c->buf + HDRLED_HEADER;
     uint8_t status = HDRLED_OK;
     uint16_t i, count;
 
     switch (type) {
     case HDRLED_FRAME:
-        if (n < 3 || (uint32_t)n != 3u + 2u * (uint32_t)rd16(p + 1)) {
-            status = HDRLED_BAD_LENGTH;
-            break;
-        }
         count = rd16(p + 1);
         if (count != c->led_count) {
             status = HDRLED_LED_COUNT;
@@ -160,46 +155,27 @@ static void handle(hdrled_core *c, replies *r, uint32_t now_ms)
         }
         break;
     case HDRLED_LATCH:
-        if (n != 0) {
-            status = HDRLED_BAD_LENGTH;
-            break;
-        }
         if (c->has_pending) {
             c->has_pending = 0;
             show(c, c->pending, c->pending_seq);
         }
         break;
     case HDRLED_KEEPALIVE:
-        if (n != 0)
-            status = HDRLED_BAD_LENGTH;
         break;
     case HDRLED_HELLO:
-        if (n != 0) {
-            status = HDRLED_BAD_LENGTH;
-            break;
-        }
         /* a new host session: its seqs start afresh, so forget the last accepted FRAME seq (a restarted
          * host's seq 1 is not STALE) and the previous session's buffered frame; the LEDs keep showing */
         c->have_last_seq = 0;
         c->has_pending = 0;
         break;
-    case HDRLED_BLANK:
-        if (n != 0) {
-            status = HDRLED_BAD_LENGTH;
-            break;
-        }
+    default: /* HDRLED_BLANK */
         c->has_pending = 0;
         show_blank(c, seq, HDRLED_EVENT_BLANK);
-        break;
-    default:
-        status = HDRLED_BAD_TYPE;
         break;
     }
 
     switch (status) {
     case HDRLED_OK: c->counters[HDRLED_CNT_PACKETS_OK]++; break;
-    case HDRLED_BAD_LENGTH: c->counters[HDRLED_CNT_BAD_LENGTH]++; break;
-    case HDRLED_BAD_TYPE: c->counters[HDRLED_CNT_BAD_TYPE]++; break;
     case HDRLED_LED_COUNT: c->counters[HDRLED_CNT_LED_COUNT]++; break;
     case HDRLED_STALE: c->counters[HDRLED_CNT_STALE]++; break;
     default: break;
@@ -219,16 +195,48 @@ static void handle(hdrled_core *c, replies *r, uint32_t now_ms)
     }
 }
 
+/* Whether a packet's header is one the protocol can have, as soon as it can be told: N within the
+ * buffer, 0 for the packets without payload, and for a FRAME consistent with its led_count field (read
+ * once the first 3 payload bytes are in). A corrupt N is thus refused at once instead of buffering up to
+ * 8 KB behind it. Returns HDRLED_OK, a BAD_* status, or -1 when more bytes are needed. */
+static int check_header(const hdrled_core *c)
+{
+    const uint8_t type = c->buf[2];
+    const uint16_t n = rd16(c->buf + 5);
+    if (n > PROTOCOL_MAX_PAYLOAD || n > HDRLED_MAX_PAYLOAD)
+        return HDRLED_BAD_LENGTH;
+    switch (type) {
+    case HDRLED_FRAME:
+        if (n < 3)
+            return HDRLED_BAD_LENGTH;
+        if (c->len < (size_t)HDRLED_HEADER + 3u)
+            return -1;
+        return (uint32_t)n == 3u + 2u * (uint32_t)rd16(c->buf + HDRLED_HEADER + 1) ? HDRLED_OK
+                                                                                   : HDRLED_BAD_LENGTH;
+    case HDRLED_LATCH:
+    case HDRLED_KEEPALIVE:
+    case HDRLED_BLANK:
+    case HDRLED_HELLO:
+        return n == 0 ? HDRLED_OK : HDRLED_BAD_LENGTH;
+    default:
+        return HDRLED_BAD_TYPE;
+    }
+}
+
 /* Consume every complete packet at the front of the buffer. */
 static void parse(hdrled_core *c, replies *r, uint32_t now_ms)
 {
     while (c->len >= HDRLED_HEADER) {
         const uint16_t seq = rd16(c->buf + 3);
         const uint16_t n = rd16(c->buf + 5);
+        const int header = check_header(c);
         size_t total;
-        if (n > PROTOCOL_MAX_PAYLOAD || n > HDRLED_MAX_PAYLOAD) {
-            c->counters[HDRLED_CNT_BAD_LENGTH]++;
-            ack(c, r, seq, HDRLED_BAD_LENGTH);
+        if (header < 0)
+            return;
+        if (header != HDRLED_OK) {
+            /* rescan the rejected packet's bytes for a sync */
+            c->counters[header == HDRLED_BAD_TYPE ? HDRLED_CNT_BAD_TYPE : HDRLED_CNT_BAD_LENGTH]++;
+            ack(c, r, seq, (uint8_t)header);
             discard(c, 1, 1);
             continue;
         }
