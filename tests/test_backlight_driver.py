@@ -394,6 +394,7 @@ def test_8bit_protocols_write_the_exact_bytes(name):
         os.close(slave)
         os.close(master)
     reference = make_protocol(name, n)
+    reference.limit(1.0, 0.9)  # the driver gives its protocol the caps (no 8-bit LED above floor(0.9 · 255))
     expected = b"".join(reference.frame(power_cap(f, n, max_per_led=0.9), 0) for f in wanted) + reference.blank(0)
     assert bytes(got) == expected
     decoded = decode_8bit(name, bytes(got), n)

@@ -142,6 +142,30 @@ def test_dithering_mean_approaches_the_16bit_level(name):
     assert error.max() > 0  # the levels are not all multiples of 257: dithering is what makes the mean right
 
 
+@pytest.mark.parametrize("name", ["adalight", "tpm2"])
+def test_dithered_frames_keep_the_power_caps_on_the_wire(name):
+    """The host's 16-bit cap at half power, dithered to 8 bits: every LED rounds the same way, so without a
+    cap on the wire every other frame would draw 73,728 of the 73,440 steps allowed. Each decoded frame keeps
+    both caps, and the mean over frames stays within one step of what was asked."""
+    from drivers.backlight.driver import power_cap
+
+    count, frames = 576, 64
+    p = make_protocol(name, count)
+    p.limit(0.5, 0.5)
+    rng = np.random.default_rng(5)
+    asked = np.zeros(count)
+    shown = np.zeros(count)
+    for _ in range(frames):
+        levels = power_cap(rng.uniform(0.3, 1.0, count), count, 0.5, 0.5)
+        wire = decode_8bit(name, p.frame(levels, 0), count).astype(np.int64)
+        assert wire.max() <= 127 and wire.sum() <= int(0.5 * 255 * count)
+        asked += levels / 65535
+        shown += wire / 255
+    assert np.abs(shown - asked).max() / frames < 1 / 255
+    flat = power_cap(np.ones(count), count, 0.5, 0.5)  # the audit's case: all LEDs at the cap
+    assert all(decode_8bit(name, p.frame(flat, 0), count).sum() <= 73440 for _ in range(4))
+
+
 def test_blank_resets_the_dither_state():
     p = make_protocol("adalight", 1)
     level = np.array([128], dtype=np.uint16)  # 0.5 of an 8-bit step

@@ -211,6 +211,7 @@ class BacklightDriver:
         self.protocol = protocol
         self.led_count = led_count
         self.max_total, self.max_per_led = float(max_total), float(max_per_led)
+        protocol.limit(self.max_total, self.max_per_led)
         self.ack_timeout, self.retries, self.settle_s = float(ack_timeout), int(retries), float(settle_s)
         self._factory: Callable[[], Transport] | None = None if isinstance(transport, Transport) else transport
         self.transport: Transport = transport if isinstance(transport, Transport) else transport()

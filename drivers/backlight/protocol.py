@@ -98,6 +98,10 @@ class Protocol:
         """The packet asking the device for INFO, or None where the protocol has no replies."""
         return None
 
+    def limit(self, max_total: float, max_per_led: float) -> None:
+        """The power caps as fractions of peak, for protocols whose encoding could exceed them after the
+        host's cap (nothing to do where the 16-bit levels go on the wire as they are)."""
+
     def __repr__(self) -> str:
         return f"{type(self).__name__}(led_count={self.led_count})"
 
@@ -137,6 +141,14 @@ class _EightBitProtocol(Protocol):
     def __init__(self, led_count: int):
         super().__init__(led_count)
         self._error = np.zeros(self.led_count, dtype=np.int64)  # in units of 1/65535 of an 8-bit step
+        self._per_led, self._total = 255, 255 * self.led_count
+
+    def limit(self, max_total: float, max_per_led: float) -> None:
+        """Keep every dithered frame within the power caps on the wire: at most ``floor(max_per_led · 255)``
+        per LED and ``floor(max_total · 255 · K)`` in all (the host's 16-bit cap alone does not bound the
+        8-bit frames, where every LED may round up at once)."""
+        self._per_led = int(np.floor(max_per_led * 255))
+        self._total = int(np.floor(max_total * 255 * self.led_count))
 
     def reset_dither(self) -> None:
         """Forget the carried quantisation errors."""
@@ -147,11 +159,19 @@ class _EightBitProtocol(Protocol):
 
         Each LED's wanted level in 8-bit steps is level × 255 / 65535; the error carried from the previous
         frame is added before rounding, and the new rounding error is carried to the next frame. The mean
-        over F frames of a constant level is therefore within 0.5 / 255 / F of level / 65535.
+        over F frames of a constant level is therefore within 0.5 / 255 / F of level / 65535. Where a frame
+        would break the caps of :meth:`limit`, LEDs are clipped at the per-LED cap and, for the total, the
+        ones that rounded up most step down by one; the carried error is bounded by one step.
         """
         want = self._check_levels(levels).astype(np.int64) * 255 + self._error
-        out = np.clip((want + 32767) // 65535, 0, 255)
-        self._error = want - out * 65535
+        out = np.clip((want + 32767) // 65535, 0, self._per_led)
+        excess = int(out.sum()) - self._total
+        if excess > 0:  # only rounding can do this (the 16-bit frame is capped): at most one step per LED
+            rounded_up = want - out * 65535  # negative where an LED rounded up
+            down = np.argsort(np.where(out > 0, rounded_up, np.iinfo(np.int64).max), kind="stable")[:excess]
+            out[down] -= 1
+        # at most one step carried: what a cap withheld is not made up later in a burst
+        self._error = np.clip(want - out * 65535, -65535, 65535)
         return out.astype(np.uint8)
 
     def _rgb(self, levels: np.ndarray) -> bytes:
