@@ -120,8 +120,13 @@ class HdrPlayback:
         d = self.driver_stats
         if d is None:
             return line + ", virtual backlight (levels recorded)"
-        return (line + f", backlight: {d.sent} frame(s) sent, {d.acknowledged} acknowledged, {d.dropped} dropped, "
-                f"{d.superseded} superseded, {d.capped} power-capped, {d.reconnects} reconnect(s)")
+        line += (f", backlight: {d.sent} frame(s) sent, {d.acknowledged} acknowledged, {d.dropped} dropped, "
+                 f"{d.superseded} superseded, {d.capped} power-capped, {d.reconnects} reconnect(s)")
+        if d.disconnects:
+            line += f"; the backlight link was lost {d.disconnects} time(s), {d.offline_s:.1f} s without it"
+        if not d.online:
+            line += f", and was still lost at the end ({d.last_error})"
+        return line
 
 
 def frame_hold(refresh_hz: float, frame_rate: float | None) -> int:

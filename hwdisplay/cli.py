@@ -8,6 +8,7 @@ line and status 1, after the device was put back in a safe state. ``--debug`` sh
 from __future__ import annotations
 
 import argparse
+import logging
 import signal
 import sys
 import time
@@ -523,12 +524,24 @@ def _one_line_warning(message, category, filename, lineno, line=None) -> str:
     return f"hwdisplay: warning: {message}\n"
 
 
+def _log_as_one_line_warnings(debug: bool) -> None:
+    """The drivers' log records (a backlight lost and re-opened, a sender thread stopped) on standard error
+    as ``hwdisplay: warning: …`` lines, like :func:`warnings.warn`'s; with ``--debug`` also the debug ones."""
+    for name in ("drivers", "hwdisplay"):
+        logger = logging.getLogger(name)
+        handler = logging.StreamHandler(sys.stderr)  # this run's standard error
+        handler.setFormatter(logging.Formatter("hwdisplay: warning: %(message)s"))
+        logger.handlers[:] = [handler]
+        logger.setLevel(logging.DEBUG if debug else logging.WARNING)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``hwdisplay`` console script; returns the exit status."""
     parser = build_parser()
     args = parser.parse_args(argv)
     started = time.perf_counter()
     warnings.formatwarning = _one_line_warning
+    _log_as_one_line_warnings(args.debug)
     # SIGTERM as Ctrl-C: playback restores the desktop and blanks the LEDs, and no partial result is left
     signal.signal(signal.SIGTERM, _interrupt)
     try:

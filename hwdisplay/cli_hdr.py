@@ -4,9 +4,10 @@ LCD on a panel, the LEDs over serial or USB)."""
 from __future__ import annotations
 
 import argparse
+import warnings
 from pathlib import Path
 
-from hwdisplay.errors import InputError
+from hwdisplay.errors import DeviceError, InputError
 
 
 def _leds(text: str) -> tuple[int, int]:
@@ -223,6 +224,13 @@ def _play(args: argparse.Namespace, result: Path) -> int:
     report = play_result(result, args.prototype, backlight_url=args.backlight, protocol=args.protocol,
                          virtual=args.virtual, frames=args.frames, loop=args.loop, frame_rate=args.frame_rate)
     print(f"hdr play: {report.text()}")
+    d = report.driver_stats
+    if d is not None and not d.online:
+        raise DeviceError(f"the backlight was lost and not back when playback ended ({d.last_error}): "
+                          f"{d.offline_s:.1f} s of the LCD were shown without its LEDs")
+    if d is not None and d.disconnects:
+        warnings.warn(f"the backlight link was lost {d.disconnects} time(s) during playback: {d.offline_s:.1f} s "
+                      "of the LCD were shown without its LEDs", stacklevel=1)
     return 0
 
 

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import json
 import os
+import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -106,6 +108,48 @@ def test_native_backlight_and_virtual_lcd_change_together(result, tmp_path):
     s = report.driver_stats
     assert (s.submitted, s.acknowledged, s.dropped) == (F, F, 0) and s.capped >= 1
     assert "3 frame(s)" in report.text() and report.backend in ("osmesa", "egl")
+
+
+@pytest.mark.parametrize("replug", [False, True])
+def test_a_backlight_lost_mid_run_is_reported(result, tmp_path, capsys, replug):
+    """The emulated backlight is unplugged during ``hdr play`` (and, in one case, plugged back in): the
+    summary says how long the LCD was shown without its LEDs; a link still lost at the end is a device error
+    (exit 1), one that came back a one-line warning (exit 0)."""
+    import threading
+
+    from hwdisplay.cli import main
+
+    out, _, _ = result
+    with DeviceEmulator(K, directory=tmp_path) as emu:
+        proto = write_prototype(tmp_path / "p.toml", emu.path)
+        def cable() -> None:  # pulled once the LEDs have shown a few frames; back 0.3 s later
+            emu.wait_frames(3, 10.0)
+            emu.unplug()
+            if replug:
+                time.sleep(0.3)
+                emu.replug()
+
+        threads = [threading.Thread(target=cable)]
+        for t in threads:
+            t.start()
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            code = main(["hdr", "play", str(out), "--prototype", str(proto), "--virtual", "--frame-rate", "20",
+                         "--frames", "48"])
+        for t in threads:
+            t.join()
+    captured = capsys.readouterr()
+    assert "the backlight link was lost 1 time(s)" in captured.out
+    # the driver's log lines are one-line warnings too: lost, and (replugged) re-opened
+    assert "hwdisplay: warning: backlight at serial" in captured.err and " lost (" in captured.err
+    if replug:
+        assert code == 0 and "1 reconnect(s)" in captured.out and "re-opened after" in captured.err
+        assert [str(w.message).split(":")[0] for w in caught] == [
+            "the backlight link was lost 1 time(s) during playback"]
+    else:
+        assert code == 1 and "still lost at the end" in captured.out and not caught
+        assert "device error: the backlight was lost and not back when playback ended" in captured.err
+    assert all(line.startswith("hwdisplay") for line in captured.err.splitlines())
 
 
 def test_an_unreachable_serial_port_fails_before_any_frame(result, tmp_path):

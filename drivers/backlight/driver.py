@@ -87,6 +87,12 @@ class DriverStats:
         Successful re-opens after a disconnect.
     bytes_written : int
         Bytes the transport took.
+    disconnects : int
+        Times the link was lost (each followed by re-opens until it came back or the driver closed).
+    offline_s : float
+        Seconds without a link, the current outage included: frames submitted then never reached the LEDs.
+    online : bool
+        Whether the link is up now (False while re-opening after a disconnect).
     last_error : str or None
         The last error message (disconnect, timeout, NAK, dropped frame).
     """
@@ -102,6 +108,9 @@ class DriverStats:
     write_timeouts: int = 0
     reconnects: int = 0
     bytes_written: int = 0
+    disconnects: int = 0
+    offline_s: float = 0.0
+    online: bool = True
     last_error: str | None = None
 
 
@@ -218,6 +227,7 @@ class BacklightDriver:
         self._keepalive_s = float(protocol.keepalive_interval_s if keepalive_s is None else keepalive_s)
         self._cond = threading.Condition()
         self._stats = DriverStats()
+        self._lost_at: float | None = None  # when the link went down, while it is down
         self._pending: tuple[np.ndarray, bool] | None = None
         self._latch_requested = False
         self._busy = False
@@ -253,7 +263,10 @@ class BacklightDriver:
     def stats(self) -> DriverStats:
         """A snapshot of the counters."""
         with self._cond:
-            return replace(self._stats)
+            if self._lost_at is None:
+                return replace(self._stats)
+            return replace(self._stats, offline_s=self._stats.offline_s + time.monotonic() - self._lost_at,
+                           online=False)
 
     def submit(self, levels: np.ndarray, latch: bool = True) -> None:
         """Hand the sender thread a frame of levels (floats in 0…1, one per LED); never blocks.
@@ -564,7 +577,9 @@ class BacklightDriver:
     def _reconnect(self, error: BaseException) -> None:
         message = f"backlight at {self.transport.describe()} lost ({error}); re-opening every {self.settle_s} s"
         log.warning(message)
-        self._count(message)
+        with self._cond:
+            self._lost_at = time.monotonic()
+            self._bump(message, disconnects=1)
         self._close_transport()
         tries = 0
         while True:
@@ -586,7 +601,8 @@ class BacklightDriver:
                 self._close_transport()
         log.warning("backlight at %s re-opened after %d tries", self.transport.describe(), tries)
         with self._cond:
-            self._bump(reconnects=1)
+            self._bump(reconnects=1, offline_s=time.monotonic() - self._lost_at)
+            self._lost_at = None
             if self._pending is None and self._last_levels is not None:
                 self._pending = (self._last_levels, True)  # the device came back blank: show the newest frame
 
