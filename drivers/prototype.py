@@ -50,6 +50,7 @@ from typing import Any
 
 import numpy as np
 
+from drivers.backlight.protocol import MAX_LEDS
 from drivers.calibration import PanelCalibration, calibration_from_table, load_profile
 from hwdisplay.errors import InputError
 from hwdisplay.io.config import read_csv, read_toml
@@ -373,7 +374,6 @@ def _backlight(table: Any, path: Path, panels: list[PanelSpec]) -> BacklightSpec
         if n != count:
             raise InputError(f"{where}.led_count = {n} but leds = {list(leds)} is {leds[0]} x {leds[1]} = {count} "
                              "LEDs")
-    from drivers.backlight.protocol import MAX_LEDS
 
     if count > MAX_LEDS:
         raise InputError(f"{where}.leds = {list(leds)}: {count} LEDs, the protocol carries at most {MAX_LEDS}")

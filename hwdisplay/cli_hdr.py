@@ -7,6 +7,7 @@ import argparse
 import warnings
 from pathlib import Path
 
+from drivers.backlight.protocol import MAX_LEDS
 from hwdisplay.errors import DeviceError, InputError
 
 
@@ -17,6 +18,9 @@ def _leds(text: str) -> tuple[int, int]:
         raise argparse.ArgumentTypeError(f"expected COLUMNSxROWS, e.g. 32x18, got {text!r}") from None
     if cols < 1 or rows < 1:
         raise argparse.ArgumentTypeError(f"the LED grid needs at least 1x1 LEDs, got {text!r}")
+    if cols * rows > MAX_LEDS:
+        raise argparse.ArgumentTypeError(f"{text}: {cols * rows} LEDs, more than the {MAX_LEDS} a backlight "
+                                         "protocol carries")
     return cols, rows
 
 
@@ -151,6 +155,21 @@ def check_synth_options(args: argparse.Namespace) -> None:
 
 def cmd_hdr_synth(args: argparse.Namespace) -> int:
     """``hwdisplay hdr synth``."""
+    print(f"{_summary(args.method, _solve(args))} -> {args.out}")
+    return 0
+
+
+def _summary(method: str, s: dict) -> str:
+    """The one-line summary of a solve: PSNR, relative error and power against greedy, pixels used, time."""
+    return (f"hdr {method}: log-luminance PSNR {s['psnr_db']:.2f} dB (greedy {s['psnr_greedy_db']:.2f} dB), "
+            f"relative error {s['relative_error']:.4f} (greedy {s['relative_error_greedy']:.4f}), backlight power "
+            f"{100 * s['backlight_power']:.1f}% (greedy {100 * s['backlight_power_greedy']:.1f}%), "
+            f"{100 * s['pixels_used_fraction']:.1f}% of the pixels in the LED subproblem, {s['frames']} frame(s)"
+            + (f", walking-LED {s['walking_led']:.4f}" if s["frames"] > 1 else "") + f", {s['wall_s']:.1f} s")
+
+
+def _solve(args: argparse.Namespace) -> dict:
+    """Solve ``hdr synth``'s targets and write the result directory ``args.out``; return its summary."""
     import sys
 
     from hwdisplay.hdr import check_exposure_warning, open_hdr_target, resize_target, run_hdr, write_hdr_result
@@ -178,21 +197,14 @@ def cmd_hdr_synth(args: argparse.Namespace) -> int:
     run = run_hdr(target, backlight, args.method, args.temporal, options, progress=not args.quiet,
                   power=args.power, smooth=args.smooth, temporal_weight=args.temporal_weight,
                   sequence_iterations=args.sequence_iterations, **display)
-    s = write_hdr_result(run, args.out)
-    print(f"hdr {args.method}: log-luminance PSNR {s['psnr_db']:.2f} dB (greedy {s['psnr_greedy_db']:.2f} dB), "
-          f"relative error {s['relative_error']:.4f} (greedy {s['relative_error_greedy']:.4f}), backlight power "
-          f"{100 * s['backlight_power']:.1f}% (greedy {100 * s['backlight_power_greedy']:.1f}%), "
-          f"{100 * s['pixels_used_fraction']:.1f}% of the pixels in the LED subproblem, {s['frames']} frame(s)"
-          + (f", walking-LED {s['walking_led']:.4f}" if s["frames"] > 1 else "")
-          + f", {s['wall_s']:.1f} s -> {args.out}")
-    return 0
+    return write_hdr_result(run, args.out)
 
 
 def cmd_hdr_play(args: argparse.Namespace) -> int:
     """``hwdisplay hdr play``: a result directory, or frames solved into a temporary one first."""
     import tempfile
 
-    from hwdisplay.hdr_play import check_play_options
+    from hwdisplay.hdr_play import check_devices, check_play_options
 
     if args.prototype is None and not args.virtual:
         raise InputError("--prototype FILE is needed to play on the panels (or use --virtual)")
@@ -202,9 +214,10 @@ def cmd_hdr_play(args: argparse.Namespace) -> int:
     given = Path(args.frames_in[0])
     if len(args.frames_in) == 1 and (given / "result.json").is_file():
         return _play(args, given)
+    check_devices(args.prototype, args.backlight, args.protocol, args.virtual)  # a solve is not thrown away
     with tempfile.TemporaryDirectory(prefix="hwdisplay-hdr-") as work:
         solve = _synth_args(args, Path(work) / "result")
-        cmd_hdr_synth(solve)
+        print(f"{_summary(solve.method, _solve(solve))}; playing it")
         return _play(args, Path(work) / "result")
 
 

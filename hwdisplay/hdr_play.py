@@ -173,6 +173,36 @@ def check_play_options(prototype: str | Path | Prototype | None, backlight_url: 
             raise InputError(f"{where}: {error}") from None
 
 
+def check_devices(prototype: str | Path | Prototype | None, backlight_url: str | None, protocol: str | None,
+                  virtual: bool) -> None:
+    """Reach the devices a playback needs before long work (``hdr play FRAMES`` solves first).
+
+    A live LCD needs a display; the backlight is opened and closed again: with a prototype through
+    :func:`open_backlight` (for the native protocol HELLO is answered and the LED count checked), without one
+    (``--virtual --backlight URL``: the LED grid is the result's, not known yet) its port alone.
+
+    Raises
+    ------
+    DeviceError
+        If there is no display for live panels, or the backlight cannot be reached (the message names it).
+    InputError
+        As :func:`open_backlight`.
+    """
+    from drivers.backlight.transport import open_transport
+    from drivers.gl import require_display
+
+    if not virtual:
+        require_display()
+    if prototype is None:
+        if backlight_url is not None and backlight_url.strip() != "virtual":
+            open_transport(backlight_url).close()
+        return
+    loaded = prototype if isinstance(prototype, Prototype) else load_prototype(prototype)
+    driver = open_backlight(loaded.backlight, backlight_url, protocol)
+    if driver is not None:
+        driver.close()
+
+
 def open_backlight(spec: BacklightSpec, url_override: str | None = None,
                    protocol_override: str | None = None) -> BacklightDriver | None:
     """Open the prototype's LED backlight, before playback.
@@ -193,7 +223,7 @@ def open_backlight(spec: BacklightSpec, url_override: str | None = None,
     Raises
     ------
     InputError
-        If the URL cannot be parsed or the protocol is unknown.
+        If the URL cannot be parsed, the protocol is unknown or cannot carry the LED count.
     DeviceError
         If the port or USB device cannot be reached or opened, or (native) the device does not answer or
         has another LED count; the message names the URL.
@@ -207,10 +237,14 @@ def open_backlight(spec: BacklightSpec, url_override: str | None = None,
         raise InputError(f"--protocol must be one of {', '.join(PROTOCOLS)}, got {protocol!r}")
     if url == "virtual":
         return None
+    try:
+        wire = make_protocol(protocol, spec.led_count)
+    except ValueError as error:  # before the port is opened: nothing to close
+        raise InputError(f"backlight {url}: {error}") from None
     transport = open_transport(url)
     try:
-        return BacklightDriver(transport, make_protocol(protocol, spec.led_count), spec.led_count,
-                               max_total=spec.max_total, max_per_led=spec.max_per_led)
+        return BacklightDriver(transport, wire, spec.led_count, max_total=spec.max_total,
+                               max_per_led=spec.max_per_led)
     except DeviceError as error:
         message = str(error)
         if url not in message and transport.describe() not in message:

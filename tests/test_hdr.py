@@ -262,7 +262,7 @@ def test_hdr_synth_then_play_on_the_virtual_panel_with_the_emulated_backlight(tm
     assert "ttyDOESNOTEXIST" in capsys.readouterr().err
 
 
-def test_hdr_play_solves_numbered_exr_frames_first(tmp_path, capsys):
+def test_hdr_play_solves_numbered_exr_frames_first(tmp_path, capsys, monkeypatch):
     """``hdr play FOLDER`` solves the frames as ``hdr synth`` does with its defaults (seeded), then shows
     them: the emulated backlight receives synth's LED levels, frame by frame, in order."""
     from drivers.backlight.emulator import DeviceEmulator
@@ -282,6 +282,17 @@ def test_hdr_play_solves_numbered_exr_frames_first(tmp_path, capsys):
     assert len(shown) == 3
     for levels, want in zip(shown, leds, strict=True):
         assert np.max(np.abs(levels - want)) <= 1 / 65535
+    # an unreachable backlight or no display for live panels: found before the solve, nothing solved
+    assert main(["hdr", "play", str(folder), "--virtual", "--backlight", "/dev/ttyDOESNOTEXIST"]) == 1
+    captured = capsys.readouterr()
+    assert "ttyDOESNOTEXIST" in captured.err and "log-luminance" not in captured.out
+    for name in ("DISPLAY", "WAYLAND_DISPLAY"):
+        monkeypatch.delenv(name, raising=False)
+    proto = tmp_path / "live.toml"
+    proto.write_text('[[panels]]\nname = "lcd"\nresolution = [64, 36]\n\n[backlight]\nleds = [8, 4]\n')
+    assert main(["hdr", "play", str(folder), "--prototype", str(proto)]) == 1
+    captured = capsys.readouterr()
+    assert "no display" in captured.err and "log-luminance" not in captured.out
     (folder / "frame_001.exr").unlink()
     assert main(["hdr", "play", str(folder), "--virtual"]) == 2
     assert "gap: no frame 1 between frame_000.exr and frame_002.exr" in capsys.readouterr().err

@@ -248,6 +248,23 @@ def test_open_backlight(tmp_path):
             driver.close()
 
 
+def test_a_result_of_more_leds_than_a_protocol_carries_is_one_line(tmp_path, capsys):
+    """An HDR result of 4608 LEDs (hdr synth refuses such a grid now; an older or hand-made result may have
+    it) played on a real transport: one line, exit 2, before the port is opened."""
+    from hwdisplay.cli import main
+
+    out = tmp_path / "many"
+    write_hdr_result(out, frames=1, size=(128, 36), grid=(128, 36))
+    assert main(["hdr", "play", str(out), "--virtual", "--backlight", "loop://", "--frames", "1"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "backlight loop://: LED count 4608: must be an integer from 1 to 4096" in err
+    with pytest.raises(SystemExit) as exit_:  # an option error of the parser
+        main(["hdr", "synth", "builtin:comet?frames=1&height=72&width=128", "--leds", "128x36", "--out",
+              str(tmp_path / "o")])
+    assert exit_.value.code == 2
+    assert "4608 LEDs, more than the 4096 a backlight protocol carries" in capsys.readouterr().err
+
+
 @pytest.mark.parametrize("error", [RuntimeError("boom"), KeyboardInterrupt()])
 def test_an_error_mid_run_blanks_the_leds_and_closes_the_output(result, tmp_path, error):
     from drivers.backlight.driver import BacklightDriver
