@@ -33,6 +33,7 @@ from drivers.timing import TimingRecord
 from hwdisplay.errors import DeviceError, InputError
 
 FULL_SCALE = 65535
+MIN_FRAME_RATE = 1e-3  # frames per second: one frame held for about 17 minutes
 
 
 @dataclass
@@ -135,12 +136,14 @@ def frame_hold(refresh_hz: float, frame_rate: float | None) -> int:
     Raises
     ------
     InputError
-        If ``frame_rate`` is not a positive number.
+        If ``frame_rate`` is not a finite number of at least :data:`MIN_FRAME_RATE`.
     """
     if frame_rate is None:
         return 1
-    if isinstance(frame_rate, bool) or not isinstance(frame_rate, (int, float)) or not frame_rate > 0:
-        raise InputError(f"--frame-rate must be a positive number of frames per second, got {frame_rate!r}")
+    if (isinstance(frame_rate, bool) or not isinstance(frame_rate, (int, float))
+            or not (np.isfinite(frame_rate) and frame_rate >= MIN_FRAME_RATE)):
+        raise InputError(f"--frame-rate must be a finite number of frames per second, at least {MIN_FRAME_RATE:g}, "
+                         f"got {frame_rate!r}")
     return max(1, int(round(refresh_hz / float(frame_rate))))
 
 

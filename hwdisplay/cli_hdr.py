@@ -88,7 +88,8 @@ def add_hdr_parser(sub) -> None:
     p.add_argument("--protocol", choices=("native", "adalight", "tpm2"), default=None,
                    help="LED protocol (default: the prototype's)")
     p.add_argument("--virtual", action="store_true", help="the LCD on the headless virtual panel")
-    p.add_argument("--frames", type=int, default=None, metavar="N", help="frames to show (default: all, once)")
+    p.add_argument("--frames", type=int, default=None, metavar="N",
+                   help="frames to show (default: all, once; a still result on live panels: held until Esc/Q)")
     p.add_argument("--loop", action="store_true", help="repeat until Esc/Q")
     p.add_argument("--frame-rate", type=float, default=None, metavar="HZ",
                    help="animation frames per second (default: one frame per refresh)")

@@ -23,7 +23,7 @@ import numpy as np
 
 from drivers.backlight.driver import BacklightDriver
 from drivers.backlight.transport import parse_transport_url
-from drivers.hdr_loop import HdrFlip, HdrPlayback, play_hdr
+from drivers.hdr_loop import HdrFlip, HdrPlayback, frame_hold, play_hdr
 from drivers.prototype import BacklightSpec, PanelSpec, Prototype, load_prototype
 from hwdisplay.errors import DeviceError, InputError
 
@@ -145,7 +145,8 @@ def check_play_options(prototype: str | Path | Prototype | None, backlight_url: 
     backlight_url, protocol
         ``--backlight`` and ``--protocol`` (``None``: the prototype's).
     frames, frame_rate
-        ``--frames`` (a positive integer) and ``--frame-rate`` (a finite number > 0 of frames per second).
+        ``--frames`` (a positive integer) and ``--frame-rate`` (frames per second, finite, at least
+        :data:`drivers.hdr_loop.MIN_FRAME_RATE`).
 
     Raises
     ------
@@ -154,9 +155,8 @@ def check_play_options(prototype: str | Path | Prototype | None, backlight_url: 
     """
     if frames is not None and (isinstance(frames, bool) or not isinstance(frames, int) or frames < 1):
         raise InputError(f"--frames must be a positive integer, got {frames!r}")
-    if frame_rate is not None and (isinstance(frame_rate, bool) or not isinstance(frame_rate, (int, float))
-                                   or not (np.isfinite(frame_rate) and frame_rate > 0)):
-        raise InputError(f"--frame-rate must be a finite number > 0 of frames per second, got {frame_rate!r}")
+    if frame_rate is not None:
+        frame_hold(1.0, frame_rate)  # its range check, before any work
     if protocol is not None and protocol not in PROTOCOLS:
         raise InputError(f"--protocol must be one of {', '.join(PROTOCOLS)}, got {protocol!r}")
     url, where = backlight_url, "--backlight"
@@ -298,7 +298,8 @@ def play_result(result_dir: str | Path, prototype_path: str | Path | None, backl
     virtual
         Show the LCD on the headless virtual panel (OSMesa, simulated vblank) instead of the monitors.
     frames, loop, frame_rate
-        As :func:`drivers.hdr_loop.play_hdr`.
+        As :func:`drivers.hdr_loop.play_hdr`; on live panels a still result (one frame) without ``frames`` is
+        held until Esc/Q.
     clock
         Virtual panel only: ``realtime`` (the vblank clock follows the wall clock) or ``simulated``.
     on_flip
@@ -327,6 +328,8 @@ def play_result(result_dir: str | Path, prototype_path: str | Path | None, backl
     loaded = None if prototype_path is None else load_prototype(prototype_path)
     check_play_options(loaded, backlight_url, protocol, frames, frame_rate)
     result = read_hdr_result(result_dir)
+    if not virtual and frames is None and result.leds.shape[0] == 1:
+        loop = True  # a still is held on live panels until Esc/Q (as play holds a light field)
     prototype = _virtual_prototype(result) if loaded is None else loaded
     check_result(result, prototype)
     spec = prototype.backlight

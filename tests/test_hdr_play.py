@@ -353,7 +353,7 @@ def test_a_bad_url_in_the_prototype_is_named(result, tmp_path):
         play_result(out, proto, virtual=True)
 
 
-@pytest.mark.parametrize("rate", [float("inf"), float("nan"), 0, -5])
+@pytest.mark.parametrize("rate", [float("inf"), float("nan"), 0, -5, 1e-320, 1e-4])
 def test_frame_rate_must_be_finite_and_positive(result, tmp_path, rate):
     out, _, _ = result
     with pytest.raises(InputError, match="--frame-rate"):

@@ -679,6 +679,47 @@ def test_hdr_play_shows_lcd_frames_in_the_window_and_led_levels_on_the_backlight
     no_hwdisplay_window(xvfb)
 
 
+def test_a_still_hdr_result_is_held_on_the_live_panel_until_esc(xvfb, tmp_path, led_emulator):
+    """One LCD frame and one row of LED levels, played live without --loop or --frames: the window keeps
+    showing the frame and the LEDs stay lit (a still is held, as ``play`` holds a light field) until Esc,
+    which exits 0 and blanks the LEDs. It used to show one refresh and exit."""
+    from drivers.backlight.driver import power_cap
+
+    emu = led_emulator
+    result = tmp_path / "still"
+    lcd, leds = write_hdr_result(result)
+    for f in range(1, HDR_FRAMES):
+        (result / "lcd" / f"lcd_{f:03d}.png").unlink()
+    np.savetxt(result / "leds.csv", leds[:1], delimiter=",", fmt="%.6f")
+    record = json.loads((result / "result.json").read_text())
+    (result / "result.json").write_text(json.dumps({**record, "frames": 1}))
+    prototype = write_hdr_prototype(tmp_path / "hdr.toml", "virtual")
+    expected = load_prototype(prototype).panel("lcd").calibration.scanout(lcd[0], (HEIGHT, WIDTH))
+    proc = start_hdr_play(result, prototype, emu.path, display_env(xvfb))
+    try:
+        [window] = wait_for_windows(xvfb, 1, proc)
+        x, y = HDR_POSITION
+        eventually(lambda: np.array_equal(screenshot(xvfb)[y : y + HEIGHT, x : x + WIDTH], expected) or None,
+                   lambda: "the still LCD frame never appeared")
+        assert emu.wait_frames(1, SHOW_S)
+        time.sleep(1.0)  # many refreshes later: still up, LEDs lit
+        assert proc.poll() is None, proc.communicate()
+        assert np.array_equal(screenshot(xvfb)[y : y + HEIGHT, x : x + WIDTH], expected)
+        assert not emu.blanked
+        assert np.array_equal(emu.levels, power_cap(leds[0], HDR_LEDS, HDR_MAX_TOTAL, HDR_MAX_PER_LED))
+        send_key(xvfb, window, XK_ESCAPE)
+        try:
+            out, err = proc.communicate(timeout=STARTUP_S)
+        except subprocess.TimeoutExpired:
+            pytest.fail("hwdisplay hdr play did not quit on Esc")
+    finally:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)
+        stop(proc)
+    assert proc.returncode == 0, f"exit {proc.returncode}: {out}{err}"
+    assert emu.wait_for(lambda: emu.blanked, 3.0) and emu.blanks[-1].reason == "blank"
+
+
 def test_hdr_play_with_a_missing_backlight_fails_naming_it_and_opens_no_window(xvfb, tmp_path):
     result = tmp_path / "result"
     write_hdr_result(result)
