@@ -186,11 +186,19 @@ class PanelCalibration:
         return cv2.warpPerspective(out, centred, (source_shape[1], source_shape[0]), flags=cv2.INTER_LINEAR)
 
 
+GAMMA_RANGE = (0.1, 10.0)  # panels are about 1.8-2.6; outside this a typo (a LUT of nearly two levels)
+
+
 def lut_from_gamma(gamma: float | list[float]) -> np.ndarray:
-    """The inverse-response LUT of a panel with response ``T = drive^γ``: ``drive = T^(1/γ)``."""
-    gammas = np.broadcast_to(np.asarray(gamma, dtype=np.float64), (3,))
-    if not np.all(np.isfinite(gammas)) or np.any(gammas <= 0):
-        raise InputError(f"gamma must be positive, got {gamma}")
+    """The inverse-response LUT of a panel with response ``T = drive^γ``: ``drive = T^(1/γ)``; ``gamma`` is
+    one number or one per channel (r, g, b), each within :data:`GAMMA_RANGE`."""
+    values = gamma if isinstance(gamma, list | tuple) else [gamma]
+    low, high = GAMMA_RANGE
+    if (len(values) not in (1, 3) or any(isinstance(g, bool) or not isinstance(g, int | float) for g in values)
+            or not all(low <= g <= high for g in values)):
+        raise InputError(f"gamma must be a number from {low:g} to {high:g}, or three of them (r, g, b), "
+                         f"got {gamma!r}")
+    gammas = np.broadcast_to(np.asarray(values, dtype=np.float64), (3,))
     t = np.arange(_LEVELS16 + 1, dtype=np.float64) / _LEVELS16
     return np.rint(np.stack([t ** (1.0 / g) for g in gammas]) * _LEVELS16).astype(np.uint16)
 

@@ -272,6 +272,18 @@ def _number(value: Any, where: str, positive: bool = True) -> float:
     return float(value)
 
 
+REFRESH_RANGE_HZ = (1.0, 1000.0)
+
+
+def _refresh(value: Any, where: str) -> float:
+    """A panel's refresh rate, within :data:`REFRESH_RANGE_HZ` (0.001 Hz would hold each flip 1000 s)."""
+    hz = _number(value, where)
+    low, high = REFRESH_RANGE_HZ
+    if not low <= hz <= high:
+        raise InputError(f"{where} must be {low:g}-{high:g} Hz, got {value!r}")
+    return hz
+
+
 def _pair(value: Any, where: str, positive: bool) -> tuple[int, int]:
     if (not isinstance(value, list) or len(value) != 2
             or not all(isinstance(v, int) and not isinstance(v, bool) for v in value)
@@ -310,7 +322,7 @@ def _panel(table: dict[str, Any], i: int, path: Path, profile: dict[str, dict[st
     return PanelSpec(
         name=name,
         resolution=_pair(table["resolution"], f"{where}.resolution", positive=True),
-        refresh_hz=_number(table.get("refresh_hz", 60), f"{where}.refresh_hz"),
+        refresh_hz=_refresh(table.get("refresh_hz", 60), f"{where}.refresh_hz"),
         bit_depth=bits,
         monitor=monitor,
         fullscreen=fullscreen,
@@ -327,6 +339,14 @@ def _fraction(table: dict[str, Any], key: str, where: str, default: float, low_o
     if not (0.0 < value <= 1.0 if low_open else 0.0 <= value <= 1.0):
         raise InputError(f"{where}.{key} must be in {'(0, 1]' if low_open else '[0, 1]'}, got {value!r}")
     return float(value)
+
+
+def _leakage(table: dict[str, Any], where: str) -> float:
+    """ℓ, the LCD's transmittance when closed: in [0, 1) (at 1 the LCD could not modulate at all)."""
+    value = _fraction(table, "leakage", where, 1e-3)
+    if value == 1.0:
+        raise InputError(f"{where}.leakage must be in [0, 1), got {table['leakage']!r}")
+    return value
 
 
 def _led_positions(table: dict[str, Any], where: str, path: Path, count: int, panel: PanelSpec) -> np.ndarray:
@@ -395,7 +415,7 @@ def _backlight(table: Any, path: Path, panels: list[PanelSpec]) -> BacklightSpec
     sigma = _number(table.get("psf_sigma", 1.0), f"{where}.psf_sigma")
     peak = _number(table.get("peak_nits", 4000.0), f"{where}.peak_nits")
     spec = BacklightSpec(leds=leds, url=url.strip(), protocol=protocol, psf=psf, psf_path=psf_path, psf_sigma=sigma,
-                         leakage=_fraction(table, "leakage", where, 1e-3),
+                         leakage=_leakage(table, where),
                          peak_nits=peak,
                          max_total=_fraction(table, "max_total", where, 1.0),
                          max_per_led=_fraction(table, "max_per_led", where, 1.0),

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import tempfile
 import time
 from pathlib import Path
 
@@ -89,13 +91,22 @@ class TimingRecord:
     @staticmethod
     def check_path(path: str | Path) -> None:
         """Raise ``InputError`` unless a timing record may be written to ``path`` (checked before playing):
-        its folder exists, and it is new or an earlier timing record (JSON with ``interval_mean_s`` and
-        ``timestamps_s``), never another file."""
+        its folder exists and is writable, and it is new or an earlier (writable) timing record (JSON with
+        ``interval_mean_s`` and ``timestamps_s``), never another file."""
         path = Path(path)
         if path.is_dir():
             raise InputError(f"--timing {path}: is a directory; give a file name such as {path / 'timing.json'}")
-        if not path.resolve().parent.is_dir():
-            raise InputError(f"--timing {path}: parent directory {path.resolve().parent} does not exist")
+        parent = path.resolve().parent
+        if not parent.is_dir():
+            raise InputError(f"--timing {path}: parent directory {parent} does not exist")
+        try:  # writable: found now, not after a whole session was played
+            descriptor, probe = tempfile.mkstemp(prefix=".timing-check-", dir=parent)
+            os.close(descriptor)
+            os.unlink(probe)
+        except OSError as error:
+            raise InputError(f"--timing {path}: cannot write in {parent} ({error.strerror or error})") from None
+        if path.exists() and not os.access(path, os.W_OK):
+            raise InputError(f"--timing {path}: exists and is not writable")
         if path.exists():
             try:
                 record = json.loads(path.read_text())

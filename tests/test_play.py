@@ -177,7 +177,8 @@ def test_timing_never_overwrites_another_file(result, tmp_path, capsys):
     mine = tmp_path / "notes.txt"
     mine.write_text("mine")
     for target, message in ((mine, "not a timing record"), (tmp_path, "is a directory"),
-                            (tmp_path / "gone" / "timing.json", "does not exist")):
+                            (tmp_path / "gone" / "timing.json", "does not exist"),
+                            (Path("/proc/timing.json"), "cannot write in /proc")):  # found before playing
         code, err = run_bad(capsys, ["play", str(result), "--virtual", "--frames", "1", "--timing", str(target),
                                      "--record", str(tmp_path / "rec")])
         assert code == 2 and message in err and len(err.splitlines()) == 1

@@ -48,6 +48,8 @@ def test_defaults_are_identity(tmp_path):
     (PANEL.format(name="a", hz=60) + PANEL.format(name="a", hz=60), "panel names must be unique"),
     (PANEL.format(name="a", hz=60) + PANEL.format(name="b", hz=120), "share one refresh rate"),
     (PANEL.format(name="a", hz=-1), "refresh_hz must be positive"),
+    (PANEL.format(name="a", hz=0.001), "refresh_hz must be 1-1000 Hz, got 0.001"),
+    (PANEL.format(name="a", hz=5000), "refresh_hz must be 1-1000 Hz"),
     ("[[panels]]\nname = 'a'\nresolution = [0, 5]\n", "resolution must be two positive integers"),
     ("[[panels]]\nname = 'a'\nresolution = [8, 8]\nbit_depth = 10\n", "bit_depth must be an integer 1-8"),
     ("[[panels]]\nname = 'a'\nresolution = [8, 8]\nbrightness = 3\n", "unknown key\\(s\\) brightness"),
@@ -61,7 +63,12 @@ def test_bad_prototype_files(tmp_path, text, message):
 
 
 @pytest.mark.parametrize("profile, message", [
-    ("[a]\ngamma = -1\n", "gamma must be positive"),
+    ("[a]\ngamma = -1\n", "gamma must be a number from 0.1 to 10, or three"),
+    ("[a]\ngamma = true\n", "gamma must be a number .* got True"),
+    ("[a]\ngamma = '2.2'\n", "gamma must be a number .* got '2.2'"),
+    ("[a]\ngamma = 1e308\n", "gamma must be a number"),
+    ("[a]\ngamma = 1e-300\n", "gamma must be a number"),
+    ("[a]\ngamma = [2.2, 2.2]\n", "or three of them \\(r, g, b\\), got \\[2.2, 2.2\\]"),
     ("[a]\ngamma = 2.2\nlut = 'x.csv'\n", "gamma or lut, not both"),
     ("[a]\nlut = 'x.csv'\n", "x.csv: file not found"),
     ("[a]\nhomography = [[1, 0], [0, 1]]\n", "finite 3x3"),
@@ -145,6 +152,7 @@ def test_backlight_defaults_and_a_measured_psf(tmp_path):
     ("leds = [4, 2]\nmax_total = 1.5\n", r"max_total must be in \[0, 1\]"),
     ("leds = [4, 2]\nmax_per_led = 'full'\n", "max_per_led must be a number"),
     ("leds = [4, 2]\nleakage = -0.1\n", "leakage must be in"),
+    ("leds = [4, 2]\nleakage = 1.0\n", "backlight\\]?.leakage must be in \\[0, 1\\), got 1.0"),
     ("leds = [4, 2]\npsf_sigma = 0\n", "psf_sigma must be positive"),
     ("leds = [4, 2]\nurl = 3\n", "url must be a non-empty string"),
     ("leds = [4, 2]\nlcd = 'front'\n", "lcd must name a panel \\(lcd\\), got 'front'"),

@@ -6,8 +6,9 @@ frame replaces one not yet sent: only the newest matters); the sender thread enc
 :class:`~drivers.backlight.protocol.Protocol`, writes it and, for the native protocol, follows
 ``PROTOCOL.md``'s host behaviour:
 
-- HELLO before playback and after every re-open (a new session: the device forgets its last seq, so seqs
-  start at 1 again); a device whose LED count differs is refused (:class:`LedCountMismatch`).
+- HELLO before playback and after every re-open (a new session: the device forgets its last seq, so the
+  host's seqs, which run on, are accepted whatever they are); a device whose LED count or protocol version
+  differs is refused (:class:`LedCountMismatch`, :class:`IncompatibleDevice`).
 - STALE for a frame just numbered (the seq circle passed half way with no FRAME accepted, or old firmware):
   HELLO again, then the re-send.
 - Every FRAME is acknowledged within ``ack_timeout``; on BAD_CRC (a NAK of the oldest unacknowledged

@@ -34,7 +34,8 @@ DEFAULT_BAUDRATE = 1_000_000
 """Baud rate for real UARTs (USB CDC-ACM ignores it)."""
 
 DEFAULT_VID_PID = (0x16C0, 0x05DC)
-"""The backlight controller's USB VID:PID when a prototype file names none (also in the udev rule)."""
+"""The backlight controller's USB VID:PID for a bare ``usb`` URL (``usb:VID:PID`` names another; also in the
+udev rule)."""
 
 UDEV_RULE = "drivers/udev/99-hwdisplay-backlight.rules"
 
@@ -468,7 +469,8 @@ def open_transport(url: str, *, vid_pid: tuple[int, int] | str | None = None, ba
     url : str
         Where the controller is.
     vid_pid : (int, int) or str, optional
-        The USB id for a bare ``usb`` URL (from the prototype file); default :data:`DEFAULT_VID_PID`.
+        The USB id for a bare ``usb`` URL; default :data:`DEFAULT_VID_PID` (a prototype names another id in
+        its URL, ``usb:VID:PID``).
     baudrate, write_timeout, read_timeout
         Serial settings; the timeouts (seconds) apply to USB transfers too.
     usb_backend : usb.backend.IBackend, optional
