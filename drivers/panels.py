@@ -33,6 +33,22 @@ KEYS = {glfw.KEY_ESCAPE: "escape", glfw.KEY_Q: "q", glfw.KEY_SPACE: "space", glf
         glfw.KEY_N: "n"}
 
 
+def check_fits(ctx: moderngl.Context, spec: PanelSpec, slots: int, framebuffer: bool = False) -> None:
+    """Raise ``DeviceError`` unless the GL implementation can hold the panel: its resolution within
+    ``GL_MAX_TEXTURE_SIZE`` (and ``GL_MAX_RENDERBUFFER_SIZE`` for a virtual panel's ``framebuffer``), the
+    ``slots`` subframes within ``GL_MAX_ARRAY_TEXTURE_LAYERS``."""
+    info = ctx.info
+    largest = int(info["GL_MAX_TEXTURE_SIZE"])
+    if framebuffer:
+        largest = min(largest, int(info["GL_MAX_RENDERBUFFER_SIZE"]))
+    if max(spec.width, spec.height) > largest:
+        raise DeviceError(f"panel {spec.name!r} is {spec.width}x{spec.height}: this OpenGL "
+                          f"({info.get('GL_RENDERER', '?')}) holds at most {largest} pixels per side")
+    if slots > int(info["GL_MAX_ARRAY_TEXTURE_LAYERS"]):
+        raise DeviceError(f"panel {spec.name!r}: {slots} resident subframes, this OpenGL holds at most "
+                          f"{info['GL_MAX_ARRAY_TEXTURE_LAYERS']} layers per texture")
+
+
 class PanelRenderer:
     """One panel's GL state: resident subframes (texture slots), its LUT, and the output program.
 
@@ -50,6 +66,7 @@ class PanelRenderer:
 
     def __init__(self, ctx: moderngl.Context, program: moderngl.Program, vao: moderngl.VertexArray,
                  spec: PanelSpec, slots: int) -> None:
+        check_fits(ctx, spec, slots)
         self.spec, self.program, self.vao = spec, program, vao
         self.texture = ctx.texture_array((spec.width, spec.height, slots), 3, dtype="u2")
         self.texture.filter = (moderngl.NEAREST, moderngl.NEAREST)
@@ -248,6 +265,7 @@ class VirtualOutput(PanelOutput):
             self.surfaces.append(surface)
             self.framebuffers = {}
             for spec in prototype.panels:
+                check_fits(self.gl.ctx, spec, slots, framebuffer=True)
                 fbo = self.gl.ctx.simple_framebuffer((spec.width, spec.height), components=4)
                 self.framebuffers[spec.name] = fbo
                 surface.add(spec, slots, fbo, (0, 0))

@@ -14,7 +14,7 @@ from drivers.panels import VirtualOutput
 from drivers.prototype import PanelSpec, Prototype
 from drivers.sequence import SubframeSequence
 from drivers.timing import VblankClock
-from hwdisplay.errors import InputError
+from hwdisplay.errors import DeviceError, InputError
 
 RNG = np.random.default_rng(7)
 
@@ -159,3 +159,21 @@ def test_pause_holds_a_subframe_and_step_advances():
     # flips 0-1 run, paused from flip 2 holding subframe 2, one step at flip 5, resumed at flip 7
     assert shown[:13] == [0, 1, 2, 2, 2, 2, 0, 0, 1, 2, 0, 1, 2]
     assert record.summary()["frames"] == 13
+
+
+def test_a_panel_larger_than_the_gl_limits_is_one_clear_error():
+    """A panel wider than GL_MAX_TEXTURE_SIZE / GL_MAX_RENDERBUFFER_SIZE (16384 on llvmpipe): a DeviceError
+    naming the panel and the limit, before anything is drawn (it was moderngl's 'framebuffer is not
+    complete'); a panel at the limit's edge is fine."""
+    from drivers.gl import virtual_context
+
+    gl = virtual_context()
+    try:
+        largest = min(int(gl.ctx.info["GL_MAX_TEXTURE_SIZE"]), int(gl.ctx.info["GL_MAX_RENDERBUFFER_SIZE"]))
+    finally:
+        gl.close()
+    wide = Prototype([PanelSpec("front", (largest + 16, 2), 60)], name="wide")
+    with pytest.raises(DeviceError, match=rf"panel 'front' is {largest + 16}x2: this OpenGL .* at most {largest}"):
+        VirtualOutput(wide, 2)
+    with VirtualOutput(Prototype([PanelSpec("front", (largest, 2), 60)], name="edge"), 2) as output:
+        assert output.renderers()["front"].spec.width == largest
