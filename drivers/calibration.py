@@ -26,6 +26,7 @@ A profile is a TOML file with one table per panel name (see ``calibration/README
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -142,6 +143,28 @@ class PanelCalibration:
         top = at(y0, x0) * (1 - fx) + at(y0, x0 + 1) * fx
         bottom = at(y0 + 1, x0) * (1 - fx) + at(y0 + 1, x0 + 1) * fx
         return np.clip(np.floor(top * (1 - fy) + bottom * fy + 0.5), 0, _LEVELS16).astype(np.uint16)
+
+    def check_warp(self, shape: tuple[int, int], where: str) -> None:
+        """Check ``H`` on a panel of ``shape = (rows, cols)`` showing a source of the same size.
+
+        Raises ``InputError`` if ``w = H₃·(x, y, 1)`` is not positive over the whole panel (it is affine in
+        the pixel coordinates, so its sign at the four corners decides): such an H folds the image through
+        infinity, and the pixels beyond show nothing. Warns if no pixel centre of a coarse grid over the
+        panel maps into the source: the panel would show only black.
+        """
+        if self.identity_warp:
+            return
+        rows, cols = shape
+        corners = np.array([[0, 0, 1], [cols, 0, 1], [0, rows, 1], [cols, rows, 1]], dtype=np.float64)
+        if np.any(corners @ self.homography[2] <= 0):
+            raise InputError(f"{where}: homography {self.homography.tolist()} maps part of the {cols}x{rows} "
+                             "panel through infinity (its w is not positive over the whole panel)")
+        y, x = np.meshgrid(np.linspace(0.5, rows - 0.5, 64), np.linspace(0.5, cols - 0.5, 64), indexing="ij")
+        mapped = np.stack([x.ravel(), y.ravel(), np.ones(x.size)], axis=1) @ self.homography.T
+        sx, sy = mapped[:, 0] / mapped[:, 2], mapped[:, 1] / mapped[:, 2]
+        if not np.any((sx >= 0) & (sx <= cols) & (sy >= 0) & (sy <= rows)):
+            warnings.warn(f"{where}: homography {self.homography.tolist()} maps the whole {cols}x{rows} panel "
+                          "outside the image it shows: the panel will be black", stacklevel=2)
 
     def quantize(self, levels16: np.ndarray) -> np.ndarray:
         """Steps 2–3: LUT and dithering of a warped 16-bit panel image; panel levels ``q`` in 0…L."""

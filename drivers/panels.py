@@ -337,6 +337,7 @@ class LiveOutput(PanelOutput):
             placed = [(spec, find_monitor(spec, monitors)) for spec in prototype.panels]
             for spec, monitor in placed:
                 self._check_mode(spec, monitor)
+            self._check_apart(placed)
             if prototype.layout == "span":
                 self._open_span(placed)
             else:
@@ -359,6 +360,18 @@ class LiveOutput(PanelOutput):
         if 0 not in rates and not any(abs(r - spec.refresh_hz) < 1 for r in rates):
             raise InputError(f"panel {spec.name!r}: monitor {spec.monitor!r} has no {spec.refresh_hz:g} Hz "
                              f"mode at {spec.width}x{spec.height} (rates: {sorted(rates)})")
+
+    @classmethod
+    def _check_apart(cls, placed: list) -> None:
+        """Refuse panels whose screen rectangles overlap: one would paint over the other (two fullscreen
+        panels on one monitor, or window positions too close), and a stacked display needs every layer."""
+        rects = [(spec, cls._rectangle(spec, monitor)) for spec, monitor in placed]
+        for i, (a, (ax, ay, aw, ah)) in enumerate(rects):
+            for b, (bx, by, bw, bh) in rects[i + 1:]:
+                if ax < bx + bw and bx < ax + aw and ay < by + bh and by < ay + ah:
+                    raise InputError(f"panels {a.name!r} and {b.name!r} overlap on the screen ({aw}x{ah} at "
+                                     f"({ax}, {ay}) and {bw}x{bh} at ({bx}, {by})): give them their own "
+                                     "monitors or window_position")
 
     @staticmethod
     def _rectangle(spec: PanelSpec, monitor) -> tuple[int, int, int, int]:

@@ -311,9 +311,11 @@ def _panel(table: dict[str, Any], i: int, path: Path, profile: dict[str, dict[st
     bits = table.get("bit_depth", 8)
     if isinstance(bits, bool) or not isinstance(bits, int) or not 1 <= bits <= 8:
         raise InputError(f"{where}.bit_depth must be an integer 1-8, got {bits!r}")
+    resolution = _pair(table["resolution"], f"{where}.resolution", positive=True)
     calibration = PanelCalibration(bits=bits)
     if profile is not None and name in profile:
         calibration = calibration_from_table(profile[name], bits, profile_path.parent, f"{profile_path}: [{name}]")
+        calibration.check_warp((resolution[1], resolution[0]), f"{profile_path}: [{name}].homography")
     fullscreen = table.get("fullscreen", True)
     if not isinstance(fullscreen, bool):
         raise InputError(f"{where}.fullscreen must be true or false")
@@ -321,7 +323,7 @@ def _panel(table: dict[str, Any], i: int, path: Path, profile: dict[str, dict[st
                 for k in ("pixel_pitch_mm", "position_mm") if k in table}
     return PanelSpec(
         name=name,
-        resolution=_pair(table["resolution"], f"{where}.resolution", positive=True),
+        resolution=resolution,
         refresh_hz=_refresh(table.get("refresh_hz", 60), f"{where}.refresh_hz"),
         bit_depth=bits,
         monitor=monitor,

@@ -427,6 +427,15 @@ def _missing_subframe(tmp_path: Path) -> tuple[Path, Path]:
     return result, write_prototype(tmp_path / "p.toml", "span")
 
 
+def _overlapping(tmp_path: Path) -> tuple[Path, Path]:
+    prototype = write_prototype(tmp_path / "p.toml", "windows")
+    text = prototype.read_text()
+    x, y = POSITIONS["back"]
+    fx, fy = POSITIONS["front"]
+    prototype.write_text(text.replace(f"window_position = [{x}, {y}]", f"window_position = [{fx + 10}, {fy + 5}]"))
+    return write_result(tmp_path / "r", layer_images(False)), prototype
+
+
 def _good(tmp_path: Path) -> tuple[Path, Path]:
     return write_result(tmp_path / "r", layer_images(False)), write_prototype(tmp_path / "p.toml", "span")
 
@@ -437,9 +446,10 @@ def _good(tmp_path: Path) -> tuple[Path, Path]:
         (_missing_monitor, True, 2, "error", ["'DP-9' not found", "connected: 0 'screen' 1280x800"]),
         (_wrong_resolution, True, 2, "error", ["'front' is 100x64", "front layer is 96x64"]),
         (_missing_subframe, True, 2, "error", ["back_01.png", "subframe 1 of layer 'back' is missing"]),
+        (_overlapping, True, 2, "error", ["panels 'front' and 'back' overlap on the screen", "window_position"]),
         (_good, False, 1, "device error", ["no display", "DISPLAY"]),
     ],
-    ids=["missing-monitor", "wrong-resolution", "missing-subframe", "no-display"],
+    ids=["missing-monitor", "wrong-resolution", "missing-subframe", "overlapping", "no-display"],
 )
 def test_bad_input_is_one_line_and_opens_no_window(xvfb, tmp_path, make, with_display, status, prefix, needles):
     result, prototype = make(tmp_path)
@@ -451,7 +461,7 @@ def test_bad_input_is_one_line_and_opens_no_window(xvfb, tmp_path, make, with_di
             stop(proc)
         # the server tears an exited client down a moment later: wait until every window it made is gone
         # (finding the monitor missing takes GLFW, so that run must have made at least GLFW's helper window)
-        needs_glfw = make is _missing_monitor
+        needs_glfw = make in (_missing_monitor, _overlapping)
 
         def client_gone():
             w = watcher.poll()

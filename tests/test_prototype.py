@@ -1,5 +1,6 @@
 """Prototype files and calibration profiles: the documented example loads, bad files are one clear line."""
 
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -73,6 +74,7 @@ def test_bad_prototype_files(tmp_path, text, message):
     ("[a]\nlut = 'x.csv'\n", "x.csv: file not found"),
     ("[a]\nhomography = [[1, 0], [0, 1]]\n", "finite 3x3"),
     ("[a]\nhomography = [[0, 0, 0], [0, 0, 0], [0, 0, 1]]\n", "singular"),
+    ("[a]\nhomography = [[1, 0, 0], [0, 1, 0], [0.1, 0, -1]]\n", r"\[a\]\.homography: .* through infinity"),
     ("[a]\ndither = 'random'\n", "dither must be one of ordered, none"),
     ("[a]\nwarp = 1\n", "unknown key\\(s\\) warp"),
     ("[b]\ngamma = 2\n", "names panel\\(s\\) b"),
@@ -80,6 +82,18 @@ def test_bad_prototype_files(tmp_path, text, message):
 def test_bad_calibration_profiles(tmp_path, profile, message):
     write(tmp_path, profile, "profile.toml")
     with pytest.raises(InputError, match=message):
+        load_prototype(write(tmp_path, "calibration = 'profile.toml'\n" + PANEL.format(name="a", hz=60)))
+
+
+def test_a_homography_that_shows_nothing_of_the_layer_warns(tmp_path):
+    """A warp that moves the whole panel off the image it shows (a translation by 10^6 pixels) is allowed
+    but warned about when the prototype is read; a plain shift of a few pixels is not."""
+    write(tmp_path, "[a]\nhomography = [[1, 0, 1e6], [0, 1, 0], [0, 0, 1]]\n", "profile.toml")
+    with pytest.warns(UserWarning, match=r"\[a\]\.homography: .* outside the image it shows"):
+        load_prototype(write(tmp_path, "calibration = 'profile.toml'\n" + PANEL.format(name="a", hz=60)))
+    write(tmp_path, "[a]\nhomography = [[1, 0, 3], [0, 1, -2], [0, 0, 1]]\n", "profile.toml")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
         load_prototype(write(tmp_path, "calibration = 'profile.toml'\n" + PANEL.format(name="a", hz=60)))
 
 
