@@ -11,24 +11,25 @@ A prototype is a TOML file (an annotated example: ``calibration/example-prototyp
     name = "front"             # which layer of a result it shows (front, back, …)
     monitor = "DP-1"           # monitor name, or its index in `hwdisplay monitors`
     resolution = [1920, 1080]  # width, height in pixels
-    refresh_hz = 120
+    refresh_hz = 120           # 1-1000 Hz
     bit_depth = 8
     pixel_pitch_mm = 0.2715
     position_mm = 0.0          # distance of the layer from the front of the stack
     fullscreen = true          # false: a window at `window_position` on the monitor (tests, previews)
-    window_position = [0, 0]
+    window_position = [0, 0]   # panels must not overlap on the screen
 
     [backlight]                # optional: an LED backlight behind one panel, the HDR display (Sec. 5.4, Eq. 11)
     url = "serial:///dev/ttyACM0"   # or "/dev/ttyACM0", "usb:16c0:05dc", "socket://host:port", "loop://", "virtual"
     protocol = "native"        # native | adalight | tpm2 (drivers/backlight/PROTOCOL.md)
-    leds = [32, 18]            # required: the LED grid, columns x rows (1x1 up to the LCD's pixel grid)
+    leds = [32, 18]            # required: the LED grid, columns x rows (1x1 up to the LCD's pixel grid, at
+                               # most 4096 LEDs)
     led_count = 576            # optional; must equal columns x rows
     positions = "leds.csv"     # optional: measured LED centres, one "x,y" line (LCD pixels) per LED in wire
                                # order (default: the centre of each cell of the grid)
     psf = "gaussian"           # or the path (relative to this file) of a measured kernel in EXR: odd size,
                                # at LCD pixel resolution
     psf_sigma = 1.0            # the Gaussian's sigma in LED pitches
-    leakage = 0.001            # the LCD's transmittance when closed
+    leakage = 0.001            # the LCD's transmittance when closed, in [0, 1)
     peak_nits = 4000.0         # full-white luminance
     max_total = 0.6            # host-side power cap: the most a frame draws, as a fraction of all LEDs at peak
     max_per_led = 1.0          # the most one LED is driven, as a fraction of its peak

@@ -200,11 +200,11 @@ class MetropolisSampler(Sampler):
         if steps <= 0:  # the budget affords less than one step of every chain: one step of some
             active = self.positions[: max(max_proposals // 2, 0)]
             steps = 1 if active.shape[0] else 0
-        if steps == 0:  # not even one step: at most the ray a chain stands on (recorded if rejected ones are)
+        if steps == 0:  # not even one step: the rays chains stand on (if rejected ones are recorded), no proposal
             seeds = self._index(self.positions[: max(max_proposals, 0) if self.record_rejected else 0])
             if seeds.size:
                 residual(seeds)  # renders them
-            return SampleBatch(np.unique(seeds), seeds.size, 0.0)
+            return SampleBatch(np.unique(seeds), 0, 0.0)  # 0 proposals: the budget affords no more
         seeds = self._index(active)
         current = residual(seeds)  # line 2, with the parameters of the last iteration
         accepted = np.zeros(active.shape[0], dtype=np.int64)
