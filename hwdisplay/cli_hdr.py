@@ -162,7 +162,10 @@ def cmd_hdr_synth(args: argparse.Namespace) -> int:
 
 def _summary(method: str, s: dict) -> str:
     """The one-line summary of a solve: PSNR, relative error and power against greedy, pixels used, time."""
-    return (f"hdr {method}: log-luminance PSNR {s['psnr_db']:.2f} dB (greedy {s['psnr_greedy_db']:.2f} dB), "
+    def db(value: float | None) -> str:  # the record's null: an exact fit (HDR PSNRs are always measured)
+        return "inf" if value is None else f"{value:.2f}"
+
+    return (f"hdr {method}: log-luminance PSNR {db(s['psnr_db'])} dB (greedy {db(s['psnr_greedy_db'])} dB), "
             f"relative error {s['relative_error']:.4f} (greedy {s['relative_error_greedy']:.4f}), backlight power "
             f"{100 * s['backlight_power']:.1f}% (greedy {100 * s['backlight_power_greedy']:.1f}%), "
             f"{100 * s['pixels_used_fraction']:.1f}% of the pixels in the LED subproblem, {s['frames']} frame(s)"

@@ -93,8 +93,7 @@ def open_hdr_target(specs: list[str], exposure: float | None = None) -> HDRTarge
             image = read_exr(file)
             check_finite_nonnegative(image, file)
             if images and image.shape != images[0].shape:
-                raise InputError(f"{spec}: {image.shape[1]}x{image.shape[0]} differs from the first frame's "
-                                 f"{images[0].shape[1]}x{images[0].shape[0]}")
+                raise InputError(f"{spec}: {_describe(image)} differs from the first frame's {_describe(images[0])}")
             images.append(image)
         raw = np.stack(images)
         name = specs[0] if len(specs) == 1 else f"{specs[0]} … ({len(specs)} frames)"
@@ -119,6 +118,11 @@ def resize_target(target: HDRTarget, size: tuple[int, int]) -> HDRTarget:
     frames = np.stack([cv2.resize(f, (width, height), interpolation=method).reshape(height, width, -1)
                        for f in target.frames.astype(np.float32)]).astype(np.float64)
     return HDRTarget(np.clip(frames, 0.0, 1.0), target.exposure, target.name, target.clipped)
+
+
+def _describe(image: np.ndarray) -> str:
+    """``64x36 RGB`` or ``64x36 luminance (Y)``: what an HDR frame is, for error messages."""
+    return f"{image.shape[1]}x{image.shape[0]} {'RGB' if image.shape[2] == 3 else 'luminance (Y)'}"
 
 
 def numbered_exrs(folder: Path) -> list[str]:

@@ -142,6 +142,12 @@ def test_bad_sequences_are_clear_errors_before_any_work(tmp_path, capsys):
         assert message.split(":")[0] in capsys.readouterr().err and not out.exists()
     with pytest.raises(InputError, match="no numbered frame folders"):
         open_sequence(str(tmp_path))
+    linked = tmp_path / "linked"
+    write_hci(linked / "frame_00", small, 0)
+    write_hci(linked / "frame_01", small, 0)
+    (linked / "frame_02").symlink_to(tmp_path / "nowhere")  # would have been skipped: a shorter animation
+    with pytest.raises(InputError, match="frame_02 is a broken link"):
+        open_sequence(str(linked))
     assert main(["animate", "--scene", "builtin:moving", "--out", str(tmp_path / "o"), "--filter", "box:0"]) == 2
 
 

@@ -77,6 +77,7 @@ def test_2d_slice_writes_epipolar_images(tmp_path):
 @pytest.mark.parametrize("args, message", [
     (["--scene", "builtin:nope"], "unknown built-in scene"),
     (["--scene", "builtin:planes?bogus=1"], "unknown option 'bogus'"),
+    (["--scene", "builtin:planes?height=8&height=16"], "option 'height' given twice"),
     (["--scene", "/no/such/folder"], "/no/such/folder"),
     (["--ray-budget", "3"], "--ray-budget"),
     (["--rank", "0"], "--rank"),

@@ -224,6 +224,25 @@ def test_hdr_synth_writes_a_result(tmp_path, capsys):
     assert "log-luminance PSNR" in capsys.readouterr().out
 
 
+def test_frames_of_rgb_and_luminance_are_told_apart_in_the_error(tmp_path):
+    write_exr(tmp_path / "frame_000.exr", np.ones((36, 64, 3), np.float32))
+    write_exr(tmp_path / "frame_001.exr", np.ones((36, 64), np.float32))
+    with pytest.raises(InputError, match="frame_001.exr: 64x36 luminance \\(Y\\) differs from the first frame's "
+                                         "64x36 RGB"):
+        open_hdr_target([str(tmp_path)])
+
+
+def test_an_all_black_target_is_an_exact_fit_printed_as_inf(tmp_path, capsys):
+    """Black is reproduced exactly (LEDs off): the record's PSNR is null (JSON has no inf) and the summary
+    line prints inf; it used to fail formatting after the result was written."""
+    write_exr(tmp_path / "black.exr", np.zeros((36, 64, 3), np.float32))
+    out = tmp_path / "res"
+    assert main(["hdr", "synth", str(tmp_path / "black.exr"), "--out", str(out), "--leds", "8x4", "--quiet"]) == 0
+    record = json.loads((out / "result.json").read_text())
+    assert record["psnr_db"] is None and record["backlight_power"] == 0
+    assert "log-luminance PSNR inf dB (greedy inf dB)" in capsys.readouterr().out
+
+
 def test_hdr_synth_bad_input_exits_2(tmp_path, capsys):
     (tmp_path / "x.png").write_bytes(b"")
     assert main(["hdr", "synth", str(tmp_path / "x.png"), "--out", str(tmp_path / "o")]) == 2

@@ -388,3 +388,84 @@ def test_open_lightfield_options_and_unknown_paths(tmp_path):
         open_lightfield(str(tmp_path / "image.png"), {})
     with pytest.raises(InputError, match="absent.exr: file not found"):
         open_lightfield(str(tmp_path / "absent.exr"), {})
+
+
+# --- files found by an input audit ---------------------------------------------------------------------------
+
+def test_files_whose_names_are_not_utf8_are_read_and_written(tmp_path):
+    """A Latin-1 name (café in one byte é): decoded from memory, not through the codecs' path APIs (cv2
+    crashed the interpreter on it, OpenEXR raised)."""
+    import os
+
+    name = os.fsdecode(b"caf\xe9")
+    rgb = np.random.default_rng(0).uniform(0, 1, (4, 6, 3)).astype(np.float32)
+    write_exr(tmp_path / f"{name}.exr", rgb)
+    np.testing.assert_array_equal(read_exr(tmp_path / f"{name}.exr"), rgb)
+    write_png(tmp_path / f"{name}.png", rgb, bits=16, srgb=True)
+    np.testing.assert_allclose(read_png(tmp_path / f"{name}.png"), rgb, atol=1e-4)
+
+
+def test_exr_truncated_multipart_or_of_unsupported_channels_is_one_error(tmp_path):
+    write_exr(tmp_path / "whole.exr", np.ones((16, 16, 3), np.float32))
+    data = (tmp_path / "whole.exr").read_bytes()
+    (tmp_path / "cut.exr").write_bytes(data[: len(data) // 2])
+    with pytest.raises(InputError, match="cut.exr: not a readable OpenEXR file"):
+        read_exr(tmp_path / "cut.exr")
+    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    rgb = np.ones((2, 2, 3), np.float32)
+    OpenEXR.File([OpenEXR.Part(dict(header), {"RGB": rgb}, name="left"),
+                  OpenEXR.Part(dict(header), {"RGB": rgb}, name="right")]).write(str(tmp_path / "two.exr"))
+    with pytest.raises(InputError, match=r"two.exr: a multi-part OpenEXR file \(2 parts: left, right\)"):
+        read_exr(tmp_path / "two.exr")
+    y = np.ones((2, 2), np.float32)
+    OpenEXR.File(header, {"Y": y, "RY": y, "BY": y}).write(str(tmp_path / "chroma.exr"))
+    with pytest.raises(InputError, match="luminance/chroma image"):
+        read_exr(tmp_path / "chroma.exr")
+
+
+def test_exr_of_one_render_layer_and_a_cropped_data_window(tmp_path):
+    """``view.R/G/B`` (a renderer's layer) is read as RGB; a data window inside the display window (a
+    compositor's crop of black borders) is placed where it belongs, zero around it."""
+    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    rgb = np.random.default_rng(1).uniform(0, 1, (3, 4, 3)).astype(np.float32)
+    layer = {f"view.{c}": np.ascontiguousarray(rgb[..., i]) for i, c in enumerate("RGB")}
+    OpenEXR.File(header, layer).write(str(tmp_path / "layer.exr"))
+    np.testing.assert_array_equal(read_exr(tmp_path / "layer.exr"), rgb)
+    cropped = {**header, "displayWindow": (np.array([0, 0], np.int32), np.array([7, 5], np.int32)),
+               "dataWindow": (np.array([2, 1], np.int32), np.array([5, 3], np.int32))}
+    OpenEXR.File(cropped, {"RGB": rgb}).write(str(tmp_path / "crop.exr"))
+    image = read_exr(tmp_path / "crop.exr")
+    assert image.shape == (6, 8, 3)
+    np.testing.assert_array_equal(image[1:4, 2:6], rgb)
+    assert image.sum() == pytest.approx(rgb.sum())
+
+
+def test_tiled_exr_with_integer_view_attributes(tmp_path):
+    views = pattern_linear()
+    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage, "views_y": 3, "views_x": 4}
+    OpenEXR.File(header, {"RGB": tile(views)}).write(str(tmp_path / "lf.exr"))
+    np.testing.assert_allclose(open_lightfield(str(tmp_path / "lf.exr"), {}).views, views)
+
+
+def test_a_png_name_with_other_data_is_refused(tmp_path):
+    ok, jpeg = cv2.imencode(".jpg", np.full((4, 4, 3), 128, np.uint8))
+    (tmp_path / "photo.png").write_bytes(jpeg.tobytes())
+    with pytest.raises(InputError, match="photo.png: not a PNG file"):
+        read_png(tmp_path / "photo.png")
+
+
+def test_hci_views_upper_case_duplicates_and_parameters_with_a_bom(tmp_path):
+    u8 = pattern_u8()
+    folder = write_hci(tmp_path / "scene", u8)
+    cfg = (folder / "parameters.cfg").read_bytes()
+    (folder / "parameters.cfg").write_bytes(b"\xef\xbb\xbf" + cfg)  # saved by a Windows editor
+    for view in folder.glob("input_Cam*.png"):
+        view.rename(view.with_suffix(".PNG"))
+    np.testing.assert_array_equal(load_hci(folder).views, decoded(u8))
+    (folder / "input_Cam01.PNG").write_bytes((folder / "input_Cam000.PNG").read_bytes())
+    with pytest.raises(InputError, match="view 1 also given by input_Cam001.PNG"):
+        load_hci(folder)
+    (folder / "input_Cam01.PNG").unlink()
+    (folder / "parameters.cfg").write_text("[extrinsics]\nnum_cams_x = 4\nthis line is garbage\nnum_cams_y = 3\n")
+    with pytest.raises(InputError, match="parameters.cfg: cannot parse line 3: 'this line is garbage'"):
+        load_hci(folder)

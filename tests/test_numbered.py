@@ -29,3 +29,9 @@ def test_a_bad_numbering_is_one_clear_error(names, message):
     with pytest.raises(InputError) as error:
         _order(names)
     assert str(error.value) == message
+
+
+def test_a_stray_number_like_a_date_is_a_gap_found_at_once():
+    """``backup_1718200000.exr`` among ``f_0``, ``f_1``: the gap is named without building the range between."""
+    with pytest.raises(InputError, match="no frame 2 between f_0.exr and backup_1718200000.exr"):
+        _order(["f_0.exr", "f_1.exr", "backup_1718200000.exr"])

@@ -92,6 +92,9 @@ def _grey_or_rgb(image: np.ndarray, path: Path) -> np.ndarray:
     return a
 
 
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
 def read_png_levels(path: str | Path) -> np.ndarray:
     """Read an 8- or 16-bit PNG as its integer levels, RGB, without any decoding.
 
@@ -108,7 +111,10 @@ def read_png_levels(path: str | Path) -> np.ndarray:
     """
     path = Path(path)
     _require_file(path)
-    raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    data = path.read_bytes()  # then decoded from memory: any file name, UTF-8 or not, reaches the decoder
+    if path.suffix.lower() == ".png" and not data.startswith(_PNG_SIGNATURE):
+        raise InputError(f"{path}: not a PNG file (its first bytes are {data[:4]!r})")
+    raw = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED) if data else None
     if raw is None:
         raise InputError(f"{path}: not a readable image file")
     if raw.dtype not in (np.uint8, np.uint16):
@@ -183,7 +189,7 @@ def png_levels(rgb: np.ndarray, bits: int = 16, srgb: bool = False, path: Path =
 
 
 def read_exr_with_attributes(path: str | Path) -> tuple[np.ndarray, dict[str, str]]:
-    """Read an OpenEXR image and its string-valued header attributes.
+    """Read a single-part OpenEXR image and its string- and integer-valued header attributes.
 
     Parameters
     ----------
@@ -193,32 +199,73 @@ def read_exr_with_attributes(path: str | Path) -> tuple[np.ndarray, dict[str, st
     Returns
     -------
     image : ndarray of float32, shape (H, W, 3) or (H, W, 1)
-        The ``R``, ``G``, ``B`` channels (alpha and other channels ignored), or the ``Y`` channel of a
-        luminance image. Values are not checked (see :func:`check_finite_nonnegative`).
+        The ``R``, ``G``, ``B`` channels (or ``LAYER.R``… of the one layer that has them; alpha and other
+        channels ignored), or the ``Y`` channel of a luminance image, over the display window (a smaller
+        data window is placed in it, zero around). Values are not checked (see
+        :func:`check_finite_nonnegative`).
     attributes : dict of str to str
-        The header attributes whose value is a string.
+        The header attributes whose value is a string or an integer, as strings.
 
     Raises
     ------
     InputError
-        If the file is missing, corrupt or has neither R, G, B nor Y channels.
+        If the file is missing, corrupt or truncated, has several parts, has neither R, G, B nor Y channels,
+        R, G, B in several layers, or luminance/chroma channels.
     """
     path = Path(path)
     _require_file(path)
     try:
-        with OpenEXR.File(str(path), separate_channels=True) as f:
+        with path.open("rb") as stream, OpenEXR.File(stream, separate_channels=True) as f:
+            if len(f.parts) > 1:
+                names = ", ".join(part.name() or str(i) for i, part in enumerate(f.parts))
+                raise InputError(f"{path}: a multi-part OpenEXR file ({len(f.parts)} parts: {names}); give a "
+                                 "single-part file")
             # the File's header and channel dicts are emptied when it closes: take what is needed now
             channels = {name: channel.pixels for name, channel in f.channels().items()}
-            attributes = {key: value for key, value in f.header().items() if isinstance(value, str)}
-    except RuntimeError as error:
+            header = f.header()
+            attributes = {key: str(value) for key, value in header.items()
+                          if isinstance(value, str) or (isinstance(value, int) and not isinstance(value, bool))}
+            data, display = (tuple(tuple(int(v) for v in corner) for corner in header[k])
+                             for k in ("dataWindow", "displayWindow"))
+    except InputError:
+        raise
+    except (RuntimeError, ValueError) as error:  # also a truncated file (no parts)
         raise InputError(f"{path}: not a readable OpenEXR file") from error
+    image = _exr_image(path, channels)
+    return _in_display_window(image, data, display).astype(np.float32), attributes
+
+
+def _exr_image(path: Path, channels: dict[str, np.ndarray]) -> np.ndarray:
+    """The R, G, B channels (also under one layer prefix, ``view.R``…) or the Y channel, ``(H, W, 3 | 1)``."""
+    layers = sorted({name[:-2] for name in channels if name.endswith((".R", ".G", ".B"))
+                     if all(f"{name[:-2]}.{c}" in channels for c in "RGB")})
     if {"R", "G", "B"} <= channels.keys():
-        image = np.stack([channels[c] for c in "RGB"], axis=2)
-    elif "Y" in channels:
-        image = channels["Y"][:, :, None]
-    else:
-        raise InputError(f"{path}: no R, G, B or Y channels (has {', '.join(sorted(channels)) or 'none'})")
-    return image.astype(np.float32), attributes
+        return np.stack([channels[c] for c in "RGB"], axis=2)
+    if len(layers) == 1:
+        return np.stack([channels[f"{layers[0]}.{c}"] for c in "RGB"], axis=2)
+    if len(layers) > 1:
+        raise InputError(f"{path}: R, G, B in several layers ({', '.join(layers)}); give a file with one")
+    if "Y" in channels and {"RY", "BY"} & channels.keys():
+        raise InputError(f"{path}: a luminance/chroma image (Y, RY, BY) is not supported; save it as RGB")
+    if "Y" in channels:
+        return channels["Y"][:, :, None]
+    raise InputError(f"{path}: no R, G, B or Y channels (has {', '.join(sorted(channels)) or 'none'})")
+
+
+def _in_display_window(image: np.ndarray, data: tuple, display: tuple) -> np.ndarray:
+    """The pixels of the data window placed in the display window (the image's frame), zero where the data
+    window holds none; what lies outside the display window (overscan) is dropped. Windows are
+    ``((x_min, y_min), (x_max, y_max))``, inclusive."""
+    if data == display:
+        return image
+    (dx0, dy0), (dx1, dy1) = data
+    (x0, y0), (x1, y1) = display
+    out = np.zeros((y1 - y0 + 1, x1 - x0 + 1, image.shape[2]), dtype=image.dtype)
+    ys, xs = slice(max(dy0, y0), min(dy1, y1) + 1), slice(max(dx0, x0), min(dx1, x1) + 1)
+    if ys.start < ys.stop and xs.start < xs.stop:
+        out[ys.start - y0 : ys.stop - y0, xs.start - x0 : xs.stop - x0] = \
+            image[ys.start - dy0 : ys.stop - dy0, xs.start - dx0 : xs.stop - dx0]
+    return out
 
 
 def read_exr(path: str | Path) -> np.ndarray:
@@ -266,7 +313,8 @@ def write_exr(path: str | Path, rgb: np.ndarray, attributes: Mapping[str, str | 
         raise ValueError(f"EXR attributes {sorted(clash)} are set by write_exr itself")
     header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage, **extra}
     try:
-        OpenEXR.File(header, channels).write(str(path))
+        with path.open("wb") as stream:  # a stream: any file name, UTF-8 or not
+            OpenEXR.File(header, channels).write(stream)
     except RuntimeError as error:
         raise InputError(f"{path}: cannot write OpenEXR file") from error
 
@@ -279,5 +327,7 @@ def write_png_levels(path: str | Path, levels: np.ndarray) -> None:
         raise ValueError(f"PNG levels must be uint8 or uint16, got {a.dtype}")
     if a.ndim == 3:
         a = np.ascontiguousarray(a[:, :, ::-1])
-    if not cv2.imwrite(str(path), a):
-        raise InputError(f"{path}: cannot write PNG file")
+    encoded, data = cv2.imencode(".png", a)
+    if not encoded:
+        raise InputError(f"{path}: cannot encode PNG file")
+    path.write_bytes(data.tobytes())  # from memory: any file name, UTF-8 or not

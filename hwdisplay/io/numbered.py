@@ -39,9 +39,9 @@ def numbered(entries: Iterable[Path], key: Callable[[Path], str], where: str, wh
             found[number] = entry
     if not found:
         raise InputError(f"{where}: no {what}")
-    first, last = min(found), max(found)
-    missing = sorted(set(range(first, last + 1)) - set(found))
-    if missing:
-        raise InputError(f"{where}: frame numbering has a gap: no frame {missing[0]} between "
-                         f"{found[first].name} and {found[last].name}")
-    return [found[n] for n in range(first, last + 1)]
+    order = sorted(found)
+    gaps = [a for a, b in zip(order, order[1:], strict=False) if b != a + 1]  # not a range: a stray 20240612
+    if gaps:
+        raise InputError(f"{where}: frame numbering has a gap: no frame {gaps[0] + 1} between "
+                         f"{found[order[0]].name} and {found[order[-1]].name}")
+    return [found[n] for n in order]

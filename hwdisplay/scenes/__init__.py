@@ -19,9 +19,13 @@ def open_scene(spec: str) -> Scene:
     """Open the scene named by a specification string (see the module docstring)."""
     path, _, query = spec.partition("?")
     try:
-        options = dict(parse_qsl(query, keep_blank_values=True, strict_parsing=bool(query)))
+        pairs = parse_qsl(query, keep_blank_values=True, strict_parsing=bool(query))
     except ValueError:
         raise InputError(f"--scene {spec}: malformed options {query!r} (expected key=value&…)") from None
+    options = dict(pairs)
+    if len(options) < len(pairs):
+        twice = next(key for i, (key, _) in enumerate(pairs) if key in dict(pairs[:i]))
+        raise InputError(f"--scene {spec}: option {twice!r} given twice")
     if path.startswith("builtin:"):
         return open_builtin(path[len("builtin:"):], options, spec)
     from hwdisplay.scenes.lightfield import open_lightfield

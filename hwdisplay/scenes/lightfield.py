@@ -12,6 +12,7 @@ EXR values are taken as linear radiance and must be finite and non-negative.
 
 from __future__ import annotations
 
+import ast
 import configparser
 import re
 import warnings
@@ -26,7 +27,7 @@ from hwdisplay.io.images import check_finite_nonnegative, read_exr, read_exr_wit
 from hwdisplay.rays import RayLattice
 from hwdisplay.scenes.base import Scene
 
-_HCI_VIEW = re.compile(r"input_Cam(\d+)\.png")
+_HCI_VIEW = re.compile(r"input_Cam(\d+)\.png", re.IGNORECASE)
 _OPTIONS = ("views_x", "views_y")
 #: The most views of a light field given as a grid of files (a list of that many paths is built first).
 MAX_VIEWS = 1 << 20
@@ -115,8 +116,14 @@ def _hci_grid(config_path: Path) -> tuple[int, int]:
     if not config_path.is_file():
         raise InputError(f"{config_path}: file not found (an HCI light-field folder needs one)")
     parser = configparser.ConfigParser(strict=False, interpolation=None, inline_comment_prefixes=("#", ";"))
+    raw = config_path.read_bytes()
+    encoding = "utf-16" if raw.startswith((b"\xff\xfe", b"\xfe\xff")) else "utf-8-sig"  # BOMs of editors
     try:  # a dummy first section makes keys above the first section header legal
-        parser.read_string("[top]\n" + config_path.read_text(errors="replace"), source=str(config_path))
+        parser.read_string("[top]\n" + raw.decode(encoding, errors="replace"), source=str(config_path))
+    except configparser.ParsingError as error:  # line numbers of the file, not of the text with [top]
+        line, text = error.errors[0]  # text: the line's repr
+        raise InputError(f"{config_path}: cannot parse line {line - 1}: {ast.literal_eval(text).strip()!r}") \
+            from error
     except configparser.Error as error:
         raise InputError(f"{config_path}: cannot parse: {' '.join(str(error).split())}") from error
     found = {}
@@ -150,11 +157,12 @@ def load_hci(folder: str | Path) -> LightFieldScene:
     folder = Path(folder)
     if not folder.is_dir():
         raise InputError(f"{folder}: no such folder")
-    found = {
-        int(m.group(1)): folder / m.group(0)
-        for m in (_HCI_VIEW.fullmatch(p.name) for p in folder.iterdir())
-        if m
-    }
+    found: dict[int, Path] = {}
+    for m in sorted(filter(None, (_HCI_VIEW.fullmatch(p.name) for p in folder.iterdir())), key=lambda m: m[0]):
+        number = int(m.group(1))
+        if number in found:
+            raise InputError(f"{folder / m.group(0)}: view {number} also given by {found[number].name}")
+        found[number] = folder / m.group(0)
     if not found:
         raise InputError(f"{folder}: no input_Cam*.png views in the folder")
     views_y, views_x = _hci_grid(folder / "parameters.cfg")
@@ -298,7 +306,8 @@ def open_lightfield(path: str, options: dict[str, str]) -> LightFieldScene:
     folder = Path(path)
     if "{" in path:
         return load_grid(path, **grid)
-    if folder.is_dir() and ((folder / "parameters.cfg").exists() or any(folder.glob("input_Cam*.png"))):
+    if folder.is_dir() and ((folder / "parameters.cfg").exists()
+                            or any(_HCI_VIEW.fullmatch(p.name) for p in folder.iterdir())):
         if grid:
             raise InputError(
                 f"{path}: options {', '.join(sorted(grid))} do not apply to an HCI folder "

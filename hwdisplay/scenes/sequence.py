@@ -26,6 +26,9 @@ def open_sequence(spec: str) -> list[Scene]:
     folder = Path(spec.partition("?")[0])
     if not folder.is_dir():
         raise InputError(f"--scene {spec}: not a folder of numbered light-field folders")
+    broken = next((c for c in folder.iterdir() if c.is_symlink() and not c.exists()), None)
+    if broken is not None:  # else skipped as not a folder: the animation would silently be shorter
+        raise InputError(f"--scene {spec}: {broken.name} is a broken link")
     folders = numbered((c for c in folder.iterdir() if c.is_dir()), lambda c: c.name, f"--scene {spec}",
                        "numbered frame folders (frame_00/, frame_01/, …)")
     query = spec.partition("?")[2]
