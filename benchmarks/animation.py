@@ -14,7 +14,7 @@ import time
 
 import numpy as np
 
-from benchmarks.common import machine, table
+from benchmarks.common import description, machine, table
 from hwdisplay.animation import animate
 from hwdisplay.displays.dual_layer import DualLayerDisplay
 from hwdisplay.scenes.sequence import open_sequence
@@ -25,7 +25,7 @@ SCENE = "builtin:moving?frames=8"
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=description(__doc__))
     parser.add_argument("--scene", default=SCENE, help=f"animated scene (default {SCENE})")
     parser.add_argument("--filters", nargs="*", default=["box", "exp"], help="eye filters (default box exp)")
     args = parser.parse_args()

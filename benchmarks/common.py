@@ -15,6 +15,11 @@ from hwdisplay.synthesis import SynthesisOptions, SynthesisResult, synthesize
 OUT = Path(__file__).resolve().parent / "out"
 
 
+def description(doc: str) -> str:
+    """A module docstring's first paragraph on one line: the ``--help`` description of a benchmark."""
+    return " ".join(doc.split("\n\n")[0].split())
+
+
 def machine() -> str:
     """One line describing the machine the numbers come from."""
     cpu = platform.processor() or platform.machine()

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.common import OUT, machine, run, table
+from benchmarks.common import OUT, description, machine, run, table
 from hwdisplay.displays.dual_layer import DualLayerDisplay
 from hwdisplay.io.images import write_png
 from hwdisplay.metrics import chunked_psnr
@@ -146,7 +146,7 @@ def fewer_views(views: int = 13) -> list[object]:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=description(__doc__))
     parser.add_argument("cases", nargs="*", default=list(CASES), help=f"any of {', '.join(CASES)}")
     parser.add_argument("--no-sweep", action="store_true", help="skip the budget sweep")
     parser.add_argument("--seeds", type=int, default=5, help="seeds per budget in the sweep (default 5)")

@@ -15,12 +15,13 @@ walking-LED metric on the comet animation.
 
 from __future__ import annotations
 
+import argparse
 import tempfile
 from pathlib import Path
 
 import numpy as np
 
-from benchmarks.common import machine, table
+from benchmarks.common import description, machine, table
 from hwdisplay.displays.hdr import luminance
 from hwdisplay.hdr import make_backlight, open_hdr_target, run_hdr
 from hwdisplay.io.images import write_exr
@@ -97,6 +98,10 @@ def animation() -> None:
 
 
 def main() -> None:
+    parser = argparse.ArgumentParser(description=description(__doc__),
+                                     epilog="Three tables: stills, pixel budgets, the comet animation (about 3 "
+                                            "minutes on 2 cores).")
+    parser.parse_args()
     print(f"machine: {machine()}")
     stills()
     budgets()

@@ -32,7 +32,7 @@ import time
 
 import numpy as np
 
-from benchmarks.common import machine, table
+from benchmarks.common import description, machine, table
 
 BACKENDS = ("osmesa", "egl")
 PANELS = ("front", "back")
@@ -234,7 +234,7 @@ def _rows(backend: str, r: dict) -> list[list[object]]:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=description(__doc__))
     parser.add_argument("--flips", type=int, default=30, help="measured flips per case after the warm-up")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--backend", choices=BACKENDS, help="measure one backend in this process")

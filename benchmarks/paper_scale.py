@@ -14,13 +14,13 @@ import argparse
 import resource
 import time
 
-from benchmarks.common import machine, run, table
+from benchmarks.common import description, machine, run, table
 
 SCENE = "builtin:planes?views_y=21&views_x=85&height=525&width=840"
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=description(__doc__))
     parser.add_argument("--method", choices=("adaptive", "uniform"), default="adaptive",
                         help="uniform: the ablation at the same batches and iterations")
     parser.add_argument("--samples-per-iteration", type=int, default=1_500_000)

@@ -14,7 +14,7 @@ from __future__ import annotations
 import argparse
 import time
 
-from benchmarks.common import machine, table
+from benchmarks.common import description, machine, table
 from hwdisplay.displays.pixel_sharing import PixelSharingDisplay
 from hwdisplay.scenes import open_scene
 from hwdisplay.synthesis import SynthesisOptions, synthesize
@@ -53,7 +53,7 @@ def compare(name: str) -> list[list[object]]:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=description(__doc__))
     parser.add_argument("cases", nargs="*", default=list(CASES), help=f"any of {', '.join(CASES)}")
     args = parser.parse_args()
     unknown = set(args.cases) - set(CASES)

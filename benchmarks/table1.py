@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import argparse
 
-from benchmarks.common import machine, run, table
+from benchmarks.common import description, machine, run, table
 
 SOLVER_ITERATIONS = (5, 10, 30, 100)
 SAMPLES = (100, 250, 500, 1000, 2000)
@@ -20,7 +20,7 @@ SCENE = "builtin:slice2d"
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=description(__doc__))
     parser.add_argument("--target-psnr", type=float, default=26.0,
                         help="the PSNR each cell runs to (default 26 dB; at 27.5 dB no cell finishes in 10 s)")
     args = parser.parse_args()
