@@ -93,7 +93,8 @@ class DriverStats:
     offline_s : float
         Seconds without a link, the current outage included: frames submitted then never reached the LEDs.
     online : bool
-        Whether the link is up now (False while re-opening after a disconnect).
+        Whether the link is up now (False while re-opening after a disconnect, and after a ``close`` that
+        came while it was lost).
     last_error : str or None
         The last error message (disconnect, timeout, NAK, dropped frame).
     """
@@ -327,7 +328,12 @@ class BacklightDriver:
             self._blank()
             self._close_transport()
             _open_drivers.discard(self)
-            self._closed = True
+            with self._cond:
+                self._closed = True
+                if self._lost_at is not None:  # lost until the end: the outage stops counting here
+                    self._stats = replace(self._stats, offline_s=self._stats.offline_s + time.monotonic()
+                                          - self._lost_at, online=False)
+                    self._lost_at = None
         self._raise_fatal()
 
     def __enter__(self) -> BacklightDriver:
