@@ -466,6 +466,8 @@ def test_hci_views_upper_case_duplicates_and_parameters_with_a_bom(tmp_path):
     with pytest.raises(InputError, match="view 1 also given by input_Cam001.PNG"):
         load_hci(folder)
     (folder / "input_Cam01.PNG").unlink()
+    (folder / "parameters.cfg").write_text("[extrinsics]\nnum_cams_x = 4\n  num_cams_y = 3\n")  # indented
+    np.testing.assert_array_equal(load_hci(folder).views, decoded(u8))
     (folder / "parameters.cfg").write_text("[extrinsics]\nnum_cams_x = 4\nthis line is garbage\nnum_cams_y = 3\n")
     with pytest.raises(InputError, match="parameters.cfg: cannot parse line 3: 'this line is garbage'"):
         load_hci(folder)

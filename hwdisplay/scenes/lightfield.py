@@ -118,8 +118,10 @@ def _hci_grid(config_path: Path) -> tuple[int, int]:
     parser = configparser.ConfigParser(strict=False, interpolation=None, inline_comment_prefixes=("#", ";"))
     raw = config_path.read_bytes()
     encoding = "utf-16" if raw.startswith((b"\xff\xfe", b"\xfe\xff")) else "utf-8-sig"  # BOMs of editors
+    # lines stripped: an indented line is not a continuation of the previous value (HCI files have none)
+    text = "\n".join(line.strip() for line in raw.decode(encoding, errors="replace").splitlines())
     try:  # a dummy first section makes keys above the first section header legal
-        parser.read_string("[top]\n" + raw.decode(encoding, errors="replace"), source=str(config_path))
+        parser.read_string("[top]\n" + text, source=str(config_path))
     except configparser.ParsingError as error:  # line numbers of the file, not of the text with [top]
         line, text = error.errors[0]  # text: the line's repr
         raise InputError(f"{config_path}: cannot parse line {line - 1}: {ast.literal_eval(text).strip()!r}") \
