@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from descent import objective_trace
 
 from hwdisplay.displays.dual_layer import DualLayerDisplay
 from hwdisplay.errors import InputError
@@ -92,10 +93,7 @@ def test_unregularised_update_never_increases_sampled_objective():
     target = rng.uniform(0, 1, (index.size, 3))
     display = DualLayerDisplay(LATTICE, rank=3, regularization=0.0, dtype=np.float64)
     design = display.prepare(index)
-    values = [display.objective(design, target)]
-    for _ in range(40):
-        display.update(design, target, 1)
-        values.append(display.objective(design, target))
+    values = objective_trace(display, design, target, 40)
     assert np.all(np.diff(values) <= 1e-9 * values[0])
     assert values[-1] < 0.5 * values[0]
 

@@ -6,6 +6,7 @@ import json
 
 import numpy as np
 import pytest
+from descent import objective_trace
 
 from hwdisplay.cli import main
 from hwdisplay.displays.backlight import Backlight, gaussian_psf, grid_positions
@@ -79,10 +80,7 @@ def test_the_led_solve_never_increases_the_sampled_objective():
     for index in (np.arange(b.pixels), rng.choice(b.pixels, 500, replace=False)):
         d = HDRDisplay(target, b, lcd_bits=8, power=1e-3, smooth=1e-2)
         design = d.prepare(index)
-        values = [d.objective(design, target)]
-        for _ in range(5):
-            d.update(design, target, 3)
-            values.append(d.objective(design, target))
+        values = objective_trace(d, design, target, 5, iterations=3)
         assert np.all(np.diff(values) <= 1e-12)
         assert values[-1] < 0.9 * values[0]
 

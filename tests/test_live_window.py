@@ -602,6 +602,15 @@ def start_hdr_play(result: Path, prototype: Path, backlight: str, env: dict[str,
                             env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
+def quit_with_escape(display: str, window: XWindow, proc: subprocess.Popen) -> tuple[str, str]:
+    """Press Esc in ``window`` and wait for ``hdr play`` to quit; its standard output and error."""
+    send_key(display, window, XK_ESCAPE)
+    try:
+        return proc.communicate(timeout=STARTUP_S)
+    except subprocess.TimeoutExpired:
+        pytest.fail("hwdisplay hdr play did not quit on Esc")
+
+
 @pytest.fixture
 def led_emulator(tmp_path):
     """The backlight emulator (the firmware core on a pty) with the HDR grid's LED count, under ``tmp_path``."""
@@ -661,11 +670,7 @@ def test_hdr_play_shows_lcd_frames_in_the_window_and_led_levels_on_the_backlight
 
         assert emu.wait_for(all_rows_shown, SHOW_S), f"the device showed {len(emu.frames)} frame(s), not every row"
         assert not emu.blanked
-        send_key(xvfb, window, XK_ESCAPE)
-        try:
-            out, err = proc.communicate(timeout=STARTUP_S)
-        except subprocess.TimeoutExpired:
-            pytest.fail("hwdisplay hdr play did not quit on Esc")
+        out, err = quit_with_escape(xvfb, window, proc)
     finally:
         if proc.poll() is None:
             proc.send_signal(signal.SIGTERM)
@@ -717,11 +722,7 @@ def test_a_still_hdr_result_is_held_on_the_live_panel_until_esc(xvfb, tmp_path, 
         assert np.array_equal(screenshot(xvfb)[y : y + HEIGHT, x : x + WIDTH], expected)
         assert not emu.blanked
         assert np.array_equal(emu.levels, power_cap(leds[0], HDR_LEDS, HDR_MAX_TOTAL, HDR_MAX_PER_LED))
-        send_key(xvfb, window, XK_ESCAPE)
-        try:
-            out, err = proc.communicate(timeout=STARTUP_S)
-        except subprocess.TimeoutExpired:
-            pytest.fail("hwdisplay hdr play did not quit on Esc")
+        out, err = quit_with_escape(xvfb, window, proc)
     finally:
         if proc.poll() is None:
             proc.send_signal(signal.SIGTERM)

@@ -6,6 +6,7 @@ import struct
 
 import numpy as np
 import pytest
+from descent import objective_trace
 
 from hwdisplay.cli import main
 from hwdisplay.displays.multilayer import MultilayerDisplay
@@ -65,10 +66,7 @@ def test_sart_decreases_the_sampled_objective_on_few_samples():
     index = np.unique(np.random.default_rng(0).integers(0, scene.lattice.size, 500))
     target = scene.reference(index)
     design = display.prepare(index)
-    values = [display.objective(design, target)]
-    for _ in range(5):
-        display.update(design, target, 2)
-        values.append(display.objective(design, target))
+    values = objective_trace(display, design, target, 5, iterations=2)
     assert values[-1] < 0.2 * values[0] and all(b <= a * (1 + 1e-9) for a, b in zip(values, values[1:], strict=False))
     assert psnr(display.forward(index), target) > 25
 

@@ -5,6 +5,7 @@ import json
 
 import numpy as np
 import pytest
+from descent import objective_trace
 
 from drivers.observer import SharingObserver
 from drivers.prototype import Prototype
@@ -199,10 +200,7 @@ def test_the_update_never_increases_the_sampled_objective(sparsity):
     index = display.companions(rng.choice(scene.lattice.size, 300, replace=False))
     design, target = display.prepare(index), scene.reference(index)
     display.update(design, target, 1)
-    values = [display.objective(design, target)]
-    for _ in range(30):
-        display.update(design, target, 1)
-        values.append(display.objective(design, target))
+    values = objective_trace(display, design, target, 30)
     assert np.all(np.diff(values) <= 1e-9 * values[0])
     assert values[-1] < 0.9 * values[0]
 
