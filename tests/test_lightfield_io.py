@@ -454,6 +454,12 @@ def test_a_png_name_with_other_data_is_refused(tmp_path):
         read_png(tmp_path / "photo.png")
 
 
+def test_an_existing_folder_with_braces_in_its_path_is_not_a_pattern(tmp_path):
+    u8 = pattern_u8()
+    folder = write_hci(tmp_path / "{lab}" / "scene", u8)
+    np.testing.assert_array_equal(open_lightfield(str(folder), {}).views, decoded(u8))
+
+
 def test_hci_views_upper_case_duplicates_and_parameters_with_a_bom(tmp_path):
     u8 = pattern_u8()
     folder = write_hci(tmp_path / "scene", u8)

@@ -285,7 +285,8 @@ def open_lightfield(path: str, options: dict[str, str]) -> LightFieldScene:
     ----------
     path
         A folder with ``parameters.cfg`` or ``input_Cam*.png`` (HCI layout, :func:`load_hci`); a pattern
-        containing ``{`` (:func:`load_grid`); or an ``.exr`` file of tiled views (:func:`load_exr_tiled`).
+        containing ``{`` that is not itself an existing path (:func:`load_grid`); or an ``.exr`` file of
+        tiled views (:func:`load_exr_tiled`).
     options
         ``views_y`` and ``views_x``, positive integers as strings, for the grid and EXR layouts.
 
@@ -306,7 +307,7 @@ def open_lightfield(path: str, options: dict[str, str]) -> LightFieldScene:
         )
     grid = {key: _positive_int(value, f"{path}: option {key}") for key, value in options.items()}
     folder = Path(path)
-    if "{" in path:
+    if "{" in path and not folder.exists():  # an existing folder or file may have braces in its path
         return load_grid(path, **grid)
     if folder.is_dir() and ((folder / "parameters.cfg").exists()
                             or any(_HCI_VIEW.fullmatch(p.name) for p in folder.iterdir())):
