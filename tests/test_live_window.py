@@ -339,6 +339,13 @@ def stop(proc: subprocess.Popen) -> None:
         proc.communicate()
 
 
+def terminate(proc: subprocess.Popen) -> None:
+    """SIGTERM first, so a playback still running blanks the LEDs on its way out; then :func:`stop`."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+    stop(proc)
+
+
 def wait_for_windows(display: str, count: int, proc: subprocess.Popen) -> list[XWindow]:
     """Wait until ``count`` hwdisplay windows are mapped (the process still running)."""
     deadline = time.monotonic() + STARTUP_S
@@ -672,9 +679,7 @@ def test_hdr_play_shows_lcd_frames_in_the_window_and_led_levels_on_the_backlight
         assert not emu.blanked
         out, err = quit_with_escape(xvfb, window, proc)
     finally:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGTERM)
-        stop(proc)
+        terminate(proc)
 
     assert proc.returncode == 0, f"exit {proc.returncode}: {out}{err}"
     assert re.search(r"^hdr play: \d+ frame\(s\) \(6 refresh\(es\) each\).*backlight: \d+ frame\(s\) sent", out,
@@ -724,9 +729,7 @@ def test_a_still_hdr_result_is_held_on_the_live_panel_until_esc(xvfb, tmp_path, 
         assert np.array_equal(emu.levels, power_cap(leds[0], HDR_LEDS, HDR_MAX_TOTAL, HDR_MAX_PER_LED))
         out, err = quit_with_escape(xvfb, window, proc)
     finally:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGTERM)
-        stop(proc)
+        terminate(proc)
     assert proc.returncode == 0, f"exit {proc.returncode}: {out}{err}"
     assert emu.wait_for(lambda: emu.blanked, 3.0) and emu.blanks[-1].reason == "blank"
 
