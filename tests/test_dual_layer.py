@@ -131,3 +131,45 @@ def test_half_resolution_layers():
     front, back = display.layer_pixels(LATTICE.view_indices(0, 0, 0))  # ν = (-1, -2): x ∓ 1 on the layers
     np.testing.assert_array_equal(front.reshape(12, 16)[0] % 9, np.repeat(np.arange(8), 2))
     np.testing.assert_array_equal(back.reshape(12, 16)[0] % 9, np.repeat(np.arange(1, 9), 2))
+
+
+def weighted_and_repeated(display_class, seed=12):
+    """A sample set with integer weights, and the same set with each ray repeated that many times."""
+    rng = np.random.default_rng(seed)
+    index = np.unique(rng.integers(0, LATTICE.size, 400))
+    weights = rng.integers(1, 4, index.size).astype(np.float64)
+    target = rng.uniform(0, 1, (index.size, 3))
+    repeat = np.repeat(np.arange(index.size), weights.astype(int))
+    return index, weights, target, index[repeat], target[repeat]
+
+
+def test_ray_weights_are_the_values_of_the_mask_w_of_eq_9():
+    # weight 2 on a ray is that ray sampled twice: numerators and denominators of Eq. 9 sum w_r · (…)
+    index, weights, target, repeated, repeated_target = weighted_and_repeated(DualLayerDisplay)
+    weighted = DualLayerDisplay(LATTICE, rank=3, dtype=np.float64)
+    twice = DualLayerDisplay(LATTICE, rank=3, dtype=np.float64)
+    design = weighted.prepare(index, weights)
+    weighted.update(design, target, 20)
+    twice_design = twice.prepare(repeated)
+    twice.update(twice_design, repeated_target, 20)
+    np.testing.assert_allclose(weighted.front, twice.front, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(weighted.back, twice.back, rtol=1e-9, atol=1e-12)
+    assert weighted.objective(design, target) == pytest.approx(twice.objective(twice_design, repeated_target))
+    unweighted = DualLayerDisplay(LATTICE, rank=3, dtype=np.float64)
+    unweighted.update(unweighted.prepare(index), target, 20)
+    assert not np.allclose(unweighted.front, weighted.front, atol=1e-6)
+
+
+def test_weighted_unregularised_update_never_increases_the_weighted_objective():
+    index, weights, target, _, _ = weighted_and_repeated(DualLayerDisplay, seed=13)
+    display = DualLayerDisplay(LATTICE, rank=3, regularization=0.0, dtype=np.float64)
+    design = display.prepare(index, weights * 0.37)
+    values = objective_trace(display, design, target, 40)
+    assert np.all(np.diff(values) <= 1e-9 * values[0]) and values[-1] < 0.5 * values[0]
+
+
+@pytest.mark.parametrize("weights", [np.ones(3), np.array([1.0, -1.0, 1.0, 1.0]), np.array([1.0, np.nan, 1, 1])])
+def test_bad_ray_weights_are_refused(weights):
+    display = DualLayerDisplay(LATTICE, rank=2)
+    with pytest.raises(InputError, match="sample weights"):
+        display.prepare(np.arange(4), weights)

@@ -133,3 +133,24 @@ def test_a_light_field_file(tmp_path):
     adaptive = json.loads((tmp_path / "adaptive" / "result.json").read_text())
     assert adaptive["rays_rendered"] <= 0.3 * adaptive["rays_total"] == 0.3 * 5 * 5 * 16 * 24
     assert adaptive["psnr_db"] > full["psnr_db"] - 1.0
+
+
+def test_ray_weights_weight_sart_like_repeated_rays():
+    # weighted SART: each pixel's step is the w-weighted mean of its rays' residual shares, as if a ray of
+    # weight 2 were sampled twice (one SART subset, so that rays share pixels within it)
+    scene = open_scene(SCENE)
+    rng = np.random.default_rng(3)
+    index = np.unique(rng.integers(0, scene.lattice.size, 3000))
+    weights = rng.integers(1, 4, index.size).astype(np.float64)
+    target = scene.reference(index)
+    repeat = np.repeat(np.arange(index.size), weights.astype(int))
+    weighted, twice, plain = (MultilayerDisplay.for_scene(scene, 4, subsets=1) for _ in range(3))
+    design, twice_design = weighted.prepare(index, weights), twice.prepare(index[repeat])
+    weighted.update(design, target, 6)
+    twice.update(twice_design, target[repeat], 6)
+    np.testing.assert_allclose(weighted.attenuation, twice.attenuation, rtol=1e-9, atol=1e-12)
+    assert weighted.objective(design, target) == pytest.approx(twice.objective(twice_design, target[repeat]))
+    plain.update(plain.prepare(index), target, 6)
+    assert not np.allclose(plain.attenuation, weighted.attenuation, atol=1e-6)
+    values = objective_trace(weighted, design, target, 4, iterations=2)
+    assert all(b <= a * (1 + 1e-9) for a, b in zip(values, values[1:], strict=False))

@@ -8,8 +8,19 @@ from typing import Any
 
 import numpy as np
 
+from hwdisplay.errors import InputError
 from hwdisplay.metrics import squared_difference
 from hwdisplay.rays import RayLattice
+
+
+def check_weights(weights: np.ndarray | None, rays: int) -> np.ndarray | None:
+    """Per-ray weights of a sample set as float64, checked: one per ray, finite and ≥ 0."""
+    if weights is None:
+        return None
+    weights = np.asarray(weights, dtype=np.float64)
+    if weights.shape != (rays,) or not np.all(np.isfinite(weights)) or np.any(weights < 0):
+        raise InputError(f"sample weights must be {rays} finite numbers >= 0, got shape {weights.shape}")
+    return weights
 
 
 class DisplayModel(ABC):
@@ -31,6 +42,8 @@ class DisplayModel(ABC):
         The largest radiance the display emits; the synthesis scales the target into ``[0, reach]``.
     records_rejected : bool
         The display's default of ``SynthesisOptions.record_rejected``.
+    weighted : bool
+        Whether :meth:`prepare` takes per-ray weights (the values of the mask ``W`` of Eq. 9).
     """
 
     name: str = ""
@@ -38,6 +51,7 @@ class DisplayModel(ABC):
     #: Whether the adaptive sampler solves on every rendered ray (``True``) or on accepted chain moves
     #: only (Algorithm 3, line 10), unless the options say.
     records_rejected: bool = True
+    weighted: bool = False
 
     def __init__(self, lattice: RayLattice) -> None:
         self.lattice = lattice
@@ -89,8 +103,15 @@ class DisplayModel(ABC):
         return None
 
     @abstractmethod
-    def prepare(self, index: np.ndarray) -> Any:
-        """The design of a sample set: what :meth:`update` needs about the rays ``index``."""
+    def prepare(self, index: np.ndarray, weights: np.ndarray | None = None) -> Any:
+        """The design of a sample set: what :meth:`update` needs about the rays ``index``, each counted
+        with its weight in ``weights`` where the display is :attr:`weighted` (``None``: each once)."""
+
+    def refuse_weights(self, weights: np.ndarray | None) -> None:
+        """For :meth:`prepare` of a display that is not :attr:`weighted`: refuse per-ray weights by name."""
+        if weights is not None:
+            raise InputError(f"the {self.name} display does not weight its samples; --sampler stratified needs "
+                             "a weighted display (dual-layer, multilayer)")
 
     @abstractmethod
     def update(self, design: Any, target: np.ndarray, iterations: int) -> None:

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from hwdisplay.displays.base import DisplayModel
+from hwdisplay.displays.base import DisplayModel, check_weights
 from hwdisplay.displays.layers import LayerStack
 from hwdisplay.errors import InputError
 from hwdisplay.rays import RayLattice
@@ -43,14 +43,17 @@ class DesignChunk:
     front_of_ray, back_of_ray : ndarray of intp
         For each ray, the position of its pixel in the design's touched ``front`` / ``back`` pixels.
     front_sum, back_sum : scipy.sparse.csr_matrix
-        ``Aᵀ`` for each layer, ``(touched pixels, rays)``: sums per-ray values into the touched pixels
-        (the back-projection of the multiplicative update).
+        ``Aᵀ W`` for each layer, ``(touched pixels, rays)``: sums per-ray values, times each ray's weight,
+        into the touched pixels (the back-projection of the multiplicative update, with the mask ``W``).
+    weight : ndarray or None
+        Each ray's weight ``W`` in the objective; ``None``: all 1.
     """
 
     front_of_ray: np.ndarray
     back_of_ray: np.ndarray
     front_sum: sp.csr_matrix
     back_sum: sp.csr_matrix
+    weight: np.ndarray | None = None
 
 
 @dataclass
@@ -102,6 +105,7 @@ class DualLayerDisplay(DisplayModel):
     """
 
     name = "dual-layer"
+    weighted = True
 
     def __init__(
         self,
@@ -211,8 +215,10 @@ class DualLayerDisplay(DisplayModel):
         return self.front[front] * self.back[back]
 
     # -- solver -----------------------------------------------------------------------------------------
-    def prepare(self, index: np.ndarray) -> DualLayerDesign:
-        """Layer pixels touched by the sample set and the back-projections onto them."""
+    def prepare(self, index: np.ndarray, weights: np.ndarray | None = None) -> DualLayerDesign:
+        """Layer pixels touched by the sample set and the back-projections onto them; ``weights`` (one per
+        ray, ≥ 0) are the values of the mask ``W`` of Eq. 9 (``None``: 1 for every sampled ray)."""
+        weights = check_weights(weights, index.size)
         front, back = self.layer_pixels(index)
         touched_f, of_ray_f = np.unique(front, return_inverse=True)
         touched_b, of_ray_b = np.unique(back, return_inverse=True)
@@ -220,13 +226,15 @@ class DualLayerDisplay(DisplayModel):
         for start in range(0, index.size, CHUNK_RAYS):
             f = of_ray_f.ravel()[start : start + CHUNK_RAYS].astype(np.intp)
             b = of_ray_b.ravel()[start : start + CHUNK_RAYS].astype(np.intp)
-            ones, rays = np.ones(f.size, dtype=self.dtype), np.arange(f.size)
+            weight = None if weights is None else weights[start : start + CHUNK_RAYS].astype(self.dtype)
+            mask, rays = np.ones(f.size, dtype=self.dtype) if weight is None else weight, np.arange(f.size)
             chunks.append(
                 DesignChunk(
                     f,
                     b,
-                    sp.csr_matrix((ones, (f, rays)), shape=(touched_f.size, f.size)),
-                    sp.csr_matrix((ones, (b, rays)), shape=(touched_b.size, b.size)),
+                    sp.csr_matrix((mask, (f, rays)), shape=(touched_f.size, f.size)),
+                    sp.csr_matrix((mask, (b, rays)), shape=(touched_b.size, b.size)),
+                    weight,
                 )
             )
         carry = None if self.carry is None else np.asarray(self.carry(index), dtype=self.dtype)
@@ -235,8 +243,9 @@ class DualLayerDisplay(DisplayModel):
     def update(self, design: DualLayerDesign, target: np.ndarray, iterations: int) -> None:
         """Weighted multiplicative updates of Eq. 9 on the touched layer pixels, then write them back.
 
-        Only the rays of the sample set enter (the mask ``W`` of Eq. 9 selects them), and only the layer
-        pixels they touch are updated (``F_S``, ``G_S``). The Tikhonov term enters the denominator
+        Only the rays of the sample set enter (the mask ``W`` of Eq. 9 selects them, each with its weight
+        where the design has weights), and only the layer pixels they touch are updated (``F_S``, ``G_S``).
+        The Tikhonov term enters the denominator
         (``… / (W∘(FGᵀ)G + λ F / w_m)``, i.e. ``M λ F`` for equal subframe weights; with weights ``w_m`` the
         estimate is ``Σ_m w_m F_m G_m`` and ``w_m`` cancels from the data term's ratio), the form of
         Lee–Seung updates that keeps ξ ≥ 0 and, for λ = 0, never increases the sampled objective; the
@@ -303,8 +312,8 @@ class DualLayerDisplay(DisplayModel):
         return np.clip(layer * ratio, 0.0, 1.0, out=ratio).reshape(-1, k)
 
     def objective(self, design: DualLayerDesign, target: np.ndarray) -> float:
-        """Sampled objective of Eq. 5 in float64: ``Σ_S Σ_i r_i ‖l - P_i‖² + λ M (‖F_S‖² + ‖G_S‖²)`` (one
-        time, ``P = f``, for a still frame)."""
+        """Sampled objective of Eq. 5 in float64: ``Σ_S w Σ_i r_i ‖l - P_i‖² + λ M (‖F_S‖² + ‖G_S‖²)`` (one
+        time, ``P = f``, for a still frame; ``w`` the rays' weights, 1 unless the design has others)."""
         front = self.front[design.front].astype(np.float64)
         back = self.back[design.back].astype(np.float64)
         data, offset = 0.0, 0
@@ -315,7 +324,8 @@ class DualLayerDisplay(DisplayModel):
             if design.carry is not None:
                 estimate += design.carry[offset : offset + n]
             diff = np.asarray(target[offset : offset + n], dtype=np.float64)[:, None] - estimate
-            data += float(np.einsum("nic,nic,i->", diff, diff, self.row_weights))
+            weight = np.ones(n) if chunk.weight is None else chunk.weight.astype(np.float64)
+            data += float(np.einsum("nic,nic,i,n->", diff, diff, self.row_weights, weight))
             offset += n
         return data + self.rank * self.regularization * float(np.sum(front**2) + np.sum(back**2))
 

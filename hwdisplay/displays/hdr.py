@@ -228,8 +228,10 @@ class HDRDisplay(DisplayModel):
         from_end = np.repeat(ends, ends - starts) - 1 - np.arange(cells.size)
         return np.sort(order[(rank < ENVELOPE) | (from_end < ENVELOPE)])
 
-    def prepare(self, index: np.ndarray) -> HDRDesign:
-        """The pixels of a sample set and their rows of H (Algorithm 2, line 6)."""
+    def prepare(self, index: np.ndarray, weights: np.ndarray | None = None) -> HDRDesign:
+        """The pixels of a sample set and their rows of H (Algorithm 2, line 6; unweighted: ``weights`` must
+        be ``None``)."""
+        self.refuse_weights(weights)
         index = np.asarray(index, dtype=np.int64)
         rows = None if index.size == self.backlight.pixels else self._rows(index)
         y = self.target_y[index]

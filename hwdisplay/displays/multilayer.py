@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hwdisplay.displays.base import DisplayModel
+from hwdisplay.displays.base import DisplayModel, check_weights
 from hwdisplay.displays.layers import LayerStack
 from hwdisplay.errors import InputError
 from hwdisplay.rays import RayLattice
@@ -35,12 +35,15 @@ class TomographyDesign:
         The permutation from the caller's ray order to subset order.
     bounds : ndarray of intp
         Subset ``s`` holds rays ``bounds[s]:bounds[s + 1]`` (in subset order).
+    weight : ndarray or None
+        Each ray's weight in the least-squares objective (in subset order); ``None``: all 1.
     """
 
     touched: list[np.ndarray]
     local: np.ndarray
     order: np.ndarray
     bounds: np.ndarray
+    weight: np.ndarray | None = None
 
 
 class MultilayerDisplay(DisplayModel):
@@ -64,6 +67,7 @@ class MultilayerDisplay(DisplayModel):
     """
 
     name = "multilayer"
+    weighted = True
 
     def __init__(self, lattice: RayLattice, depths: tuple[float, ...], layer_scale: float = 1.0,
                  min_transmittance: float = 1e-3, relaxation: float = 1.0, subsets: int = 16) -> None:
@@ -123,8 +127,10 @@ class MultilayerDisplay(DisplayModel):
         return np.einsum("ij,ij->i", diff, diff)
 
     # -- solver ---------------------------------------------------------------------------------------------
-    def prepare(self, index: np.ndarray) -> TomographyDesign:
-        """Group the samples into SART subsets (views round-robin) and find the layer pixels they touch."""
+    def prepare(self, index: np.ndarray, weights: np.ndarray | None = None) -> TomographyDesign:
+        """Group the samples into SART subsets (views round-robin) and find the layer pixels they touch;
+        ``weights`` (one per ray, ≥ 0) weight the rays' squared errors (``None``: 1 each)."""
+        weights = check_weights(weights, index.size)
         _, vy, vx, _, _ = self.lattice.coords(index)
         subset = (vy * self.lattice.views_x + vx) % self.subsets
         order = np.argsort(subset, kind="stable")
@@ -134,7 +140,8 @@ class MultilayerDisplay(DisplayModel):
             unique, inverse = np.unique(pixels, return_inverse=True)
             touched.append(unique)
             local.append(inverse.ravel())
-        return TomographyDesign(touched, np.stack(local, axis=1).astype(np.intp), order, bounds)
+        return TomographyDesign(touched, np.stack(local, axis=1).astype(np.intp), order, bounds,
+                                None if weights is None else weights[order])
 
     def update(self, design: TomographyDesign, target: np.ndarray, iterations: int) -> None:
         """SART sweeps on Eq. 7 over the subsets (the samples only: the modified SART of Sec. 5.1, Algorithm
@@ -142,7 +149,9 @@ class MultilayerDisplay(DisplayModel):
 
         For each subset, the residual ``e = b - Σ_n a_n`` of its rays is spread back evenly over the N
         layers they cross and averaged per pixel over the subset's rays through it:
-        ``a_n(p) ← clip(a_n(p) + λ Σ_{r ∋ p} (e_r / N) / |{r ∋ p}|, 0, -log t_min)``.
+        ``a_n(p) ← clip(a_n(p) + λ Σ_{r ∋ p} (e_r / N) / |{r ∋ p}|, 0, -log t_min)``; with ray weights
+        ``w_r``, the weighted mean ``Σ_{r ∋ p} w_r (e_r / N) / Σ_{r ∋ p} w_r`` (SART on the weighted
+        least-squares problem ``Σ_S w_r e_r²``).
         """
         b = self.log_target(np.asarray(target)[design.order])
         channels, count = self.lattice.channels, self.layer_count
@@ -153,11 +162,12 @@ class MultilayerDisplay(DisplayModel):
                 local = design.local[rays]
                 if local.shape[0] == 0:
                     continue
+                weight = None if design.weight is None else design.weight[rays]
                 residual = b[rays] - sum(values[n][local[:, n]] for n in range(count))
-                share = (self.relaxation / count) * residual
+                share = (self.relaxation / count) * (residual if weight is None else residual * weight[:, None])
                 for n in range(count):
                     size = values[n].shape[0]
-                    hits = np.bincount(local[:, n], minlength=size)
+                    hits = np.bincount(local[:, n], weights=weight, minlength=size)
                     flat = (local[:, n, None] * channels + np.arange(channels)).ravel()
                     step = np.bincount(flat, weights=share.ravel(), minlength=size * channels).reshape(size, channels)
                     np.divide(step, hits[:, None], out=step, where=hits[:, None] > 0)
@@ -166,10 +176,12 @@ class MultilayerDisplay(DisplayModel):
             self.attenuation[n, design.touched[n]] = values[n]
 
     def objective(self, design: TomographyDesign, target: np.ndarray) -> float:
-        """``Σ_S ‖b - Σ_n a_n‖²``: the least-squares objective of Eq. 7 on the sample set."""
+        """``Σ_S w_r ‖b - Σ_n a_n‖²``: the least-squares objective of Eq. 7 on the sample set (``w_r`` the
+        rays' weights, 1 unless the design has others)."""
         b = self.log_target(np.asarray(target)[design.order])
         estimate = sum(self.attenuation[n, design.touched[n]][design.local[:, n]] for n in range(self.layer_count))
-        return float(np.sum((b - estimate) ** 2))
+        error = np.sum((b - estimate) ** 2, axis=1)
+        return float(np.sum(error if design.weight is None else error * design.weight))
 
     # -- parameters -------------------------------------------------------------------------------------------
     def layers(self) -> dict[str, np.ndarray]:

@@ -269,8 +269,9 @@ class PixelSharingDisplay(DisplayModel):
         inside = (rows < self.lattice.height) & (cols < self.lattice.width)
         return np.unique(rows[inside] * self.lattice.width + cols[inside])
 
-    def prepare(self, index: np.ndarray) -> SharingDesign:
-        """The panel pixels of the sample set."""
+    def prepare(self, index: np.ndarray, weights: np.ndarray | None = None) -> SharingDesign:
+        """The panel pixels of the sample set (unweighted: ``weights`` must be ``None``)."""
+        self.refuse_weights(weights)
         return SharingDesign(*self.panel_pixels(index))
 
     def _sum(self, pixels: np.ndarray, values: np.ndarray) -> np.ndarray:
