@@ -47,9 +47,19 @@ def _sigma(text: str) -> float | tuple[float, ...]:
     return values[0] if len(values) == 1 else values
 
 
+def _strata(text: str) -> tuple[int, ...]:
+    try:
+        values = tuple(int(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected 4 comma-separated integers VY,VX,Y,X, got {text!r}") from None
+    if len(values) != 4 or min(values) < 1:
+        raise argparse.ArgumentTypeError(f"expected 4 positive integers VIEW_Y,VIEW_X,Y,X, got {text!r}")
+    return values
+
+
 def _add_synthesis_options(p: argparse.ArgumentParser) -> None:
     from hwdisplay.displays.pixel_sharing import JUMBLES
-    from hwdisplay.synthesis import SynthesisOptions
+    from hwdisplay.synthesis import SAMPLERS, SynthesisOptions
 
     d = SynthesisOptions()
     g = p.add_argument_group("display (dual-layer, Eq. 8; the layer geometry also for multilayer)")
@@ -94,10 +104,20 @@ def _add_synthesis_options(p: argparse.ArgumentParser) -> None:
                    help="L1 weight per sampled pixel on the edge image's front panel (default 0)")
     g = p.add_argument_group("synthesis loop (Algorithms 1–3)")
     g.add_argument("--method", choices=("adaptive", "uniform", "full"), default=d.method,
-                   help="adaptive: Algorithm 2 with Metropolis–Hastings chains; uniform: the same loop with "
-                        "uniform samples; full: Algorithm 1, every ray (default adaptive)")
+                   help="adaptive: Algorithm 2 with a sampler that follows the residual (--sampler); uniform: "
+                        "the same loop with uniform samples; full: Algorithm 1, every ray (default adaptive)")
+    g.add_argument("--sampler", choices=SAMPLERS, default=d.sampler,
+                   help="adaptive's sampler: metropolis, the Metropolis–Hastings chains of Algorithm 3; stratified, "
+                        "rays shared out over strata of the lattice by their residual and weighted by N_s/n_s in "
+                        f"the solve (dual-layer, multilayer) (default {d.sampler})")
     g.add_argument("--samples-per-iteration", type=int, default=d.samples_per_iteration, metavar="N",
                    help=f"rays proposed and rendered per iteration (default {d.samples_per_iteration})")
+    g.add_argument("--strata", type=_strata, default=d.strata, metavar="VY,VX,Y,X",
+                   help="--sampler stratified: stratum size in views and pixels (default "
+                        f"{','.join(map(str, d.strata))})")
+    g.add_argument("--uniform-share", type=float, default=d.uniform_share, metavar="ALPHA",
+                   help="--sampler stratified: share of each iteration's rays given to the strata by size alone, "
+                        f"the rest by their RMS residual (default {d.uniform_share})")
     g.add_argument("--chain-length", type=int, default=d.chain_length, metavar="I",
                    help=f"proposals per Markov chain per iteration, I of Algorithm 3 (default {d.chain_length}); "
                         "chains = samples-per-iteration / I")
@@ -257,12 +277,13 @@ def build_parser() -> argparse.ArgumentParser:
                                    "backlight could use.")
 
     p = sub.add_parser("demo", help="dual-layer synthesis on the built-in 4D scene, adaptive vs uniform",
-                       description="Run adaptive synthesis on the built-in 4D scene, then uniform sampling at "
-                                   "the same ray budget, print a summary table, and play the adaptive result "
-                                   "briefly on the virtual panel.")
+                       description="Run adaptive synthesis on the built-in 4D scene with each sampler "
+                                   "(Metropolis chains, stratified), then uniform sampling at the same ray budget, "
+                                   "print a summary table, and play the adaptive result briefly on the virtual "
+                                   "panel.")
     p.add_argument("--out", type=Path, default=Path("hwdisplay-demo"), metavar="DIR",
-                   help="where the two result directories go, DIR/adaptive and DIR/uniform, with the table in "
-                        "DIR/demo.json; written atomically (default ./hwdisplay-demo)")
+                   help="where the three result directories go, DIR/adaptive, DIR/adaptive-stratified and "
+                        "DIR/uniform, with the table in DIR/demo.json; written atomically (default ./hwdisplay-demo)")
     p.add_argument("--scene", default=DEMO_SCENE, metavar="SPEC", help=f"scene (default {DEMO_SCENE})")
     p.add_argument("--seed", type=int, default=0, help="seed (default 0)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -300,9 +321,9 @@ def _make_display(args: argparse.Namespace, scene):
 def _options(args: argparse.Namespace, **overrides):
     from hwdisplay.synthesis import SynthesisOptions
 
-    fields = ("method", "samples_per_iteration", "chain_length", "solver_iterations", "max_iterations",
+    fields = ("method", "sampler", "samples_per_iteration", "chain_length", "solver_iterations", "max_iterations",
               "target_psnr", "ray_budget", "sample_budget", "time_budget", "epsilon", "sigma", "restart_below",
-              "temper", "record_rejected", "validation_rays", "evaluate", "seed")
+              "temper", "strata", "uniform_share", "record_rejected", "validation_rays", "evaluate", "seed")
     values = {name: getattr(args, name) for name in fields}
     values.update(overrides)
     options = SynthesisOptions(**values)
@@ -461,9 +482,15 @@ def cmd_monitors(args: argparse.Namespace) -> int:
     return 0
 
 
+#: The demo's runs: name (its result directory), method and sampler.
+DEMO_RUNS = (("adaptive", "adaptive", "metropolis"), ("adaptive-stratified", "adaptive", "stratified"),
+             ("uniform", "uniform", "metropolis"))
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
-    """``hwdisplay demo``: adaptive, then uniform at the same ray budget, on the built-in 4D scene, then the
-    adaptive result on the virtual panel; all of it written atomically to ``--out``."""
+    """``hwdisplay demo``: adaptive with each sampler, then uniform at the same ray budget (in the stratified
+    run's batches, so as many solves), on the built-in 4D scene, then the adaptive result on the virtual
+    panel; all of it written atomically to ``--out``."""
     import json
 
     from drivers.prototype import Prototype
@@ -479,27 +506,32 @@ def cmd_demo(args: argparse.Namespace) -> int:
     rows = []
     budget = None
     with atomic_directory(args.out) as work:
-        for method in ("adaptive", "uniform"):
+        for name, method, sampler in DEMO_RUNS:
             if rows:
                 scene = open_scene(args.scene)  # fresh render counters
             display = DualLayerDisplay.for_scene(scene, seed=args.seed)
-            options = SynthesisOptions(method=method, samples_per_iteration=max(1000, scene.lattice.size // 140),
+            options = SynthesisOptions(method=method, sampler=sampler,
+                                       samples_per_iteration=max(1000, scene.lattice.size // 140),
                                        solver_iterations=30, max_iterations=200, ray_budget=budget or 0.1,
                                        evaluate="final", seed=args.seed)
             result = synthesize(scene, display, options, progress=not args.quiet)
-            write_result(result, work / method)
+            write_result(result, work / name)
             s = result.summary()
             budget = s["rays_rendered_fraction"]
-            rows.append({"method": method, "psnr_db": result.psnr_db, "psnr_estimate_db": result.psnr_estimate_db,
+            rows.append({"run": name, "method": method, "sampler": sampler if method == "adaptive" else None,
+                         "psnr_db": result.psnr_db, "psnr_estimate_db": result.psnr_estimate_db,
                          "rays_rendered_percent": 100 * budget,
-                         "rays_used_percent": 100 * s["rays_used"] / s["rays_total"], "wall_s": s["wall_s"]})
+                         "rays_used_percent": 100 * s["rays_used"] / s["rays_total"], "iterations": s["iterations"],
+                         "wall_s": s["wall_s"]})
         print(f"\ndual-layer rank-3 display, scene {args.scene} ({scene.lattice.size} rays)")
-        print(f"{'method':<10}{'PSNR dB':>9}{'estimate':>10}{'% rendered':>12}{'% used':>8}{'time s':>8}")
+        print(f"{'run':<21}{'PSNR dB':>9}{'estimate':>10}{'% rendered':>12}{'% used':>8}{'solves':>8}{'time s':>8}")
         for r in rows:
-            print(f"{r['method']:<10}{r['psnr_db']:>9.2f}{r['psnr_estimate_db']:>10.2f}"
-                  f"{r['rays_rendered_percent']:>12.2f}{r['rays_used_percent']:>8.2f}{r['wall_s']:>8.1f}")
-        print(f"adaptive - uniform at the same ray budget: {rows[0]['psnr_db'] - rows[1]['psnr_db']:+.2f} dB; "
-              f"results in {args.out}/adaptive and {args.out}/uniform")
+            print(f"{r['run']:<21}{r['psnr_db']:>9.2f}{r['psnr_estimate_db']:>10.2f}{r['rays_rendered_percent']:>12.2f}"
+                  f"{r['rays_used_percent']:>8.2f}{r['iterations']:>8}{r['wall_s']:>8.1f}")
+        uniform = rows[-1]["psnr_db"]
+        print("against uniform at the same ray budget: "
+              + ", ".join(f"{r['run']} {r['psnr_db'] - uniform:+.2f} dB" for r in rows[:-1])
+              + f"; results in {args.out}/" + ", ".join(r["run"] for r in rows))
         sequence = read_result_layers(work / "adaptive")
         print(f"\nplaying {args.out}/adaptive on the virtual panel (2 panels, 60 Hz, 8 bit):")
         report, quality, numpy_psnr = virtual_report(work / "adaptive", sequence, Prototype.virtual(sequence.shapes),

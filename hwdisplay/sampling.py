@@ -1,9 +1,11 @@
-"""Which rays to render next: uniform sampling, and Metropolis–Hastings chains on the residual (Alg. 3).
+"""Which rays to render next: uniform sampling, Metropolis–Hastings chains on the residual (Alg. 3), and
+stratified sampling on the residual with known inclusion probabilities.
 
-Both samplers return *new* ray indices for one iteration of Algorithm 2 (line 4). The residual function
+Every sampler returns *new* ray indices for one iteration of Algorithm 2 (line 4). The residual function
 they are given renders the rays it is asked about (through the scene's cache, so each ray is rendered
 once and counted) and returns the penalty ρ of the current display parameters on them, ``P_ξ(p)`` of
-Eq. 3.
+Eq. 3. A sampler may also give each ray of the sample set a weight for the solve (:meth:`Sampler.weights`,
+the values of the mask ``W`` of Eq. 9); only the stratified sampler does.
 """
 
 from __future__ import annotations
@@ -56,6 +58,11 @@ class Sampler(ABC):
     @abstractmethod
     def sample(self, residual: ResidualFn, max_proposals: int) -> SampleBatch:
         """New samples, proposing (and so rendering) at most ``max_proposals`` rays."""
+
+    def weights(self, keys: np.ndarray) -> np.ndarray | None:
+        """Per-ray weights of the sample set ``keys`` in the solve (``W`` of Eq. 9 with values other than
+        1), or ``None``: every sampled ray counts once (the paper's mask)."""
+        return None
 
 
 class UniformSampler(Sampler):
@@ -225,3 +232,175 @@ class MetropolisSampler(Sampler):
         active[restart] = self._uniform_positions(restart.size)
         new = np.unique(np.concatenate(recorded))
         return SampleBatch(new, active.shape[0] * steps, float(rate.mean()), int(restart.size))
+
+
+class StratifiedSampler(Sampler):
+    """Stratified sampling that follows the residual, with weights that undo its bias.
+
+    The lattice is cut into strata of ``strata`` rays per dimension of :data:`~hwdisplay.rays.DIMENSIONS`
+    (``N_s`` rays in stratum s). Each call shares its ``per_iteration`` new rays out over the strata in
+    expectation as
+
+        m_s ∝ α N_s / N + (1 - α) N_s r_s / Σ_t N_t r_t,
+
+    where ``r_s`` is the RMS residual ``√mean ρ`` of the current parameters on the stratum's sampled rays
+    (the mean over all samples for a stratum without any): Neyman's allocation, mixed with a share α of
+    proportional allocation that keeps every stratum sampled. The first call, with no residual yet, is
+    proportional. Expectations are capped at the rays a stratum has left and rounded systematically, so the
+    total is exact.
+
+    Within a stratum the rays are taken in the order of a random affine permutation ``t ↦ (a_s t + b_s)
+    mod N_s`` (``a_s`` coprime to ``N_s``, ``b_s`` uniform), so none is drawn twice, the state is a few
+    numbers per stratum (memory scales with the strata and the samples, not the lattice), and every ray
+    is among a stratum's first ``n_s`` with probability exactly ``n_s / N_s``. :meth:`weights` gives each
+    sampled ray the weight ``N_s / n_s`` (normalised to mean 1), so the weighted sampled objective of Eq. 5
+    estimates the objective on all rays, stratum by stratum, instead of over-weighting the strata the
+    residual has drawn rays to. Unlike the Metropolis chains, whose sample density is unknown, this lets a
+    sampler concentrate rays where the residual is and still solve the whole target's problem.
+
+    Parameters
+    ----------
+    lattice, per_iteration, rendered
+        As for :class:`UniformSampler` (rays rendered before are passed over).
+    strata
+        Stratum size in rays per dimension ``(frame, view_y, view_x, y, x)``.
+    uniform_share
+        α: the share of each call allocated in proportion to the strata's sizes alone.
+    seed
+        Seed of the random generator.
+    """
+
+    def __init__(self, lattice: RayLattice, per_iteration: int, rendered: Callable[[np.ndarray], np.ndarray],
+                 strata: tuple[int, ...] = (1, 4, 4, 4, 4), uniform_share: float = 0.6, seed: int = 0) -> None:
+        super().__init__(lattice, seed)
+        if per_iteration < 1:
+            raise InputError(f"--samples-per-iteration must be >= 1, got {per_iteration}")
+        block = np.asarray(strata, dtype=np.int64)
+        if block.shape != (len(DIMENSIONS),) or np.any(block < 1):
+            raise InputError(f"strata must be {len(DIMENSIONS)} positive ray counts {DIMENSIONS}, got {strata}")
+        if not 0 <= uniform_share <= 1:
+            raise InputError(f"--uniform-share must be in [0, 1], got {uniform_share}")
+        self.per_iteration = int(per_iteration)
+        self.rendered = rendered
+        self.uniform_share = float(uniform_share)
+        shape = np.asarray(lattice.shape, dtype=np.int64)
+        self.block = np.minimum(block, shape)
+        #: Strata per dimension.
+        self.grid = tuple(int(g) for g in -(-shape // self.block))
+        #: Per dimension, the extent of each stratum along it (the last one may be cut short).
+        self.extents = [np.minimum(b, n - np.arange(g) * b)
+                        for b, n, g in zip(self.block, shape, self.grid, strict=True)]
+        #: ``N_s``: rays per stratum.
+        self.sizes = self.extents[0]
+        for extent in self.extents[1:]:
+            self.sizes = np.multiply.outer(self.sizes, extent)
+        self.sizes = self.sizes.reshape(-1)
+        count = self.sizes.size
+        self.offset = self.rng.integers(0, self.sizes)  # b_s
+        self.multiplier = np.ones(count, dtype=np.int64)  # a_s, coprime to N_s
+        pending = np.arange(count)
+        for _ in range(64):
+            self.multiplier[pending] = self.rng.integers(1, np.maximum(self.sizes[pending], 2))
+            pending = pending[np.gcd(self.multiplier[pending], self.sizes[pending]) != 1]
+            if not pending.size:
+                break
+        self.multiplier[pending] = 1
+        #: ``n_s``: rays taken from each stratum so far.
+        self.taken = np.zeros(count, dtype=np.int64)
+        self._drawn: list[np.ndarray] = []
+
+    def stratum(self, index: np.ndarray) -> np.ndarray:
+        """The stratum of each ray."""
+        coords = self.lattice.coords(index)
+        return np.ravel_multi_index(tuple(c // b for c, b in zip(coords, self.block, strict=True)), self.grid)
+
+    def rays(self, strata: np.ndarray, positions: np.ndarray) -> np.ndarray:
+        """Flat indices of the rays at ``positions`` of the strata's permutations."""
+        size = self.sizes[strata]
+        local = (self.multiplier[strata] * positions + self.offset[strata]) % size
+        cells = np.unravel_index(strata, self.grid)
+        coords = [np.empty(0)] * len(cells)
+        for dim in reversed(range(len(cells))):  # local position -> offsets within the stratum, C order
+            local, offset = np.divmod(local, self.extents[dim][cells[dim]])
+            coords[dim] = cells[dim] * self.block[dim] + offset
+        return self.lattice.index(*coords)
+
+    def allocation(self, residual: ResidualFn) -> np.ndarray:
+        """Expected new rays per stratum for the next call (before capping and rounding)."""
+        share = self.sizes / self.lattice.size
+        if not self._drawn:
+            return self.per_iteration * share
+        drawn = np.concatenate(self._drawn)
+        penalty = residual(drawn)
+        strata = self.stratum(drawn)
+        hits = np.bincount(strata, minlength=self.sizes.size)
+        total = np.bincount(strata, weights=penalty, minlength=self.sizes.size)
+        mean = np.divide(total, hits, out=np.full(self.sizes.size, float(np.mean(penalty))), where=hits > 0)
+        spread = self.sizes * np.sqrt(np.maximum(mean, 0.0))
+        norm = spread.sum()
+        follow = spread / norm if norm > 0 else share
+        return self.per_iteration * (self.uniform_share * share + (1 - self.uniform_share) * follow)
+
+    def _take(self, counts: np.ndarray) -> np.ndarray:
+        """The next ``counts[s]`` rays of each stratum's permutation (advancing it)."""
+        strata = np.flatnonzero(counts)
+        owner = np.repeat(strata, counts[strata])
+        first = np.repeat(np.cumsum(counts[strata]) - counts[strata], counts[strata])
+        positions = self.taken[owner] + np.arange(owner.size) - first
+        self.taken += counts
+        return self.rays(owner, positions)
+
+    def sample(self, residual: ResidualFn, max_proposals: int) -> SampleBatch:
+        """New rays, allocated to the strata by the current residual and drawn uniformly within each.
+
+        A ray rendered before (a validation ray) is passed over, and the rays so missing are allocated
+        again, in the same proportions over the strata with rays left, so that every ray returned is
+        rendered now and a call renders as many rays as a uniform one.
+        """
+        share = self.allocation(residual)
+        parts, missing = [], min(self.per_iteration, max(max_proposals, 0))
+        for _ in range(16):
+            left = self.sizes - self.taken
+            if missing <= 0 or not left.any():
+                break
+            expected = _cap(share * (missing / share.sum()), left)
+            drawn = self._take(np.minimum(_systematic_round(expected, self.rng), left))
+            parts.append(drawn[~self.rendered(drawn)][:missing])  # rounding in floating point: never over
+            missing -= parts[-1].size
+        index = np.sort(np.concatenate(parts)) if parts else np.zeros(0, dtype=np.int64)
+        self._drawn.append(index)
+        return SampleBatch(index, index.size)
+
+    def weights(self, keys: np.ndarray) -> np.ndarray:
+        """``N_s / n_s`` for each ray of the sample set ``keys`` (``n_s``: its stratum's rays in ``keys``),
+        normalised to mean 1 so that λ keeps its meaning: post-stratified Horvitz–Thompson weights."""
+        strata = self.stratum(keys)
+        hits = np.bincount(strata, minlength=self.sizes.size)
+        weight = self.sizes[strata] / hits[strata]
+        return weight * (keys.size / weight.sum()) if keys.size else weight
+
+
+def _cap(expected: np.ndarray, left: np.ndarray) -> np.ndarray:
+    """Expectations capped at ``left`` per stratum, the excess moved to the others in proportion (water
+    filling), so the total is kept while there is room."""
+    expected = expected.astype(np.float64, copy=True)
+    total = expected.sum()
+    for _ in range(64):
+        over = expected > left
+        if not over.any():
+            break
+        expected[over] = left[over]
+        free = expected < left
+        deficit = total - expected.sum()
+        if deficit <= 1e-9 or not free.any():
+            break
+        expected[free] += deficit * expected[free] / max(expected[free].sum(), 1e-300)
+    return np.minimum(expected, left)
+
+
+def _systematic_round(expected: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Integers with the given expectations whose sum is the expectations' sum rounded (systematic
+    sampling: one uniform offset for all)."""
+    cumulative = np.concatenate([[0.0], np.cumsum(expected)])
+    marks = np.floor(cumulative + rng.random())
+    return np.diff(marks).astype(np.int64)

@@ -25,10 +25,12 @@ from hwdisplay.errors import InputError
 from hwdisplay.metrics import chunked_psnr, psnr_from_mse, psnr_standard_error
 from hwdisplay.progress import Progress
 from hwdisplay.rays import RayStore
-from hwdisplay.sampling import MetropolisSampler, Sampler, UniformSampler
+from hwdisplay.sampling import MetropolisSampler, Sampler, StratifiedSampler, UniformSampler
 from hwdisplay.scenes.base import Scene
 
 METHODS = ("adaptive", "uniform", "full")
+#: The residual-following samplers of ``adaptive``.
+SAMPLERS = ("metropolis", "stratified")
 EVALUATE = ("none", "final", "every")
 
 
@@ -39,10 +41,15 @@ class SynthesisOptions:
     Parameters
     ----------
     method
-        ``adaptive`` (Algorithm 2 with Metropolis–Hastings chains), ``uniform`` (Algorithm 2 with uniform
-        samples: the ablation) or ``full`` (Algorithm 1: every ray).
+        ``adaptive`` (Algorithm 2 with a sampler that follows the residual), ``uniform`` (Algorithm 2 with
+        uniform samples: the ablation) or ``full`` (Algorithm 1: every ray).
+    sampler
+        ``adaptive``'s sampler: ``metropolis``, the Metropolis–Hastings chains of Algorithm 3
+        (:class:`~hwdisplay.sampling.MetropolisSampler`), or ``stratified``, residual-driven stratified
+        sampling whose rays are weighted in the solve (:class:`~hwdisplay.sampling.StratifiedSampler`;
+        dual-layer and multilayer).
     samples_per_iteration
-        Rays proposed (and rendered) per iteration: chains × chain length for ``adaptive``.
+        Rays proposed (and rendered) per iteration: chains × chain length for ``metropolis``.
     chain_length
         ``I`` of Algorithm 3: proposals per chain per iteration.
     solver_iterations
@@ -68,6 +75,10 @@ class SynthesisOptions:
         A chain whose acceptance over an iteration is below this is re-seeded uniformly.
     temper
         β: the chains target ``b ∝ ρ^β`` (1 is Eq. 4; see :class:`~hwdisplay.sampling.MetropolisSampler`).
+    strata
+        ``stratified``: stratum size in rays, ``(view_y, view_x, y, x)`` (one frame each).
+    uniform_share
+        ``stratified``: α, the share of each iteration's rays allocated to the strata by size alone.
     record_rejected
         Solve on every rendered ray, rejected proposals included (``False``: accepted moves only, as in
         Algorithm 3, line 10); ``None``: the display's choice (``DisplayModel.records_rejected``).
@@ -81,6 +92,7 @@ class SynthesisOptions:
     """
 
     method: str = "adaptive"
+    sampler: str = "metropolis"
     samples_per_iteration: int = 20_000
     chain_length: int = 5
     solver_iterations: int = 20
@@ -93,6 +105,8 @@ class SynthesisOptions:
     sigma: float | tuple[float, ...] = 3.0
     restart_below: float = 0.3
     temper: float = 0.5
+    strata: tuple[int, int, int, int] = (4, 4, 4, 4)
+    uniform_share: float = 0.6
     record_rejected: bool | None = None
     validation_rays: int | None = None
     evaluate: str = "none"
@@ -102,6 +116,14 @@ class SynthesisOptions:
         """Raise ``InputError`` naming the option that makes no sense."""
         if self.method not in METHODS:
             raise InputError(f"--method must be one of {', '.join(METHODS)}, got {self.method!r}")
+        if self.sampler not in SAMPLERS:
+            raise InputError(f"--sampler must be one of {', '.join(SAMPLERS)}, got {self.sampler!r}")
+        if self.sampler != "metropolis" and self.method != "adaptive":
+            raise InputError(f"--sampler {self.sampler} is adaptive's sampler; --method {self.method} has its own")
+        if len(self.strata) != 4 or not all(isinstance(v, (int, np.integer)) and v >= 1 for v in self.strata):
+            raise InputError(f"--strata must be 4 positive integers VIEW_Y,VIEW_X,Y,X, got {self.strata!r}")
+        if not 0 <= self.uniform_share <= 1:
+            raise InputError(f"--uniform-share must be in [0, 1], got {self.uniform_share}")
         if self.evaluate not in EVALUATE:
             raise InputError(f"evaluate must be one of {', '.join(EVALUATE)}, got {self.evaluate!r}")
         for name in ("samples_per_iteration", "chain_length", "solver_iterations", "max_iterations"):
@@ -237,8 +259,15 @@ def _validation_size(options: SynthesisOptions, total: int) -> int:
 
 
 def make_sampler(options: SynthesisOptions, scene: Scene, display: DisplayModel, budget: int | None = None) -> Sampler:
-    """The sampler of ``options.method`` (uniform for ``full``, which takes every ray anyway). Chains number
-    ``samples_per_iteration / chain_length``, at most one per ray of the lattice or of the ``budget``."""
+    """The sampler of ``options.method`` and ``options.sampler`` (uniform for ``full``, which takes every ray
+    anyway). Chains number ``samples_per_iteration / chain_length``, at most one per ray of the lattice or
+    of the ``budget``."""
+    if options.method == "adaptive" and options.sampler == "stratified":
+        if not display.weighted:
+            raise InputError(f"--sampler stratified weights the samples in the solve, which the {display.name} "
+                             "display does not do; use dual-layer or multilayer, or --sampler metropolis")
+        return StratifiedSampler(scene.lattice, options.samples_per_iteration, scene.cache.contains,
+                                 (1, *options.strata), options.uniform_share, seed=options.seed)
     if options.method == "adaptive":
         cap = scene.lattice.size if budget is None else min(budget, scene.lattice.size)
         chains = max(1, min(options.samples_per_iteration // options.chain_length, cap))
@@ -349,7 +378,8 @@ def synthesize(scene: Scene, display: DisplayModel, options: SynthesisOptions,
             # lines 6 and 8: the parameters the set touches, and the small solve on them
             tick = time.perf_counter()
             if samples.keys.size:
-                display.update(display.prepare(samples.keys), samples.values, options.solver_iterations)
+                design = display.prepare(samples.keys, sampler.weights(samples.keys))
+                display.update(design, samples.values, options.solver_iterations)
             optimize_s += time.perf_counter() - tick
 
             estimate, estimate_se = estimate_psnr()

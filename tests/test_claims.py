@@ -1,6 +1,7 @@
 """The issue's measured claims, as tests (the benchmarks print the same comparisons as tables)."""
 
 import numpy as np
+import pytest
 
 from hwdisplay.displays.dual_layer import DualLayerDisplay
 from hwdisplay.displays.multilayer import MultilayerDisplay
@@ -11,6 +12,13 @@ from hwdisplay.synthesis import SynthesisOptions, synthesize
 def run(spec, **options):
     scene = open_scene(spec)
     return synthesize(scene, DualLayerDisplay.for_scene(scene), SynthesisOptions(**options))
+
+
+def seeded(spec, seed, layers=None, **options):
+    """One run with the display and the sampler seeded alike (a 4-layer stack if ``layers``)."""
+    scene = open_scene(spec)
+    display = (MultilayerDisplay.for_scene(scene, layers) if layers else DualLayerDisplay.for_scene(scene, seed=seed))
+    return synthesize(scene, display, SynthesisOptions(seed=seed, **options))
 
 
 #: The sampled runs on the 2D slice (Fig. 3/4): 500 new rays per iteration, 30 updates per step.
@@ -29,20 +37,19 @@ def test_2d_slice_adaptive_within_half_a_db_of_full_with_a_fifth_of_the_rays_at_
     assert np.isin(adaptive.validation_index, adaptive.sample_index).sum() == 0
 
 
-def test_2d_slice_adaptive_within_half_a_db_of_full_on_average_from_a_quarter_of_the_rays():
+@pytest.fixture(scope="module")
+def full_slice_psnr():
+    """Full's PSNR on the 2D slice, seeds 0–2 (display seeded alike)."""
+    return [seeded("builtin:slice2d", seed, method="full", solver_iterations=30, max_iterations=20,
+                   evaluate="final").psnr_db for seed in range(3)]
+
+
+def test_2d_slice_adaptive_within_half_a_db_of_full_on_average_from_a_quarter_of_the_rays(full_slice_psnr):
     """The same claim averaged over seeds 0–2 (display and sampler seeded alike): measured 28.60 dB at
     25 % against full's 28.92 dB."""
-    psnr = {}
-    for method, options in (("full", {"solver_iterations": 30, "max_iterations": 20, "evaluate": "final"}),
-                            ("adaptive", {**SLICE, "ray_budget": 0.25})):
-        runs = []
-        for seed in range(3):
-            scene = open_scene("builtin:slice2d")
-            display = DualLayerDisplay.for_scene(scene, seed=seed)
-            runs.append(synthesize(scene, display, SynthesisOptions(method=method, seed=seed, **options)))
-        assert all(r.scene.rays_rendered <= 0.25 * r.rays_total for r in runs if method == "adaptive")
-        psnr[method] = np.mean([r.psnr_db for r in runs])
-    assert psnr["adaptive"] >= psnr["full"] - 0.5
+    runs = [seeded("builtin:slice2d", seed, method="adaptive", **SLICE, ray_budget=0.25) for seed in range(3)]
+    assert all(r.scene.rays_rendered <= 0.25 * r.rays_total for r in runs)
+    assert np.mean([r.psnr_db for r in runs]) >= np.mean(full_slice_psnr) - 0.5
 
 
 #: The built-in 4D scene sampled densely in angle (the default's ±1.5 px depth range over 41 × 41 views),
@@ -70,3 +77,48 @@ def test_4d_scene_tomographic_stack_adaptive_within_half_a_db_of_full_with_15_pe
                                            max_iterations=200, ray_budget=0.15, evaluate="final"))
     assert adaptive.scene.rays_rendered <= 0.15 * adaptive.rays_total
     assert adaptive.psnr_db >= full.psnr_db - 0.5
+
+
+# -- adaptive with the stratified sampler against uniform, at the same budget and number of solves -------------
+
+#: ``adaptive`` with :class:`~hwdisplay.sampling.StratifiedSampler`; against ``uniform`` in the same batches
+#: both render as many rays per iteration, so they solve as often.
+STRATIFIED = {"method": "adaptive", "sampler": "stratified"}
+
+
+def assert_ahead(spec, seeds, margin, layers=None, **options):
+    """Stratified adaptive ahead of uniform by ``margin`` dB on every seed, with as many rays and solves."""
+    for seed in seeds:
+        stratified = seeded(spec, seed, layers, **STRATIFIED, **options)
+        uniform = seeded(spec, seed, layers, method="uniform", **options)
+        assert stratified.scene.rays_rendered == uniform.scene.rays_rendered
+        assert len(stratified.history) == len(uniform.history)
+        assert stratified.psnr_db > uniform.psnr_db + margin, seed
+
+
+def test_2d_slice_stratified_adaptive_beats_uniform_at_the_same_budget():
+    """10 % of the rays, seeds 0–2: measured +0.61, +0.65 and +0.38 dB (``benchmarks.stratified`` over 10
+    seeds)."""
+    assert_ahead("builtin:slice2d", range(3), 0.2, **SLICE, ray_budget=0.1)
+
+
+def test_2d_slice_stratified_adaptive_within_half_a_db_of_full_on_average_with_a_fifth_of_the_rays(full_slice_psnr):
+    """The issue's 2D claim in expectation (the Metropolis sampler meets it at seed 0 only): measured at
+    20 %, seeds 0–2, 28.71 dB against full's 28.92 dB."""
+    runs = [seeded("builtin:slice2d", seed, **STRATIFIED, **SLICE, ray_budget=0.2) for seed in range(3)]
+    assert all(r.scene.rays_rendered <= 0.2 * r.rays_total for r in runs)
+    assert np.mean([r.psnr_db for r in runs]) >= np.mean(full_slice_psnr) - 0.5
+
+
+def test_4d_scene_stratified_adaptive_beats_uniform_at_the_same_budget():
+    """Dual-layer, 10 % of the rays in batches of 0.5 %: measured +0.065 and +0.082 dB at seeds 0 and 1."""
+    assert_ahead(DENSE, range(2), 0.03, samples_per_iteration=6450, solver_iterations=30, max_iterations=400,
+                 ray_budget=0.1, evaluate="final")
+
+
+def test_4d_scene_tomographic_stack_stratified_adaptive_beats_uniform_at_the_same_budget():
+    """4 layers, SART, 6 % of the rays in batches of 0.5 % on the benchmark's 48 × 32 pixels (at 24 × 32 the
+    difference is within the spread between seeds): measured +0.145 and +0.229 dB at seeds 0 and 1."""
+    assert_ahead("builtin:planes?views_y=41&views_x=41&height=32&width=48&depth=0.075", range(2), 0.08, layers=4,
+                 samples_per_iteration=12_900, solver_iterations=10, max_iterations=400, ray_budget=0.06,
+                 evaluate="final")

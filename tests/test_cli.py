@@ -92,6 +92,8 @@ def test_2d_slice_writes_epipolar_images(tmp_path):
     (["--target-psnr", "30", "--validation-rays", "1"], "--target-psnr needs at least 2 validation rays"),
     (["--layer-depths=1e12,0"], "--layer-depths"),
     (["--scene", "/no/such/folder"], "no such file or folder"),
+    (["--sampler", "stratified", "--method", "uniform"], "adaptive's sampler"),
+    (["--sampler", "stratified", "--uniform-share", "2"], "--uniform-share"),
 ])
 def test_bad_input_is_one_line_exit_2_and_nothing_written(tmp_path, capsys, args, message):
     out = tmp_path / "out"
@@ -141,7 +143,8 @@ def test_console_script_help_and_error_without_traceback(tmp_path):
     assert debug.returncode != 0 and "Traceback" in debug.stderr
 
 
-@pytest.mark.parametrize("args", [["--layer-depths", "a,b"], ["--method", "magic"], ["--rank", "x"], ["--bogus"]])
+@pytest.mark.parametrize("args", [["--layer-depths", "a,b"], ["--method", "magic"], ["--rank", "x"], ["--bogus"],
+                                  ["--strata", "4,4,4"], ["--strata", "4,0,4,4"], ["--sampler", "magic"]])
 def test_parser_errors_are_one_line(tmp_path, capsys, args):
     with pytest.raises(SystemExit) as exit_:
         main(["synth", "--scene", SCENE, "--out", str(tmp_path / "o"), *args])
@@ -229,3 +232,19 @@ def test_missing_parent_folders_of_out_are_made_when_the_result_is_written(tmp_p
     assert code == 0 and (out / "result.json").is_file()
     (tmp_path / "file").write_text("")
     assert main(["synth", "--scene", SCENE, "--out", str(tmp_path / "file" / "x"), "--quiet"]) == 2
+
+
+def test_the_stratified_sampler_is_refused_for_a_display_that_does_not_weight_its_samples(tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main(["synth", "--display", "pixel-sharing", "--scene", "builtin:edges?height=48&width=64",
+                 "--sampler", "stratified", "--out", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "--sampler stratified" in err and "pixel-sharing" in err and len(err.splitlines()) == 1
+    assert not out.exists()
+
+
+def test_synth_with_the_stratified_sampler_records_it(tmp_path):
+    code, out = synth(tmp_path, "--sampler", "stratified", "--strata", "1,1,4,4", "--uniform-share", "0.5")
+    assert code == 0
+    options = json.loads((out / "result.json").read_text())["options"]
+    assert (options["sampler"], options["strata"], options["uniform_share"]) == ("stratified", [1, 1, 4, 4], 0.5)

@@ -136,9 +136,15 @@ def test_demo_ends_with_a_virtual_playback(tmp_path, capsys):
     assert "virtual panel (" in out and "virtual observer on the 8-bit panels" in out
     assert json.loads((tmp_path / "demo" / "adaptive" / "timing.json").read_text())["frames"] == 30
     table = json.loads((tmp_path / "demo" / "demo.json").read_text())
-    assert [r["method"] for r in table["runs"]] == ["adaptive", "uniform"]
-    adaptive, uniform = table["runs"]
+    assert [(r["run"], r["method"], r["sampler"]) for r in table["runs"]] == [
+        ("adaptive", "adaptive", "metropolis"), ("adaptive-stratified", "adaptive", "stratified"),
+        ("uniform", "uniform", None)]
+    adaptive, stratified, uniform = table["runs"]
     assert adaptive["rays_rendered_percent"] == pytest.approx(uniform["rays_rendered_percent"], abs=0.5)
+    assert stratified["rays_rendered_percent"] == uniform["rays_rendered_percent"]
+    assert stratified["iterations"] == uniform["iterations"]  # the same batches: as many solves
+    options = json.loads((tmp_path / "demo" / "adaptive-stratified" / "result.json").read_text())["options"]
+    assert options["sampler"] == "stratified"
     assert main(["demo", "--scene", SCENE, "--out", str(tmp_path / "demo"), "--quiet"]) == 0  # replaces its own
     assert sorted(p.name for p in tmp_path.iterdir()) == ["demo"]
 

@@ -1,11 +1,11 @@
-"""Uniform and Metropolis–Hastings residual sampling (Algorithm 3)."""
+"""Uniform, Metropolis–Hastings (Algorithm 3) and stratified residual sampling."""
 
 import numpy as np
 import pytest
 
 from hwdisplay.errors import InputError
 from hwdisplay.rays import RayLattice
-from hwdisplay.sampling import MetropolisSampler, UniformSampler
+from hwdisplay.sampling import MetropolisSampler, StratifiedSampler, UniformSampler
 
 LATTICE = RayLattice(1, 32, 1, 256)
 
@@ -141,3 +141,101 @@ def test_nonsensical_sampler_options(kwargs, message):
     args = {"chains": 10} | kwargs
     with pytest.raises(InputError, match=message):
         MetropolisSampler(LATTICE, **args)
+
+
+# -- stratified sampling on the residual ----------------------------------------------------------------------
+
+#: Strata that do not divide the lattice: the last stratum along views and pixels is cut short.
+UNEVEN = RayLattice(5, 7, 9, 10, channels=1)
+
+
+def never_rendered(index):
+    return np.zeros(index.size, dtype=bool)
+
+
+def test_stratified_sampler_draws_every_ray_once_and_exhausts_the_lattice():
+    sampler = StratifiedSampler(UNEVEN, 100, never_rendered, seed=1)
+    assert sampler.grid == (1, 2, 2, 3, 3) and sampler.sizes.sum() == UNEVEN.size
+    flat = lambda i: np.ones(i.size)  # noqa: E731
+    batches = [sampler.sample(flat, 10**6).index for _ in range(UNEVEN.size // 100 + 2)]
+    assert [b.size for b in batches[:-2]] == [100] * (UNEVEN.size // 100)
+    drawn = np.concatenate(batches)
+    assert drawn.size == UNEVEN.size and np.unique(drawn).size == UNEVEN.size
+    assert batches[-1].size == 0
+
+
+def test_stratified_sampler_passes_over_rendered_rays_and_keeps_its_count():
+    rendered = np.zeros(UNEVEN.size, dtype=bool)
+    rendered[np.random.default_rng(0).choice(UNEVEN.size, 300, replace=False)] = True  # validation rays
+    sampler = StratifiedSampler(UNEVEN, 200, lambda i: rendered[i], seed=2)
+    for _ in range(5):
+        index = sampler.sample(lambda i: np.ones(i.size), 10**6).index
+        assert index.size == 200 and not rendered[index].any()
+        rendered[index] = True
+
+
+def test_stratified_inclusion_probability_is_exactly_n_over_N():
+    # over the uniform offset b_s of the permutation t -> (a_s t + b_s) mod N_s, every ray of a stratum is
+    # among its first n positions in exactly n of the N_s cases: probability n / N_s, for every n
+    sampler = StratifiedSampler(UNEVEN, 10, never_rendered, strata=(1, 3, 3, 3, 3), seed=5)
+    stratum = int(np.argmax(sampler.sizes))
+    size = int(sampler.sizes[stratum])
+    assert np.gcd(sampler.multiplier[stratum], size) == 1
+    for n in (1, 7, size - 1):
+        hits = np.zeros(UNEVEN.size, dtype=int)
+        for b in range(size):
+            sampler.offset[stratum] = b
+            rays = sampler.rays(np.full(n, stratum), np.arange(n))
+            assert np.unique(rays).size == n and np.all(sampler.stratum(rays) == stratum)
+            hits[rays] += 1
+        inside = hits > 0
+        assert inside.sum() == size and np.all(hits[inside] == n)
+
+
+def test_stratified_allocation_follows_the_residual_and_keeps_a_uniform_share():
+    sampler = StratifiedSampler(LATTICE, 400, never_rendered, strata=(1, 1, 8, 1, 16), seed=3)
+    residual = bump_residual(LATTICE)
+    first = LATTICE.coords(sampler.sample(residual, 10**6).index)[4]
+    second = LATTICE.coords(sampler.sample(residual, 10**6).index)[4]
+    band = lambda x: np.mean(np.abs(x - 200) < 16)  # noqa: E731
+    # the first call is proportional (the band is 12.5 % of the pixels); then (1 - α) = 40 % follows the RMS
+    # residual, 60 % of which is on the band's strata here: about 0.6 · 0.125 + 0.4 · 0.6 = 0.32
+    assert band(first) < 0.16 and band(second) > 0.27
+    # α = 60 % still goes to every stratum by size: the far half of the pixels keeps its share of it
+    assert np.mean(second < 128) > 0.6 * 0.5 * 0.9
+    proportional = StratifiedSampler(LATTICE, 400, never_rendered, strata=(1, 1, 8, 1, 16), uniform_share=1.0, seed=3)
+    proportional.sample(residual, 10**6)
+    assert band(LATTICE.coords(proportional.sample(residual, 10**6).index)[4]) < 0.16
+
+
+def test_stratified_weights_are_stratum_size_over_sampled_rays_with_mean_one():
+    sampler = StratifiedSampler(UNEVEN, 300, never_rendered, seed=4)
+    residual = lambda i: (UNEVEN.coords(i)[4] > 6) + 1e-3  # noqa: E731
+    keys = np.unique(np.concatenate([sampler.sample(residual, 10**6).index for _ in range(3)]))
+    weights = sampler.weights(keys)
+    strata = sampler.stratum(keys)
+    expected = sampler.sizes[strata] / np.bincount(strata, minlength=sampler.sizes.size)[strata]
+    assert weights.mean() == pytest.approx(1.0)
+    np.testing.assert_allclose(weights / weights.mean(), expected / expected.mean())
+    # each stratum's weights add up to its share of the lattice: the weighted set stands for all rays
+    totals = np.bincount(strata, weights=weights)
+    np.testing.assert_allclose(totals / totals.sum(), sampler.sizes / UNEVEN.size)
+    assert weights.max() > 1.5 * weights.min()  # the residual made the strata unequal
+
+
+def test_stratified_seeded_runs_repeat_and_different_seeds_differ():
+    def draw(seed):
+        sampler = StratifiedSampler(UNEVEN, 150, never_rendered, seed=seed)
+        return [sampler.sample(lambda i: UNEVEN.coords(i)[3] + 1.0, 10**6).index for _ in range(3)]
+    assert all(np.array_equal(a, b) for a, b in zip(draw(7), draw(7), strict=True))
+    assert not np.array_equal(draw(7)[1], draw(8)[1])
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    ({"per_iteration": 0}, "samples-per-iteration"), ({"strata": (1, 4, 4)}, "strata"),
+    ({"strata": (1, 0, 4, 4, 4)}, "strata"), ({"uniform_share": 1.5}, "uniform-share"),
+])
+def test_nonsensical_stratified_options(kwargs, message):
+    args = {"per_iteration": 10} | kwargs
+    with pytest.raises(InputError, match=message):
+        StratifiedSampler(UNEVEN, rendered=never_rendered, **args)

@@ -120,12 +120,52 @@ def test_adaptive_path_memory_scales_with_samples_not_the_lattice():
     assert result.scene.rays_rendered < 100_000
 
 
+def test_stratified_memory_scales_with_the_strata_and_samples_not_the_lattice():
+    """The paper-scale lattice again: 3.7 M strata of 4 × 4 views × 4 × 4 pixels hold a few numbers each."""
+    scene = open_scene("builtin:planes?views_y=21&views_x=85&height=525&width=840")
+    display = DualLayerDisplay.for_scene(scene)
+    tracemalloc.start()
+    result = synthesize(scene, display, SynthesisOptions(method="adaptive", sampler="stratified",
+                                                         samples_per_iteration=20_000, max_iterations=2,
+                                                         solver_iterations=2))
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    assert peak < 512 * 2**20  # an index over the lattice alone would be 6.3 GB
+    assert result.sample_index.size == result.scene.rays_rendered - result.validation_index.size == 40_000
+
+
+def test_stratified_adaptive_renders_uniform_batches_and_solves_with_stratum_weights(monkeypatch):
+    weights = []
+    prepare = DualLayerDisplay.prepare
+
+    def spy(self, index, w=None):
+        weights.append((index, w))
+        return prepare(self, index, w)
+
+    monkeypatch.setattr(DualLayerDisplay, "prepare", spy)
+    result = run(method="adaptive", sampler="stratified", samples_per_iteration=1500, max_iterations=5,
+                 strata=(2, 2, 4, 4), seed=3)
+    s = result.summary()
+    rendered = [s["validation_rays"]] + [h["rays_rendered"] for h in s["history"]]
+    assert np.all(np.diff(rendered) == 1500)  # as many new rays per iteration as uniform sampling
+    assert s["rays_used"] == s["rays_rendered"] - s["validation_rays"]  # validation rays passed over
+    assert s["options"]["sampler"] == "stratified" and s["options"]["strata"] == [2, 2, 4, 4]
+    index, w = weights[-1]
+    assert np.array_equal(index, result.sample_index) and w.mean() == pytest.approx(1.0) and w.std() > 0.05
+    again = run(method="adaptive", sampler="stratified", samples_per_iteration=1500, max_iterations=5,
+                strata=(2, 2, 4, 4), seed=3)
+    assert np.array_equal(again.sample_index, result.sample_index)
+    np.testing.assert_array_equal(again.display.front, result.display.front)
+
+
 @pytest.mark.parametrize("options, message", [
     ({"method": "magic"}, "--method"), ({"samples_per_iteration": 0}, "--samples-per-iteration"),
     ({"ray_budget": 1.5}, "--ray-budget"), ({"ray_budget": 0}, "--ray-budget"),
     ({"max_iterations": -2}, "--max-iterations"), ({"target_psnr": float("nan")}, "--target-psnr"),
     ({"time_budget": 0}, "--time-budget"), ({"sample_budget": 0}, "--sample-budget"),
     ({"sample_budget": 2.0}, "--sample-budget"),
+    ({"sampler": "magic"}, "--sampler"), ({"sampler": "stratified", "method": "full"}, "adaptive's sampler"),
+    ({"strata": (4, 4, 4)}, "--strata"), ({"strata": (4, 4, 0, 4)}, "--strata"), ({"uniform_share": -0.1}, "--uniform"),
 ])
 def test_nonsensical_options(options, message):
     with pytest.raises(InputError, match=message):
