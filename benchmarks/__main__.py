@@ -1,9 +1,10 @@
-"""``python -m benchmarks``: the comparison of methods, Table 1, the panel output loop and animations (the paper-scale
-run is separate)."""
+"""``python -m benchmarks``: the comparison of methods, the stratified sampler against uniform, Table 1, the
+panel output loop and animations (the paper-scale run is separate)."""
 
-from benchmarks import animation, compare, hdr, panel_loop, pixel_sharing, table1
+from benchmarks import animation, compare, hdr, panel_loop, pixel_sharing, stratified, table1
 
 compare.main()
+stratified.main()
 table1.main()
 panel_loop.main()
 animation.main()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import os
 import platform
 from collections.abc import Sequence
@@ -18,6 +19,22 @@ OUT = Path(__file__).resolve().parent / "out"
 def description(doc: str) -> str:
     """A module docstring's first paragraph on one line: the ``--help`` description of a benchmark."""
     return " ".join(doc.split("\n\n")[0].split())
+
+
+def parse_cases(doc: str, cases: Sequence[str], seeds: int, seeds_help: str,
+                extra: Sequence[tuple[str, dict]] = ()) -> argparse.Namespace:
+    """The command line of a benchmark over named ``cases`` (default all of them, checked), with ``--seeds``
+    (default ``seeds``) and any ``extra`` ``(flag, add_argument keywords)``; ``doc`` is its module docstring."""
+    parser = argparse.ArgumentParser(description=description(doc))
+    parser.add_argument("cases", nargs="*", default=list(cases), help=f"any of {', '.join(cases)}")
+    for flag, keywords in extra:
+        parser.add_argument(flag, **keywords)
+    parser.add_argument("--seeds", type=int, default=seeds, help=f"{seeds_help} (default {seeds})")
+    args = parser.parse_args()
+    unknown = set(args.cases) - set(cases)
+    if unknown:
+        parser.error(f"unknown cases {sorted(unknown)}; known: {', '.join(cases)}")
+    return args
 
 
 def machine() -> str:

@@ -17,13 +17,12 @@ views, where 10 % of the rays leave about 44 rays per pixel for the 6 unknowns o
 
 from __future__ import annotations
 
-import argparse
 import tempfile
 from pathlib import Path
 
 import numpy as np
 
-from benchmarks.common import OUT, description, machine, run, table
+from benchmarks.common import OUT, machine, parse_cases, run, table
 from hwdisplay.displays.dual_layer import DualLayerDisplay
 from hwdisplay.io.images import write_png
 from hwdisplay.metrics import chunked_psnr
@@ -119,14 +118,14 @@ def sweep(name: str, spec: str, seeds: int) -> list[list[object]]:
             psnr["uniform"].append(run(spec, method="uniform", **common).psnr_db)
             psnr["matched"].append(run(spec, method="uniform", **{**common, "samples_per_iteration": batch}).psnr_db)
         a, u, m = (np.asarray(psnr[k]) for k in ("adaptive", "uniform", "matched"))
-        rows.append([name, 100 * budget, a.mean(), u.mean(), m.mean(), _spread(a - u), _spread(a - m)])
+        rows.append([name, 100 * budget, a.mean(), u.mean(), m.mean(), spread(a - u), spread(a - m)])
     return rows
 
 
-def _spread(difference: np.ndarray) -> str:
+def spread(difference: np.ndarray, digits: int = 2) -> str:
     """Mean ± standard error of per-seed differences, and how many seeds are ahead: ``+0.12 ± 0.05 (4/5)``."""
     se = difference.std(ddof=1) / np.sqrt(difference.size) if difference.size > 1 else float("nan")
-    return f"{difference.mean():+.2f} ± {se:.2f} ({int(np.sum(difference > 0))}/{difference.size})"
+    return f"{difference.mean():+.{digits}f} ± {se:.{digits}f} ({int(np.sum(difference > 0))}/{difference.size})"
 
 
 def fewer_views(views: int = 13) -> list[object]:
@@ -145,18 +144,16 @@ def fewer_views(views: int = 13) -> list[object]:
     return [f"full on {views} x {views} views", 100 * coarse.rays_total / scene.lattice.size, psnr]
 
 
+def case_specs(names: list[str], cases: dict, folder: Path) -> dict[str, str]:
+    """Each case's scene, the light-field folder case's written to ``folder``."""
+    return {name: light_field_folder(folder) if cases[name][0] == "FOLDER" else cases[name][0] for name in names}
+
+
 def main() -> None:
-    parser = argparse.ArgumentParser(description=description(__doc__))
-    parser.add_argument("cases", nargs="*", default=list(CASES), help=f"any of {', '.join(CASES)}")
-    parser.add_argument("--no-sweep", action="store_true", help="skip the budget sweep")
-    parser.add_argument("--seeds", type=int, default=5, help="seeds per budget in the sweep (default 5)")
-    args = parser.parse_args()
-    unknown = set(args.cases) - set(CASES)
-    if unknown:
-        parser.error(f"unknown cases {sorted(unknown)}; known: {', '.join(CASES)}")
+    args = parse_cases(__doc__, list(CASES), 5, "seeds per budget in the sweep",
+                       [("--no-sweep", {"action": "store_true", "help": "skip the budget sweep"})])
     with tempfile.TemporaryDirectory() as tmp:
-        specs = {name: light_field_folder(Path(tmp)) if CASES[name][0] == "FOLDER" else CASES[name][0]
-                 for name in args.cases}
+        specs = case_specs(args.cases, CASES, Path(tmp))
         rows = [row for name in args.cases for row in compare(name, specs[name])]
         sweeps = [] if args.no_sweep else [row for name in args.cases if name in SWEEP
                                             for row in sweep(name, specs[name], args.seeds)]
