@@ -351,19 +351,20 @@ class StratifiedSampler(Sampler):
         return self.rays(owner, positions)
 
     def sample(self, residual: ResidualFn, max_proposals: int) -> SampleBatch:
-        """New rays, allocated to the strata by the current residual and drawn uniformly within each.
+        """New rays (Algorithm 2, line 4), allocated to the strata by the current residual and drawn
+        uniformly within each.
 
         A ray rendered before (a validation ray) is passed over, and the rays so missing are allocated
         again, in the same proportions over the strata with rays left, so that every ray returned is
         rendered now and a call renders as many rays as a uniform one.
         """
-        share = self.allocation(residual)
+        wanted = self.allocation(residual)
         parts, missing = [], min(self.per_iteration, max(max_proposals, 0))
         for _ in range(16):
             left = self.sizes - self.taken
             if missing <= 0 or not left.any():
                 break
-            expected = _cap(share * (missing / share.sum()), left)
+            expected = _cap(wanted * (missing / wanted.sum()), left)
             drawn = self._take(np.minimum(_systematic_round(expected, self.rng), left))
             parts.append(drawn[~self.rendered(drawn)][:missing])  # rounding in floating point: never over
             missing -= parts[-1].size
