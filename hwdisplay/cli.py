@@ -53,7 +53,7 @@ def _strata(text: str) -> tuple[int, ...]:
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected 4 comma-separated integers VY,VX,Y,X, got {text!r}") from None
     if len(values) != 4 or min(values) < 1:
-        raise argparse.ArgumentTypeError(f"expected 4 positive integers VIEW_Y,VIEW_X,Y,X, got {text!r}")
+        raise argparse.ArgumentTypeError(f"expected 4 positive integers VY,VX,Y,X, got {text!r}")
     return values
 
 
