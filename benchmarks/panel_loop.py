@@ -47,14 +47,14 @@ BACKEND_TIMEOUT_S = 150
 
 
 def _prototype(refresh_hz: float = 60.0):
-    from drivers.prototype import PanelSpec, Prototype
+    from hwdisplay.drivers.prototype import PanelSpec, Prototype
 
     return Prototype([PanelSpec(name, RESOLUTION, refresh_hz, 8) for name in PANELS], name="benchmark")
 
 
 def _sequences(seed: int):
     """(static, streaming): 1 and ``STREAM_FRAMES`` frames of M distinct random 16-bit subframes."""
-    from drivers.sequence import SubframeSequence
+    from hwdisplay.drivers.sequence import SubframeSequence
 
     rng = np.random.default_rng(seed)
     w, h = RESOLUTION
@@ -64,13 +64,13 @@ def _sequences(seed: int):
 
 
 def _output(clock, readback: bool = True, refresh_hz: float = 60.0):
-    from drivers.panels import VirtualOutput
+    from hwdisplay.drivers.panels import VirtualOutput
 
     return VirtualOutput(_prototype(refresh_hz), 2 * RANK, clock, readback=readback)
 
 
 def _simulated():
-    from drivers.timing import VblankClock
+    from hwdisplay.drivers.timing import VblankClock
 
     return VblankClock(60.0, realtime=False)
 
@@ -113,7 +113,7 @@ class _Split:
 
 def _steady(sequence, readback: bool, flips: int, split: bool) -> dict:
     """Flat-out flips after a warm-up of 2 M; with ``split``, the per-stage times per flip."""
-    from drivers.loop import play
+    from hwdisplay.drivers.loop import play
 
     warm = 2 * RANK
     stamps: list[float] = []
@@ -144,7 +144,7 @@ def _steady(sequence, readback: bool, flips: int, split: bool) -> dict:
 def _first_frame(sequence) -> tuple[float, dict]:
     """Seconds from creating the output through the initial uploads to the end of the first flip, and
     which GL it ran on."""
-    from drivers.loop import play
+    from hwdisplay.drivers.loop import play
 
     start = time.perf_counter()
     done: list[float] = []
@@ -163,8 +163,8 @@ def _first_frame(sequence) -> tuple[float, dict]:
 
 def _realtime(sequence, hz: float) -> dict:
     """Case (a) on the wall clock at ``hz`` for about ``REALTIME_SECONDS``, after a warm-up of 2 M flips."""
-    from drivers.loop import play
-    from drivers.timing import VblankClock
+    from hwdisplay.drivers.loop import play
+    from hwdisplay.drivers.timing import VblankClock
 
     with _output(VblankClock(hz, realtime=True), refresh_hz=hz) as out:
         play(out, sequence, frames=2)  # fill both banks, same clock

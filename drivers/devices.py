@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import glfw
+from hwdisplay.drivers.gl import init_glfw, require_display
 
-from drivers.gl import init_glfw, require_display
 from hwdisplay.errors import DeviceError
 
 

@@ -6,10 +6,10 @@ the same refresh, or a moving highlight shows the previous frame's backlight thr
 animation frame the loop therefore
 
 1. has the LCD image resident (uploaded one frame ahead into the other of two texture slots, as
-   :mod:`drivers.loop` does),
+   :mod:`hwdisplay.drivers.loop` does),
 2. submits the frame's LED levels to the driver with ``latch=False`` *before* the flip (native: the device
    buffers them),
-3. flips the LCD, and right after the flip calls :meth:`~drivers.backlight.driver.BacklightDriver.latch`
+3. flips the LCD, and right after the flip calls :meth:`~hwdisplay.drivers.backlight.driver.BacklightDriver.latch`
    (native: LATCH shows the buffered frame now; the 8-bit protocols have no latch and show a frame when it
    arrives).
 
@@ -17,7 +17,7 @@ Each frame is held for ``round(refresh_hz / frame_rate)`` refreshes (default: on
 played until quit is one frame held until quit (its LED levels sent once, the driver's keep-alive holding them).
 The loop never blocks on the driver: ``submit`` and ``latch`` only hand work to its sender thread. On the
 virtual panel (``wait_for_link``) it does wait, before each frame's LED levels, until the link has taken the
-previous frame (at most :data:`~drivers.backlight.driver.LINK_WAIT_S`; not while the link is lost): no real
+previous frame (at most :data:`~hwdisplay.drivers.backlight.driver.LINK_WAIT_S`; not while the link is lost): no real
 refresh paces that loop, so a frame superseded there would be the loop outrunning the link, not a frame a
 panel showed without its LEDs. On live panels a frame superseded before the link could carry it was really
 shown without its LED levels.
@@ -34,10 +34,10 @@ from dataclasses import dataclass, field
 
 import moderngl
 import numpy as np
+from hwdisplay.drivers.backlight.driver import LINK_WAIT_S, BacklightDriver, DriverStats, power_cap
+from hwdisplay.drivers.panels import PanelOutput
+from hwdisplay.drivers.timing import TimingRecord
 
-from drivers.backlight.driver import LINK_WAIT_S, BacklightDriver, DriverStats, power_cap
-from drivers.panels import PanelOutput
-from drivers.timing import TimingRecord
 from hwdisplay.errors import DeviceError, InputError
 
 FULL_SCALE = 65535
@@ -81,7 +81,7 @@ class HdrPlayback:
     Attributes
     ----------
     timing
-        Every flip's timestamp (dropped flips: :meth:`~drivers.timing.TimingRecord.summary`).
+        Every flip's timestamp (dropped flips: :meth:`~hwdisplay.drivers.timing.TimingRecord.summary`).
     hold
         Refreshes each animation frame was held for.
     frame_count

@@ -2,7 +2,7 @@
 
 At every refresh the loop shows one position ``k`` of the subframe sequence (frame ``f = k // M``,
 subframe ``m = k mod M``, looping over the frames) on all panels at once, presents it, and stamps the flip
-in a :class:`~drivers.timing.TimingRecord`. Subframes are made resident one frame ahead, in two banks of
+in a :class:`~hwdisplay.drivers.timing.TimingRecord`. Subframes are made resident one frame ahead, in two banks of
 M texture slots, so a frame change never uploads more than one subframe per refresh and pausing on a
 subframe never overwrites it.
 
@@ -19,10 +19,10 @@ from dataclasses import dataclass
 
 import moderngl
 import numpy as np
+from hwdisplay.drivers.panels import PanelOutput
+from hwdisplay.drivers.sequence import SubframeSequence
+from hwdisplay.drivers.timing import TimingRecord
 
-from drivers.panels import PanelOutput
-from drivers.sequence import SubframeSequence
-from drivers.timing import TimingRecord
 from hwdisplay.errors import DeviceError, InputError
 
 #: The keys :func:`play` handles, as the one line shown when it starts.

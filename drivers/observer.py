@@ -1,7 +1,7 @@
 """The virtual observer: what an eye sees through the stacked layers, integrated over the M subframes.
 
 It runs ``shaders/observer.frag`` on a headless context, on the layers as the panels show them (decode the
-virtual panel's read-back with :meth:`drivers.calibration.PanelCalibration.transmittance`), so a dry run
+virtual panel's read-back with :meth:`hwdisplay.drivers.calibration.PanelCalibration.transmittance`), so a dry run
 measures what the quantised, calibrated output looks like, not the solver's floating-point layers. An eye
 is orthographic, like the views of the target light field; a fractional view position is an eye between
 two views.
@@ -14,9 +14,9 @@ from dataclasses import dataclass
 
 import moderngl
 import numpy as np
+from hwdisplay.drivers.gl import virtual_context
 
-import shaders
-from drivers.gl import virtual_context
+from hwdisplay import shaders
 from hwdisplay.errors import InputError
 from hwdisplay.metrics import psnr_from_mse
 from hwdisplay.rays import RayLattice

@@ -21,11 +21,11 @@ from dataclasses import dataclass
 import glfw
 import moderngl
 import numpy as np
+from hwdisplay.drivers.gl import GlfwLoader, context_hints, init_glfw, require_display, virtual_context
+from hwdisplay.drivers.prototype import PanelSpec, Prototype
+from hwdisplay.drivers.timing import VblankClock
 
-import shaders
-from drivers.gl import GlfwLoader, context_hints, init_glfw, require_display, virtual_context
-from drivers.prototype import PanelSpec, Prototype
-from drivers.timing import VblankClock
+from hwdisplay import shaders
 from hwdisplay.errors import DeviceError, InputError
 
 #: Key names the output loop understands, from GLFW key codes.

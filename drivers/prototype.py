@@ -54,9 +54,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from hwdisplay.drivers.backlight.protocol import MAX_LEDS, PROTOCOLS
+from hwdisplay.drivers.calibration import PanelCalibration, calibration_from_table, load_profile
 
-from drivers.backlight.protocol import MAX_LEDS, PROTOCOLS
-from drivers.calibration import PanelCalibration, calibration_from_table, load_profile
 from hwdisplay.errors import InputError
 from hwdisplay.io.config import read_csv, read_toml
 from hwdisplay.memory import check_allocation
@@ -129,13 +129,13 @@ class BacklightSpec:
     leds
         The LED grid ``(columns, rows)``.
     url
-        Where the controller is (:func:`drivers.backlight.transport.open_transport`); ``"virtual"``: none.
+        Where the controller is (:func:`hwdisplay.drivers.backlight.transport.open_transport`); ``"virtual"``: none.
     protocol
         ``native``, ``adalight`` or ``tpm2``; over ``udp://``, ``ddp``, ``drgb``, ``dnrgb``, ``tpm2net`` or
         ``e131``.
     baudrate
         The serial port's rate, or ``None``: the protocol's customary one
-        (:func:`drivers.backlight.transport.default_baudrate`).
+        (:func:`hwdisplay.drivers.backlight.transport.default_baudrate`).
     psf
         ``"gaussian"``, or the measured kernel's path as written in the file.
     psf_path
@@ -147,7 +147,7 @@ class BacklightSpec:
     peak_nits
         Full-white luminance (all LEDs at peak, LCD open).
     max_total, max_per_led
-        The host-side power caps (:func:`drivers.backlight.driver.power_cap`), fractions in [0, 1].
+        The host-side power caps (:func:`hwdisplay.drivers.backlight.driver.power_cap`), fractions in [0, 1].
     lcd
         The panel that is the HDR display's LCD.
     positions

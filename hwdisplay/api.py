@@ -105,7 +105,7 @@ class StoredResult:
     record
         Its ``result.json``.
     layers
-        Its subframes as the panels show them (:class:`drivers.sequence.SubframeSequence`: 16-bit levels per
+        Its subframes as the panels show them (:class:`hwdisplay.drivers.sequence.SubframeSequence`: 16-bit levels per
         layer, ``(frames, M, height, width, 3)``).
     """
 
@@ -127,7 +127,7 @@ def read_result(path: str | Path) -> StoredResult:
     InputError
         If the directory, its ``result.json`` or a subframe file is missing, or they disagree.
     """
-    from drivers.sequence import read_result_layers
+    from hwdisplay.drivers.sequence import read_result_layers
     from hwdisplay.io.schema import read_record
 
     path = Path(path)
@@ -155,7 +155,7 @@ def play_virtual(path: str | Path, frames: int = 2, clock: str = "simulated", sc
     -------
     report : hwdisplay.playback.PlaybackReport
         What was shown and its timing.
-    quality : drivers.observer.PerceivedQuality
+    quality : hwdisplay.drivers.observer.PerceivedQuality
         The observer's judgement: ``psnr_db`` over all views, ``view_psnr_db`` per view.
 
     Raises
@@ -163,7 +163,7 @@ def play_virtual(path: str | Path, frames: int = 2, clock: str = "simulated", sc
     DeviceError
         If the virtual panel (OSMesa) cannot start.
     """
-    from drivers.prototype import Prototype
+    from hwdisplay.drivers.prototype import Prototype
     from hwdisplay.playback import virtual_report
 
     sequence = read_result(path).layers

@@ -617,9 +617,9 @@ def cmd_animate(args: argparse.Namespace) -> int:
 
 def cmd_play(args: argparse.Namespace) -> int:
     """``hwdisplay play``: a result on live panels or on the virtual panel."""
-    from drivers.prototype import Prototype, load_prototype
-    from drivers.sequence import read_result_layers
-    from drivers.timing import TimingRecord
+    from hwdisplay.drivers.prototype import Prototype, load_prototype
+    from hwdisplay.drivers.sequence import read_result_layers
+    from hwdisplay.drivers.timing import TimingRecord
     from hwdisplay.io.outdir import check_overwritable, record_written
     from hwdisplay.playback import check_record_dir, play_live, play_virtual, virtual_report
 
@@ -670,8 +670,8 @@ def operator_lines(command: str) -> Callable[[str], None]:
 @_closes_render_pool
 def cmd_dryrun(args: argparse.Namespace) -> int:
     """``hwdisplay dryrun``: synthesis, virtual playback of the written result, observer report."""
-    from drivers.prototype import Prototype, load_prototype
-    from drivers.sequence import read_result_layers
+    from hwdisplay.drivers.prototype import Prototype, load_prototype
+    from hwdisplay.drivers.sequence import read_result_layers
     from hwdisplay.io.outdir import atomic_directory
     from hwdisplay.io.results import write_result
     from hwdisplay.playback import check_record_dir, virtual_report
@@ -719,7 +719,7 @@ def cmd_export(args: argparse.Namespace) -> int:
 
 def cmd_monitors(args: argparse.Namespace) -> int:
     """``hwdisplay monitors``: what a prototype can be connected to."""
-    from drivers.devices import report
+    from hwdisplay.drivers.devices import report
 
     print(report())
     return 0
@@ -737,9 +737,9 @@ def cmd_demo(args: argparse.Namespace) -> int:
     panel; all of it written atomically to ``--out``."""
     import json
 
-    from drivers.prototype import Prototype
-    from drivers.sequence import read_result_layers
     from hwdisplay.displays.dual_layer import DualLayerDisplay
+    from hwdisplay.drivers.prototype import Prototype
+    from hwdisplay.drivers.sequence import read_result_layers
     from hwdisplay.io.outdir import atomic_directory
     from hwdisplay.io.results import write_result
     from hwdisplay.playback import virtual_report

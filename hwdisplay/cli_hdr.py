@@ -7,9 +7,9 @@ import argparse
 import warnings
 from pathlib import Path
 
-from drivers.backlight.driver import LINK_WAIT_S, MAX_MISSED
-from drivers.backlight.protocol import MAX_LEDS, PROTOCOLS
-from drivers.timing import TimingRecord
+from hwdisplay.drivers.backlight.driver import LINK_WAIT_S, MAX_MISSED
+from hwdisplay.drivers.backlight.protocol import MAX_LEDS, PROTOCOLS
+from hwdisplay.drivers.timing import TimingRecord
 from hwdisplay.errors import DeviceError, InputError
 from hwdisplay.io.leds import check_record_path, write_led_record
 from hwdisplay.io.outdir import holding_out, record_written
@@ -118,7 +118,7 @@ def _prototype_backlight(path: Path | None):
     """The prototype's ``[backlight]`` table and its LCD panel, or ``(None, None)`` without a prototype."""
     if path is None:
         return None, None
-    from drivers.prototype import load_prototype
+    from hwdisplay.drivers.prototype import load_prototype
 
     prototype = load_prototype(path)
     if prototype.backlight is None:

@@ -10,7 +10,7 @@ An HDR result directory holds, per animation frame ``f``, the LCD transmittance 
 
 :func:`play_result` checks the result against the prototype (the LCD panel's resolution, the LED count),
 opens the backlight *before* any frame is shown (so an unreachable port is a clear ``DeviceError``), and
-plays it with :func:`drivers.hdr_loop.play_hdr` on the live panels or the headless virtual panel.
+plays it with :func:`hwdisplay.drivers.hdr_loop.play_hdr` on the live panels or the headless virtual panel.
 """
 
 from __future__ import annotations
@@ -21,12 +21,12 @@ from pathlib import Path
 
 import numpy as np
 
-from drivers.backlight.driver import BacklightDriver
-from drivers.backlight.network import check_pairing
-from drivers.backlight.protocol import PROTOCOLS
-from drivers.backlight.transport import default_baudrate, parse_transport_url
-from drivers.hdr_loop import HdrFlip, HdrPlayback, frame_hold, play_hdr
-from drivers.prototype import BacklightSpec, PanelSpec, Prototype, load_prototype
+from hwdisplay.drivers.backlight.driver import BacklightDriver
+from hwdisplay.drivers.backlight.network import check_pairing
+from hwdisplay.drivers.backlight.protocol import PROTOCOLS
+from hwdisplay.drivers.backlight.transport import default_baudrate, parse_transport_url
+from hwdisplay.drivers.hdr_loop import HdrFlip, HdrPlayback, frame_hold, play_hdr
+from hwdisplay.drivers.prototype import BacklightSpec, PanelSpec, Prototype, load_prototype
 from hwdisplay.errors import DeviceError, InputError
 
 __all__ = ["HdrResult", "check_play_options", "open_backlight", "play_result", "read_hdr_result"]
@@ -123,7 +123,7 @@ def check_play_options(prototype: str | Path | Prototype | None, backlight_url: 
         ``--backlight`` and ``--protocol`` (``None``: the prototype's).
     frames, frame_rate
         ``--frames`` (a positive integer) and ``--frame-rate`` (frames per second, finite, at least
-        :data:`drivers.hdr_loop.MIN_FRAME_RATE`).
+        :data:`hwdisplay.drivers.hdr_loop.MIN_FRAME_RATE`).
 
     Raises
     ------
@@ -167,8 +167,8 @@ def check_devices(prototype: str | Path | Prototype | None, backlight_url: str |
     InputError
         As :func:`open_backlight`.
     """
-    from drivers.backlight.transport import open_transport
-    from drivers.gl import require_display
+    from hwdisplay.drivers.backlight.transport import open_transport
+    from hwdisplay.drivers.gl import require_display
 
     if not virtual:
         require_display()
@@ -209,8 +209,8 @@ def open_backlight(spec: BacklightSpec, url_override: str | None = None,
         If the port or USB device cannot be reached or opened, or (native) the device does not answer or
         has another LED count; the message names the URL.
     """
-    from drivers.backlight.protocol import make_protocol
-    from drivers.backlight.transport import open_transport
+    from hwdisplay.drivers.backlight.protocol import make_protocol
+    from hwdisplay.drivers.backlight.transport import open_transport
 
     url = (url_override if url_override is not None else spec.url).strip()
     protocol = protocol_override if protocol_override is not None else spec.protocol
@@ -280,16 +280,16 @@ def play_result(result_dir: str | Path, prototype_path: str | Path | None, backl
         Override the table's ``url`` and ``protocol`` (``virtual``: record the levels only).
     virtual
         Show the LCD on the headless virtual panel (OSMesa, simulated vblank) instead of the monitors; its loop
-        waits for the link to take each LED frame (``wait_for_link`` of :func:`drivers.hdr_loop.play_hdr`).
+        waits for the link to take each LED frame (``wait_for_link`` of :func:`hwdisplay.drivers.hdr_loop.play_hdr`).
     frames, loop, frame_rate
-        As :func:`drivers.hdr_loop.play_hdr`; on live panels a still result (one frame) without ``frames`` is
+        As :func:`hwdisplay.drivers.hdr_loop.play_hdr`; on live panels a still result (one frame) without ``frames`` is
         held until Esc/Q.
     clock
         Virtual panel only: ``realtime`` (the vblank clock follows the wall clock) or ``simulated``.
     on_flip
         Called after every flip.
     notify
-        Gets the loop's lines for the operator (the key hint, pauses: :func:`drivers.hdr_loop.play_hdr`).
+        Gets the loop's lines for the operator (the key hint, pauses: :func:`hwdisplay.drivers.hdr_loop.play_hdr`).
 
     Returns
     -------
@@ -304,8 +304,8 @@ def play_result(result_dir: str | Path, prototype_path: str | Path | None, backl
         If the backlight cannot be opened (before any frame is shown) or a device fails mid-run (the LEDs
         are then blanked and the windows closed).
     """
-    from drivers.panels import LiveOutput, VirtualOutput
-    from drivers.timing import VblankClock
+    from hwdisplay.drivers.panels import LiveOutput, VirtualOutput
+    from hwdisplay.drivers.timing import VblankClock
 
     if clock not in CLOCKS:
         raise InputError(f"--clock must be one of {', '.join(CLOCKS)}, got {clock!r}")

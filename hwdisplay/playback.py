@@ -1,6 +1,6 @@
 """Playing display parameters on panels: live, or on the virtual panel with recording and the observer.
 
-``play_virtual`` runs the very loop a live prototype runs (:func:`drivers.loop.play`) on the headless
+``play_virtual`` runs the very loop a live prototype runs (:func:`hwdisplay.drivers.loop.play`) on the headless
 virtual panel, optionally records every presented subframe of every panel as an 8-bit PNG, keeps the
 scanned-out subframes of the last complete perceived frame, and ``observe`` shows them to the virtual
 observer: the perceived PSNR of every view of the quantised, calibrated output.
@@ -17,12 +17,12 @@ from pathlib import Path
 
 import numpy as np
 
-from drivers.loop import Flip, play
-from drivers.observer import LayerGeometry, Observer, PerceivedQuality, SharingObserver, perceived_quality
-from drivers.panels import LiveOutput, VirtualOutput
-from drivers.prototype import Prototype
-from drivers.sequence import SubframeSequence
-from drivers.timing import TimingRecord, VblankClock
+from hwdisplay.drivers.loop import Flip, play
+from hwdisplay.drivers.observer import LayerGeometry, Observer, PerceivedQuality, SharingObserver, perceived_quality
+from hwdisplay.drivers.panels import LiveOutput, VirtualOutput
+from hwdisplay.drivers.prototype import Prototype
+from hwdisplay.drivers.sequence import SubframeSequence
+from hwdisplay.drivers.timing import TimingRecord, VblankClock
 from hwdisplay.errors import InputError
 from hwdisplay.io.images import write_png_levels
 from hwdisplay.io.schema import check_light_field_record, read_record
@@ -166,7 +166,7 @@ def play_live(sequence: SubframeSequence, prototype: Prototype, frames: int | No
 
     Everything that can be checked is checked before a window opens; leaving (Esc, the end, an error)
     closes every window and restores the desktop. ``notify`` gets the loop's lines for the operator (the
-    key hint, pauses, steps: :func:`drivers.loop.play`).
+    key hint, pauses, steps: :func:`hwdisplay.drivers.loop.play`).
     """
     prototype.check_layers(sequence.shapes)
     with LiveOutput(prototype, 2 * sequence.rank) as out:
@@ -219,7 +219,7 @@ def virtual_report(result_dir: Path, sequence: SubframeSequence, prototype: Prot
     Parameters
     ----------
     result_dir, sequence
-        The result and its subframes (:func:`drivers.sequence.read_result_layers`).
+        The result and its subframes (:func:`hwdisplay.drivers.sequence.read_result_layers`).
     prototype, frames, clock, record
         As :func:`play_virtual`.
     scene

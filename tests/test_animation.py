@@ -6,9 +6,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hwdisplay.drivers.calibration import PanelCalibration
+from hwdisplay.drivers.sequence import read_result_layers
 
-from drivers.calibration import PanelCalibration
-from drivers.sequence import read_result_layers
 from hwdisplay.animation import FrameScene, animate
 from hwdisplay.cli import main
 from hwdisplay.displays.dual_layer import DualLayerDisplay

@@ -13,11 +13,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from ptys import drain
-
-from drivers.backlight.driver import BacklightDriver, IncompatibleDevice, LedCountMismatch, power_cap
-from drivers.backlight.emulator import DeviceEmulator
-from drivers.backlight.protocol import (
+from hwdisplay.drivers.backlight.driver import BacklightDriver, IncompatibleDevice, LedCountMismatch, power_cap
+from hwdisplay.drivers.backlight.emulator import DeviceEmulator
+from hwdisplay.drivers.backlight.protocol import (
     HEADER_SIZE,
     SYNC,
     TYPE_FRAME,
@@ -27,7 +25,9 @@ from drivers.backlight.protocol import (
     encode_packet,
     make_protocol,
 )
-from drivers.backlight.transport import open_transport
+from hwdisplay.drivers.backlight.transport import open_transport
+from ptys import drain
+
 from hwdisplay.errors import DeviceError
 
 N = 8
@@ -317,9 +317,9 @@ def _child(script: str, path: str) -> subprocess.Popen:
         import sys, time
         import numpy as np
         sys.path.insert(0, {str(ROOT)!r})
-        from drivers.backlight.driver import BacklightDriver
-        from drivers.backlight.protocol import make_protocol
-        from drivers.backlight.transport import open_transport
+        from hwdisplay.drivers.backlight.driver import BacklightDriver
+        from hwdisplay.drivers.backlight.protocol import make_protocol
+        from hwdisplay.drivers.backlight.transport import open_transport
         driver = BacklightDriver(open_transport({path!r}), make_protocol("native", {N}), {N})
         driver.submit(np.full({N}, 0.5))
         driver.flush(5.0)

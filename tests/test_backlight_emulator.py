@@ -6,10 +6,9 @@ import time
 import numpy as np
 import pytest
 import serial
-
-from drivers.backlight import emulator as emu_module
-from drivers.backlight.emulator import Core, DeviceEmulator, build_core
-from drivers.backlight.protocol import (
+from hwdisplay.drivers.backlight import emulator as emu_module
+from hwdisplay.drivers.backlight.emulator import Core, DeviceEmulator, build_core
+from hwdisplay.drivers.backlight.protocol import (
     BAD_CRC,
     BAD_LENGTH,
     BAD_TYPE,
@@ -22,6 +21,7 @@ from drivers.backlight.protocol import (
     encode_packet,
     make_protocol,
 )
+
 from hwdisplay.errors import DeviceError
 
 N = 16

@@ -21,11 +21,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from drivers.backlight.driver import BacklightDriver
-from drivers.backlight.emulator import Core, DeviceEmulator
-from drivers.backlight.protocol import make_protocol
-from drivers.backlight.transport import Transport, TransportLost, TransportTimeout
+from hwdisplay.drivers.backlight.driver import BacklightDriver
+from hwdisplay.drivers.backlight.emulator import Core, DeviceEmulator
+from hwdisplay.drivers.backlight.protocol import make_protocol
+from hwdisplay.drivers.backlight.transport import Transport, TransportLost, TransportTimeout
 
 K = 4  # LEDs
 MAX_PER_LED, MAX_TOTAL = 0.3, 0.25  # 8-bit caps: 76 per LED ('a', 'd' and Adalight's checksum 0x56 are above)
@@ -259,7 +258,7 @@ def test_native_latched_frames_never_count_a_frame_shown_that_was_not():
 HOST = textwrap.dedent("""
     import sys, time
     import numpy as np
-    from drivers.backlight.driver import open_driver
+    from hwdisplay.drivers.backlight.driver import open_driver
     driver = open_driver(sys.argv[1], "native", int(sys.argv[2]))
     interval, k = float(sys.argv[3]), 0
     while True:
@@ -355,9 +354,8 @@ def test_adalight_on_a_pty_whose_reader_pauses_keeps_the_stream_in_step():
     import threading
     import tty
 
+    from hwdisplay.drivers.backlight.transport import open_transport
     from ptys import drain
-
-    from drivers.backlight.transport import open_transport
 
     leds = 4096
     rng = np.random.default_rng(8)

@@ -15,12 +15,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from hwdisplay.drivers.backlight.driver import BacklightDriver, open_driver
+from hwdisplay.drivers.backlight.protocol import make_protocol
+from hwdisplay.drivers.backlight.transport import TransportLost, open_transport, parse_transport_url
+from hwdisplay.drivers.prototype import load_prototype
 from ptys import drain
 
-from drivers.backlight.driver import BacklightDriver, open_driver
-from drivers.backlight.protocol import make_protocol
-from drivers.backlight.transport import TransportLost, open_transport, parse_transport_url
-from drivers.prototype import load_prototype
 from hwdisplay.cli import main
 from hwdisplay.errors import DeviceError, InputError
 from hwdisplay.hdr_play import check_play_options, open_backlight
@@ -375,7 +375,7 @@ def test_an_adalight_prototype_opens_its_port_at_its_baud_rate(tmp_path, suffix,
 def test_native_keeps_its_rate_and_a_bad_baudrate_is_named(tmp_path):
     master, slave = os.openpty()
     try:
-        from drivers.backlight.transport import default_baudrate
+        from hwdisplay.drivers.backlight.transport import default_baudrate
 
         assert default_baudrate("native") == 1_000_000 and default_baudrate("tpm2") == 115_200
         with open_transport(os.ttyname(slave), baudrate=default_baudrate("native")):

@@ -4,8 +4,7 @@ import struct
 
 import numpy as np
 import pytest
-
-from drivers.backlight.protocol import (
+from hwdisplay.drivers.backlight.protocol import (
     BAD_CRC,
     OK,
     PROTOCOLS,
@@ -155,7 +154,7 @@ def test_dithered_frames_keep_the_power_caps_on_the_wire(name):
     """The host's 16-bit cap at half power, dithered to 8 bits: every LED rounds the same way, so without a
     cap on the wire every other frame would draw 73,728 of the 73,440 steps allowed. Each decoded frame keeps
     both caps, and the mean over frames stays within one step of what was asked."""
-    from drivers.backlight.driver import power_cap
+    from hwdisplay.drivers.backlight.driver import power_cap
 
     count, frames = 576, 64
     p = make_protocol(name, count)

@@ -12,10 +12,9 @@ import numpy as np
 import pytest
 import usb.backend
 import usb.core
-
-from drivers.backlight.driver import BacklightDriver
-from drivers.backlight.protocol import make_protocol
-from drivers.backlight.transport import (
+from hwdisplay.drivers.backlight.driver import BacklightDriver
+from hwdisplay.drivers.backlight.protocol import make_protocol
+from hwdisplay.drivers.backlight.transport import (
     SerialTransport,
     TransportLost,
     TransportTimeout,
@@ -24,6 +23,7 @@ from drivers.backlight.transport import (
     open_transport,
     parse_vid_pid,
 )
+
 from hwdisplay.errors import DeviceError, InputError
 
 # ---- a fake pyusb backend: one vendor-class device with a bulk OUT and (optionally) a bulk IN endpoint ----

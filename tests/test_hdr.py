@@ -252,7 +252,7 @@ def test_hdr_synth_bad_input_exits_2(tmp_path, capsys):
 
 
 def test_hdr_synth_then_play_on_the_virtual_panel_with_the_emulated_backlight(tmp_path, capsys):
-    from drivers.backlight.emulator import DeviceEmulator
+    from hwdisplay.drivers.backlight.emulator import DeviceEmulator
 
     out = tmp_path / "res"
     assert main(["hdr", "synth", "builtin:comet?frames=3&height=36&width=64", "--out", str(out), "--leds", "8x4",
@@ -285,7 +285,7 @@ def test_hdr_synth_then_play_on_the_virtual_panel_with_the_emulated_backlight(tm
 def test_hdr_play_solves_numbered_exr_frames_first(tmp_path, capsys, monkeypatch):
     """``hdr play FOLDER`` solves the frames as ``hdr synth`` does with its defaults (seeded), then shows
     them: the emulated backlight receives synth's LED levels, frame by frame, in order."""
-    from drivers.backlight.emulator import DeviceEmulator
+    from hwdisplay.drivers.backlight.emulator import DeviceEmulator
 
     frames = comet(frames=3, height=36, width=64)
     folder = tmp_path / "frames"
@@ -325,7 +325,8 @@ def test_measured_led_positions_from_the_prototype(tmp_path, capsys):
     proto = tmp_path / "hdr.toml"
     proto.write_text('[[panels]]\nname = "lcd"\nresolution = [32, 24]\nrefresh_hz = 60\n\n'
                      '[backlight]\nleds = [2, 2]\npositions = "leds.csv"\n')
-    from drivers.prototype import load_prototype
+    from hwdisplay.drivers.prototype import load_prototype
+
     from hwdisplay.hdr import make_backlight
 
     spec = load_prototype(proto).backlight

@@ -11,13 +11,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hwdisplay.drivers.backlight.driver import power_cap
+from hwdisplay.drivers.backlight.emulator import DeviceEmulator
+from hwdisplay.drivers.backlight.protocol import make_protocol
+from hwdisplay.drivers.calibration import PanelCalibration
+from hwdisplay.drivers.hdr_loop import frame_hold
 from ptys import drain
 
-from drivers.backlight.driver import power_cap
-from drivers.backlight.emulator import DeviceEmulator
-from drivers.backlight.protocol import make_protocol
-from drivers.calibration import PanelCalibration
-from drivers.hdr_loop import frame_hold
 from hwdisplay.errors import DeviceError, InputError
 from hwdisplay.hdr_play import open_backlight, play_result, read_hdr_result
 from hwdisplay.io.images import write_png_levels
@@ -230,7 +230,7 @@ def test_adalight_over_a_plain_pty(result, tmp_path):
 
 
 def test_open_backlight(tmp_path):
-    from drivers.prototype import load_prototype
+    from hwdisplay.drivers.prototype import load_prototype
 
     spec = load_prototype(write_prototype(tmp_path / "p.toml", "virtual")).backlight
     assert open_backlight(spec, None, None) is None
@@ -267,12 +267,12 @@ def test_a_result_of_more_leds_than_a_protocol_carries_is_one_line(tmp_path, cap
 
 @pytest.mark.parametrize("error", [RuntimeError("boom"), KeyboardInterrupt()])
 def test_an_error_mid_run_blanks_the_leds_and_closes_the_output(result, tmp_path, error):
-    from drivers.backlight.driver import BacklightDriver
-    from drivers.backlight.transport import open_transport
-    from drivers.hdr_loop import play_hdr
-    from drivers.panels import VirtualOutput
-    from drivers.prototype import load_prototype
-    from drivers.timing import VblankClock
+    from hwdisplay.drivers.backlight.driver import BacklightDriver
+    from hwdisplay.drivers.backlight.transport import open_transport
+    from hwdisplay.drivers.hdr_loop import play_hdr
+    from hwdisplay.drivers.panels import VirtualOutput
+    from hwdisplay.drivers.prototype import load_prototype
+    from hwdisplay.drivers.timing import VblankClock
 
     out, _, leds = result
     lcd = [levels / 65535.0 for levels in read_hdr_result(out).lcd]  # float transmittance
@@ -318,7 +318,7 @@ def test_hdr_play_of_a_malformed_result_exits_2(result, capsys):
 @pytest.mark.parametrize("url", ["zzz", "", "usb:xyz", "serial://", "loop://x", "socket://host", "socket://h:0",
                                  "rfc2217://h:70000", "ftp://x"])
 def test_bad_backlight_urls_are_refused_before_the_result_is_read(tmp_path, url):
-    from drivers.backlight.transport import open_transport
+    from hwdisplay.drivers.backlight.transport import open_transport
 
     with pytest.raises(InputError):  # the transport refuses it too, with the same reasons
         open_transport(url)
@@ -340,7 +340,7 @@ def test_bad_backlight_urls_are_refused_before_the_result_is_read(tmp_path, url)
     (" rfc2217://[::1]:4000 ", "serial", "rfc2217://[::1]:4000", (0, 0)),
 ])
 def test_good_backlight_urls_are_parsed_to_what_is_opened(url, kind, port, vid_pid):
-    from drivers.backlight.transport import parse_transport_url
+    from hwdisplay.drivers.backlight.transport import parse_transport_url
 
     address = parse_transport_url(url)
     assert (address.url, address.kind, address.port, (address.vid, address.pid)) == (url.strip(), kind, port, vid_pid)

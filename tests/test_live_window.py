@@ -4,7 +4,7 @@ The module starts its own Xvfb server. Screenshots come from ``xwd -root`` (deco
 window lists from ``xwininfo``, and window creation/mapping/destruction from a second X client that
 watches the root window's substructure through libX11. None of that goes through GLFW or moderngl, so
 the checks do not trust the code under test. The expected pixels are
-:meth:`drivers.calibration.PanelCalibration.scanout`, the numpy reference of the panel shader.
+:meth:`hwdisplay.drivers.calibration.PanelCalibration.scanout`, the numpy reference of the panel shader.
 
 The tests are skipped only when the ``Xvfb`` binary is missing (``scripts/system-packages.sh test``
 installs it with ``xwd`` and ``xwininfo``). No test asserts anything about timing; the deadlines below
@@ -29,13 +29,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hwdisplay.drivers.loop import play
+from hwdisplay.drivers.panels import LiveOutput
+from hwdisplay.drivers.prototype import load_prototype
+from hwdisplay.drivers.sequence import read_result_layers
+from hwdisplay.drivers.timing import TimingRecord
 from xwd import parse_xwd
 
-from drivers.loop import play
-from drivers.panels import LiveOutput
-from drivers.prototype import load_prototype
-from drivers.sequence import read_result_layers
-from drivers.timing import TimingRecord
 from hwdisplay.io.images import write_png, write_png_levels
 from hwdisplay.playback import play_live
 
@@ -688,7 +688,7 @@ def quit_with_escape(display: str, window: XWindow, proc: subprocess.Popen) -> t
 @pytest.fixture
 def led_emulator(tmp_path):
     """The backlight emulator (the firmware core on a pty) with the HDR grid's LED count, under ``tmp_path``."""
-    from drivers.backlight.emulator import DeviceEmulator
+    from hwdisplay.drivers.backlight.emulator import DeviceEmulator
 
     (tmp_path / "dev").mkdir()
     with DeviceEmulator(HDR_LEDS, directory=tmp_path / "dev") as emulator:
@@ -696,7 +696,7 @@ def led_emulator(tmp_path):
 
 
 def test_hdr_play_shows_lcd_frames_in_the_window_and_led_levels_on_the_backlight(xvfb, tmp_path, led_emulator):
-    from drivers.backlight.driver import power_cap
+    from hwdisplay.drivers.backlight.driver import power_cap
 
     emu = led_emulator
     result = tmp_path / "result"
@@ -781,7 +781,7 @@ def test_a_still_hdr_result_is_held_on_the_live_panel_until_esc(xvfb, tmp_path, 
     """One LCD frame and one row of LED levels, played live without --loop or --frames: the window keeps
     showing the frame and the LEDs stay lit (a still is held, as ``play`` holds a light field) until Esc,
     which exits 0 and blanks the LEDs. It used to show one refresh and exit."""
-    from drivers.backlight.driver import power_cap
+    from hwdisplay.drivers.backlight.driver import power_cap
 
     emu = led_emulator
     result = tmp_path / "still"

@@ -140,7 +140,7 @@ def test_an_animation_whose_frames_disagree_with_its_folders_is_refused(tmp_path
 
 def test_an_animation_whose_frames_agree_with_its_folders_is_read(tmp_path, lf_result):
     """The check refuses no animation that says its folders right (a hand-made one of copies, read whole)."""
-    from drivers.sequence import read_result_layers
+    from hwdisplay.drivers.sequence import read_result_layers
 
     one = read_result_layers(lf_result)
     sequence = read_result_layers(animation_of(lf_result, tmp_path / "a", 3, ("000", "001", "002")))

@@ -2,10 +2,10 @@
 
 import numpy as np
 import pytest
+from hwdisplay.drivers.observer import LayerGeometry, Observer, perceived_quality
+from hwdisplay.drivers.prototype import Prototype
+from hwdisplay.drivers.sequence import SubframeSequence
 
-from drivers.observer import LayerGeometry, Observer, perceived_quality
-from drivers.prototype import Prototype
-from drivers.sequence import SubframeSequence
 from hwdisplay.displays.dual_layer import DualLayerDisplay
 from hwdisplay.metrics import chunked_psnr
 from hwdisplay.playback import observe, play_virtual

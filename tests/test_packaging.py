@@ -12,7 +12,8 @@ from packaging.requirements import Requirement  # matplotlib's own dependency, s
 
 from hwdisplay.cli import main
 
-PROJECT = tomllib.loads((Path(__file__).resolve().parents[1] / "pyproject.toml").read_text())["project"]
+ROOT = Path(__file__).resolve().parents[1]
+PROJECT = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
 REQUIREMENTS = [Requirement(text) for text in PROJECT["dependencies"]]
 
 
@@ -37,3 +38,15 @@ def test_version_prints_the_package_version_and_exits_0(capsys):
         main(["--version"])
     assert stop.value.code == 0
     assert capsys.readouterr().out == f"hwdisplay {PROJECT['version']}\n"
+
+
+def test_every_package_folder_is_listed_under_its_own_import_name():
+    """``pyproject.toml`` lists each folder with an ``__init__.py``; drivers/ and shaders/ go in as
+    ``hwdisplay.drivers`` and ``hwdisplay.shaders``, so the install claims no global import name but ``hwdisplay``."""
+    config = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
+    mapped = {folder: name for name, folder in config["package-dir"].items()}
+    folders = sorted(p.parent.relative_to(ROOT) for top in ("hwdisplay", "drivers", "shaders")
+                     for p in (ROOT / top).rglob("__init__.py"))
+    names = {mapped.get(str(f.parts[0]), f.parts[0]) + "".join(f".{part}" for part in f.parts[1:]) for f in folders}
+    assert names == set(config["packages"])
+    assert all(name == "hwdisplay" or name.startswith("hwdisplay.") for name in names)

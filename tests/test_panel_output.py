@@ -7,13 +7,13 @@ import sys
 
 import numpy as np
 import pytest
+from hwdisplay.drivers.calibration import PanelCalibration, lut_from_gamma
+from hwdisplay.drivers.loop import play
+from hwdisplay.drivers.panels import VirtualOutput
+from hwdisplay.drivers.prototype import PanelSpec, Prototype
+from hwdisplay.drivers.sequence import SubframeSequence
+from hwdisplay.drivers.timing import VblankClock
 
-from drivers.calibration import PanelCalibration, lut_from_gamma
-from drivers.loop import play
-from drivers.panels import VirtualOutput
-from drivers.prototype import PanelSpec, Prototype
-from drivers.sequence import SubframeSequence
-from drivers.timing import VblankClock
 from hwdisplay.errors import DeviceError, InputError
 
 RNG = np.random.default_rng(7)
@@ -72,7 +72,7 @@ def test_16_bit_dithered_to_8_bits_as_specified():
     shown = flips[0].scanned["front"].astype(np.int64)
     v = image.astype(np.int64)
     rows, cols = np.mgrid[0:64, 0:64]
-    from drivers.calibration import BAYER8
+    from hwdisplay.drivers.calibration import BAYER8
 
     t = BAYER8.astype(np.int64)[rows % 8, cols % 8][..., None]
     np.testing.assert_array_equal(shown, np.minimum(255, (v * 255 * 64 + t * 65535 + 32767) // (65535 * 64)))
@@ -119,8 +119,8 @@ def test_no_gl_at_all_is_a_clear_error(tmp_path):
     code = (
         "import ctypes.util as u, sys; real = u.find_library\n"
         "u.find_library = lambda n: None if n == 'OSMesa' else real(n)\n"
-        "from drivers.panels import VirtualOutput\n"
-        "from drivers.prototype import Prototype\n"
+        "from hwdisplay.drivers.panels import VirtualOutput\n"
+        "from hwdisplay.drivers.prototype import Prototype\n"
         "from hwdisplay.errors import DeviceError\n"
         "try:\n"
         "    VirtualOutput(Prototype.virtual({'front': (8, 8)}), 2)\n"
@@ -165,7 +165,7 @@ def test_a_panel_larger_than_the_gl_limits_is_one_clear_error():
     """A panel wider than GL_MAX_TEXTURE_SIZE / GL_MAX_RENDERBUFFER_SIZE (16384 on llvmpipe): a DeviceError
     naming the panel and the limit, before anything is drawn (it was moderngl's 'framebuffer is not
     complete'); a panel at the limit's edge is fine."""
-    from drivers.gl import virtual_context
+    from hwdisplay.drivers.gl import virtual_context
 
     gl = virtual_context()
     try:

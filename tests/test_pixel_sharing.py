@@ -6,10 +6,10 @@ import json
 import numpy as np
 import pytest
 from descent import objective_trace
+from hwdisplay.drivers.observer import SharingObserver
+from hwdisplay.drivers.prototype import Prototype
+from hwdisplay.drivers.sequence import SubframeSequence
 
-from drivers.observer import SharingObserver
-from drivers.prototype import Prototype
-from drivers.sequence import SubframeSequence
 from hwdisplay.cli import main
 from hwdisplay.displays.pixel_sharing import JUMBLES, PixelSharingDisplay, back_pixel_map, jumble_pixels
 from hwdisplay.errors import InputError

@@ -9,9 +9,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hwdisplay.drivers.calibration import PanelCalibration
+from hwdisplay.drivers.sequence import read_result_layers
 
-from drivers.calibration import PanelCalibration
-from drivers.sequence import read_result_layers
 from hwdisplay.cli import main
 from hwdisplay.errors import DeviceError
 from hwdisplay.io.images import read_png_levels
@@ -164,10 +164,12 @@ def test_shaders_ship_in_a_non_editable_install(tmp_path):
                     str(wheel_dir), str(source)], check=True, capture_output=True)
     wheel = next(wheel_dir.glob("hwdisplay-*.whl"))
     names = zipfile.ZipFile(wheel).namelist()
-    assert {"shaders/panel.vert", "shaders/panel.frag", "shaders/observer.frag"} <= set(names)
+    assert {"hwdisplay/shaders/panel.vert", "hwdisplay/shaders/panel.frag",
+            "hwdisplay/shaders/observer.frag"} <= set(names)
+    assert not any(n.startswith(("shaders/", "drivers/")) for n in names)  # no global import names
     subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--target", str(target), str(wheel)],
                    check=True, capture_output=True)
-    code = "import shaders, sys; assert shaders.__file__.startswith(sys.argv[1]); " \
+    code = "from hwdisplay import shaders; import sys; assert shaders.__file__.startswith(sys.argv[1]); " \
            "print(sum(len(shaders.source(n)) for n in shaders.SOURCES))"
     done = subprocess.run([sys.executable, "-c", code, str(target)], cwd=tmp_path, capture_output=True, text=True,
                           env={"PYTHONPATH": str(target), "PATH": "/usr/bin:/bin"})

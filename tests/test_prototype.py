@@ -5,9 +5,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hwdisplay.drivers.calibration import PanelCalibration
+from hwdisplay.drivers.prototype import load_prototype
 
-from drivers.calibration import PanelCalibration
-from drivers.prototype import load_prototype
 from hwdisplay.errors import InputError
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "calibration" / "example-prototype.toml"

@@ -4,13 +4,12 @@ import json
 
 import numpy as np
 import pytest
-
-from drivers.hdr_loop import play_hdr
-from drivers.loop import play
-from drivers.panels import VirtualOutput
-from drivers.prototype import PanelSpec, Prototype
-from drivers.sequence import SubframeSequence
-from drivers.timing import TimingRecord, VblankClock
+from hwdisplay.drivers.hdr_loop import play_hdr
+from hwdisplay.drivers.loop import play
+from hwdisplay.drivers.panels import VirtualOutput
+from hwdisplay.drivers.prototype import PanelSpec, Prototype
+from hwdisplay.drivers.sequence import SubframeSequence
+from hwdisplay.drivers.timing import TimingRecord, VblankClock
 
 SEQ = SubframeSequence({"front": np.zeros((1, 2, 8, 8, 3), dtype=np.uint16),
                         "back": np.full((1, 2, 8, 8, 3), 40000, dtype=np.uint16)})

@@ -10,10 +10,10 @@
 | `emulator.py` | `DeviceEmulator`: the firmware's C core on a pty, faults, unplug/replug (tests without hardware) |
 """
 
-from drivers.backlight.driver import BacklightDriver, DriverStats, LedCountMismatch, open_driver, power_cap
-from drivers.backlight.emulator import DeviceEmulator
-from drivers.backlight.protocol import PROTOCOLS, Protocol, Reply, ReplyParser, make_protocol
-from drivers.backlight.transport import (
+from hwdisplay.drivers.backlight.driver import BacklightDriver, DriverStats, LedCountMismatch, open_driver, power_cap
+from hwdisplay.drivers.backlight.emulator import DeviceEmulator
+from hwdisplay.drivers.backlight.protocol import PROTOCOLS, Protocol, Reply, ReplyParser, make_protocol
+from hwdisplay.drivers.backlight.transport import (
     Transport,
     TransportLost,
     TransportTimeout,

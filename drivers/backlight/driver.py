@@ -3,7 +3,7 @@
 The output loop calls :meth:`BacklightDriver.submit` once per frame and :meth:`BacklightDriver.latch` at the
 LCD's flip; neither blocks. ``submit`` caps the frame's power and leaves it in a one-slot mailbox (a newer
 frame replaces one not yet sent: only the newest matters); the sender thread encodes it with the
-:class:`~drivers.backlight.protocol.Protocol`, writes it and, for the native protocol, follows
+:class:`~hwdisplay.drivers.backlight.protocol.Protocol`, writes it and, for the native protocol, follows
 ``PROTOCOL.md``'s host behaviour:
 
 - HELLO before playback and after every re-open (a new session: the device forgets its last seq, so the
@@ -24,7 +24,7 @@ took it whole, as far as the host can tell), ``lost`` (written, at least in part
 ``superseded`` (replaced in the mailbox before it was written).
 - BLANK on close, on a fatal error and at interpreter exit for drivers never closed.
 
-A disconnect (:class:`~drivers.backlight.transport.TransportLost`, or an ``OSError`` from the transport)
+A disconnect (:class:`~hwdisplay.drivers.backlight.transport.TransportLost`, or an ``OSError`` from the transport)
 is survived: the thread waits ``settle_s``, re-opens (again and again, ``settle_s`` apart), says HELLO and
 resumes with the newest frame. Write timeouts are logged and counted in :attr:`BacklightDriver.stats`,
 not fatal. A fatal error in the thread (a different device after a replug, a bug) is raised as
@@ -44,9 +44,9 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
+from hwdisplay.drivers.backlight.protocol import ACK_TIMEOUT_S, MAX_RESENDS, VERSION, Protocol, Reply, ReplyParser
+from hwdisplay.drivers.backlight.transport import Transport, TransportLost, TransportTimeout
 
-from drivers.backlight.protocol import ACK_TIMEOUT_S, MAX_RESENDS, VERSION, Protocol, Reply, ReplyParser
-from drivers.backlight.transport import Transport, TransportLost, TransportTimeout
 from hwdisplay.errors import DeviceError
 
 log = logging.getLogger(__name__)
@@ -71,8 +71,8 @@ MAX_MISSED = 0.05
 """The fraction of a playback's frames the backlight may fail to show (:attr:`DriverStats.missed`) before
 ``hdr play`` fails with exit status 1 (``--max-missed`` changes it)."""
 LINK_WAIT_S = 1.0
-"""Seconds a loop that no real refresh paces (the virtual panel's, :func:`drivers.hdr_loop.play_hdr`) waits for
-the link to take a frame before the next one supersedes it."""
+"""Seconds a loop that no real refresh paces (the virtual panel's, :func:`hwdisplay.drivers.hdr_loop.play_hdr`)
+waits for the link to take a frame before the next one supersedes it."""
 
 
 @dataclass(frozen=True)
@@ -237,10 +237,10 @@ class BacklightDriver:
     Parameters
     ----------
     transport : Transport or callable returning a Transport
-        Where the controller is (:func:`~drivers.backlight.transport.open_transport`). A callable is called
+        Where the controller is (:func:`~hwdisplay.drivers.backlight.transport.open_transport`). A callable is called
         to open it and again to re-open it after a disconnect; a Transport is re-opened with ``reopen()``.
     protocol : Protocol
-        The wire protocol (:func:`~drivers.backlight.protocol.make_protocol`).
+        The wire protocol (:func:`~hwdisplay.drivers.backlight.protocol.make_protocol`).
     led_count : int, optional
         The prototype's LED count; default ``protocol.led_count`` (they must agree).
     max_total : float
@@ -797,10 +797,10 @@ def open_driver(url: str, protocol: str, led_count: int, **kwargs: Any) -> Backl
     """Open the transport at ``url`` and a driver speaking ``protocol`` over it (re-opening the same URL).
 
     ``kwargs`` go to :class:`BacklightDriver`, except ``transport_args`` (a dict for
-    :func:`~drivers.backlight.transport.open_transport`).
+    :func:`~hwdisplay.drivers.backlight.transport.open_transport`).
     """
-    from drivers.backlight.protocol import make_protocol
-    from drivers.backlight.transport import open_transport
+    from hwdisplay.drivers.backlight.protocol import make_protocol
+    from hwdisplay.drivers.backlight.transport import open_transport
 
     transport_args = kwargs.pop("transport_args", {})
     return BacklightDriver(open_transport(url, **transport_args), make_protocol(protocol, led_count), led_count,

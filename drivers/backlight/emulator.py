@@ -29,8 +29,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from hwdisplay.drivers.backlight.protocol import HEADER_SIZE, KEEPALIVE_MS, MAX_LEDS
 
-from drivers.backlight.protocol import HEADER_SIZE, KEEPALIVE_MS, MAX_LEDS
 from hwdisplay.errors import DeviceError
 
 FIRMWARE_DIR = Path(__file__).resolve().parent.parent / "firmware"

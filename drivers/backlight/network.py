@@ -1,7 +1,7 @@
 """LED controllers on the network: WLED's realtime UDP (DRGB, DNRGB), DDP, TPM2.NET and E1.31, over UDP.
 
 WLED and Hyperion setups drive their LEDs over UDP. Each protocol here is an 8-bit
-:class:`~drivers.backlight.protocol.Protocol` (R = G = B = level, dithered across frames as for Adalight and
+:class:`~hwdisplay.drivers.backlight.protocol.Protocol` (R = G = B = level, dithered across frames as for Adalight and
 TPM2) whose frame is a list of datagrams, split as the protocol specifies:
 
 | protocol | port | packet | LEDs per packet |
@@ -32,9 +32,9 @@ import time
 from collections.abc import Iterable
 
 import numpy as np
+from hwdisplay.drivers.backlight.protocol import KEEPALIVE_MS, NETWORK_PROTOCOLS, _EightBitProtocol
+from hwdisplay.drivers.backlight.transport import Transport, TransportLost, TransportTimeout, parse_transport_url
 
-from drivers.backlight.protocol import KEEPALIVE_MS, NETWORK_PROTOCOLS, _EightBitProtocol
-from drivers.backlight.transport import Transport, TransportLost, TransportTimeout, parse_transport_url
 from hwdisplay.errors import DeviceError, InputError
 
 DEFAULT_PORTS = {"drgb": 21324, "dnrgb": 21324, "ddp": 4048, "tpm2net": 65506, "e131": 5568}
@@ -220,7 +220,8 @@ def check_pairing(protocol: str, url: str) -> None:
     Raises
     ------
     InputError
-        Naming the protocol and the URL (which must parse, :func:`~drivers.backlight.transport.parse_transport_url`).
+        Naming the protocol and the URL (which must parse,
+        :func:`~hwdisplay.drivers.backlight.transport.parse_transport_url`).
     """
     kind = parse_transport_url(url).kind
     if kind == "virtual":

@@ -238,7 +238,7 @@ _CLASSES = {"native": NativeProtocol, "adalight": AdalightProtocol, "tpm2": Tpm2
 def make_protocol(name: str, led_count: int) -> Protocol:
     """The encoder of protocol `name` (one of PROTOCOLS) for `led_count` LEDs (1 … 4096)."""
     if name in NETWORK_PROTOCOLS:
-        from drivers.backlight.network import CLASSES  # it builds on this module
+        from hwdisplay.drivers.backlight.network import CLASSES  # it builds on this module
 
         return CLASSES[name](led_count)
     if name not in _CLASSES:

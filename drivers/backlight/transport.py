@@ -556,7 +556,7 @@ def open_transport(url: str, *, vid_pid: tuple[int, int] | str | None = None, ba
         return USBTransport(address.url, address.vid, address.pid, backend=usb_backend, write_timeout=write_timeout,
                             read_timeout=read_timeout)
     if address.kind == "udp":
-        from drivers.backlight.network import UdpTransport  # it builds on this module
+        from hwdisplay.drivers.backlight.network import UdpTransport  # it builds on this module
 
         return UdpTransport(address.url, address.host, address.udp_port, write_timeout=write_timeout,
                             read_timeout=read_timeout)

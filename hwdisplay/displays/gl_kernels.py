@@ -1,8 +1,8 @@
 """The dual-layer multiplicative update (Eq. 9, with the temporal rows of Eq. 10) as a GLSL compute shader.
 
 The GPU path of the dual-layer display (``kernels="gl"``, ``--kernels gl``), through moderngl on GL 4.3+: the
-headless context of the virtual panel (:func:`drivers.gl.virtual_context`, EGL first, llvmpipe here) unless a caller
-hands in the context its panels already use. It is the numba kernel's algorithm
+headless context of the virtual panel (:func:`hwdisplay.drivers.gl.virtual_context`, EGL first, llvmpipe here)
+unless a caller hands in the context its panels already use. It is the numba kernel's algorithm
 (:func:`hwdisplay.displays.kernels.dual_layer_step`): one invocation per touched pixel of the layer being
 updated sums over that pixel's ray pairs (:class:`~hwdisplay.displays.dual_layer.RayPairs`), a gather that
 needs no atomics, and writes the pixel's new value. Both layers' touched pixels stay in GPU buffers across
@@ -95,7 +95,7 @@ def context():
     """
     global _context
     if _context is None:
-        from drivers.gl import virtual_context
+        from hwdisplay.drivers.gl import virtual_context
 
         made = virtual_context(order=("egl", "osmesa"))  # kept for the process: not on GLFW where EGL works
         if made.ctx.version_code < 430:

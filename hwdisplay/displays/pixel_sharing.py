@@ -136,7 +136,7 @@ def jumble_pixels(jumble: str, y: np.ndarray, x: np.ndarray,
 
 def back_pixel_map(jumble: str, height: int, width: int, panel_shape: tuple[int, int]) -> np.ndarray:
     """h of Eq. 13 as an image: the flat back pixel ``by · W_b + bx`` every target pixel sees, ``(height,
-    width)`` int32 (what :class:`drivers.observer.SharingObserver` shows through)."""
+    width)`` int32 (what :class:`hwdisplay.drivers.observer.SharingObserver` shows through)."""
     y, x = np.mgrid[0:height, 0:width]
     by, bx = jumble_pixels(jumble, y, x, panel_shape)
     return (by * int(panel_shape[1]) + bx).astype(np.int32)
