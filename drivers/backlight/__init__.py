@@ -6,6 +6,9 @@
 | `protocol.py` | packet encoders (`make_protocol`, 8-bit dithering) and the native reply parser (`ReplyParser`) |
 | `network.py` | the UDP protocols (DDP, WLED's DRGB/DNRGB, TPM2.NET, E1.31: a frame as datagrams), `UdpTransport` |
 | `transport.py` | `open_transport`: serial ports and pyserial URLs, USB bulk (pyusb), `udp://`, `virtual` (dry runs) |
+| `transport_base.py` | the `Transport` interface and its errors, `VirtualTransport` (in memory) |
+| `address.py` | backlight URLs parsed (`parse_transport_url`), default baud rates and USB id |
+| `serial_port.py`, `usb_bulk.py` | `SerialTransport` (pyserial), `USBTransport` (pyusb bulk endpoints) |
 | `driver.py` | `BacklightDriver`: the sender thread (power cap, mailbox, ACKs, re-sends, keep-alive, reconnects) |
 | `emulator.py` | `DeviceEmulator`: the firmware's C core on a pty, faults, unplug/replug (tests without hardware) |
 """

@@ -32,8 +32,9 @@ import time
 from collections.abc import Iterable
 
 import numpy as np
+from hwdisplay.drivers.backlight.address import parse_transport_url
 from hwdisplay.drivers.backlight.protocol import KEEPALIVE_MS, NETWORK_PROTOCOLS, _EightBitProtocol
-from hwdisplay.drivers.backlight.transport import Transport, TransportLost, TransportTimeout, parse_transport_url
+from hwdisplay.drivers.backlight.transport_base import Transport, TransportLost, TransportTimeout
 
 from hwdisplay.errors import DeviceError, InputError
 
