@@ -94,10 +94,12 @@ class Observer(_HeadlessRenderer):
         Transmittance per layer, front first, each ``(M, layer_height, layer_width, 3)`` in [0, 1].
     ctx
         A GL context to use; by default a virtual (headless) one is opened and closed with the observer.
+    shader
+        The fragment shader (a file of :mod:`hwdisplay.shaders` with the uniforms of ``observer.frag``).
     """
 
     def __init__(self, lattice: RayLattice, geometry: LayerGeometry, layers: Sequence[np.ndarray],
-                 ctx: moderngl.Context | None = None) -> None:
+                 ctx: moderngl.Context | None = None, shader: str = "observer.frag") -> None:
         if len(layers) != len(geometry.depths) or not 1 <= len(layers) <= MAX_LAYERS:
             raise InputError(f"observer: {len(layers)} layers for {len(geometry.depths)} depths (1-{MAX_LAYERS})")
         if len({np.shape(a) for a in layers}) != 1 or np.ndim(layers[0]) != 4 or np.shape(layers[0])[-1] != 3:
@@ -110,7 +112,7 @@ class Observer(_HeadlessRenderer):
         self.texture = self._own(self.ctx.texture_array((lw, lh, stack.shape[0]), 3, stack.tobytes(), dtype="f4"))
         self.texture.filter = (moderngl.NEAREST, moderngl.NEAREST)
         self.program = self._own(self.ctx.program(vertex_shader=shaders.source("panel.vert"),
-                                                  fragment_shader=shaders.source("observer.frag")))
+                                                  fragment_shader=shaders.source(shader)))
         self.vao = self._own(self.ctx.vertex_array(self.program, []))
         p = self.program
         p["layers"], p["rank"], p["layer_count"] = 0, self.rank, len(layers)
@@ -162,10 +164,12 @@ class SharingObserver(_HeadlessRenderer):
         texture, so the observer shows whatever jumble the numpy model defines.
     ctx
         A GL context; by default a virtual one, closed with the observer.
+    shader
+        The fragment shader (a file of :mod:`hwdisplay.shaders` with the uniforms of ``sharing.frag``).
     """
 
     def __init__(self, lattice: RayLattice, factor: int, front: np.ndarray, back: np.ndarray,
-                 back_pixel: np.ndarray, ctx: moderngl.Context | None = None) -> None:
+                 back_pixel: np.ndarray, ctx: moderngl.Context | None = None, shader: str = "sharing.frag") -> None:
         if np.shape(front) != np.shape(back) or np.ndim(front) != 4:
             raise InputError(f"observer: front and back must both be (steps, h, w, 3), got {np.shape(front)}, "
                              f"{np.shape(back)}")
@@ -187,7 +191,7 @@ class SharingObserver(_HeadlessRenderer):
         for texture in self.textures:  # (an integer texture is incomplete with linear filtering)
             texture.filter = (moderngl.NEAREST, moderngl.NEAREST)
         self.program = self._own(self.ctx.program(vertex_shader=shaders.source("panel.vert"),
-                                                  fragment_shader=shaders.source("sharing.frag")))
+                                                  fragment_shader=shaders.source(shader)))
         self.vao = self._own(self.ctx.vertex_array(self.program, []))
         self.program["front"], self.program["back"], self.program["jumble"] = 0, 1, 2
         self.program["steps"], self.program["factor"] = steps, int(factor)
@@ -203,6 +207,25 @@ class SharingObserver(_HeadlessRenderer):
         data = self.fbo.read(components=3, dtype="f4", alignment=1)
         yield 0, np.frombuffer(data, dtype=np.float32).reshape(1, self.lattice.height, self.lattice.width, 3)
 
+
+def stack_observer(lattice: RayLattice, config: dict, layers: dict[str, np.ndarray],
+                   shader: str = "observer.frag") -> Observer:
+    """The observer of stacked attenuating layers (dual-layer, multilayer; a registry entry's ``observer``):
+    ``layers`` by name, front first, each ``(M, h, w, 3)`` transmittance, at the geometry of the result's
+    ``display_config``."""
+    return Observer(lattice, LayerGeometry.from_config(config), list(layers.values()), shader=shader)
+
+
+def sharing_observer(lattice: RayLattice, config: dict, layers: dict[str, np.ndarray],
+                     shader: str = "sharing.frag") -> SharingObserver:
+    """The observer of a pixel-sharing projector (a registry entry's ``observer``): its ``front`` and ``back``
+    panels' time steps add up, the back imaged through the jumbling function of ``display_config`` (a
+    ``result.json`` from before the jumble was configurable used the tiled one)."""
+    from hwdisplay.displays.pixel_sharing import back_pixel_map
+
+    jumble = back_pixel_map(str(config.get("jumble", "tile")), lattice.height, lattice.width,
+                            layers["back"].shape[1:3])
+    return SharingObserver(lattice, int(config["factor"]), layers["front"], layers["back"], jumble, shader=shader)
 
 
 @dataclass

@@ -24,17 +24,25 @@ from hwdisplay.rays import RayLattice, RayStore
 PIXEL_SHARING_BYTES = 80
 
 
+def dual_layer_bytes(pixels: int, count: int, channels: int, itemsize: int) -> int:
+    """Bytes of a dual-layer display's layers: two of ``count`` subframes in ``itemsize``-byte floats, while it
+    draws its float64 start noise per layer (:meth:`~hwdisplay.displays.dual_layer.DualLayerDisplay.__init__`)."""
+    return pixels * count * channels * (2 * itemsize + 2 * 8)
+
+
+def multilayer_bytes(pixels: int, count: int, channels: int, itemsize: int) -> int:
+    """Bytes of a multilayer display's layers: ``count`` float64 attenuation maps."""
+    return pixels * count * channels * 8
+
+
 def layer_bytes(display: str, pixels: int, count: int, channels: int, itemsize: int) -> int:
-    """Bytes of the layers of ``pixels`` pixels each that a ``display`` holds (``dual-layer``: two of ``count``
-    subframes in ``itemsize``-byte floats, while it draws its float64 start noise per layer,
-    :meth:`~hwdisplay.displays.dual_layer.DualLayerDisplay.__init__`; ``multilayer``: ``count`` float64
-    attenuation maps). 0 for another display (pixel sharing: checked on its image,
-    :func:`hwdisplay.scenes.open_target`)."""
-    if display == "dual-layer":
-        return pixels * count * channels * (2 * itemsize + 2 * 8)
-    if display == "multilayer":
-        return pixels * count * channels * 8
-    return 0
+    """Bytes of the layers of ``pixels`` pixels each that a ``display`` holds (its registry entry's
+    ``layer_bytes``: :func:`dual_layer_bytes`, :func:`multilayer_bytes`). 0 for a display without one (pixel
+    sharing: checked on its image, :func:`hwdisplay.scenes.open_target`)."""
+    from hwdisplay import registry
+
+    count_bytes = registry.get(display).get("layer_bytes")
+    return 0 if count_bytes is None else count_bytes(pixels, count, channels, itemsize)
 
 
 def check_run(spec: str, lattice: RayLattice, display: str, method: str, counts: Sequence[int], itemsize: int = 4,
@@ -44,6 +52,8 @@ def check_run(spec: str, lattice: RayLattice, display: str, method: str, counts:
     that makes them, :func:`hwdisplay.selection.choose_display`) needs more than the budget (see the module
     docstring for what is counted); an animation of ``frames`` stills on ``lattice`` keeps every frame's display
     until its result is written (:func:`hwdisplay.io.results.write_animation`)."""
+    from hwdisplay import registry
+
     scale = layer_scale if 0 < layer_scale <= 16 else 1.0  # another is refused by name (LayerStack)
     pixels = max(1, round(lattice.height * scale)) * max(1, round(lattice.width * scale))  # without a margin
     nbytes = frames * sum(layer_bytes(display, pixels, n, lattice.channels, itemsize) for n in counts)
@@ -52,8 +62,8 @@ def check_run(spec: str, lattice: RayLattice, display: str, method: str, counts:
     animation = f"{frames} frames of " if frames > 1 else ""
     low, high = min(counts), max(counts)
     count = f"{low}" if low == high else f"{low}-{high}"
-    kind = {"dual-layer": f"dual-layer display of rank {count}",
-            "multilayer": f"multilayer display of {count} layers"}.get(display, f"{display} display")
+    counted = registry.get(display).count
+    kind = f"{display} display {counted.phrase.format(count)}" if counted else f"{display} display"
     what = f"a {kind}" if len(counts) == 1 else f"{len(counts)} {kind.replace('display', 'displays', 1)} at once"
     check_allocation(f"--scene {spec}: {animation}{lattice.views_y} x {lattice.views_x} views of {lattice.width} x "
                      f"{lattice.height} pixels for {what}{f' ({why})' if why else ''} with --method {method}", nbytes)

@@ -238,3 +238,13 @@ def write_transparency(path: str | Path, layer: np.ndarray, dpi: float = 600.0, 
     sheet[marks] = 0
     per_metre = int(round(dpi / 0.0254))
     write_png_levels(path, sheet, linear=True, chunks=[(b"pHYs", struct.pack(">IIB", per_metre, per_metre, 1))])
+
+
+def write_transparencies(display, folder: str | Path, print_dpi: float = 600.0, print_dots: int = 4) -> None:
+    """A stacked display's own files in its result directory ``folder`` (the multilayer registry entry's
+    ``files``): ``transparencies/LAYER.png``, one print-ready sheet per layer (its first subframe), numbered
+    front first (:func:`write_transparency`)."""
+    sheets = Path(folder) / "transparencies"
+    sheets.mkdir()
+    for n, (name, frames) in enumerate(display.parameters().items()):
+        write_transparency(sheets / f"{name}.png", frames[0], print_dpi, print_dots, label=n)

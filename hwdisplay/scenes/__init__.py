@@ -9,8 +9,8 @@ from __future__ import annotations
 
 from urllib.parse import parse_qsl
 
+from hwdisplay import registry
 from hwdisplay.errors import InputError
-from hwdisplay.footprint import PIXEL_SHARING_BYTES
 from hwdisplay.memory import check_allocation
 from hwdisplay.scenes.base import Scene
 from hwdisplay.scenes.procedural import BUILTIN, RENDERED_BUILTIN, open_builtin
@@ -49,16 +49,18 @@ def open_scene(spec: str) -> Scene:
 
 
 def open_target(spec: str, display: str) -> Scene:
-    """The target of a run on ``display``: :func:`open_scene`, except that a 2D display (pixel sharing)
-    also takes a plain PNG or EXR image."""
-    if display == "pixel-sharing" and not (spec.startswith("builtin:") or _rendered(spec.partition("?")[0])):
+    """The target of a run on ``display`` (a name of :mod:`hwdisplay.registry`): :func:`open_scene`, except that a
+    2D display (``image_target``: pixel sharing) also takes a plain PNG or EXR image, and a display that holds
+    images of the whole target (``target_bytes``) has them checked against the memory budget."""
+    entry = registry.get(display)
+    if entry.image_target and not (spec.startswith("builtin:") or _rendered(spec.partition("?")[0])):
         from hwdisplay.scenes.lightfield import open_image
 
         scene = open_image(spec)
     else:
         scene = open_scene(spec)
-    if display == "pixel-sharing":  # its pre-pass and solve hold images of the whole target
+    if entry.target_bytes:  # pixel sharing: its pre-pass and solve hold images of the whole target
         lat = scene.lattice
-        check_allocation(f"--scene {spec}: an image of {lat.width} x {lat.height} pixels for pixel sharing",
-                         lat.size * lat.channels * PIXEL_SHARING_BYTES)
+        check_allocation(f"--scene {spec}: an image of {lat.width} x {lat.height} pixels for {entry.label}",
+                         lat.size * lat.channels * entry.target_bytes)
     return scene
