@@ -1,18 +1,13 @@
-"""The ``hwdisplay hdr`` commands: ``hdr synth`` (LED levels and LCD for HDR targets) and ``hdr play`` (the
-LCD on a panel, the LEDs over serial, USB or UDP)."""
+"""The ``hwdisplay hdr synth`` command: LED levels and LCD images for HDR targets (Eq. 11-12)."""
 
 from __future__ import annotations
 
 import argparse
-import warnings
 from pathlib import Path
 
-from hwdisplay.drivers.backlight.driver import LINK_WAIT_S, MAX_MISSED
-from hwdisplay.drivers.backlight.protocol import MAX_LEDS, PROTOCOLS
-from hwdisplay.drivers.timing import TimingRecord
-from hwdisplay.errors import DeviceError, InputError
-from hwdisplay.io.leds import check_record_path, write_led_record
-from hwdisplay.io.outdir import holding_out, record_written
+from hwdisplay.drivers.backlight.protocol import MAX_LEDS
+from hwdisplay.errors import InputError
+from hwdisplay.io.outdir import holding_out
 
 
 def _leds(text: str) -> tuple[int, int]:
@@ -34,11 +29,9 @@ TARGETS_HELP = ("a linear HDR EXR, several EXRs (the frames of an animation, in 
                 "positive values (compression noise) are clamped to 0 with a warning")
 
 
-def add_hdr_parser(sub) -> None:
-    """Add ``hdr synth`` and ``hdr play`` to the subcommands ``sub``."""
-    hdr = sub.add_parser("hdr", help="HDR dual modulation: optimized LED backlight + LCD (Sec. 5.4)",
-                         description="HDR displays: an LCD in front of a blurred LED backlight (Eq. 11-12).")
-    commands = hdr.add_subparsers(dest="hdr_command", metavar="HDR_COMMAND", required=True)
+
+def add_parser(commands) -> None:
+    """Add ``synth`` to the ``hdr`` subcommands ``commands``."""
     p = commands.add_parser("synth", help="LED levels and LCD images for HDR targets",
                             description="Compute LED levels and LCD images for an HDR image or animation and "
                                         "write a result directory (lcd/lcd_FFF.png 16-bit LCD, leds.csv, views/, "
@@ -77,41 +70,6 @@ def add_hdr_parser(sub) -> None:
     p.add_argument("--sequence-iterations", type=int, default=1500, metavar="N",
                    help="smoothed: L-BFGS-B iterations of the joint solve (default 1500)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
-
-    p = commands.add_parser("play", help="play an HDR result or HDR frames: LCD on a panel, LEDs over serial/USB",
-                            description="Play an HDR result (of hwdisplay hdr synth), or HDR frames solved first "
-                                        "(as hdr synth with its defaults, on the prototype's LED grid and LCD), on a "
-                                        "prototype: the LCD on its panel window (or the virtual panel), the LED "
-                                        "levels over the backlight's transport, latched with the LCD's frame flip.")
-    p.add_argument("frames_in", nargs="+", metavar="FRAMES",
-                   help="a result directory of hwdisplay hdr synth, or " + TARGETS_HELP)
-    p.add_argument("--prototype", type=Path, default=None, metavar="FILE",
-                   help="the prototype file (required unless --virtual: then one LCD of the result's size at "
-                        "60 Hz and a virtual backlight)")
-    p.add_argument("--backlight", default=None, metavar="URL",
-                   help="serial:///dev/ttyACM0 or a device path (?baudrate=N: its rate), socket://host:port, "
-                        "rfc2217://host:port, udp://host:port, usb:VID:PID or virtual (default: the prototype's)")
-    p.add_argument("--protocol", choices=PROTOCOLS, default=None,
-                   help="LED protocol (default: the prototype's); ddp, drgb, dnrgb, tpm2net and e131 go over udp://")
-    p.add_argument("--virtual", action="store_true", help="the LCD on the headless virtual panel")
-    p.add_argument("--frames", type=int, default=None, metavar="N",
-                   help="frames to show (default: all, once; a still result on live panels: held until Esc/Q)")
-    p.add_argument("--loop", action="store_true", help="repeat until Esc/Q")
-    p.add_argument("--frame-rate", type=float, default=None, metavar="HZ",
-                   help="animation frames per second (default: one frame per refresh)")
-    p.add_argument("--timing", type=Path, default=None, metavar="FILE",
-                   help="where to write the timing record, as hwdisplay play's (default RESULT_DIR/timing.json "
-                        "for a result directory, none for frames solved first); a new file or an earlier "
-                        "timing.json, never another existing file")
-    p.add_argument("--led-record", type=Path, default=None, metavar="FILE",
-                   help="where to write the LED levels submitted at each shown frame, as CSV with a header "
-                        "(shown,frame,time_s,led_0,...; default RESULT_DIR/leds_played.csv for a result directory, "
-                        "none for frames solved first); a new file or an earlier LED record, never another file")
-    p.add_argument("--max-missed", type=float, default=MAX_MISSED, metavar="FRACTION",
-                   help="the fraction of frames the backlight may fail to show (lost on the link, or superseded "
-                        "because it could not keep up) before hdr play exits 1 (default "
-                        f"{MAX_MISSED:g}); with --virtual the loop waits for the link to take each frame (up to "
-                        f"{LINK_WAIT_S:g} s), so there only a stalled link supersedes one")
 
 
 def _prototype_backlight(path: Path | None):
@@ -174,13 +132,13 @@ def check_synth_options(args: argparse.Namespace) -> None:
 
 
 @holding_out
-def cmd_hdr_synth(args: argparse.Namespace) -> int:
+def run(args: argparse.Namespace) -> int:
     """``hwdisplay hdr synth``."""
-    print(f"{_summary(args.method, _solve(args))} -> {args.out}")
+    print(f"{summary(args.method, solve(args))} -> {args.out}")
     return 0
 
 
-def _summary(method: str, s: dict) -> str:
+def summary(method: str, s: dict) -> str:
     """The one-line summary of a solve: PSNR, relative error and power against greedy, pixels used, time."""
     def db(value: float | None) -> str:  # the record's null: an exact fit (HDR PSNRs are always measured)
         return "inf" if value is None else f"{value:.2f}"
@@ -193,12 +151,13 @@ def _summary(method: str, s: dict) -> str:
 
 
 @holding_out
-def _solve(args: argparse.Namespace) -> dict:
+def solve(args: argparse.Namespace) -> dict:
     """Solve ``hdr synth``'s targets and write the result directory ``args.out`` (held from the start, checked
     before any work); return its summary."""
     import sys
 
-    from hwdisplay.hdr import check_exposure_warning, open_hdr_target, resize_target, run_hdr, write_hdr_result
+    from hwdisplay.hdr import check_exposure_warning, open_hdr_target, resize_target, run_hdr
+    from hwdisplay.io.hdr_results import write_hdr_result
     from hwdisplay.synthesis import SynthesisOptions
 
     check_synth_options(args)
@@ -223,77 +182,3 @@ def _solve(args: argparse.Namespace) -> dict:
                   sequence_iterations=args.sequence_iterations, **display)
     return write_hdr_result(run, args.out)
 
-
-def cmd_hdr_play(args: argparse.Namespace) -> int:
-    """``hwdisplay hdr play``: a result directory, or frames solved into a temporary one first."""
-    import tempfile
-
-    from hwdisplay.hdr_play import check_devices, check_play_options
-
-    if args.prototype is None and not args.virtual:
-        raise InputError("--prototype FILE is needed to play on the panels (or use --virtual)")
-    if not 0.0 <= args.max_missed <= 1.0:  # NaN too
-        raise InputError(f"--max-missed must be a fraction in [0, 1], got {args.max_missed:g}")
-    # before any solve: the backlight URL and protocol (the prototype's or the options'), --frames, --frame-rate
-    check_play_options(args.prototype, backlight_url=args.backlight, protocol=args.protocol, frames=args.frames,
-                       frame_rate=args.frame_rate)
-    given = Path(args.frames_in[0])
-    is_result = len(args.frames_in) == 1 and (given / "result.json").is_file()
-    timing = args.timing or (given / "timing.json" if is_result else None)
-    if timing is not None:
-        TimingRecord.check_path(timing)  # before any solve or playback
-    args.led_record = args.led_record or (given / "leds_played.csv" if is_result else None)
-    if args.led_record is not None:
-        check_record_path(args.led_record)
-    if is_result:
-        return _play(args, given, timing)
-    check_devices(args.prototype, args.backlight, args.protocol, args.virtual)  # a solve is not thrown away
-    with tempfile.TemporaryDirectory(prefix="hwdisplay-hdr-") as work:
-        solve = _synth_args(args, Path(work) / "result")
-        print(f"{_summary(solve.method, _solve(solve))}; playing it")
-        return _play(args, Path(work) / "result", timing)
-
-
-def _synth_args(args: argparse.Namespace, out: Path) -> argparse.Namespace:
-    """The ``hdr synth`` options that solve ``hdr play``'s frames: the defaults, on the prototype's grid."""
-    from hwdisplay.cli import build_parser
-
-    argv = ["hdr", "synth", *args.frames_in, "--out", str(out)]
-    if args.prototype is not None:
-        argv += ["--prototype", str(args.prototype)]
-    return build_parser().parse_args(argv)
-
-
-def _play(args: argparse.Namespace, result: Path, timing: Path | None) -> int:
-    from hwdisplay.cli import operator_lines
-    from hwdisplay.hdr_play import play_result
-
-    report = play_result(result, args.prototype, backlight_url=args.backlight, protocol=args.protocol,
-                         virtual=args.virtual, frames=args.frames, loop=args.loop, frame_rate=args.frame_rate,
-                         notify=None if args.virtual else operator_lines("hdr play"))
-    print(f"hdr play: {report.text()}")
-    if timing is not None:
-        report.timing.write(timing)
-        record_written(timing)  # a later hdr synth may still replace the result it lies in
-        print(f"timing record -> {timing}")
-    if args.led_record is not None:
-        write_led_record(args.led_record, report.frame_index, report.frame_times, report.levels)
-        record_written(args.led_record)
-        print(f"LED record -> {args.led_record}")
-    d = report.driver_stats
-    if d is not None and not d.online:
-        raise DeviceError(f"the backlight was lost and not back when playback ended ({d.last_error}): "
-                          f"{d.offline_s:.1f} s of the LCD were shown without its LEDs")
-    if d is not None and d.missed > args.max_missed:
-        raise DeviceError(f"the backlight did not show {d.lost + d.superseded} of {d.submitted} frames "
-                          f"({d.missed:.1%}, more than --max-missed {args.max_missed:g}): {d.lost} lost on the link, "
-                          f"{d.superseded} superseded (last error: {d.last_error})")
-    if d is not None and d.disconnects:
-        warnings.warn(f"the backlight link was lost {d.disconnects} time(s) during playback: {d.offline_s:.1f} s "
-                      "of the LCD were shown without its LEDs", stacklevel=1)
-    return 0
-
-
-def cmd_hdr(args: argparse.Namespace) -> int:
-    """``hwdisplay hdr …``: dispatch to the HDR command."""
-    return {"synth": cmd_hdr_synth, "play": cmd_hdr_play}[args.hdr_command](args)

@@ -1,0 +1,75 @@
+"""The ``hwdisplay animate`` command: an animated target solved frame by frame (Eq. 10), one result per frame."""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+
+from hwdisplay.commands import arguments, displays, runs
+from hwdisplay.errors import InputError
+from hwdisplay.io.outdir import holding_out
+from hwdisplay.temporal import DEFAULT_SUBFRAME_HZ
+
+
+def add_parser(sub) -> None:
+    """Add ``animate`` to the subcommands ``sub``."""
+    p = sub.add_parser("animate", help="solve an animated light field frame by frame (Eq. 10)",
+                       description="Solve every frame of an animated target on the dual-layer display, each "
+                                   "warm-started from the previous one, either as independent stills or with "
+                                   "the eye's temporal filter (backward-only smoothing, Sec. 5.3), and write "
+                                   "one result per frame (DIR/frames/NNN/), the perceived PSNR at every "
+                                   "subframe time (DIR/perceived.png) and DIR/result.json with per-frame and "
+                                   "per-transition PSNR. Play it with hwdisplay play DIR.")
+    arguments.add_target_options(p, "SEQUENCE", "builtin:moving[?frames=N&speed=S&…] or a folder of numbered "
+                                                "light-field folders (frame_00/, frame_01/, …)")
+    p.add_argument("--temporal", choices=("filtered", "independent"), default="filtered",
+                   help="filtered: Eq. 10 with backward-only smoothing; independent: every frame as a still "
+                        "(the baseline); default filtered")
+    p.add_argument("--filter", default="box", metavar="box:K|exp:TAU",
+                   help="the eye's temporal low-pass over the subframe sequence: a box over the last K "
+                        "subframes (box alone: K = M) or an exponential with time constant TAU seconds at "
+                        f"{DEFAULT_SUBFRAME_HZ:g} subframes/s (exp alone: 1/50 s); default box")
+    p.add_argument("--still-weight", type=float, default=3.0, metavar="MU",
+                   help="filtered: weight of the frame's own subframe average against its target, beside the "
+                        "M perceived subframe times (keeps the backward-only recursion stable; default 3)")
+    p.add_argument("--warm-prior", type=float, default=2.0, metavar="K",
+                   help="frames after the first start from the previous frame's layers and stay near them until "
+                        "about K rays through a layer pixel say otherwise (0: a plain warm start; default 2)")
+    displays.add_display_options(p, ("dual-layer", "multilayer", "pixel-sharing"))
+    arguments.add_synthesis_options(p)
+
+
+@holding_out
+def run(args: argparse.Namespace) -> int:
+    """``hwdisplay animate``: an animation solved frame by frame, one result per frame."""
+    from hwdisplay.animation import animate
+    from hwdisplay.io.results import write_animation
+    from hwdisplay.scenes.sequence import open_sequence
+    from hwdisplay.temporal import TemporalFilter
+
+    options = runs.synthesis_options(args, evaluate="none")
+    if "auto" in (args.rank, args.layers):
+        raise InputError("--rank auto and --layers auto apply to synth and dryrun; animate takes --rank M")
+    if args.rank < 1:
+        raise InputError(f"--rank must be at least 1, got {args.rank}")
+    filt = TemporalFilter.parse(args.filter, args.rank)
+    for name in ("still_weight", "warm_prior"):
+        if not (np.isfinite(getattr(args, name)) and getattr(args, name) >= 0):
+            raise InputError(f"--{name.replace('_', '-')} must be finite and >= 0, got {getattr(args, name)}")
+    frames = open_sequence(args.scene)
+    runs.check_footprint(args, options.method, frames[0].lattice, len(frames), choosing=False)
+    animation = animate(frames, options, args.temporal, filt, lambda scene: displays.make_display(args, scene),
+                        still_weight=args.still_weight, warm_prior=args.warm_prior, progress=not args.quiet)
+    write_animation(animation, args.out, args.scene)
+    m = animation.metrics
+    print(f"{args.temporal} ({filt.spec}), {len(frames)} frames -> {args.out}")
+    print(f"{'frame':>5}{'% rendered':>12}{'perceived dB':>14}{'still dB':>10}{'transition dB':>15}")
+    for n in range(len(frames)):
+        transition = f"{m['transition_psnr_db'][n - 1]:.2f}" if n else "-"
+        print(f"{n:>5}{100 * m['rays_rendered_fraction'][n]:>12.2f}{m['per_frame_psnr_db'][n]:>14.2f}"
+              f"{m['still_frame_psnr_db'][n]:>10.2f}{transition:>15}")
+    worst = m["worst_transition_psnr_db"]
+    print(f"worst transition {'-' if worst is None else f'{worst:.2f} dB'}, worst subframe time "
+          f"{m['worst_subframe_psnr_db']:.2f} dB, all subframe times {m['mean_frame_psnr_db']:.2f} dB")
+    return 0
