@@ -10,6 +10,8 @@
 | `address.py` | backlight URLs parsed (`parse_transport_url`), default baud rates and USB id |
 | `serial_port.py`, `usb_bulk.py` | `SerialTransport` (pyserial), `USBTransport` (pyusb bulk endpoints) |
 | `driver.py` | `BacklightDriver`: the sender thread (power cap, mailbox, ACKs, re-sends, keep-alive, reconnects) |
+| `acks.py`, `link.py` | frames counted shown or lost from the ACKs; the link watchdog (HELLO, re-opens, BLANK) |
+| `power.py`, `stats.py` | `power_cap` (float levels to uint16 drive levels); the driver's counters (`DriverStats`) |
 | `emulator.py` | `DeviceEmulator`: the firmware's C core on a pty, faults, unplug/replug (tests without hardware) |
 """
 

@@ -40,183 +40,29 @@ import time
 import weakref
 from collections import OrderedDict
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
-from hwdisplay.drivers.backlight.protocol import ACK_TIMEOUT_S, MAX_RESENDS, VERSION, Protocol, Reply, ReplyParser
+from hwdisplay.drivers.backlight.acks import Flight, FrameAccounting
+from hwdisplay.drivers.backlight.link import IncompatibleDevice, LedCountMismatch, LinkWatchdog
+from hwdisplay.drivers.backlight.power import FULL_SCALE, capped_levels, power_cap
+from hwdisplay.drivers.backlight.protocol import ACK_TIMEOUT_S, MAX_RESENDS, Protocol, Reply, ReplyParser
+from hwdisplay.drivers.backlight.stats import MAX_MISSED, DriverStats
 from hwdisplay.drivers.backlight.transport import Transport, TransportLost, TransportTimeout
 
 from hwdisplay.errors import DeviceError
 
+__all__ = [
+    "FULL_SCALE", "LINK_WAIT_S", "MAX_MISSED", "BacklightDriver", "DriverStats", "IncompatibleDevice",
+    "LedCountMismatch", "open_driver", "power_cap",
+]
+
 log = logging.getLogger(__name__)
 
-FULL_SCALE = 65535
-
-# ACK status codes (PROTOCOL.md)
-OK, BAD_CRC, BAD_LENGTH, BAD_TYPE, LED_COUNT, STALE = range(6)
-_NAKS = (BAD_CRC, BAD_LENGTH, BAD_TYPE)
-
-
-class IncompatibleDevice(DeviceError):
-    """The device's INFO does not fit this host: another protocol version or LED count. Fatal at the first
-    HELLO and after a re-open alike."""
-
-
-class LedCountMismatch(IncompatibleDevice):
-    """The device reports a different LED count from the prototype's LED grid."""
-
-
-MAX_MISSED = 0.05
-"""The fraction of a playback's frames the backlight may fail to show (:attr:`DriverStats.missed`) before
-``hdr play`` fails with exit status 1 (``--max-missed`` changes it)."""
 LINK_WAIT_S = 1.0
 """Seconds a loop that no real refresh paces (the virtual panel's, :func:`hwdisplay.drivers.hdr_loop.play_hdr`)
 waits for the link to take a frame before the next one supersedes it."""
-
-
-@dataclass(frozen=True)
-class DriverStats:
-    """A snapshot of the driver's counters.
-
-    Attributes
-    ----------
-    submitted : int
-        Frames given to ``submit``.
-    sent : int
-        Frames written for the first time (re-sends are in ``resent``).
-    acknowledged : int
-        Frames the device acknowledged (native protocol).
-    shown : int
-        Frames the device took whole and showed, as far as the host can tell: native, a FRAME of it
-        acknowledged with ``LATCH_NOW``, or acknowledged and then an acknowledged LATCH; the 8-bit protocols
-        and a device that cannot answer, written whole.
-    lost : int
-        Frames written (at least in part) and not shown: native, never acknowledged (``dropped`` after the
-        re-sends, or replaced by a newer frame before an ACK came), buffered and never latched, or with the
-        link lost; 8-bit, cut short by a write timeout or a lost link, or not written because the stream
-        could not be brought back in step. A frame whose every ACK was lost is counted here though the device
-        may have shown it: the count never misses a frame the device did not show.
-    resent : int
-        Re-sends after a NAK, a STALE or an ACK timeout.
-    dropped : int
-        Frames given up after ``retries`` re-sends (counted in ``lost`` too).
-    superseded : int
-        Frames replaced in the mailbox by a newer one before they were written, or still unwritten at close
-        (the output loop outpaced the link). ``submitted == shown + lost + superseded`` once the driver is
-        closed.
-    capped : int
-        Frames scaled down by the total power cap.
-    keepalives : int
-        Keep-alive packets (or 8-bit re-sends of the last frame).
-    write_timeouts : int
-        Writes that timed out.
-    resyncs : int
-        Resync writes (8-bit protocols) that brought the device's parser back in step after a frame cut short.
-    reconnects : int
-        Successful re-opens after a disconnect.
-    bytes_written : int
-        Bytes the transport took.
-    disconnects : int
-        Times the link was lost (each followed by re-opens until it came back or the driver closed).
-    offline_s : float
-        Seconds without a link, the current outage included: frames submitted then never reached the LEDs.
-    offline_frames : int
-        Frames submitted while the link was down, and those not yet shown when it went: the outage's, reported
-        with it (``disconnects``, ``offline_s``) and left out of :attr:`missed`.
-    online : bool
-        Whether the link is up now (False while re-opening after a disconnect, and after a ``close`` that
-        came while it was lost).
-    last_error : str or None
-        The last error message (disconnect, timeout, NAK, dropped frame).
-    """
-
-    submitted: int = 0
-    sent: int = 0
-    acknowledged: int = 0
-    shown: int = 0
-    lost: int = 0
-    resent: int = 0
-    dropped: int = 0
-    superseded: int = 0
-    capped: int = 0
-    keepalives: int = 0
-    write_timeouts: int = 0
-    resyncs: int = 0
-    reconnects: int = 0
-    bytes_written: int = 0
-    disconnects: int = 0
-    offline_s: float = 0.0
-    offline_frames: int = 0
-    online: bool = True
-    last_error: str | None = None
-
-    @property
-    def missed(self) -> float:
-        """The fraction of the frames submitted while the link was up that the device did not show:
-        ``(lost + superseded − offline_frames) / (submitted − offline_frames)`` (0 without such frames)."""
-        online = self.submitted - self.offline_frames
-        return max(0, self.lost + self.superseded - self.offline_frames) / online if online > 0 else 0.0
-
-
-def power_cap(levels: np.ndarray, led_count: int, max_total: float = 1.0, max_per_led: float = 1.0) -> np.ndarray:
-    """Float levels in 0…1 → uint16 drive levels that respect the power cap.
-
-    Each LED is clipped at ``max_per_led`` of its peak, then the whole frame is scaled down uniformly if its
-    sum exceeds ``max_total`` of all LEDs at peak. The caps are applied in integer drive units (floors), so
-    no returned frame exceeds them. Values outside 0…1 are clipped.
-
-    Raises
-    ------
-    ValueError
-        If ``levels`` is not of shape ``(led_count,)`` or holds NaN or infinity.
-    """
-    return _cap(levels, led_count, max_total, max_per_led)[0]
-
-
-def _cap(levels: np.ndarray, led_count: int, max_total: float, max_per_led: float) -> tuple[np.ndarray, bool]:
-    a = np.asarray(levels)
-    if a.shape != (led_count,):
-        raise ValueError(f"backlight frame of shape {a.shape}: expected ({led_count},), one level per LED")
-    if not np.issubdtype(a.dtype, np.number) or np.issubdtype(a.dtype, np.complexfloating):
-        raise ValueError(f"backlight frame of dtype {a.dtype}: expected float levels in 0…1")
-    a = a.astype(np.float64)
-    if not np.isfinite(a).all():
-        raise ValueError("backlight frame holds NaN or infinite levels")
-    per_led = int(np.floor(max_per_led * FULL_SCALE))
-    total = int(np.floor(max_total * FULL_SCALE * led_count))
-    q = np.minimum(np.rint(np.clip(a, 0.0, 1.0) * FULL_SCALE).astype(np.int64), per_led)
-    s = int(q.sum())
-    if s > total:
-        q = q * total // s  # exact integers: the sum of floors is at most total
-    return q.astype(np.uint16), s > total
-
-
-@dataclass(eq=False)  # compared by identity (its levels are an array)
-class _Flight:
-    """A frame written and not yet counted ``shown`` or ``lost``.
-
-    It is shown once the device acknowledges one of its FRAMEs sent with ``LATCH_NOW``, or one sent without it
-    (``buffered``) and then a LATCH written while it was the device's buffered frame (one of ``latches``). Once
-    ``final`` (a newer frame was written, so no more packets are written for it) it is lost when no such ACK
-    has come by ``expires``: the last of its packets' ACK timeouts.
-    """
-
-    levels: np.ndarray
-    latch: bool
-    seqs: dict[int, bool] = field(default_factory=dict)  # FRAME seq → sent with LATCH_NOW
-    latches: set[int] = field(default_factory=set)
-    resends: int = 0
-    deadline: float = 0.0
-    last_write: float = 0.0
-    acked: bool = False
-    buffered: bool = False
-    nak: bool = False
-    stale: bool = False
-    final: bool = False
-    expires: float = float("inf")
-    counted: bool = False
-    repeat: bool = False  # the newest frame shown again after a re-open: counted already
 
 
 _open_drivers: weakref.WeakSet[BacklightDriver] = weakref.WeakSet()
@@ -231,7 +77,7 @@ def _blank_at_exit() -> None:
             pass
 
 
-class BacklightDriver:
+class BacklightDriver(LinkWatchdog, FrameAccounting):
     """Sends LED frames from the output loop to a backlight controller without blocking it.
 
     Parameters
@@ -297,9 +143,9 @@ class BacklightDriver:
         self._seq = 0
         self._parser = ReplyParser() if protocol.acknowledged else None
         self._outstanding: OrderedDict[int, tuple[str, float]] = OrderedDict()
-        self._flight: _Flight | None = None
-        self._open: list[_Flight] = []  # frames written and not yet counted shown or lost, oldest first
-        self._carried: _Flight | None = None  # the newest frame, open when the link went: its repeat counts for it
+        self._flight: Flight | None = None
+        self._open: list[Flight] = []  # frames written and not yet counted shown or lost, oldest first
+        self._carried: Flight | None = None  # the newest frame, open when the link went: its repeat counts for it
         self._desynced = False  # a byte-stream frame was cut short: resync before the next write
         self._last_levels: np.ndarray | None = None
         self._last_write = time.monotonic()
@@ -345,7 +191,7 @@ class BacklightDriver:
         self._raise_fatal()
         if self._closing:
             raise DeviceError(f"backlight driver for {self.transport.describe()} is closed")
-        q, capped = _cap(levels, self.led_count, self.max_total, self.max_per_led)
+        q, capped = capped_levels(levels, self.led_count, self.max_total, self.max_per_led)
         with self._cond:
             self._bump(submitted=1, superseded=int(self._pending is not None and not self._repeat), capped=int(capped),
                        offline_frames=int(self._lost_at is not None))
@@ -529,7 +375,7 @@ class BacklightDriver:
             carried.counted = True
             self._open.remove(carried)
             repeat = carried.repeat
-        flight = _Flight(levels, latch, repeat=repeat)
+        flight = Flight(levels, latch, repeat=repeat)
         self._supersede_open()
         self._open.append(flight)
         self._flight = flight
@@ -568,21 +414,7 @@ class BacklightDriver:
                 self._count(f"backlight frame re-sent ({why})", resent=1)
                 self._write_frame(flight)
 
-    def _resync(self) -> None:
-        """After STALE for a seq just numbered: a new session (HELLO resets the device's last seq, PROTOCOL.md).
-
-        A device that does not answer is left to the frame's re-sends and ACK timeouts (counted, not fatal);
-        a different LED count or protocol version is fatal as at the first HELLO.
-        """
-        try:
-            self._hello()
-        except IncompatibleDevice:
-            raise
-        except DeviceError as error:
-            log.warning("backlight re-HELLO after STALE: %s", error)
-            self._count(str(error))
-
-    def _write_frame(self, flight: _Flight) -> None:
+    def _write_frame(self, flight: Flight) -> None:
         seq = self._next_seq()
         flight.seqs[seq] = flight.latch
         flight.nak = flight.stale = False
@@ -597,39 +429,6 @@ class BacklightDriver:
             latest.latches.add(seq)
             latest.last_write = time.monotonic()
         self._write(self.protocol.latch(seq), "latch", seq)
-
-    # ---- shown or lost ------------------------------------------------------------------------------------
-
-    def _resolve(self, flight: _Flight, shown: bool) -> None:
-        """Count a frame ``shown`` or ``lost``, once (a repeat after a re-open is not counted again)."""
-        if flight.counted:
-            return
-        flight.counted = True
-        self._open.remove(flight)
-        if not flight.repeat:
-            self._count(shown=int(shown), lost=int(not shown))
-
-    def _supersede_open(self) -> None:
-        """A newer frame is about to be written: no packet is written for the open frames any more. One buffered
-        and never latched is lost now (the new FRAME replaces it on the device); others wait for the ACKs of
-        packets already written, until those are due."""
-        for flight in list(self._open):
-            flight.final = True
-            if not flight.latches and not any(flight.seqs.values()):
-                self._resolve(flight, False)
-            else:
-                flight.expires = flight.last_write + self.ack_timeout
-
-    def _expire(self) -> None:
-        """Count lost the final frames whose last ACK is overdue."""
-        now = time.monotonic()
-        for flight in [f for f in self._open if f.final and now > f.expires]:
-            self._resolve(flight, False)
-
-    def _resolve_open(self) -> None:
-        """Count lost every open frame (a new device session, or the driver closed): no ACK can show it now."""
-        for flight in list(self._open):
-            self._resolve(flight, False)
 
     def _send_keepalive(self) -> None:
         seq = self._next_seq()
@@ -649,145 +448,6 @@ class BacklightDriver:
             self._on_reply(reply)
         self._expire()
         return replies
-
-    def _on_reply(self, reply: Reply) -> None:
-        if reply.kind != "ack":
-            return
-        flight = self._flight
-        pending = flight is not None and not flight.acked
-        if reply.status in _NAKS:
-            if reply.status == BAD_CRC or reply.seq not in self._outstanding:
-                # the seq may itself be corrupt: a NAK of the oldest unacknowledged packet
-                now = time.monotonic()
-                while self._outstanding and now - next(iter(self._outstanding.values()))[1] > 2 * self.ack_timeout:
-                    self._outstanding.popitem(last=False)  # long gone without an answer
-                target = next(iter(self._outstanding), None)
-            else:
-                target = reply.seq
-            kind = self._outstanding.pop(target)[0] if target is not None else None
-            log.debug("backlight NAK (status %d) of seq %s (%s)", reply.status, target, kind)
-            if pending and (target is None or target in flight.seqs):
-                flight.nak = True
-            elif kind == "latch":
-                with self._cond:
-                    self._latch_requested = True  # the LATCH is lost: send it again
-            return
-        self._outstanding.pop(reply.seq, None)
-        if reply.status == OK:
-            self._confirm(reply.seq)
-        mine = pending and reply.seq in flight.seqs
-        if reply.status == OK and mine:
-            flight.acked = True
-        elif reply.status == STALE and mine:
-            flight.stale = True
-        elif reply.status == LED_COUNT:
-            raise LedCountMismatch(f"backlight at {self.transport.describe()} refused a frame of {self.led_count} "
-                                   "LEDs (LED_COUNT): its LED count differs from the prototype's LED grid")
-
-    def _confirm(self, seq: int) -> None:
-        """An ACK OK of ``seq``: the open frame it belongs to is buffered, or shown (LATCH_NOW, or its LATCH)."""
-        for open_frame in list(self._open):
-            if seq in open_frame.seqs:
-                if open_frame.seqs[seq]:
-                    self._resolve(open_frame, True)
-                else:
-                    open_frame.buffered = True
-                return
-            if seq in open_frame.latches and open_frame.buffered:
-                self._resolve(open_frame, True)
-                return
-
-    def _hello(self) -> None:
-        """HELLO, wait for INFO, check the LED count (native on a transport that answers; else nothing)."""
-        if not self.acknowledged:
-            return
-        self._parser = ReplyParser()
-        self._outstanding.clear()
-        wait = max(self.ack_timeout, 0.25)
-        for _ in range(self.retries + 1):
-            seq = self._next_seq()
-            self._write(self.protocol.hello(seq) or b"", "hello", seq)
-            deadline = time.monotonic() + wait
-            while time.monotonic() < deadline:
-                for reply in self._poll():
-                    if reply.kind == "info":
-                        self._check_info(reply)
-                        return
-        raise DeviceError(f"backlight at {self.transport.describe()} did not answer HELLO "
-                          f"({self.retries + 1} tries, {wait} s each): not running the native protocol?")
-
-    def _check_info(self, info: Reply) -> None:
-        if info.version != VERSION:
-            raise IncompatibleDevice(f"backlight at {self.transport.describe()} speaks protocol version "
-                                     f"{info.version}; this host speaks version {VERSION}: update the firmware "
-                                     "or hwdisplay")
-        if info.led_count != self.led_count:
-            raise LedCountMismatch(f"backlight at {self.transport.describe()} has {info.led_count} LEDs; "
-                                   f"the prototype's LED grid has {self.led_count}")
-        self.info = info
-        if info.keepalive_ms:
-            self._keepalive_s = min(self._keepalive_s, info.keepalive_ms / 4000)
-
-    def _reconnect(self, error: BaseException) -> None:
-        message = f"backlight at {self.transport.describe()} lost ({error}); re-opening every {self.settle_s} s"
-        log.warning(message)
-        with self._cond:
-            self._lost_at = time.monotonic()
-            self._bump(message, disconnects=1)
-        self._close_transport()
-        # the device comes back as a new session (HELLO) or power-cycled: no ACK counts an open frame shown now,
-        # except the newest, shown again after the re-open (its repeat is counted for it)
-        newest = self._open[-1] if self._open and self._open[-1].levels is self._last_levels else None
-        self._count(offline_frames=sum(not f.repeat for f in self._open))
-        for flight in [f for f in self._open if f is not newest]:
-            self._resolve(flight, False)
-        self._carried = newest
-        tries = 0
-        while True:
-            with self._cond:
-                if self._cond.wait_for(lambda: self._closing, self.settle_s):
-                    return
-            tries += 1
-            try:
-                if self._factory is not None:
-                    self.transport = self._factory()
-                else:
-                    self.transport.reopen()
-                self._hello()
-                break
-            except IncompatibleDevice:
-                raise
-            except (DeviceError, OSError) as again:
-                log.debug("backlight re-open %d failed: %s", tries, again)
-                self._close_transport()
-        log.warning("backlight at %s re-opened after %d tries", self.transport.describe(), tries)
-        with self._cond:
-            self._bump(reconnects=1, offline_s=time.monotonic() - self._lost_at)
-            self._lost_at = None
-            if self._pending is None and self._last_levels is not None:
-                self._pending = (self._last_levels, True)  # the device came back blank: show the newest frame
-                self._repeat = True  # counted already (lost with the link)
-
-    # ---- shutdown -------------------------------------------------------------------------------------------
-
-    def _blank(self) -> None:
-        """BLANK, best effort (and for native, wait briefly for its ACK so it is not lost in a closing port)."""
-        try:
-            seq = self._next_seq()
-            if not self._write(self.protocol.blank(seq), "blank", seq) or not self.acknowledged:
-                return
-            deadline = time.monotonic() + self.ack_timeout
-            while time.monotonic() < deadline:
-                if any(r.kind == "ack" and r.seq == seq for r in self._poll()):
-                    return
-        except Exception as error:  # noqa: BLE001 - best effort: the device may be gone
-            log.debug("backlight BLANK failed: %s", error)
-
-    def _close_transport(self) -> None:
-        try:
-            self.transport.close()
-        except Exception as error:  # noqa: BLE001
-            log.debug("backlight transport close failed: %s", error)
 
     def __repr__(self) -> str:
         return f"<BacklightDriver {self.protocol.name} × {self.led_count} on {self.transport.describe()}>"

@@ -87,7 +87,6 @@ class Transport(ABC):
         return f"<{type(self).__name__} {self.describe()}>"
 
 
-
 class VirtualTransport(Transport):
     """In memory: decodes nothing, records every write (``writes``, ``data``), never answers.
 
