@@ -65,6 +65,16 @@ def shown_index(levels: np.ndarray) -> int:
     return int(round(levels[0] / 65535 * 1000)) - 1
 
 
+def send_each(emu: DeviceEmulator, wanted: list[np.ndarray]):
+    """Submit the frames one at a time, each flushed, until the device shows the last; the driver's stats."""
+    with native(emu) as driver:
+        for f in wanted:
+            driver.submit(f)
+            assert driver.flush(5.0)
+        assert emu.wait_for(lambda: len(emu.frames) and shown_index(emu.levels) == len(wanted) - 1, 5.0)
+        return driver.stats
+
+
 def test_frames_arrive_in_order(emu):
     wanted = frames(30)
     with native(emu) as driver:
@@ -111,12 +121,7 @@ def test_submit_never_blocks_on_a_slow_device(emu):
 def test_corrupted_bytes_are_re_sent_and_never_shown(emu):
     emu.faults.corrupt = 0.004  # per byte: a frame of 8 LEDs (28 bytes) is hit about one time in nine
     wanted = frames(120)
-    with native(emu) as driver:
-        for f in wanted:
-            driver.submit(f)
-            assert driver.flush(5.0)
-        assert emu.wait_for(lambda: len(emu.frames) and shown_index(emu.levels) == 119, 5.0)
-        stats = driver.stats
+    stats = send_each(emu, wanted)
     counters = emu.counters()
     assert counters["bad_crc"] + counters["bad_length"] + counters["bad_type"] > 0
     assert stats.resent > 0 and stats.acknowledged + stats.dropped == 120
@@ -129,12 +134,7 @@ def test_lossy_link_drops_bytes_and_replies(emu):
     emu.faults.drop = 0.003
     emu.faults.drop_reply = 0.1
     wanted = frames(60)
-    with native(emu) as driver:
-        for f in wanted:
-            driver.submit(f)
-            assert driver.flush(5.0)
-        assert emu.wait_for(lambda: len(emu.frames) and shown_index(emu.levels) == 59, 5.0)
-        stats = driver.stats
+    stats = send_each(emu, wanted)
     assert stats.resent > 0 and stats.acknowledged + stats.dropped == 60
 
 

@@ -47,6 +47,16 @@ class Receiver:
         self.sock.settimeout(timeout)
         return [self.sock.recv(65535) for _ in range(count)]
 
+    def rest(self, quiet_s: float = 0.5) -> list[bytes]:
+        """Every datagram that comes until none has come for ``quiet_s``."""
+        self.sock.settimeout(quiet_s)
+        out = []
+        try:
+            while True:
+                out.append(self.sock.recv(65535))
+        except TimeoutError:
+            return out
+
     def close(self) -> None:
         self.sock.close()
 
@@ -92,13 +102,7 @@ def test_ddp_stream_of_1000_leds_is_three_packets_with_push_on_the_last(receiver
     assert packets == [bytes([0x40, 1, 0x0B, 1, 0, 0, 0, 0, 0x05, 0xA0]) + rgb[:1440],
                        bytes([0x40, 2, 0x0B, 1, 0, 0, 0x05, 0xA0, 0x05, 0xA0]) + rgb[1440:2880],
                        bytes([0x41, 3, 0x0B, 1, 0, 0, 0x0B, 0x40, 0x00, 0x78]) + rgb[2880:]]
-    receiver.sock.settimeout(0.5)  # then keep-alive re-sends of the frame, if any, and the blank of close()
-    later = []
-    try:
-        while True:
-            later.append(ddp_parse(receiver.sock.recv(65535)))
-    except TimeoutError:
-        pass
+    later = [ddp_parse(packet) for packet in receiver.rest()]  # keep-alive re-sends, if any, and the blank of close()
     assert len(later) % 3 == 0 and [p["push"] for p in later[-3:]] == [False, False, True]
     frames = [b"".join(p["data"] for p in later[i:i + 3]) for i in range(0, len(later), 3)]
     assert frames[-1] == bytes(3 * LEDS) and all(f == rgb for f in frames[:-1])
@@ -169,13 +173,7 @@ def test_e131_stream_of_1000_leds_is_six_universes(receiver):
     assert {(p["source"], p["priority"], p["sequence"], p["options"], p["cid"]) for p in parsed} == {
         (b"hwdisplay", 100, 1, 0, parsed[0]["cid"])}
     assert parsed[0]["cid"] != bytes(16)
-    receiver.sock.settimeout(0.5)  # then keep-alive re-sends, if any, and the blank of close()
-    later = []
-    try:
-        while True:
-            later.append(e131_parse(receiver.sock.recv(65535)))
-    except TimeoutError:
-        pass
+    later = [e131_parse(packet) for packet in receiver.rest()]  # keep-alive re-sends, if any, and the blank of close()
     frames = [later[i:i + 6] for i in range(0, len(later), 6)]
     assert frames and all(len(f) == 6 for f in frames)
     assert [{p["sequence"] for p in f} for f in frames] == [{2 + i} for i in range(len(frames))]  # one per frame
@@ -314,16 +312,11 @@ def test_hdr_play_streams_a_result_over_ddp(tmp_path, capsys, receiver):
                                                  "lcd_size": [40, 25]}))
     assert main(["hdr", "play", str(out), "--virtual", "--backlight", receiver.url, "--protocol", "ddp",
                  "--frame-rate", "20"]) == 0
-    receiver.sock.settimeout(0.5)
     shown, leds = [], bytearray(3 * LEDS)
-    try:
-        while True:
-            p = ddp_parse(receiver.sock.recv(65535))
-            leds[p["offset"]:p["offset"] + p["length"]] = p["data"]
-            if p["push"] and (not shown or shown[-1] != bytes(leds)):
-                shown.append(bytes(leds))
-    except TimeoutError:
-        pass
+    for p in map(ddp_parse, receiver.rest()):
+        leds[p["offset"]:p["offset"] + p["length"]] = p["data"]
+        if p["push"] and (not shown or shown[-1] != bytes(leds)):
+            shown.append(bytes(leds))
     expected = [np.repeat(np.rint(f * 255).astype(np.uint8), 3).tobytes() for f in frames] + [bytes(3 * LEDS)]
     assert shown == expected  # both frames in order, then the blank at the end
 

@@ -264,7 +264,7 @@ def load_grid(pattern: str, views_y: int | None = None, views_x: int | None = No
     Returns
     -------
     LightFieldScene
-        The views in linear radiance.
+        One view per file of the grid, in linear radiance.
 
     Raises
     ------
@@ -322,7 +322,7 @@ def load_exr_tiled(
     Returns
     -------
     LightFieldScene
-        The views in linear radiance.
+        The image's tiles as views, row-major, in linear radiance.
 
     Raises
     ------
