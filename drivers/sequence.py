@@ -9,7 +9,8 @@ import numpy as np
 
 from hwdisplay.errors import InputError
 from hwdisplay.io.images import read_png_levels
-from hwdisplay.io.schema import check_animation_record, check_layer_files, check_light_field_record, read_record
+from hwdisplay.io.record import read_record, record_kind
+from hwdisplay.io.schema import check_animation_record, check_layer_files, check_light_field_record
 
 #: Bytes of subframes an animation may hold in memory before it is memory-mapped from a temporary file.
 MEMORY_LIMIT = 1 << 30
@@ -66,7 +67,8 @@ class SubframeSequence:
 
 def read_result_layers(result_dir: str | Path, memory_limit: int = MEMORY_LIMIT) -> SubframeSequence:
     """The subframes of a result directory (``layers/NAME_MM.png``, M from ``result.json``), or of an
-    animation (``frames/NNN/``, one result directory per frame, played in order).
+    animation (``frames/NNN/``, one result directory per frame, played in order); a record of any format
+    version this hwdisplay reads (:mod:`hwdisplay.io.record`).
 
     An animation whose subframes take more than ``memory_limit`` bytes is decoded once into a
     memory-mapped file in the temporary directory (removed with the sequence), so long animations play
@@ -80,7 +82,7 @@ def read_result_layers(result_dir: str | Path, memory_limit: int = MEMORY_LIMIT)
     result_dir = Path(result_dir)
     record = result_dir / "result.json"
     summary = read_record(result_dir)
-    if (result_dir / "frames").is_dir():
+    if record_kind(summary, result_dir) == "animation":
         check_animation_record(summary, record)
         return _read_animation(result_dir, memory_limit)
     rank = check_light_field_record(summary, record)["rank"]

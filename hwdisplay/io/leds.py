@@ -1,6 +1,7 @@
 """LED levels as CSV files: an HDR result's ``leds.csv`` and the record of a played backlight.
 
-``leds.csv`` (written by :func:`hwdisplay.hdr.write_hdr_result`, read by :func:`hwdisplay.hdr_play.read_hdr_result`)::
+``leds.csv`` (written by :func:`~hwdisplay.io.hdr_results.write_hdr_result`, read by
+:func:`~hwdisplay.io.hdr_results.read_hdr_result`)::
 
     led_0,led_1,...,led_K-1      the header: LED k, row-major from the top-left (as on the wire)
     0.125000,0.500000,...        one row per animation frame, levels in [0, 1]
