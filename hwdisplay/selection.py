@@ -320,6 +320,22 @@ COUNT_RULE = (f"the smallest candidate whose held-out PSNR estimate is within {M
               "one, on the early rays as they grow (until the choice holds twice)")
 
 
+def _depth_range(scene: Scene, depths: tuple[float, ...] | None) -> DepthRange:
+    """The content's depth range (:func:`~hwdisplay.scenes.depth.content_range`); with ``--layer-depths`` only a
+    check of them (no advice; a warning where they disagree), and the range they span where nothing better is
+    known."""
+    from hwdisplay.scenes.depth import content_range, disagreement
+
+    found = content_range(scene, warn=depths is None)
+    if depths is None:
+        return found
+    if found.source == "default":  # nothing better known: the range is the one the user gave
+        return DepthRange(max(depths), min(depths), "option", found.confidence, found.rays, found.seconds,
+                          found.index)
+    disagreement(found, depths)
+    return found
+
+
 def choose_display(scene: Scene, make: Callable[[tuple[float, ...], int], DisplayModel], stacked: int | None,
                    depths: tuple[float, ...] | None, count: int | str, iterations: int, seed: int,
                    batch: int | None = None) -> Chosen:
@@ -350,21 +366,10 @@ def choose_display(scene: Scene, make: Callable[[tuple[float, ...], int], Displa
     -------
     Chosen
     """
-    from hwdisplay.scenes.depth import DepthRange, content_range, disagreement
-
     given = None if depths is None or count == "auto" else make(tuple(depths), int(count))  # refused by name
-    found = content_range(scene, warn=depths is None)  # with --layer-depths only a check of them: no advice
-    record: dict[str, object] = {}
-    lines = []
-    if depths is not None:
-        if found.source == "default":  # nothing better known: the range is the one the user gave
-            found = DepthRange(max(depths), min(depths), "option", found.confidence, found.rays, found.seconds,
-                               found.index)
-        else:
-            disagreement(found, depths)
-        record["layer_depths_source"] = "option"
-    record = {**found.record(), **record}
-    lines.append(f"content depth range {found.near:.3g},{found.far:.3g} px/view ({found.source})")
+    found = _depth_range(scene, depths)
+    record: dict[str, object] = {**found.record(), **({} if depths is None else {"layer_depths_source": "option"})}
+    lines = [f"content depth range {found.near:.3g},{found.far:.3g} px/view ({found.source})"]
     auto = count == "auto"
     counts = (AUTO_RANKS if stacked is None else AUTO_LAYERS) if auto else (int(count),)
     default_count = (3 if stacked is None else stacked) if auto else int(count)
