@@ -18,7 +18,6 @@ from hwdisplay.errors import InputError
 from hwdisplay.io.image_files import captured_output, grey_or_rgb, require_file
 from hwdisplay.memory import check_allocation
 
-
 #: Header entries :func:`write_exr` sets itself; extra attributes may not replace them.
 _EXR_RESERVED = frozenset(
     {
