@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import functools
 import sys
 import time
 
@@ -69,13 +68,13 @@ def seconds(call, repeat: int = 3) -> float:
     return best
 
 
-def per_update(display, design, target) -> float:
+def per_update(solver) -> float:
     """Seconds per solver iteration: one warm-up call (compiles the kernels), then enough iterations in one
     call for about 2 s (at least 1, at most 30)."""
-    display.update(design, target, 1)
-    first = seconds(lambda: display.update(design, target, 1), repeat=1)
+    solver.step()
+    first = seconds(solver.step, repeat=1)
     iterations = int(np.clip(round(2.0 / max(first, 1e-6)), 1, 30))
-    return seconds(lambda: display.update(design, target, iterations), repeat=1) / iterations
+    return seconds(lambda: solver.run(iterations), repeat=1) / iterations
 
 
 def floor(values: np.ndarray, of_ray: np.ndarray) -> float:
@@ -101,7 +100,7 @@ def make(family: str, scene, kernels: str):
     if family == "multilayer":
         return MultilayerDisplay.for_scene(scene, 4, kernels=kernels)
     display = PixelSharingDisplay(scene.lattice, kernels=kernels)
-    display.prepass(scene.lattice.chunks(), scene.reference)
+    display.default_solver().prepass(scene.lattice.chunks(), scene.reference)
     return display
 
 
@@ -135,8 +134,9 @@ def speed_rows(families, quick: bool) -> list[list[object]]:
         rate, memory = {}, {}
         for kernels in ("numpy", "numba", "gl") if family == "dual-layer" else ("numpy", "numba"):
             display = make(family, scene, kernels)
-            design = display.prepare(index)
-            rate[kernels] = index.size / per_update(display, design, target)
+            solver = display.default_solver().set_samples(index, target)
+            design = solver.design
+            rate[kernels] = index.size / per_update(solver)
             memory[kernels] = nbytes(design) / index.size
             if kernels == "numba":
                 gather = gather_floor(family, display, design)
@@ -164,9 +164,9 @@ def frame_rows() -> list[list[object]]:
     rows = []
     for kernels in ("numba", "gl"):
         display = DualLayerDisplay.for_scene(scene, rank=3, kernels=kernels)
-        design = display.prepare(index)
-        display.update(design, target, 5)
-        frame = seconds(functools.partial(display.update, design, target, 1))
+        solver = display.default_solver().set_samples(index, target)
+        solver.run(5)
+        frame = seconds(solver.step)
         rows.append([kernels, index.size, 1.0 / frame, 1e3 * frame])
     return rows
 

@@ -64,7 +64,7 @@ class LinearOperator:
         return self._adjoint(self._checked(y, self.out_shape, "adjoint's input"))
 
 
-def gather(index: np.ndarray, pixels: int, trailing: tuple[int, ...] = ()) -> LinearOperator:
+def gather(index: np.ndarray, pixels: int, trailing: tuple[int, ...] = (), dtype: type = np.float64) -> LinearOperator:
     """The projection ``A`` of layer pixels onto rays (Eq. 6–8, 13): ray r reads pixel ``index[r]``.
 
     Parameters
@@ -76,6 +76,9 @@ def gather(index: np.ndarray, pixels: int, trailing: tuple[int, ...] = ()) -> Li
         Pixels of the layer.
     trailing
         The shape of each pixel's value (subframes, channels).
+    dtype
+        The floating type of the layer values: the gather reads them as they are; the scatter sums in float64
+        and returns this type.
 
     Returns
     -------
@@ -84,12 +87,16 @@ def gather(index: np.ndarray, pixels: int, trailing: tuple[int, ...] = ()) -> Li
     """
     index = np.asarray(index, dtype=np.intp).ravel()
     k = int(np.prod(trailing, dtype=np.int64))
-    flat = (index[:, None] * k + np.arange(k)).ravel()
+    flat: list[np.ndarray] = []  # the flat positions of the scatter, made on its first call
 
     def scatter(y: np.ndarray) -> np.ndarray:
-        return np.bincount(flat, weights=y.ravel(), minlength=pixels * k).reshape(pixels, *trailing)
+        if not flat:
+            flat.append(index if k == 1 else (index[:, None] * k + np.arange(k)).ravel())
+        total = np.bincount(flat[0], weights=y.ravel(), minlength=pixels * k).reshape(pixels, *trailing)
+        return total.astype(dtype, copy=False)
 
-    return LinearOperator((pixels, *trailing), (index.size, *trailing), lambda x: x[index], scatter, name="gather")
+    return LinearOperator((pixels, *trailing), (index.size, *trailing), lambda x: x[index], scatter, dtype=dtype,
+                          name="gather")
 
 
 def blur(backlight) -> LinearOperator:

@@ -16,7 +16,7 @@ ALL = np.arange(LATTICE.size)
 def solve(target, rank=3, depths=(0.5, -0.5), iterations=200, index=ALL, dtype=np.float32, lattice=LATTICE,
           regularization=1e-4):
     display = DualLayerDisplay(lattice, rank=rank, depths=depths, dtype=dtype, regularization=regularization)
-    display.update(display.prepare(index), target, iterations)
+    display.default_solver().set_samples(index, target).run(iterations)
     return display
 
 
@@ -66,7 +66,7 @@ def test_single_sampled_ray_is_fit_and_nothing_else_changes():
     display = DualLayerDisplay(LATTICE, seed=1)
     before = {k: v.copy() for k, v in display.parameters().items()}
     index = np.array([123])
-    display.update(display.prepare(index), target, 300)
+    display.default_solver().set_samples(index, target).run(300)
     assert np.allclose(display.forward(index), target, atol=1e-3)
     changed = sum(int(np.sum(np.any(before[k] != v, axis=(0, 3)))) for k, v in display.parameters().items())
     assert changed == 2  # one front pixel and one back pixel: the solve is restricted to what it touches
@@ -92,8 +92,7 @@ def test_unregularised_update_never_increases_sampled_objective():
     index = np.unique(rng.integers(0, LATTICE.size, 500))
     target = rng.uniform(0, 1, (index.size, 3))
     display = DualLayerDisplay(LATTICE, rank=3, regularization=0.0, dtype=np.float64)
-    design = display.prepare(index)
-    values = objective_trace(display, design, target, 40)
+    values = objective_trace(display.default_solver().set_samples(index, target), 40)
     assert np.all(np.diff(values) <= 1e-9 * values[0])
     assert values[-1] < 0.5 * values[0]
 
@@ -148,23 +147,22 @@ def test_ray_weights_are_the_values_of_the_mask_w_of_eq_9():
     index, weights, target, repeated, repeated_target = weighted_and_repeated(DualLayerDisplay)
     weighted = DualLayerDisplay(LATTICE, rank=3, dtype=np.float64)
     twice = DualLayerDisplay(LATTICE, rank=3, dtype=np.float64)
-    design = weighted.prepare(index, weights)
-    weighted.update(design, target, 20)
-    twice_design = twice.prepare(repeated)
-    twice.update(twice_design, repeated_target, 20)
+    solver = weighted.default_solver().set_samples(index, target, weights)
+    solver.run(20)
+    twice_solver = twice.default_solver().set_samples(repeated, repeated_target)
+    twice_solver.run(20)
     np.testing.assert_allclose(weighted.front, twice.front, rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(weighted.back, twice.back, rtol=1e-9, atol=1e-12)
-    assert weighted.objective(design, target) == pytest.approx(twice.objective(twice_design, repeated_target))
+    assert solver.objective() == pytest.approx(twice_solver.objective())
     unweighted = DualLayerDisplay(LATTICE, rank=3, dtype=np.float64)
-    unweighted.update(unweighted.prepare(index), target, 20)
+    unweighted.default_solver().set_samples(index, target).run(20)
     assert not np.allclose(unweighted.front, weighted.front, atol=1e-6)
 
 
 def test_weighted_unregularised_update_never_increases_the_weighted_objective():
     index, weights, target, _, _ = weighted_and_repeated(DualLayerDisplay, seed=13)
     display = DualLayerDisplay(LATTICE, rank=3, regularization=0.0, dtype=np.float64)
-    design = display.prepare(index, weights * 0.37)
-    values = objective_trace(display, design, target, 40)
+    values = objective_trace(display.default_solver().set_samples(index, target, weights * 0.37), 40)
     assert np.all(np.diff(values) <= 1e-9 * values[0]) and values[-1] < 0.5 * values[0]
 
 
@@ -172,4 +170,4 @@ def test_weighted_unregularised_update_never_increases_the_weighted_objective():
 def test_bad_ray_weights_are_refused(weights):
     display = DualLayerDisplay(LATTICE, rank=2)
     with pytest.raises(InputError, match="sample weights"):
-        display.prepare(np.arange(4), weights)
+        display.default_solver().set_samples(np.arange(4), np.zeros((4, 3)), weights)

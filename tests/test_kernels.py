@@ -43,7 +43,7 @@ def dual_layer(kernels, dtype, temporal, prior=True):
     if temporal and prior:
         start = DualLayerDisplay(LATTICE, rank=3, depths=(1.0, -0.5), seed=5)
         display.set_prior(start.front, start.back, 3.0)
-    display.update(display.prepare(SAMPLES, WEIGHTS), target[SAMPLES].astype(dtype), 100)
+    display.default_solver().set_samples(SAMPLES, target[SAMPLES].astype(dtype), WEIGHTS).run(100)
     return display
 
 
@@ -65,8 +65,8 @@ def test_dual_layer_kernels_match_the_numpy_updates_over_100_iterations(temporal
     emitted = reference.forward(ALL)
     assert emitted.dtype == kernel.forward(ALL).dtype == np.float32
     assert relative(emitted, kernel.forward(ALL)) < 1e-5
-    assert kernel.prepare(SAMPLES, WEIGHTS).chunks[0].front_sum is None
-    assert reference.prepare(SAMPLES, WEIGHTS).pairs is None
+    assert kernel.default_solver().prepare(SAMPLES, WEIGHTS).pairs is not None
+    assert reference.default_solver().prepare(SAMPLES, WEIGHTS).pairs is None
 
 
 @pytest.mark.parametrize("temporal", [False, True], ids=["still", "temporal+prior"])
@@ -75,9 +75,10 @@ def test_dual_layer_objective_kernel_matches_the_numpy_objective_on_the_same_lay
     kernel = dual_layer("numba", np.float32, temporal)
     kernel.front[:], kernel.back[:] = solved.front, solved.back
     target = np.random.default_rng(6).uniform(0, 1, (SAMPLES.size, 3)).astype(np.float32)
-    expected = solved.objective(solved.prepare(SAMPLES, WEIGHTS), target)
+    expected = solved.default_solver().set_samples(SAMPLES, target, WEIGHTS).objective()
     assert expected > 1.0
-    assert kernel.objective(kernel.prepare(SAMPLES, WEIGHTS), target) == pytest.approx(expected, rel=1e-12)
+    assert kernel.default_solver().set_samples(SAMPLES, target, WEIGHTS).objective() == pytest.approx(expected,
+                                                                                                      rel=1e-12)
 
 
 def test_dual_layer_forward_kernel_is_eq_8_on_layers_written_by_hand():
@@ -97,7 +98,7 @@ def test_sart_kernel_matches_the_numpy_sweeps_over_100_iterations(weighted):
     out = []
     for kernels in ("numpy", "numba"):
         display = MultilayerDisplay(LATTICE, (1.0, 0.3, -0.5, -1.0), subsets=4, kernels=kernels)
-        display.update(display.prepare(SAMPLES, weights), target[SAMPLES], 100)
+        display.default_solver().set_samples(SAMPLES, target[SAMPLES], weights).run(100)
         out.append(display)
     reference, kernel = out
     assert relative(reference.attenuation, np.full_like(reference.attenuation, np.log(2) / 4)) > 0.1
@@ -111,9 +112,10 @@ def test_pixel_sharing_kernel_matches_the_numpy_updates_over_100_iterations(jumb
     out = []
     for kernels in ("numpy", "numba"):
         display = PixelSharingDisplay(scene.lattice, jumble=jumble, sparsity=sparsity, kernels=kernels)
-        display.prepass(scene.lattice.chunks(), scene.reference)
-        index = display.companions(np.arange(0, scene.lattice.size, 5))
-        display.update(display.prepare(index), scene.reference(index), 100)
+        solver = display.default_solver()
+        solver.prepass(scene.lattice.chunks(), scene.reference)
+        index = solver.companions(np.arange(0, scene.lattice.size, 5))
+        solver.set_samples(index, scene.reference(index)).run(100)
         out.append(display)
     reference, kernel = out
     assert np.ptp(reference.back[reference.back > 0]) > 0.1  # the edge image was fitted

@@ -1,6 +1,7 @@
 """The operator contract (hwdisplay.operators): every base operator and every display's Jacobian is adjoint to
 round-off, the Jacobians match central differences of the displays' forward models, and every display's
-update keeps its bounds and, unregularised, never increases its sampled objective."""
+default solver keeps the parameters within the display's bounds and, unregularised, never increases its
+sampled objective with a step."""
 
 from __future__ import annotations
 
@@ -30,7 +31,7 @@ ROUND_OFF = 1e-12
 @dataclass
 class Case:
     """A display with a sample set: its target, its parameters as one array (what its Jacobian takes) and
-    their bounds."""
+    their bounds in that array (the display's own :attr:`bounds` hold for :meth:`parameters`)."""
 
     display: Any
     index: np.ndarray
@@ -38,8 +39,6 @@ class Case:
     get: Any
     set: Any
     bounds: tuple[float, float]
-    #: HDR: the LCD's transmittance held while the LED levels move.
-    held: np.ndarray | None = None
 
 
 def _dual_layer() -> Case:
@@ -80,10 +79,11 @@ def _multilayer() -> Case:
 def _pixel_sharing() -> Case:
     scene = open_scene("builtin:edges?height=24&width=32")
     display = PixelSharingDisplay(scene.lattice, kernels="numpy")
-    display.prepass([np.arange(scene.lattice.size)], scene.reference)
-    index = display.companions(np.random.default_rng(3).choice(scene.lattice.size, 60, replace=False))
+    solver = display.default_solver()
+    solver.prepass([np.arange(scene.lattice.size)], scene.reference)
+    index = solver.companions(np.random.default_rng(3).choice(scene.lattice.size, 60, replace=False))
     target = scene.reference(index)
-    display.update(display.prepare(index), target, 1)  # opens the reached pixels (0.5) and sets step 1
+    solver.set_samples(index, target)  # opens the reached pixels (0.5) and sets step 1 there
 
     def put(x):
         display.front[0], display.front[1], display.back[:] = x
@@ -99,8 +99,10 @@ def _hdr() -> Case:
     display.leds = 0.3 + 0.4 * np.random.default_rng(4).random(display.backlight.count)  # inside the bounds
     index = np.random.default_rng(5).choice(display.backlight.pixels, 200, replace=False)
 
-    def put(x):
+    def put(x):  # the LED levels move, the LCD held (the model the Jacobian linearises)
+        lcd = display.lcd
         display.leds = x
+        display.lcd = lcd
 
     return Case(display, index, target.reshape(-1, 3)[index], lambda: display.leds.copy(), put, (0.0, 1.0))
 
@@ -110,10 +112,7 @@ CASES = {"dual-layer": _dual_layer, "dual-layer-animation": _dual_layer_animatio
 
 
 def _emitted(case: Case) -> np.ndarray:
-    """The display's forward model, in float64; for HDR with the LCD held at its current transmittance (the
-    model its Jacobian linearises: the LCD follows the backlight in closed form)."""
-    if isinstance(case.display, HDRDisplay):
-        return case.display.backlight_image.ravel()[case.index, None] * case.held
+    """The display's forward model, in float64."""
     return np.asarray(case.display.forward(case.index), dtype=np.float64)
 
 
@@ -131,8 +130,6 @@ def test_each_displays_jacobian_is_adjoint_to_round_off(case):
 
 def test_each_displays_jacobian_matches_central_differences_of_its_forward_model(case):
     jacobian = case.display.linearize(case.index)
-    if isinstance(case.display, HDRDisplay):
-        case.held = case.display.transmittance(case.index)
     xi = case.get()
     step = np.random.default_rng(8).standard_normal(xi.shape)
     eps = 1e-2 / np.abs(step).max()
@@ -148,14 +145,30 @@ def test_each_displays_jacobian_matches_central_differences_of_its_forward_model
     assert np.linalg.norm(difference - predicted) < 2e-3 * np.linalg.norm(predicted)
 
 
-def test_each_displays_update_keeps_its_bounds_and_never_increases_the_objective(case):
-    design = case.display.prepare(case.index)
-    values = objective_trace(case.display, design, case.target, 4, iterations=2)
+def test_each_displays_solver_keeps_its_bounds_and_never_increases_the_objective(case):
+    solver = case.display.default_solver().set_samples(case.index, case.target)
+    values = objective_trace(solver, 4, iterations=2)
     assert np.all(np.diff(values) <= 1e-9 * values[0])
     assert values[-1] < values[0]
     low, high = case.bounds
     xi = case.get()
     assert low <= xi.min() and xi.max() <= high
+    low, high = case.display.bounds
+    for name, values in case.display.parameters().items():
+        assert np.all(np.isfinite(values)), name
+        assert low * (1 - 1e-12) <= values.min() and values.max() <= high, name
+
+
+def test_each_displays_solver_step_never_increases_the_objective(case):
+    """One iteration at a time (``Solver.step``, scico's ``Optimizer.step``): every step lowers the sampled
+    objective or keeps it, and together they lower it."""
+    solver = case.display.default_solver().set_samples(case.index, case.target)
+    values = [solver.objective()]
+    for _ in range(5):
+        solver.step()
+        values.append(solver.objective())
+    assert np.all(np.diff(values) <= 1e-9 * values[0])
+    assert values[-1] < values[0]
 
 
 def test_the_base_operators_are_adjoint_to_round_off():

@@ -100,14 +100,16 @@ def test_played_panels_are_observed_through_the_jumble_of_the_result(solved_smal
     target = lambda index: scene.reference(index) * result.scale  # noqa: E731
     numpy_psnr = chunked_psnr(scene.lattice.chunks(), display.forward, target)
     config = display.config()
-    quality = observe(report.last_frame, prototype, scene.lattice, config, target)
+    quality = observe(report.last_frame, prototype, scene.lattice, config, target, "pixel-sharing")
     assert result.psnr_db > 25 and abs(quality.psnr_db - numpy_psnr) < 0.1
     other = next(j for j in JUMBLES if j != jumble)
-    wrong = observe(report.last_frame, prototype, scene.lattice, {**config, "jumble": other}, target)
+    wrong = observe(report.last_frame, prototype, scene.lattice, {**config, "jumble": other}, target,
+                    "pixel-sharing")
     assert wrong.psnr_db < numpy_psnr - 1
     if jumble == "tile":  # a result.json from before the jumble was recorded: the tiled one
         old = {k: v for k, v in config.items() if k != "jumble"}
-        assert observe(report.last_frame, prototype, scene.lattice, old, target).psnr_db == quality.psnr_db
+        assert observe(report.last_frame, prototype, scene.lattice, old, target,
+                       "pixel-sharing").psnr_db == quality.psnr_db
 
 
 @pytest.mark.parametrize("jumble", sorted(JUMBLES))
@@ -134,11 +136,12 @@ def test_beats_it_on_a_high_resolution_image_file(tmp_path):
 
 def test_companions_are_whole_blocks_also_at_a_ragged_border():
     display = PixelSharingDisplay(RayLattice(1, 1, 5, 7), factor=2)
-    assert display.companions(np.array([0])).tolist() == [0, 1, 7, 8]
-    assert display.companions(np.array([34, 33])).tolist() == [32, 33, 34]  # the last row: blocks of 2 and 1
+    solver = display.default_solver()
+    assert solver.companions(np.array([0])).tolist() == [0, 1, 7, 8]
+    assert solver.companions(np.array([34, 33])).tolist() == [32, 33, 34]  # the last row: blocks of 2 and 1
     front, _ = display.panel_pixels(np.arange(35))
     for pixel in range(35):
-        group = display.companions(np.array([pixel]))
+        group = solver.companions(np.array([pixel]))
         assert set(group.tolist()) == set(np.flatnonzero(front == front[pixel]).tolist())
 
 
@@ -157,7 +160,7 @@ def test_the_baseline_is_the_mean_of_the_existing_pixels_of_each_ragged_block(fa
             expected[block] = image[block].reshape(-1, 3).mean(axis=0)
     np.testing.assert_allclose(display.baseline(image), expected, atol=1e-12)
     assert display.evaluation(target)["baseline_psnr_db"] == pytest.approx(psnr(expected, image), abs=1e-9)
-    display.prepass([np.arange(0, 100), np.arange(100, height * width)], target)
+    display.default_solver().prepass([np.arange(0, 100), np.arange(100, height * width)], target)
     np.testing.assert_allclose(display.forward(np.arange(height * width)).reshape(image.shape), expected,
                                atol=1e-12)  # what the display shows before any sample
 
@@ -195,12 +198,12 @@ def test_the_update_never_increases_the_sampled_objective(sparsity):
     one lowers it or keeps it."""
     scene = open_scene("builtin:edges?height=48&width=64")
     display = PixelSharingDisplay(scene.lattice, sparsity=sparsity)
-    display.prepass([np.arange(scene.lattice.size)], scene.reference)
+    solver = display.default_solver()
+    solver.prepass([np.arange(scene.lattice.size)], scene.reference)
     rng = np.random.default_rng(4)
-    index = display.companions(rng.choice(scene.lattice.size, 300, replace=False))
-    design, target = display.prepare(index), scene.reference(index)
-    display.update(design, target, 1)
-    values = objective_trace(display, design, target, 30)
+    index = solver.companions(rng.choice(scene.lattice.size, 300, replace=False))
+    solver.set_samples(index, scene.reference(index)).run(1)
+    values = objective_trace(solver, 30)
     assert np.all(np.diff(values) <= 1e-9 * values[0])
     assert values[-1] < 0.9 * values[0]
 
@@ -277,7 +280,7 @@ def test_bad_input():
         PixelSharingDisplay(RayLattice(1, 1, 8, 8), jumble="spiral")
     with pytest.raises(RuntimeError, match="prepass"):  # the edge image needs step 1 first
         display = PixelSharingDisplay(RayLattice(1, 1, 8, 8))
-        display.update(display.prepare(np.arange(4)), np.zeros((4, 3)), 1)
+        display.default_solver().set_samples(np.arange(4), np.zeros((4, 3))).run(1)
 
 
 def test_cli_refuses_bad_pixel_sharing_options_with_one_line(tmp_path, capsys):
@@ -316,5 +319,6 @@ def test_the_error_over_the_whole_image_is_kept_from_the_prepass_and_the_samples
                                                          max_iterations=6, seed=2))
     index = np.arange(scene.lattice.size)
     brute = np.sum((display.forward(index) - scene.reference(index) * result.scale) ** 2)
-    kept = display.total_error(result.sample_index, scene.reference(result.sample_index) * result.scale)
+    kept = display.default_solver().total_error(result.sample_index,
+                                                scene.reference(result.sample_index) * result.scale)
     assert 0 < result.sample_index.size < 0.5 * index.size and kept == pytest.approx(brute, rel=1e-9)

@@ -23,8 +23,12 @@ to first order is this log-luminance error; the log form treats too dark and too
 levels (power) and smooth LED patterns. The LCD's rounding to its bit depth enters as its expected error
 where the LCD is not saturated. For animations a temporal term (the spatio-temporal PSF h(x, t) of Eq. 12)
 ties each frame's backlight to its neighbours' where the target is static: jointly over the sequence
-(:func:`sequence_objective`) or causally to the previous frame (:meth:`HDRDisplay.set_previous`). The
-problem is solved with L-BFGS-B (bounds enforced exactly).
+(:func:`~hwdisplay.solvers.lbfgsb.sequence_objective`) or causally to the previous frame
+(:meth:`HDRDisplay.set_previous`). The problem is solved with L-BFGS-B (bounds enforced exactly;
+:class:`~hwdisplay.solvers.lbfgsb.LBFGSB`, the display's solver).
+
+ξ = (ξ_b, ξ_f): :meth:`HDRDisplay.forward` reads the LEDs and the LCD and nothing else; the LCD follows the
+LEDs in closed form over the target (:attr:`HDRDisplay.lcd`) whenever they are set.
 
 The greedy heuristic (Seetzen et al. 2004), the baseline and the solvers' starting point: each LED is set
 from the target's maximum luminance over its cell (or the square root of it), then the LCD divides.
@@ -32,10 +36,8 @@ from the target's maximum luminance over its cell (or the square root of it), th
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
-from scipy import ndimage, optimize, sparse
+from scipy import ndimage
 from scipy.spatial import cKDTree
 
 from hwdisplay import operators
@@ -44,6 +46,7 @@ from hwdisplay.displays.base import DisplayModel
 from hwdisplay.errors import InputError
 from hwdisplay.metrics import psnr_from_mse
 from hwdisplay.rays import RayLattice
+from hwdisplay.solvers.lbfgsb import LBFGSB
 
 #: Brightest and darkest pixels per LED cell in the first sample set (:meth:`HDRDisplay.initial_samples`).
 ENVELOPE = 4
@@ -82,20 +85,6 @@ def greedy_leds(target_y: np.ndarray, backlight: Backlight, mode: str = "max",
     return np.sqrt(levels) if mode == "sqrt" else levels
 
 
-@dataclass
-class HDRDesign:
-    """A sample set of pixels: their indices, target luminance Y and ``log10(Y + δ)``, the weights
-    ``c / (Y + δ)²`` of the LCD's rounding error, and the rows ``H_S`` of the blur with their transpose
-    (``None`` when the set is the whole image: then H is applied by FFT)."""
-
-    pixels: np.ndarray
-    target_y: np.ndarray
-    log_target: np.ndarray
-    rounding: np.ndarray
-    rows: sparse.csr_matrix | None
-    rows_t: sparse.csr_matrix | None
-
-
 class HDRDisplay(DisplayModel):
     """An LCD over an LED backlight, optimised by Eq. 12.
 
@@ -103,7 +92,8 @@ class HDRDisplay(DisplayModel):
     ----------
     target
         The target in display units (1 = full white), ``(height, width, channels)``: the LCD follows it in
-        closed form, so the whole image is needed (Sec. 5.4: the HDR image is available up front; only the
+        closed form (the problem the display's ξ is fitted to, not part of its image formation), so the whole
+        image is needed (Sec. 5.4: the HDR image is available up front; only the
         LED subproblem is solved on a sample of pixels).
     backlight
         The LEDs and their PSF.
@@ -127,6 +117,7 @@ class HDRDisplay(DisplayModel):
     """
 
     name = "hdr"
+    solver = LBFGSB
 
     def __init__(self, target: np.ndarray, backlight: Backlight, leakage: float = 1e-3, lcd_bits: int = 8,
                  power: float = 0.0, smooth: float = 0.0, temporal: float = 0.0, floor: float = 1e-5,
@@ -156,8 +147,8 @@ class HDRDisplay(DisplayModel):
         self.previous: np.ndarray | None = None
         self.static: np.ndarray | None = None
         step = 1.0 / ((1 << self.lcd_bits) - 1) if self.lcd_bits else 0.0
-        self._rounding = (step * (1.0 - self.leakage)) ** 2 / (12.0 * _LN10 ** 2)
-        self._row_cache = (np.zeros(0, np.int64), sparse.csr_matrix((0, backlight.count)))
+        #: The LCD's expected rounding error in log10 units where it is not saturated, times ``(Y + δ)²``.
+        self.rounding = (step * (1.0 - self.leakage)) ** 2 / (12.0 * _LN10 ** 2)
         self._cells = led_cells(backlight)
         self.leds = greedy_leds(self.target_y, backlight, greedy, self._cells)
 
@@ -175,6 +166,20 @@ class HDRDisplay(DisplayModel):
             raise ValueError(f"expected {self.backlight.count} finite LED levels, got shape {levels.shape}")
         self._leds = np.clip(levels, 0.0, 1.0)
         self._image = self.backlight.image(self._leds).ravel()
+        self._lcd: np.ndarray | None = None  # follows the new backlight (:attr:`lcd`)
+
+    @property
+    def lcd(self) -> np.ndarray:
+        """ξ_f, the LCD ``(pixels, C)`` in [0, 1]: unless set, what Eq. 11 solved per pixel gives over the current
+        backlight (:meth:`lcd_for` of the target; Sec. 5.4: the LCD follows the LEDs in closed form, so setting
+        :attr:`leds` resets it to that)."""
+        if self._lcd is None:
+            self._lcd = self.lcd_for(self.target.reshape(-1, self.lattice.channels), self._image)
+        return self._lcd
+
+    @lcd.setter
+    def lcd(self, values: np.ndarray) -> None:
+        self._lcd = np.clip(np.asarray(values, dtype=np.float64).reshape(-1, self.lattice.channels), 0.0, 1.0)
 
     @property
     def backlight_image(self) -> np.ndarray:
@@ -197,16 +202,15 @@ class HDRDisplay(DisplayModel):
         return lcd
 
     def transmittance(self, index: np.ndarray) -> np.ndarray:
-        """The LCD's transmittance ``t_c = ℓ + (1 - ℓ) q(ξ_f,c)`` at pixels ``index``, ``(n, C)`` (Eq. 11), LCD
-        in closed form over the current backlight and quantised."""
-        index = np.asarray(index, dtype=np.int64)
-        target = self.target.reshape(-1, self.lattice.channels)[index]
-        return self.leakage + (1.0 - self.leakage) * self.lcd_for(target, self._image[index])
+        """The LCD's transmittance ``t_c = ℓ + (1 - ℓ) q(ξ_f,c)`` at pixels ``index``, ``(n, C)`` (Eq. 11), from
+        :attr:`lcd` (quantised where it follows the backlight)."""
+        pick = operators.gather(index, self.backlight.pixels, (self.lattice.channels,))
+        return self.leakage + (1.0 - self.leakage) * pick.forward(self.lcd)
 
     def forward(self, index: np.ndarray) -> np.ndarray:
-        """Emitted ``f_c = t_c B`` at pixels ``index`` (Eq. 11), LCD in closed form and quantised."""
-        index = np.asarray(index, dtype=np.int64)
-        return self.transmittance(index) * self._image[index][:, None]
+        """Emitted ``f_c = t_c B`` at pixels ``index`` (Eq. 11): ``t`` from the LCD :attr:`lcd`, ``B = H ξ_b``
+        from the LEDs :attr:`leds` (a function of ξ = (ξ_b, ξ_f) alone)."""
+        return self.transmittance(index) * operators.gather(index, self.backlight.pixels).forward(self._image)[:, None]
 
     def linearize(self, index: np.ndarray) -> operators.LinearOperator:
         """The Jacobian of Eq. 11 in the LED levels at the current ξ, the LCD held at its transmittance ``t``:
@@ -248,31 +252,6 @@ class HDRDisplay(DisplayModel):
         from_end = np.repeat(ends, ends - starts) - 1 - np.arange(cells.size)
         return np.sort(order[(rank < ENVELOPE) | (from_end < ENVELOPE)])
 
-    def prepare(self, index: np.ndarray, weights: np.ndarray | None = None) -> HDRDesign:
-        """The pixels of a sample set and their rows of H (Algorithm 2, line 6; unweighted: ``weights`` must
-        be ``None``)."""
-        self.refuse_weights(weights)
-        index = np.asarray(index, dtype=np.int64)
-        rows = None if index.size == self.backlight.pixels else self._rows(index)
-        y = self.target_y[index]
-        return HDRDesign(index, y, np.log10(y + self.floor), self._rounding / (y + self.floor) ** 2, rows,
-                         None if rows is None else rows.T.tocsr())
-
-    def _rows(self, index: np.ndarray) -> sparse.csr_matrix:
-        """Rows of H for ``index``, computed once per pixel: the sample set only grows between iterations."""
-        known, rows = self._row_cache
-        if known.size:
-            pos = np.minimum(np.searchsorted(known, index), known.size - 1)
-            new = np.unique(index[known[pos] != index])
-        else:
-            new = np.unique(index)
-        if new.size:
-            merged = np.concatenate([known, new])
-            order = np.argsort(merged, kind="stable")
-            known, rows = merged[order], sparse.vstack([rows, self.backlight.rows(new)]).tocsr()[order]
-            self._row_cache = (known, rows)
-        return rows[np.searchsorted(known, index)]
-
     def set_previous(self, backlight_image: np.ndarray | None, static: np.ndarray | None = None) -> None:
         """The previous frame's backlight ``(height, width)``, or ``None``, and where the target did not
         change since that frame (``static``, boolean ``(height, width)``; everywhere if ``None``).
@@ -288,56 +267,6 @@ class HDRDisplay(DisplayModel):
         self.previous = np.asarray(backlight_image, np.float64).ravel()
         self.static = (np.ones(self.backlight.pixels, bool) if static is None
                        else np.asarray(static, bool).ravel())
-
-    def _objective(self, levels: np.ndarray, design: HDRDesign) -> tuple[float, np.ndarray]:
-        """Eq. 12 on the design's pixels (LCD eliminated) and its gradient in ξ_b."""
-        whole = design.rows is None
-        image = self.backlight.image(levels).ravel() if whole else design.rows @ levels
-        y, floor, leak = design.target_y, self.floor, self.leakage
-        dark, bright = image < y, leak * image > y  # LCD fully open / fully closed
-        emitted = np.where(dark, image, np.where(bright, leak * image, y))
-        slope = np.where(dark, 1.0, np.where(bright, leak, 0.0))
-        u = np.log10(emitted + floor) - design.log_target
-        n = self.backlight.pixels
-        value = float(u @ u) / n
-        grad_b = (2.0 / (_LN10 * n)) * u * slope / (emitted + floor)
-        if self.lcd_bits:  # expected rounding error of the LCD where it is not saturated
-            w = np.where(dark | bright, 0.0, design.rounding)
-            wi = w * image
-            value += float(wi @ image) / n
-            grad_b += (2.0 / n) * wi
-        if self.temporal and self.previous is not None:
-            v = np.log10(image + floor) - np.log10(self.previous[design.pixels] + floor)
-            v *= self.static[design.pixels]
-            value += self.temporal * float(v @ v) / n
-            grad_b += self.temporal * 2.0 * v / ((image + floor) * _LN10 * n)
-        grad = (self.backlight.adjoint(grad_b.reshape(self.backlight.height, self.backlight.width)) if whole
-                else design.rows_t @ grad_b)
-        value += self.power * float(levels.mean())
-        grad += self.power / levels.size
-        if self.smooth and self.pairs.size:
-            d = levels[self.pairs[:, 0]] - levels[self.pairs[:, 1]]
-            value += self.smooth * float(d @ d) / len(d)
-            g = 2.0 * self.smooth * d / len(d)
-            grad += np.bincount(self.pairs[:, 0], g, levels.size) - np.bincount(self.pairs[:, 1], g, levels.size)
-        return value, grad
-
-    def update(self, design: HDRDesign, target: np.ndarray, iterations: int) -> None:
-        """``iterations`` L-BFGS-B steps on Eq. 12 over the design's pixels, from the current LED levels."""
-        pixels = float(self.backlight.pixels)  # L-BFGS-B's tolerances are absolute: solve the sum, not the mean
-
-        def total(levels: np.ndarray) -> tuple[float, np.ndarray]:
-            value, grad = self._objective(levels, design)
-            return value * pixels, grad * pixels
-
-        solution = optimize.minimize(total, self._leds, jac=True, method="L-BFGS-B",
-                                     bounds=[(0.0, 1.0)] * self.backlight.count,
-                                     options={"maxiter": int(iterations)})
-        self.leds = solution.x
-
-    def objective(self, design: HDRDesign, target: np.ndarray) -> float:
-        """Eq. 12 (data term plus Γ) on the design's pixels at the current LED levels."""
-        return self._objective(self._leds, design)[0]
 
     def config(self) -> dict[str, object]:
         """LED grid, PSF, leakage, LCD depth, the weights of Γ and the exposure, for ``result.json``."""
@@ -355,8 +284,7 @@ class HDRDisplay(DisplayModel):
 
     def lcd_image(self) -> np.ndarray:
         """ξ_f over the whole image, ``(height, width, channels)``, quantised."""
-        lcd = self.lcd_for(self.target.reshape(-1, self.lattice.channels), self._image)
-        return lcd.reshape(self.target.shape)
+        return self.lcd.reshape(self.target.shape)
 
     def emitted_image(self) -> np.ndarray:
         """f over the whole image, ``(height, width, channels)``."""
@@ -382,79 +310,3 @@ class HDRDisplay(DisplayModel):
         return {"relative_error": mine["relative_error"], "backlight_power": mine["backlight_power"],
                 "psnr_greedy_db": greedy["psnr_db"], "relative_error_greedy": greedy["relative_error"],
                 "backlight_power_greedy": greedy["backlight_power"]}
-
-
-@dataclass
-class SequenceDesign:
-    """Where the temporal term of an animation is measured: pixels on a grid of ``stride`` (the backlight is
-    smooth on the scale of an LED pitch, so a coarse grid sees its change), their rows of H (and transpose),
-    whether each is static between consecutive frames ``(F - 1, n)``, and the pixels each one stands for."""
-
-    pixels: np.ndarray
-    rows: sparse.csr_matrix
-    rows_t: sparse.csr_matrix
-    static: np.ndarray
-    weight_per_pixel: float
-
-
-def sequence_design(backlight: Backlight, static: list[np.ndarray]) -> SequenceDesign:
-    """The temporal term's grid: every ``stride``-th pixel in both directions, ``stride`` a quarter of the
-    LED pitch (at least 1); ``static`` are the per-transition masks ``(H, W)``."""
-    rows, cols = backlight.grid or (1, 1)
-    stride = max(1, int(min(backlight.height / rows, backlight.width / cols) // 4))
-    yy, xx = np.meshgrid(np.arange(0, backlight.height, stride), np.arange(0, backlight.width, stride),
-                         indexing="ij")
-    pixels = (yy * backlight.width + xx).ravel()
-    h = backlight.rows(pixels)
-    masks = np.array([np.asarray(m, bool).ravel()[pixels] for m in static]).reshape(len(static), pixels.size)
-    return SequenceDesign(pixels, h, h.T.tocsr(), masks, backlight.pixels / pixels.size)
-
-
-def sequence_objective(levels: np.ndarray, models: list[HDRDisplay], designs: list[HDRDesign],
-                       sequence: SequenceDesign, weight: float) -> tuple[float, np.ndarray]:
-    """Eq. 12 over a whole animation, with the spatio-temporal PSF h(x, t), and its gradient.
-
-    ``levels`` ``(F·K,)`` stacks the LED levels of the F frames. The value is ``Σ_t E_t(ξ_t)`` (each
-    frame's data term and Γ on its own sample, as :meth:`HDRDisplay.objective`) plus the temporal term
-    ``weight · Σ_{t ≥ 1} Σ_{x static_t} (log10(B_t(x) + δ) - log10(B_{t-1}(x) + δ))² / N``: the backlight seen
-    through the spatial PSF and a two-tap temporal kernel, where the target did not change between the
-    frames, over the image (on the grid of ``sequence``, each grid pixel standing for its cell). It is
-    non-causal: frame t is pulled towards t - 1 and t + 1 alike, so LEDs ramp before a bright object
-    arrives and fade after it leaves, instead of switching (the "walking LED").
-    """
-    frames, count = len(models), models[0].backlight.count
-    x = levels.reshape(frames, count)
-    floor, pixels = models[0].floor, models[0].backlight.pixels
-    value, grad = 0.0, np.zeros_like(x)
-    images = sequence.rows @ x.T  # (grid pixels, F): the backlight of every frame on the grid
-    logs = np.log10(images + floor)
-    for t, (model, design) in enumerate(zip(models, designs, strict=True)):
-        v, g = model._objective(x[t], design)
-        value += v
-        grad[t] += g
-    scale = weight * sequence.weight_per_pixel / pixels
-    u = (logs[:, 1:] - logs[:, :-1]) * sequence.static.T  # (grid pixels, F - 1)
-    value += scale * float(np.sum(u * u))
-    g = 2.0 * scale * u / _LN10
-    grad[1:] += (sequence.rows_t @ (g / (images[:, 1:] + floor))).T
-    grad[:-1] -= (sequence.rows_t @ (g / (images[:, :-1] + floor))).T
-    return value, grad.ravel()
-
-
-def solve_sequence(models: list[HDRDisplay], designs: list[HDRDesign], static: list[np.ndarray], weight: float,
-                   iterations: int) -> None:
-    """Minimise :func:`sequence_objective` jointly over the frames' LED levels with L-BFGS-B (bounds
-    ``[0, 1]``), from the models' current levels; the result is set on the models. ``static`` are the
-    per-transition masks ``(H, W)`` of where the target did not change."""
-    pixels = float(models[0].backlight.pixels)
-    sequence = sequence_design(models[0].backlight, static)
-
-    def total(levels: np.ndarray) -> tuple[float, np.ndarray]:
-        value, grad = sequence_objective(levels, models, designs, sequence, weight)
-        return value * pixels, grad * pixels
-
-    start = np.concatenate([m.leds for m in models])
-    solution = optimize.minimize(total, start, jac=True, method="L-BFGS-B", bounds=[(0.0, 1.0)] * start.size,
-                                 options={"maxiter": int(iterations), "maxcor": 20})
-    for model, levels in zip(models, solution.x.reshape(len(models), -1), strict=True):
-        model.leds = levels

@@ -13,7 +13,8 @@ times the back panel replicated over it by the jumbling function h. ``u`` upsamp
 front pixel covers a ``factor × factor`` block). ξ → ``front`` ``(2, …)`` and ``back`` ``(1, …)``.
 
 The first term is handled as Sec. 5.5 says: a low-resolution version of the image is computed in one pass
-over the target (:meth:`PixelSharingDisplay.prepass`) and subtracted, and the edge image is fitted to the
+over the target (:meth:`~hwdisplay.solvers.sharing.SharingUpdates.prepass`) and subtracted, and the edge image
+is fitted to the
 remainder ``r = l - u⊗Ξ^(f,1)`` on the sampled pixels only. Where no sample has been, step 1 is the block
 mean (the plain low-resolution display) and the edge image is closed. Where the edge image is fitted,
 step 1 is the block minimum by default (``low_resolution="min"``): then ``r ≥ 0``, which the
@@ -21,7 +22,8 @@ non-negative edge term can add, and ``r = 0`` on flat blocks. With the block mea
 the remainder is signed and the edge term cannot show its negative half (measured on ``builtin:edges``
 256 × 192, factor 2, ``hwdisplay synth --display pixel-sharing --scene builtin:edges --method full --evaluate
 final``, all pixels, 30 iterations: 30.08 dB with the minimum, 23.06 dB with ``--low-resolution mean``, 20.39 dB
-for the plain display). A sample brings its whole block into the solve (:meth:`PixelSharingDisplay.companions`).
+for the plain display). A sample brings its whole block into the solve
+(:meth:`~hwdisplay.solvers.sharing.SharingUpdates.companions`).
 
 The jumbling function h maps each target pixel to the back pixel it sees (:func:`jumble_pixels`; the
 virtual observer shows the same map, :func:`back_pixel_map`). ``H_b × W_b`` is the panel size, and
@@ -58,8 +60,7 @@ pixels.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable
-from dataclasses import dataclass
+from collections.abc import Callable
 
 import numpy as np
 from scipy import ndimage
@@ -72,6 +73,7 @@ from hwdisplay.footprint import PIXEL_SHARING_BYTES
 from hwdisplay.memory import check_allocation
 from hwdisplay.metrics import psnr
 from hwdisplay.rays import RayLattice
+from hwdisplay.solvers.sharing import SharingUpdates
 
 
 def _tile(y: np.ndarray, x: np.ndarray, panel_shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
@@ -95,21 +97,6 @@ JUMBLES: dict[str, Callable[[np.ndarray, np.ndarray, tuple[int, int]], tuple[np.
     "tile": _tile, "mirror": _mirror}
 #: How the low-resolution image of step 1 is made from each ``factor × factor`` block of the target.
 LOW_RESOLUTION = ("min", "mean")
-_TINY = 1e-12
-#: The least transmittance of a panel pixel the samples have reached: 0 is absorbing under multiplicative
-#: updates, so a back pixel closed for one block could never open for another sharing it.
-_FLOOR = 1e-3
-
-
-def _reach(seen: np.ndarray, pixels: np.ndarray) -> np.ndarray:
-    """Mark ``pixels`` as reached by samples in ``seen`` (in place); the mask of those reached just now."""
-    fresh = np.zeros_like(seen)
-    fresh[pixels] = True
-    fresh &= ~seen
-    seen |= fresh
-    return fresh
-
-
 def jumble_pixels(jumble: str, y: np.ndarray, x: np.ndarray,
                   panel_shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
     """The back pixel that target pixel ``(y, x)`` sees through the jumbling function h (Eq. 13).
@@ -142,45 +129,6 @@ def back_pixel_map(jumble: str, height: int, width: int, panel_shape: tuple[int,
     return (by * int(panel_shape[1]) + bx).astype(np.int32)
 
 
-@dataclass
-class SampleGroups:
-    """The samples grouped by the pixel of one panel they see (the numba path's back-projection structure).
-
-    Attributes
-    ----------
-    pixel : ndarray of int64
-        The panel pixels the samples see, sorted.
-    start : ndarray of int64
-        ``pixel[u]``'s samples are ``order[start[u]:start[u + 1]]``.
-    order : ndarray of int32
-        The samples, pixel by pixel.
-    theirs : ndarray of int64
-        For each sample in ``order``, the other panel's pixel it sees.
-    """
-
-    pixel: np.ndarray
-    start: np.ndarray
-    order: np.ndarray
-    theirs: np.ndarray
-
-    @classmethod
-    def of(cls, mine: np.ndarray, theirs: np.ndarray) -> SampleGroups:
-        """The samples seeing panel pixels ``mine`` (and ``theirs`` on the other panel), grouped by ``mine``."""
-        pixel, inverse = np.unique(mine, return_inverse=True)
-        order, start = fused.group_rays(inverse.ravel(), pixel.size)
-        return cls(pixel, start, order, theirs[order])
-
-
-@dataclass
-class SharingDesign:
-    """A sample set of target pixels: which front and back panel pixel each one sees (and, on the numba path,
-    the samples grouped by each)."""
-
-    front: np.ndarray
-    back: np.ndarray
-    groups: tuple[SampleGroups, SampleGroups] | None = None
-
-
 class PixelSharingDisplay(DisplayModel):
     """A ``factor ×`` super-resolution projector by optical pixel sharing (Eq. 13).
 
@@ -202,10 +150,7 @@ class PixelSharingDisplay(DisplayModel):
     """
 
     name = "pixel-sharing"
-    #: Accepted chain moves only (Algorithm 3, line 10): a rejected proposal lies mostly on a flat block,
-    #: which would join the solve whole (measured on ``builtin:edges``: 30.1 dB on 10 % of the pixels,
-    #: against 21.9 dB on 31 % when every rendered pixel is kept).
-    records_rejected = False
+    solver = SharingUpdates
 
     def __init__(self, lattice: RayLattice, factor: int = 2, jumble: str = "tile", low_resolution: str = "min",
                  sparsity: float = 0.0, kernels: str | None = None) -> None:
@@ -233,17 +178,18 @@ class PixelSharingDisplay(DisplayModel):
         self.panel_shape = (-(-lattice.height // self.factor), -(-lattice.width // self.factor))
         pixels, channels = self.panel_shape[0] * self.panel_shape[1], lattice.channels
         #: ``Ξ^(f,1)``, ``Ξ^(f,2)``: the front panel in the two steps, ``(2, pixels, channels)``. Step 1 is
-        #: set by :meth:`prepass`; step 2 stays closed (0) where no sample has been, so it adds nothing there.
+        #: set by the solver's pre-pass; step 2 stays closed (0) where no sample has been, so it adds nothing there.
         self.front = np.zeros((2, pixels, channels))
         #: ``Ξ^(b,2)``: the back panel in step 2, ``(pixels, channels)``, closed where no sample has been.
         self.back = np.zeros((pixels, channels))
-        self._seen_front = np.zeros(pixels, dtype=bool)
-        self._seen_back = np.zeros(pixels, dtype=bool)
-        #: The block minimum of the target, ``(pixels, channels)``, set by :meth:`prepass`.
-        self._min: np.ndarray | None = None
-        #: Each block's squared error (over its pixels and channels) while it shows the mean, set by
-        #: :meth:`prepass`.
-        self._mean_error: np.ndarray | None = None
+        #: The front and back panel pixels the samples have reached (opened by the solver).
+        self.seen_front = np.zeros(pixels, dtype=bool)
+        self.seen_back = np.zeros(pixels, dtype=bool)
+        #: What the solver's pre-pass (:meth:`~hwdisplay.solvers.sharing.SharingUpdates.prepass`) kept: the
+        #: block minimum of the target, ``(pixels, channels)``, and each block's squared error (over its pixels
+        #: and channels) while it shows the mean; ``None`` before it.
+        self.block_min: np.ndarray | None = None
+        self.mean_error: np.ndarray | None = None
 
     # -- geometry ---------------------------------------------------------------------------------------
     def panel_pixels(self, index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -261,16 +207,21 @@ class PixelSharingDisplay(DisplayModel):
     # -- image formation --------------------------------------------------------------------------------
     def forward(self, index: np.ndarray) -> np.ndarray:
         """Perceived radiance of target pixels (Eq. 13: the sum of the two steps), ``(n, channels)``."""
-        f, b = self.panel_pixels(index)
-        return self.front[0, f] + self.front[1, f] * self.back[b]
+        block, seen = self._gathers(index)
+        return block.forward(self.front[0]) + block.forward(self.front[1]) * seen.forward(self.back)
+
+    def _gathers(self, index: np.ndarray) -> tuple[operators.LinearOperator, operators.LinearOperator]:
+        """``U`` and ``J``: the gathers of the front pixel (the block, ``u``) and of the back pixel (the jumbling
+        ``h``) each target pixel of ``index`` sees (:func:`hwdisplay.operators.gather`)."""
+        pixels, channels = self.back.shape
+        return tuple(operators.gather(p, pixels, (channels,)) for p in self.panel_pixels(index))
 
     def linearize(self, index: np.ndarray) -> operators.LinearOperator:
         """The Jacobian of Eq. 13 at the current ξ: with ``U`` and ``J`` the gathers of the front pixel (the
         block, ``u``) and of the back pixel (the jumbling ``h``) each target pixel sees
         (:func:`hwdisplay.operators.gather`), ``δf = U δΞ^(f,1) + U δΞ^(f,2) ∘ J Ξ^(b,2) + U Ξ^(f,2) ∘ J δΞ^(b,2)``;
         ``δξ`` is ``(3, pixels, channels)``: ``front[0]``, ``front[1]``, ``back``."""
-        block, seen = (operators.gather(p, self.back.shape[0], (self.lattice.channels,))
-                       for p in self.panel_pixels(index))
+        block, seen = self._gathers(index)
         edge_front, edge_back = block.forward(self.front[1]), seen.forward(self.back)
 
         def forward(x: np.ndarray) -> np.ndarray:
@@ -282,113 +233,6 @@ class PixelSharingDisplay(DisplayModel):
         return operators.LinearOperator((3, *self.back.shape), (index.size, self.lattice.channels), forward, adjoint,
                                         name="pixel-sharing Jacobian")
 
-    # -- solver -----------------------------------------------------------------------------------------
-    def prepass(self, chunks: Iterable[np.ndarray], target: Callable[[np.ndarray], np.ndarray]) -> int:
-        """Step 1's low-resolution images, the block mean and the block minimum of the target, computed in
-        one pass over ``chunks`` of its pixels (Sec. 5.5); the panel shows the mean until samples reach a
-        block (see :meth:`update`). Returns the number of target pixels read."""
-        pixels, channels = self.front.shape[1:]
-        low = np.full((pixels, channels), np.inf)
-        total, squares = np.zeros((pixels, channels)), np.zeros((pixels, channels))
-        read = 0
-        for index in chunks:
-            values = np.asarray(target(index), dtype=np.float64)
-            f, _ = self.panel_pixels(index)
-            np.minimum.at(low, f, values)
-            total += self._sum(f, values)
-            squares += self._sum(f, values * values)
-            read += index.size
-        f, _ = self.panel_pixels(np.arange(self.lattice.size))
-        count = np.bincount(f, minlength=pixels)[:, None]
-        shown = self.front[0] = np.clip(total / count, 0.0, 1.0)
-        self._min = np.clip(low, 0.0, 1.0)
-        # each block's squared error while it shows the mean: Σ (l - c)² = Σ l² - 2 c Σ l + n c²
-        self._mean_error = np.maximum(squares - 2 * shown * total + count * shown * shown, 0.0).sum(axis=1)
-        return read
-
-    def total_error(self, index: np.ndarray, target: np.ndarray) -> float | None:
-        """The squared error over the whole image (Eq. 13): a block no sample has reached still shows the
-        block mean of :meth:`prepass`, whose error it kept; the reached ones are whole blocks of the sample
-        set (:meth:`companions`), summed from ``index`` and its radiance ``target``."""
-        if self._mean_error is None:
-            return None
-        f, _ = self.panel_pixels(index)
-        diff = np.asarray(target, dtype=np.float64) - self.forward(index)
-        return float(self._mean_error.sum() - self._mean_error[np.unique(f)].sum() + np.sum(diff * diff))
-
-    def companions(self, index: np.ndarray) -> np.ndarray:
-        """Every target pixel of the blocks ``index`` falls in: a block's front pixel and the back pixels
-        it gates are pinned down only by all ``factor²`` pixels together, and a pixel left out would show
-        whatever light the fit gave its back pixel elsewhere."""
-        _, _, _, y, x = self.lattice.coords(np.asarray(index, dtype=np.int64))
-        k = self.factor
-        dy, dx = np.divmod(np.arange(k * k), k)
-        rows = (y // k * k)[:, None] + dy
-        cols = (x // k * k)[:, None] + dx
-        inside = (rows < self.lattice.height) & (cols < self.lattice.width)
-        return np.unique(rows[inside] * self.lattice.width + cols[inside])
-
-    def prepare(self, index: np.ndarray, weights: np.ndarray | None = None) -> SharingDesign:
-        """The panel pixels of the sample set (unweighted: ``weights`` must be ``None``)."""
-        self.refuse_weights(weights)
-        front, back = self.panel_pixels(index)
-        if self.kernels == "numpy":
-            return SharingDesign(front, back)
-        return SharingDesign(front, back, (SampleGroups.of(front, back), SampleGroups.of(back, front)))
-
-    def _sum(self, pixels: np.ndarray, values: np.ndarray) -> np.ndarray:
-        """``Σ`` of per-sample ``values (n, channels)`` into panel ``pixels``: the scatter ``Aᵀ`` of
-        :func:`hwdisplay.operators.gather`."""
-        return operators.gather(pixels, self.back.shape[0], values.shape[1:]).adjoint(values)
-
-    def update(self, design: SharingDesign, target: np.ndarray, iterations: int) -> None:
-        """Fit the edge image to the remainder ``r = l - u⊗Ξ^(f,1)`` on the sample set (Eq. 12's structure),
-        each panel kept in ``[0, 1]``, by multiplicative updates for a signed target: with ``r = r⁺ - r⁻``,
-        ``Ξ ← Ξ · Σ r⁺ ∂f/∂Ξ / Σ (e + r⁻) ∂f/∂Ξ`` for the edge term ``e``, and the sparsity λ in the
-        denominator of the edge image's front panel. Pixels the samples reach for the first time open half
-        way (0.5), and there step 1 drops from the block mean to the block minimum (``low_resolution="min"``);
-        the rest stay closed and show the plain low-resolution display (Algorithm 2, line 6)."""
-        if self._min is None:
-            raise RuntimeError("PixelSharingDisplay.prepass must set step 1 before the edge image is fitted")
-        f, b = design.front, design.back
-        fresh = _reach(self._seen_front, f)
-        self.front[1, fresh] = 0.5
-        if self.low_resolution == "min":
-            self.front[0, fresh] = self._min[fresh]
-        self.back[_reach(self._seen_back, b)] = 0.5
-        remainder = np.asarray(target, dtype=np.float64) - self.front[0, f]
-        above, below = np.maximum(remainder, 0.0), np.maximum(-remainder, 0.0)
-        if design.groups is not None:
-            # hoisted: the remainder in each panel's sample order; then one kernel pass per panel step
-            steps = [(layer, other, g, above[g.order], below[g.order], penalty)
-                     for layer, other, g, penalty in ((self.front[1], self.back, design.groups[0], self.sparsity),
-                                                      (self.back, self.front[1], design.groups[1], 0.0))]
-            for _ in range(iterations):
-                for layer, other, g, up, down, penalty in steps:
-                    fused.sharing_step(layer, g.pixel, g.start, g.theirs, other, up, down, penalty, _FLOOR)
-            return
-        for _ in range(iterations):
-            self._step(self.front[1], self._seen_front, f, self.back[b], design, above, below, self.sparsity)
-            self._step(self.back, self._seen_back, b, self.front[1, f], design, above, below)
-
-    def _step(self, layer: np.ndarray, seen: np.ndarray, pixels: np.ndarray, grad: np.ndarray,
-              design: SharingDesign, above: np.ndarray, below: np.ndarray, penalty: float = 0.0) -> None:
-        """One multiplicative update of ``layer`` (in place) from the samples seeing its ``pixels``, with
-        ``∂f/∂Ξ = grad`` per sample, the remainder split into ``above - below`` and an L1 ``penalty``."""
-        edge = self.front[1, design.front] * self.back[design.back]
-        numerator = self._sum(pixels, above * grad)
-        denominator = self._sum(pixels, (edge + below) * grad + penalty)
-        ratio = np.divide(numerator, denominator, out=np.ones_like(numerator), where=denominator > _TINY)
-        layer[seen] = np.clip(layer[seen] * ratio[seen], _FLOOR, 1.0)
-
-    def forward_design(self, design: SharingDesign) -> np.ndarray:
-        """:meth:`forward` for a prepared sample set."""
-        return self.front[0, design.front] + self.front[1, design.front] * self.back[design.back]
-
-    def objective(self, design: SharingDesign, target: np.ndarray) -> float:
-        """``Σ_S ‖l - f‖² + λ Σ_S Ξ^(f,2)`` on the sample set."""
-        data = float(np.sum((np.asarray(target, dtype=np.float64) - self.forward_design(design)) ** 2))
-        return data + self.sparsity * float(np.sum(self.front[1, design.front]))
     # -- parameters and evaluation --------------------------------------------------------------------------
     def layers(self) -> dict[str, np.ndarray]:
         """The two time steps of both panels: ``front`` ``(2, h, w, c)``; ``back`` ``(2, h, w, c)``, open in
@@ -409,11 +253,12 @@ class PixelSharingDisplay(DisplayModel):
     def baseline(self, image: np.ndarray) -> np.ndarray:
         """The plain low-resolution display of ``image`` ``(height, width, channels)``: each block's mean over
         its existing pixels (a ragged block at the border has fewer than ``factor²``), upsampled by ``u``;
-        what step 1 shows before any sample (:meth:`prepass`), unclipped."""
+        what step 1 shows before any sample (the solver's pre-pass), unclipped."""
         lat = self.lattice
         values = np.asarray(image, dtype=np.float64).reshape(lat.height * lat.width, -1)
         f, _ = self.panel_pixels(np.arange(lat.size))
-        means = self._sum(f, values) / np.bincount(f, minlength=self.front.shape[1])[:, None]
+        block = operators.gather(f, self.front.shape[1], values.shape[1:])
+        means = block.adjoint(values) / np.bincount(f, minlength=self.front.shape[1])[:, None]
         return means[f].reshape(np.shape(image))
 
     def evaluation(self, target) -> dict[str, float]:
