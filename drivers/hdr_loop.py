@@ -1,17 +1,18 @@
-"""The HDR output loop: an LCD image and a frame of LED levels per animation frame, changing together.
+"""HDR playback on the one output loop: an LCD image and a frame of LED levels per animation frame, changing together.
 
 The HDR display (Sec. 5.4, Eq. 11) shows ``L_f = ξ_f ⊙ (H ξ_b,f)`` (plus the LCD's leakage): the LCD's
 transmittance ``ξ_f`` in front of the LED backlight ``ξ_b,f`` blurred by the PSF ``H``. Both must change at
-the same refresh, or a moving highlight shows the previous frame's backlight through the new LCD image. Per
-animation frame the loop therefore
+the same refresh, or a moving highlight shows the previous frame's backlight through the new LCD image.
+:func:`play_hdr` runs :class:`~hwdisplay.drivers.loop.OutputLoop` (banks, keys, pause, flip, error mapping)
+on the program :class:`HdrFrames` and, per animation frame,
 
-1. has the LCD image resident (uploaded one frame ahead into the other of two texture slots, as
-   :mod:`hwdisplay.drivers.loop` does),
-2. submits the frame's LED levels to the driver with ``latch=False`` *before* the flip (native: the device
-   buffers them),
-3. flips the LCD, and right after the flip calls :meth:`~hwdisplay.drivers.backlight.driver.BacklightDriver.latch`
-   (native: LATCH shows the buffered frame now; the 8-bit protocols have no latch and show a frame when it
-   arrives).
+1. the loop has the LCD image resident (uploaded one frame ahead into the other of two texture slots),
+2. :class:`LedLatch`, a before-flip hook, submits the frame's LED levels to the driver with ``latch=False``
+   *before* the flip (native: the device buffers them),
+3. the loop flips the LCD, and right after the flip calls
+   :meth:`~hwdisplay.drivers.backlight.driver.BacklightDriver.latch`, registered by :class:`LedLatch` with
+   :meth:`~hwdisplay.drivers.loop.OutputLoop.call_on_flip` (native: LATCH shows the buffered frame now; the
+   8-bit protocols have no latch and show a frame when it arrives).
 
 Each frame is held for ``round(refresh_hz / frame_rate)`` refreshes (default: one frame per refresh); a still
 played until quit is one frame held until quit (its LED levels sent once, the driver's keep-alive holding them).
@@ -24,7 +25,8 @@ shown without its LED levels.
 
 Keys: Esc or Q quits, Space pauses on the current frame (LCD and LEDs stay as they are). The loop says so
 through ``notify`` (:data:`KEY_HINT` at the start, a line for every pause and resume); the flips made while
-paused are marked in the timing record, which leaves them out of its statistics.
+paused are marked in the timing record, which leaves them out of its statistics. The output and the driver are
+the caller's: :func:`play_hdr` closes neither (closing the driver blanks the LEDs).
 """
 
 from __future__ import annotations
@@ -32,10 +34,11 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
-import moderngl
 import numpy as np
 from hwdisplay.drivers.backlight.driver import LINK_WAIT_S, BacklightDriver, DriverStats, power_cap
+from hwdisplay.drivers.loop import OutputLoop, Refresh
 from hwdisplay.drivers.panels import PanelOutput
+from hwdisplay.drivers.prototype import PanelSpec
 from hwdisplay.drivers.timing import TimingRecord
 
 from hwdisplay.errors import DeviceError, InputError
@@ -47,31 +50,20 @@ KEY_HINT = "Esc/Q quit, Space pause/resume"
 
 
 @dataclass
-class HdrFlip:
-    """One presented refresh of the HDR loop.
+class HdrFlip(Refresh):
+    """One presented refresh of the HDR loop: the :class:`~hwdisplay.drivers.loop.Refresh` (``first``: the
+    flip whose LED levels were submitted and latched) and what it showed.
 
     Attributes
     ----------
-    index
-        Flip number, from 0.
     frame
         The animation frame shown (an index into ``lcd_frames``).
-    timestamp
-        When it was presented (seconds).
-    first
-        Whether this flip is the first of its frame (the one whose LED levels were submitted and latched).
     levels
         The LED levels submitted for the frame at this flip (``first`` only), else ``None``.
-    scanned
-        On the virtual panel: the 8-bit images read back from each panel; else ``None``.
     """
 
-    index: int
     frame: int
-    timestamp: float
-    first: bool
     levels: np.ndarray | None
-    scanned: dict[str, np.ndarray] | None
 
 
 @dataclass
@@ -177,31 +169,111 @@ def _lcd_levels(image: np.ndarray, shape: tuple[int, int], k: int) -> np.ndarray
     return np.rint(np.clip(a.astype(np.float32), 0.0, 1.0) * FULL_SCALE).astype(np.uint16)
 
 
-def _read_keys(output: PanelOutput, paused: bool, frame: int,
-               notify: Callable[[str], None] | None) -> tuple[bool, bool]:
-    """The keys pressed since the last flip: ``(quit, paused)`` after Esc/Q (quit) and Space (pause toggle,
-    told to ``notify`` with the animation ``frame`` it holds or resumes at)."""
-    quit_now = False
-    for key in output.keys():
-        if key in ("escape", "q"):
-            quit_now = True
-        elif key == "space":
-            paused = not paused
-            if notify is not None:
-                notify(f"paused on frame {frame} (Space resumes)" if paused else f"resumed at frame {frame}")
-    return quit_now, paused
+class HdrFrames:
+    """The HDR display's program for :class:`~hwdisplay.drivers.loop.OutputLoop`: position ``k`` is animation
+    frame ``k mod F``, its LCD image on the LCD panel (any other panel held fully open), ``hold`` refreshes each
+    (``None``: a still held until quit)."""
+
+    rank = 1
+    stepping = False
+    key_hint = KEY_HINT
+
+    def __init__(self, lcd_frames: Sequence[np.ndarray], lcd_panel: str, shape: tuple[int, int],
+                 others: dict[str, np.ndarray], hold: int | None) -> None:
+        self.lcd_frames, self.lcd_panel, self.shape, self.others = lcd_frames, lcd_panel, shape, others
+        self.hold = hold
+
+    def frame(self, k: int) -> int:
+        """The animation frame at position ``k``."""
+        return k % len(self.lcd_frames)
+
+    def images(self, k: int) -> tuple[object, dict[str, np.ndarray]]:
+        """The frame's index and its LCD levels (the other panels open)."""
+        f = self.frame(k)
+        return f, {self.lcd_panel: _lcd_levels(self.lcd_frames[f], self.shape, f), **self.others}
+
+    def where(self, k: int) -> str:
+        """``frame f``."""
+        return f"frame {self.frame(k)}"
+
+
+class LedLatch:
+    """The backlight as hooks of the output loop: before the first flip of each frame its LED levels go to the
+    driver with ``latch=False`` (buffered on the device), and :meth:`~hwdisplay.drivers.loop.OutputLoop.call_on_flip`
+    latches them right after that flip (native LATCH), so LCD and LEDs change at the same refresh.
+
+    Parameters
+    ----------
+    loop
+        The loop whose flips it latches at.
+    driver
+        The backlight driver (opened and closed by the caller).
+    levels
+        ``(F, K)`` LED levels in [0, 1].
+    wait_for_link
+        Wait (at most :data:`~hwdisplay.drivers.backlight.driver.LINK_WAIT_S`, not while the link is lost) for
+        the link to take the previous frame before submitting the next (the virtual panel's loop).
+    """
+
+    def __init__(self, loop: OutputLoop, driver: BacklightDriver, levels: np.ndarray, wait_for_link: bool) -> None:
+        self.loop, self.driver, self.levels, self.wait_for_link = loop, driver, levels, wait_for_link
+
+    def __call__(self, k: int, first: bool) -> None:
+        """The before-flip hook: submit frame ``k mod F``'s levels on its first flip."""
+        if not first:
+            return
+        try:
+            if self.wait_for_link and k > 0 and self.driver.stats.online:
+                self.driver.flush(LINK_WAIT_S)  # the previous frame on the link: this one does not supersede it
+            self.driver.submit(self.levels[k % len(self.levels)], latch=False)  # buffered until the LATCH
+        except OSError as error:
+            raise DeviceError(f"HDR playback failed: {error}") from error
+        self.loop.call_on_flip(self.driver.latch)
+
+
+def _check_hdr(output: PanelOutput, count: int, levels: np.ndarray, driver: BacklightDriver | None,
+               lcd_panel: str, frames: int | None) -> PanelSpec:
+    """Raise ``InputError`` unless the frames fit the LCD panel and the LED count; return the LCD panel."""
+    renderers = output.renderers()
+    if lcd_panel not in renderers:
+        raise InputError(f"no panel {lcd_panel!r} to show the LCD frames on (panels: {', '.join(renderers)})")
+    if count < 1:
+        raise InputError("an HDR playback needs at least one frame")
+    led_count = driver.led_count if driver is not None else (levels.shape[1] if levels.ndim == 2 else 0)
+    if levels.shape != (count, led_count):
+        raise InputError(f"LED levels of shape {levels.shape}: expected ({count}, {led_count}), one row of "
+                         f"{led_count} LEDs per LCD frame")
+    if not np.all(np.isfinite(levels)):
+        raise InputError("LED levels hold NaN or infinite values")
+    if frames is not None and (isinstance(frames, bool) or not isinstance(frames, int) or frames < 1):
+        raise InputError(f"--frames must be at least 1, got {frames!r}")
+    return renderers[lcd_panel].spec
+
+
+def _recorder(report: HdrPlayback, program: HdrFrames, levels: np.ndarray,
+              caps: tuple[float, float]) -> Callable[[Refresh], None]:
+    """The on-flip hook that writes each shown frame (its first flip) into ``report``."""
+    def record(refresh: Refresh) -> None:
+        if refresh.first:
+            f = program.frame(refresh.position)
+            report.frame_index.append(f)
+            report.frame_times.append(refresh.timestamp)
+            report.levels.append(levels[f].copy())
+            report.drive.append(power_cap(levels[f], levels.shape[1], *caps))
+    return record
 
 
 def play_hdr(output: PanelOutput, lcd_frames: Sequence[np.ndarray], leds: np.ndarray,
              driver: BacklightDriver | None, lcd_panel: str = "lcd", frames: int | None = None, loop: bool = False,
              frame_rate: float | None = None, on_flip: Callable[[HdrFlip], None] | None = None,
              notify: Callable[[str], None] | None = None, wait_for_link: bool = False) -> HdrPlayback:
-    """Show an HDR animation: ``lcd_frames`` on the LCD panel and ``leds`` on the backlight, frame by frame.
+    """Show an HDR animation on :class:`~hwdisplay.drivers.loop.OutputLoop`: ``lcd_frames`` on the LCD panel
+    and ``leds`` on the backlight (:class:`LedLatch`), frame by frame.
 
     Parameters
     ----------
     output
-        The panels (live or virtual), already open, with at least two slots.
+        The panels (live or virtual), already open, with at least two slots; left open (the caller closes it).
     lcd_frames
         Per animation frame, the LCD transmittance ``ξ_f`` (Sec. 5.4, Eq. 11): ``(H, W, 3)`` float in [0, 1]
         (or uint16 levels, 0 … 65535), H × W the LCD panel's resolution.
@@ -209,7 +281,8 @@ def play_hdr(output: PanelOutput, lcd_frames: Sequence[np.ndarray], leds: np.nda
         ``(F, K)`` LED levels in [0, 1], one row per frame, LEDs row-major from the top-left.
     driver
         The backlight driver (its LED count must be K), or ``None`` for a virtual backlight: the levels are
-        only recorded.
+        only recorded. Flushed at the end, left open: the caller closes it (which blanks the LEDs), also after
+        an error, and may then set the report's ``driver_stats``.
     lcd_panel
         The panel that is the LCD; any other panel of the prototype is held fully open.
     frames
@@ -231,108 +304,41 @@ def play_hdr(output: PanelOutput, lcd_frames: Sequence[np.ndarray], leds: np.nda
     Returns
     -------
     HdrPlayback
-        Frames shown, flip times, the submitted LED levels and the driver's counters at the end. The driver
-        has been closed (the LEDs are blank); the output is left to the caller.
+        Frames shown, flip times and the submitted LED levels (``driver_stats`` is the caller's to fill in
+        once it closed the driver).
 
     Raises
     ------
     InputError
         If the frames do not fit the LCD panel or the LED count.
     DeviceError
-        If the GL output or the backlight fails. On any exception (and Ctrl-C) the driver is closed, which
-        blanks the LEDs, and the output is closed before the error propagates.
+        If the GL output or the backlight fails. A Ctrl-C propagates (the caller's ``with`` blanks the LEDs).
     """
-    try:
-        count = len(lcd_frames)
-        levels = np.asarray(leds, dtype=np.float64)
-        renderers = output.renderers()
-        if lcd_panel not in renderers:
-            raise InputError(f"no panel {lcd_panel!r} to show the LCD frames on (panels: {', '.join(renderers)})")
-        spec = renderers[lcd_panel].spec
-        if count < 1:
-            raise InputError("an HDR playback needs at least one frame")
-        led_count = driver.led_count if driver is not None else (levels.shape[1] if levels.ndim == 2 else 0)
-        if levels.shape != (count, led_count):
-            raise InputError(f"LED levels of shape {levels.shape}: expected ({count}, {led_count}), one row of "
-                             f"{led_count} LEDs per LCD frame")
-        if not np.all(np.isfinite(levels)):
-            raise InputError("LED levels hold NaN or infinite values")
-        if frames is not None and (isinstance(frames, bool) or not isinstance(frames, int) or frames < 1):
-            raise InputError(f"--frames must be at least 1, got {frames!r}")
-        if output.slots < 2:
-            raise ValueError(f"output has {output.slots} slot(s), the HDR loop needs 2")
-        hold = frame_hold(output.refresh_hz, frame_rate)
-        total = frames if frames is not None else (None if loop else count)
-        still = total is None and count == 1  # held until quit: one frame, its LEDs sent once
-        shape = (spec.height, spec.width)
-        others = {s.name: np.full((s.height, s.width, 3), FULL_SCALE, np.uint16)
-                  for s in output.prototype.panels if s.name != lcd_panel}
-        caps = (driver.max_total, driver.max_per_led) if driver is not None else (1.0, 1.0)
-        report = HdrPlayback(TimingRecord(output.refresh_hz), hold, count)
-        backend = getattr(output, "backend", "")
-        report.backend = backend if isinstance(backend, str) else ""
+    count = len(lcd_frames)
+    levels = np.asarray(leds, dtype=np.float64)
+    spec = _check_hdr(output, count, levels, driver, lcd_panel, frames)
+    hold = frame_hold(output.refresh_hz, frame_rate)
+    total = frames if frames is not None else (None if loop else count)
+    others = {s.name: np.full((s.height, s.width, 3), FULL_SCALE, np.uint16)
+              for s in output.prototype.panels if s.name != lcd_panel}
+    # a still played until quit is one frame held (its LEDs sent once, the driver's keep-alive holding them)
+    program = HdrFrames(lcd_frames, lcd_panel, (spec.height, spec.width), others,
+                        None if total is None and count == 1 else hold)
+    runner = OutputLoop(output, program, notify, interrupt_quits=False)
+    report = HdrPlayback(runner.record, hold, count)
+    backend = getattr(output, "backend", "")
+    report.backend = backend if isinstance(backend, str) else ""
+    caps = (driver.max_total, driver.max_per_led) if driver is not None else (1.0, 1.0)
+    if driver is not None:
+        runner.before_flip(LedLatch(runner, driver, levels, wait_for_link))
+    runner.on_flip(_recorder(report, program, levels, caps))
+    if on_flip is not None:
+        def flip(r: Refresh) -> HdrFlip:
+            f = program.frame(r.position)
+            return HdrFlip(**vars(r), frame=f, levels=levels[f].copy() if r.first else None)
 
-        def upload(k: int) -> None:
-            f = k % count
-            output.upload(k % 2, f, {lcd_panel: _lcd_levels(lcd_frames[f], shape, f), **others})
-
-        upload(0)
-        if notify is not None:
-            notify(KEY_HINT)
-        k, flips, paused = 0, 0, False
-        while total is None or k < total:
-            f = k % count
-            quit_now, paused = _read_keys(output, paused, f, notify)
-            if quit_now:
-                break
-            row = levels[f]
-            if driver is not None:
-                if wait_for_link and k > 0 and driver.stats.online:
-                    driver.flush(LINK_WAIT_S)  # the previous frame on the link: this one does not supersede it
-                driver.submit(row, latch=False)  # buffered on the device until the LATCH after the flip
-            output.show(k % 2)
-            presented = output.flip()
-            if driver is not None:
-                driver.latch()
-            report.timing.flip(presented.timestamp, paused)
-            report.frame_index.append(f)
-            report.frame_times.append(presented.timestamp)
-            report.levels.append(row.copy())
-            report.drive.append(power_cap(row, led_count, *caps))
-            if on_flip is not None:
-                on_flip(HdrFlip(flips, f, presented.timestamp, True, row.copy(), presented.scanned))
-            flips += 1
-            if total is None or k + 1 < total:
-                upload(k + 1)  # the next frame into the other slot, while this one is held
-            held = 1
-            while held < hold or paused or still:
-                quit_now, paused = _read_keys(output, paused, f, notify)
-                if quit_now:
-                    break
-                output.show(k % 2)
-                presented = output.flip()
-                report.timing.flip(presented.timestamp, paused)
-                if on_flip is not None:
-                    on_flip(HdrFlip(flips, f, presented.timestamp, False, None, presented.scanned))
-                flips += 1
-                held += 1
-            if quit_now:
-                break
-            k += 1
-        if driver is not None:
-            driver.flush(1.0)
-            driver.close()  # blanks the LEDs: playback is over
-            report.driver_stats = driver.stats
-        return report
-    except BaseException as error:
-        if driver is not None:
-            try:
-                driver.close()
-            except DeviceError:
-                pass  # the original error is the one to report
-        output.close()
-        if isinstance(error, moderngl.Error):
-            raise DeviceError(f"LCD output failed: {error}") from None
-        if isinstance(error, OSError):
-            raise DeviceError(f"HDR playback failed: {error}") from error
-        raise
+        runner.on_flip(lambda r: on_flip(flip(r)))
+    runner.run(total)
+    if driver is not None:
+        driver.flush(1.0)  # the last frame on the link before the caller closes (blanks) it
+    return report

@@ -15,7 +15,8 @@ plays it with :func:`hwdisplay.drivers.hdr_loop.play_hdr` on the live panels or 
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -262,6 +263,23 @@ def check_result(result: HdrResult, prototype: Prototype) -> None:
                          f"{result.led_grid[0]} x {result.led_grid[1]}")
 
 
+@contextmanager
+def held_backlight(driver: BacklightDriver | None) -> Iterator[BacklightDriver | None]:
+    """Hold ``driver`` over a playback: closed (the LEDs blanked) when the block ends, also by an error or
+    Ctrl-C; a device error of closing it after another error is dropped (the first is the one to report)."""
+    try:
+        yield driver
+    except BaseException:
+        if driver is not None:
+            try:
+                driver.close()
+            except DeviceError:
+                pass
+        raise
+    if driver is not None:
+        driver.close()
+
+
 def play_result(result_dir: str | Path, prototype_path: str | Path | None, backlight_url: str | None = None,
                 protocol: str | None = None, virtual: bool = False, frames: int | None = None, loop: bool = False,
                 frame_rate: float | None = None, *, clock: str = "realtime",
@@ -329,8 +347,9 @@ def play_result(result_dir: str | Path, prototype_path: str | Path | None, backl
         if driver is not None:
             driver.close()
         raise
-    with output:
+    with output, held_backlight(driver):  # what this opened it closes: the LEDs blanked first, then the windows
         report = play_hdr(output, result.lcd, result.leds, driver, lcd_panel=spec.lcd, frames=frames, loop=loop,
                           frame_rate=frame_rate, on_flip=on_flip, notify=notify, wait_for_link=virtual)
         report.backend = getattr(output, "backend", "") if virtual else "live"
+    report.driver_stats = None if driver is None else driver.stats  # after closing: every frame resolved
     return report

@@ -266,7 +266,45 @@ def test_a_result_of_more_leds_than_a_protocol_carries_is_one_line(tmp_path, cap
 
 
 @pytest.mark.parametrize("error", [RuntimeError("boom"), KeyboardInterrupt()])
-def test_an_error_mid_run_blanks_the_leds_and_closes_the_output(result, tmp_path, error):
+def test_an_error_mid_run_blanks_the_leds_and_closes_the_output(result, tmp_path, monkeypatch, error):
+    """``play_result`` opened the backlight and the panels, so it closes both when a flip's hook fails:
+    the error reaches the caller, the LEDs are blanked by the driver and the output is closed."""
+    import hwdisplay.drivers.panels as panels
+
+    import hwdisplay.hdr_play as hdr_play
+
+    out, _, _ = result
+    opened: dict[str, object] = {}
+
+    class Watched(panels.VirtualOutput):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            opened["output"] = self
+
+    def watched_backlight(*args, **kwargs):
+        opened["driver"] = driver = open_backlight(*args, **kwargs)
+        return driver
+
+    def fail(flip):
+        if flip.index == 1:
+            raise error
+
+    monkeypatch.setattr(panels, "VirtualOutput", Watched)
+    monkeypatch.setattr(hdr_play, "open_backlight", watched_backlight)
+    with DeviceEmulator(K) as emu:
+        with pytest.raises(type(error)):
+            play_result(out, write_prototype(tmp_path / "p.toml", emu.path), virtual=True, clock="simulated",
+                        on_flip=fail)
+        assert opened["output"].closed and emu.wait_for(lambda: emu.blanked, 2.0)
+        assert emu.blanks[-1].reason == "blank"
+        with pytest.raises(DeviceError, match="closed"):
+            opened["driver"].submit(np.zeros(K))
+
+
+@pytest.mark.parametrize("error", [RuntimeError("boom"), KeyboardInterrupt()])
+def test_the_hdr_loop_closes_nothing_it_did_not_open(result, tmp_path, error):
+    """``play_hdr`` on an output and a driver its caller opened: an error mid-run propagates and leaves both
+    open (the LEDs lit, the driver still taking frames) for the caller to close, which blanks the LEDs."""
     from hwdisplay.drivers.backlight.driver import BacklightDriver
     from hwdisplay.drivers.backlight.transport import open_transport
     from hwdisplay.drivers.hdr_loop import play_hdr
@@ -287,9 +325,13 @@ def test_an_error_mid_run_blanks_the_leds_and_closes_the_output(result, tmp_path
         output = VirtualOutput(prototype, 2, VblankClock(60, realtime=False))
         with pytest.raises(type(error)):
             play_hdr(output, lcd, leds, driver, on_flip=fail)
-        assert output.closed and emu.wait_for(lambda: emu.blanked, 2.0) and emu.blanks[-1].reason == "blank"
-        with pytest.raises(DeviceError, match="closed"):
-            driver.submit(leds[0])
+        assert not output.closed
+        driver.submit(leds[2])  # still open: the caller's to close, and the LEDs still lit
+        assert driver.flush(2.0) and emu.wait_for(lambda: not emu.blanked and emu.frames, 2.0)
+        assert not emu.blanks or emu.blanks[-1].time < emu.frames[-1].time
+        output.close()
+        driver.close()
+        assert emu.wait_for(lambda: emu.blanked, 2.0) and emu.blanks[-1].reason == "blank"
 
 
 @pytest.mark.parametrize("size", [5, [64], [64, 36, 3], [64, "36"], [0, 36], [64, True], "64x36", None])

@@ -177,3 +177,55 @@ def test_a_panel_larger_than_the_gl_limits_is_one_clear_error():
         VirtualOutput(wide, 2)
     with VirtualOutput(Prototype([PanelSpec("front", (largest, 2), 60)], name="edge"), 2) as output:
         assert output.renderers()["front"].spec.width == largest
+
+
+def test_hooks_run_once_right_after_each_flip_in_order_and_the_loop_closes_nothing():
+    """The one output loop's hooks: a before-flip hook before every flip; ``call_on_flip`` (PsychoPy's
+    ``callOnFlip``, the HDR latch) once, right after the next flip only; every ``on_flip`` hook once right after
+    each flip, in the order registered, before the next bank's subframe is uploaded. A hook's error reaches
+    the caller and leaves the output open: the loop closes nothing it did not open."""
+    from hwdisplay.drivers.loop import OutputLoop, Subframes
+
+    seq = sequence(frames=2, rank=2, shape=(8, 8))
+    events: list[tuple] = []
+    with VirtualOutput(Prototype.virtual(seq.shapes), 4, VblankClock(60, realtime=False), readback=False) as out:
+        flip, upload = out.flip, out.upload
+
+        def logged_flip():
+            presented = flip()
+            events.append(("flip", presented.timestamp))
+            return presented
+
+        def logged_upload(slot, key, images):
+            events.append(("upload", slot, key))
+            upload(slot, key, images)
+
+        out.flip, out.upload = logged_flip, logged_upload
+        loop = OutputLoop(out, Subframes(seq))
+        loop.before_flip(lambda k, first: events.append(("before", k, first)))
+        loop.on_flip(lambda r: events.append(("a", r.index, r.position, r.timestamp)))
+        loop.on_flip(lambda r: events.append(("b", r.index)))
+        loop.on_flip(lambda r: loop.call_on_flip(events.append, ("once", r.index + 1)) if r.index == 1 else None)
+        loop.call_on_flip(events.append, ("once", 0))
+        record = loop.run(4)
+        t = record.timestamps
+        assert t == [k / 60 for k in range(4)]
+        expected = [("upload", 0, (0, 0)), ("upload", 1, (0, 1))]  # bank 0 before the first flip
+        for k in range(4):
+            expected += [("before", k, True), ("flip", t[k]), *([("once", k)] if k in (0, 2) else []),
+                         ("a", k, k, t[k]), ("b", k)]
+            if k + 2 < 4:  # the same subframe of the next frame, into the other bank
+                expected.append(("upload", 2 + k, (1, k)))
+        assert events == expected
+
+        def fail(refresh):
+            if refresh.index == 2:
+                raise RuntimeError("hook failed at flip 2")
+
+        failing = OutputLoop(out, Subframes(seq))
+        failing.on_flip(fail)
+        with pytest.raises(RuntimeError, match="flip 2"):
+            failing.run(None)
+        assert not out.closed and len(failing.record.timestamps) == 3
+        assert len(play(out, seq, 1).timestamps) == 2  # the caller's output still plays
+    assert out.closed
