@@ -5,6 +5,7 @@ sampled objective with a step."""
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import Any
 
@@ -12,7 +13,7 @@ import numpy as np
 import pytest
 from descent import objective_trace
 
-from hwdisplay import operators
+from hwdisplay import operators, registry
 from hwdisplay.displays.backlight import Backlight
 from hwdisplay.displays.dual_layer import DualLayerDisplay
 from hwdisplay.displays.hdr import HDRDisplay, luminance
@@ -107,8 +108,29 @@ def _hdr() -> Case:
     return Case(display, index, target.reshape(-1, 3)[index], lambda: display.leds.copy(), put, (0.0, 1.0))
 
 
+def _registered(name: str) -> Case:
+    """Any other registered display, made by its registry entry's ``construct`` on a small scene (an image for a
+    display that shows one) with its default solver's pre-pass and ray groups; its parameters are not one array
+    here (no central differences), its bounds its own."""
+    entry = registry.get(name)
+    spec = "builtin:edges?height=24&width=32" if entry.image_target else "builtin:planes?views_y=3&views_x=3" \
+                                                                         "&height=12&width=16"
+    scene = open_scene(spec)
+    display = entry.get("construct")(scene)
+    solver = display.default_solver()
+    scale = display.target_scale(float(scene.reference(np.arange(scene.lattice.size)).max()))
+    solver.prepass([np.arange(scene.lattice.size)], lambda i: scene.reference(i) * scale)
+    index = np.unique(np.random.default_rng(12).integers(0, scene.lattice.size, 200))
+    groups = solver.companions(index)
+    index = index if groups is None else groups
+    return Case(display, index, scene.reference(index) * scale, None, None, display.bounds)
+
+
+#: The contract's cases by display: one for every display of the registry (:mod:`hwdisplay.registry`), and an
+#: animation frame of the dual-layer display (its temporal model).
 CASES = {"dual-layer": _dual_layer, "dual-layer-animation": _dual_layer_animation_frame, "multilayer": _multilayer,
          "pixel-sharing": _pixel_sharing, "hdr": _hdr}
+DISPLAYS = [*dict.fromkeys([*registry.names(None), *CASES])]
 
 
 def _emitted(case: Case) -> np.ndarray:
@@ -116,19 +138,27 @@ def _emitted(case: Case) -> np.ndarray:
     return np.asarray(case.display.forward(case.index), dtype=np.float64)
 
 
-@pytest.fixture(params=list(CASES))
+@pytest.fixture(params=DISPLAYS)
 def case(request) -> Case:
-    return CASES[request.param]()
+    return CASES.get(request.param, functools.partial(_registered, request.param))()
+
+
+def test_the_contract_covers_every_registered_display():
+    assert set(registry.names(None)) <= set(DISPLAYS)
+    assert {"dual-layer", "multilayer", "pixel-sharing", "hdr"} <= set(registry.names(None))
 
 
 def test_each_displays_jacobian_is_adjoint_to_round_off(case):
     jacobian = case.display.linearize(case.index)
-    assert jacobian.in_shape == case.get().shape
+    if case.get is not None:
+        assert jacobian.in_shape == case.get().shape
     assert jacobian.out_shape == case.target.shape
     assert operators.adjoint_mismatch(jacobian, seed=7) < ROUND_OFF
 
 
 def test_each_displays_jacobian_matches_central_differences_of_its_forward_model(case):
+    if case.get is None:
+        pytest.skip("a registered display without a case of its own: its parameters are not one array here")
     jacobian = case.display.linearize(case.index)
     xi = case.get()
     step = np.random.default_rng(8).standard_normal(xi.shape)
@@ -151,7 +181,7 @@ def test_each_displays_solver_keeps_its_bounds_and_never_increases_the_objective
     assert np.all(np.diff(values) <= 1e-9 * values[0])
     assert values[-1] < values[0]
     low, high = case.bounds
-    xi = case.get()
+    xi = case.get() if case.get is not None else np.asarray(low)
     assert low <= xi.min() and xi.max() <= high
     low, high = case.display.bounds
     for name, values in case.display.parameters().items():

@@ -4,7 +4,7 @@ The GPU path of the dual-layer display (``kernels="gl"``, ``--kernels gl``), thr
 headless context of the virtual panel (:func:`hwdisplay.drivers.gl.virtual_context`, EGL first, llvmpipe here)
 unless a caller hands in the context its panels already use. It is the numba kernel's algorithm
 (:func:`hwdisplay.displays.kernels.dual_layer_step`): one invocation per touched pixel of the layer being
-updated sums over that pixel's ray pairs (:class:`~hwdisplay.displays.dual_layer.RayPairs`), a gather that
+updated sums over that pixel's ray pairs (:class:`~hwdisplay.solvers.multiplicative.RayPairs`), a gather that
 needs no atomics, and writes the pixel's new value. Both layers' touched pixels stay in GPU buffers across
 the iterations of an update and are read back once at its end. The arithmetic is float32.
 """
@@ -129,7 +129,7 @@ class ComputeUpdate:
             regularization: float, iterations: int) -> None:
         """``iterations`` updates of both layers (touched pixels ``front``, ``back``, ``(pixels, k)`` float32,
         updated in place), each layer step over ``steps[0]`` (front) and ``steps[1]`` (back): ``(start,
-        theirs, target, weight)`` of :class:`~hwdisplay.displays.dual_layer.PairGroups` with the pairs'
+        theirs, target, weight)`` of :class:`~hwdisplay.solvers.multiplicative.PairGroups` with the pairs'
         weighted targets in its order."""
         with self._current():
             self._run(front, back, steps, mixing, inverse_weight, regularization, iterations)
