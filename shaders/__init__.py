@@ -5,6 +5,7 @@
 ``panel.frag``     panel output: homography warp, per-channel inverse response LUT, dithering
 ``observer.frag``  the virtual observer: what an eye sees through stacked layers over M subframes
 ``sharing.frag``   the virtual observer of a pixel-sharing projector: the sum of its time steps
+``camera.frag``    the virtual camera: each camera ray traced through the misplaced panel planes of a rig
 =================  ==========================================================================
 """
 
@@ -12,7 +13,7 @@ from __future__ import annotations
 
 from importlib import resources
 
-SOURCES = ("panel.vert", "panel.frag", "observer.frag", "sharing.frag")
+SOURCES = ("panel.vert", "panel.frag", "observer.frag", "sharing.frag", "camera.frag")
 
 
 def source(name: str, defines: dict[str, int] | None = None) -> str:

@@ -1,0 +1,75 @@
+"""A prototype's panels and a camera together: show a pattern on every panel, capture it.
+
+The camera is opened first, so a camera that cannot be reached is a ``DeviceError`` before any pattern is
+shown; the panels are the camera's own (the virtual rig), else the live panels (or the virtual panel).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from hwdisplay.drivers.cameras.base import Camera
+from hwdisplay.drivers.panels import LiveOutput, PanelOutput, VirtualOutput
+from hwdisplay.drivers.prototype import Prototype
+
+
+class Bench:
+    """Patterns on the panels of ``prototype``, captured by ``camera``; a context manager.
+
+    Parameters
+    ----------
+    prototype
+        The panels (as given: the calibration step passes one with identity calibration).
+    camera
+        The camera (not yet opened).
+    virtual
+        Show the patterns on the virtual panel when the camera brings no panels of its own.
+    settle_s
+        Wait after each flip before capturing (an LCD's response time); not on the virtual panel.
+    """
+
+    def __init__(self, prototype: Prototype, camera: Camera, virtual: bool = False, settle_s: float = 0.2) -> None:
+        self.prototype, self.camera, self.virtual, self.settle_s = prototype, camera, virtual, settle_s
+        self.output: PanelOutput | None = None
+        self.captures = 0
+
+    def open(self) -> Bench:
+        """Open the camera, then the panels."""
+        self.camera.open()
+        try:
+            self.output = self.camera.output(self.prototype, 1)
+            if self.output is None:
+                self.output = (VirtualOutput if self.virtual else LiveOutput)(self.prototype, 1)
+            else:
+                self.settle_s = 0.0
+        except BaseException:
+            self.camera.close()
+            raise
+        return self
+
+    def capture(self, name: str, images: dict[str, np.ndarray], check: bool = True) -> np.ndarray:
+        """Show ``images`` (16-bit levels per panel name), then capture pattern ``name`` (RGB float32)."""
+        self.output.upload(0, (name, self.captures), images)
+        self.output.show(0)
+        presented = self.output.flip()
+        if self.settle_s > 0:
+            time.sleep(self.settle_s)
+        self.camera.shown(name, images, presented)
+        self.captures += 1
+        return self.camera.capture(name, check=check)
+
+    def close(self) -> None:
+        """Close the camera and the panels."""
+        try:
+            self.camera.close()
+        finally:
+            if self.output is not None:
+                self.output.close()
+                self.output = None
+
+    def __enter__(self) -> Bench:
+        return self.open()
+
+    def __exit__(self, *exc) -> None:
+        self.close()
