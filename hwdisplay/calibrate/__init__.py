@@ -1,0 +1,7 @@
+"""Camera-based calibration of a prototype (``hwdisplay calibrate``): the steps that measure it.
+
+==============  =============================================================================================
+``boards.py``   ChArUco boards drawn at a panel's pixel grid, and their detection in a capture
+``geometry.py`` the geometry step: camera pose from the front panel, each panel's homography (panel → layer pixel)
+==============  =============================================================================================
+"""
