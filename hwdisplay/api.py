@@ -12,12 +12,14 @@ from typing import Any
 
 import numpy as np
 
+from hwdisplay import registry
 from hwdisplay.displays.base import DisplayModel
 from hwdisplay.errors import InputError
 from hwdisplay.scenes.base import Scene
 
-#: The displays :func:`make_display` makes: the light-field displays of ``hwdisplay synth --display``.
-DISPLAYS = ("dual-layer", "multilayer", "pixel-sharing")
+#: The displays :func:`make_display` makes: the light-field displays of ``hwdisplay synth --display``, as the
+#: registry held them at import (:func:`hwdisplay.registry.names` gives those registered since too).
+DISPLAYS = registry.names()
 
 
 def open_scene(spec: str, display: str = "dual-layer") -> Scene:
@@ -64,7 +66,8 @@ def scene_from_array(views: np.ndarray, name: str = "array",
 
 
 def make_display(name: str, scene: Scene, **options: Any) -> DisplayModel:
-    """The display ``name`` (one of :data:`DISPLAYS`) for ``scene``, with its constructor's keyword options.
+    """The display ``name`` (a light-field display of :mod:`hwdisplay.registry`, e.g. one of :data:`DISPLAYS`) for
+    ``scene``, with its constructor's keyword options (its registry entry's ``construct``).
 
     ``dual-layer``: :meth:`DualLayerDisplay.for_scene <hwdisplay.displays.dual_layer.DualLayerDisplay.for_scene>`
     (``rank``, ``depths``, ``layer_scale``, ``regularization``, ``dtype``, ``seed``, ``kernels``);
@@ -79,19 +82,7 @@ def make_display(name: str, scene: Scene, **options: Any) -> DisplayModel:
     InputError
         For an unknown display, or options out of range.
     """
-    if name == "dual-layer":
-        from hwdisplay.displays.dual_layer import DualLayerDisplay
-
-        return DualLayerDisplay.for_scene(scene, **options)
-    if name == "multilayer":
-        from hwdisplay.displays.multilayer import MultilayerDisplay
-
-        return MultilayerDisplay.for_scene(scene, **options)
-    if name == "pixel-sharing":
-        from hwdisplay.displays.pixel_sharing import PixelSharingDisplay
-
-        return PixelSharingDisplay(scene.lattice, **options)
-    raise InputError(f"display must be one of {', '.join(DISPLAYS)}, got {name!r}")
+    return registry.get(name, "light-field").get("construct")(scene, **options)
 
 
 @dataclass

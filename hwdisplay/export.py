@@ -12,10 +12,12 @@ frame's own subframes, without what earlier frames add. The target is the result
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
+from hwdisplay import registry
 from hwdisplay.displays.base import DisplayModel
 from hwdisplay.errors import InputError
 from hwdisplay.io.images import read_exr
@@ -62,49 +64,72 @@ def _stored_layer(result_dir: Path, name: str, subframes: int, shape: tuple[int,
     return np.stack(images)
 
 
+#: Reads one stored layer: ``(name, subframes, (height, width)) -> (subframes, pixels, channels)``.
+LayerReader = Callable[[str, int, tuple[int, int]], np.ndarray]
+
+
+def restore_dual_layer(lattice: RayLattice, config: dict, layer: LayerReader) -> DisplayModel:
+    """A dual-layer display with the stored ``front`` and ``back`` as its layers (its registry entry's
+    ``restore``)."""
+    from hwdisplay.displays.dual_layer import DualLayerDisplay
+
+    display = DualLayerDisplay(lattice, int(config["rank"]), tuple(config["layer_depths"]),
+                               float(config["layer_scale"]), dtype=np.dtype(config.get("dtype", "float32")))
+    for name in ("front", "back"):  # stored (M, pixels, C), held (pixels, M, C)
+        stored = layer(name, display.rank, display.layer_shape)
+        setattr(display, name, np.ascontiguousarray(stored.transpose(1, 0, 2), dtype=display.dtype))
+    return display
+
+
+def restore_multilayer(lattice: RayLattice, config: dict, layer: LayerReader) -> DisplayModel:
+    """A multilayer display with the stored ``layer_N`` transmittances as its attenuation (its registry entry's
+    ``restore``)."""
+    from hwdisplay.displays.multilayer import MultilayerDisplay
+
+    display = MultilayerDisplay(lattice, tuple(config["layer_depths"]), float(config["layer_scale"]),
+                                float(config["min_transmittance"]))
+    stored = [layer(f"layer_{n}", 1, display.stack.shape)[0] for n in range(display.layer_count)]
+    display.attenuation = -np.log(np.maximum(np.stack(stored).astype(np.float64), np.finfo(np.float32).tiny))
+    return display
+
+
+def restore_pixel_sharing(lattice: RayLattice, config: dict, layer: LayerReader) -> DisplayModel:
+    """A pixel-sharing display with the stored panels' time steps (its registry entry's ``restore``)."""
+    from hwdisplay.displays.pixel_sharing import PixelSharingDisplay
+
+    display = PixelSharingDisplay(lattice, int(config["factor"]), str(config.get("jumble", "tile")))
+    display.front = layer("front", 2, display.panel_shape).astype(np.float64)
+    display.back = layer("back", 2, display.panel_shape)[1].astype(np.float64)
+    return display
+
+
 def stored_display(result_dir: Path, summary: dict) -> DisplayModel:
-    """The result's display, its parameters ξ the stored float layers: what its ``forward`` showed.
+    """The result's display, its parameters ξ the stored float layers: what its ``forward`` showed (its
+    registry entry's ``restore``).
 
     Raises
     ------
     InputError
-        If the display is not a light-field display, its configuration is incomplete, or a layer file is
-        missing or of another size than the configuration gives.
+        If the display is not a light-field display that can be restored, its configuration is incomplete, or a
+        layer file is missing or of another size than the configuration gives.
     """
     lattice, config, name = _lattice(summary), summary["display_config"], summary.get("display")
-    channels = lattice.channels
+    restore = registry.get(name).get("restore") if name in registry.names() else None
+    if restore is None:
+        restorable = [e.name for e in registry.entries() if e.restore is not None]
+        raise InputError(f"{result_dir}: a {name!r} result; export takes {', '.join(restorable[:-1])} and "
+                         f"{restorable[-1]} results")
+
+    def layer(layer_name: str, subframes: int, shape: tuple[int, int]) -> np.ndarray:
+        return _stored_layer(result_dir, layer_name, subframes, shape, lattice.channels)
+
     try:
-        if name == "dual-layer":
-            from hwdisplay.displays.dual_layer import DualLayerDisplay
-
-            display = DualLayerDisplay(lattice, int(config["rank"]), tuple(config["layer_depths"]),
-                                       float(config["layer_scale"]), dtype=np.dtype(config.get("dtype", "float32")))
-            for layer in ("front", "back"):  # stored (M, pixels, C), held (pixels, M, C)
-                stored = _stored_layer(result_dir, layer, display.rank, display.layer_shape, channels)
-                setattr(display, layer, np.ascontiguousarray(stored.transpose(1, 0, 2), dtype=display.dtype))
-        elif name == "multilayer":
-            from hwdisplay.displays.multilayer import MultilayerDisplay
-
-            display = MultilayerDisplay(lattice, tuple(config["layer_depths"]), float(config["layer_scale"]),
-                                        float(config["min_transmittance"]))
-            stored = [_stored_layer(result_dir, f"layer_{n}", 1, display.stack.shape, channels)[0]
-                      for n in range(display.layer_count)]
-            display.attenuation = -np.log(np.maximum(np.stack(stored).astype(np.float64), np.finfo(np.float32).tiny))
-        elif name == "pixel-sharing":
-            from hwdisplay.displays.pixel_sharing import PixelSharingDisplay
-
-            display = PixelSharingDisplay(lattice, int(config["factor"]), str(config.get("jumble", "tile")))
-            display.front = _stored_layer(result_dir, "front", 2, display.panel_shape, channels).astype(np.float64)
-            display.back = _stored_layer(result_dir, "back", 2, display.panel_shape, channels)[1].astype(np.float64)
-        else:
-            raise InputError(f"{result_dir}: a {name!r} result; export takes dual-layer, multilayer and pixel-sharing "
-                             "results")
+        return restore(lattice, config, layer)
     except InputError:  # a ValueError too, but one that names its cause
         raise
     except (KeyError, TypeError, ValueError) as error:
         raise InputError(f"{result_dir}/result.json: display_config lacks what the {name} display needs "
                          f"({error!r})") from None
-    return display
 
 
 def _row_indices(lattice: RayLattice, row: int) -> np.ndarray:

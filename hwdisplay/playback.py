@@ -17,8 +17,9 @@ from pathlib import Path
 
 import numpy as np
 
+from hwdisplay import registry
 from hwdisplay.drivers.loop import Flip, play
-from hwdisplay.drivers.observer import LayerGeometry, Observer, PerceivedQuality, SharingObserver, perceived_quality
+from hwdisplay.drivers.observer import PerceivedQuality, perceived_quality
 from hwdisplay.drivers.panels import LiveOutput, VirtualOutput
 from hwdisplay.drivers.prototype import Prototype
 from hwdisplay.drivers.sequence import SubframeSequence
@@ -174,27 +175,23 @@ def play_live(sequence: SubframeSequence, prototype: Prototype, frames: int | No
 
 
 def observe(scanned: dict[str, list[np.ndarray]], prototype: Prototype, lattice: RayLattice,
-            display_config: dict, target: Callable[[np.ndarray], np.ndarray]) -> PerceivedQuality:
+            display_config: dict, target: Callable[[np.ndarray], np.ndarray],
+            display: str = "dual-layer") -> PerceivedQuality:
     """The perceived PSNR of every view for the panels showing ``scanned`` (per panel, M read-back images).
 
     Each panel's images are decoded to transmittance with its calibration (the panel it models), then the
-    virtual observer looks through the stack in the order of ``scanned`` (front first, the order of the
-    depths in ``display_config``), or, for a pixel-sharing projector, adds up its time steps.
+    virtual observer of ``display`` (its registry entry's ``observer`` and ``shader``) looks at them: through
+    the stack in the order of ``scanned`` (front first, the order of the depths in ``display_config``), or,
+    for a pixel-sharing projector, adding up its time steps.
     """
     layers = {}
     for name, images in scanned.items():
         spec = prototype.panel(name)
         layers[name] = np.stack([spec.calibration.transmittance(im, im.shape[:2]) for im in images])
-    if "factor" in display_config:  # a pixel-sharing projector: its time steps add up
-        from hwdisplay.displays.pixel_sharing import back_pixel_map
-
-        # (a result.json from before the jumble was configurable used the tiled one)
-        jumble = back_pixel_map(str(display_config.get("jumble", "tile")), lattice.height, lattice.width,
-                                layers["back"].shape[1:3])
-        observer = SharingObserver(lattice, int(display_config["factor"]), layers["front"], layers["back"], jumble)
-    else:
-        observer = Observer(lattice, LayerGeometry.from_config(display_config), list(layers.values()))
-    with observer:
+    entry = registry.get(display)
+    if entry.observer is None:
+        raise InputError(f"the {entry.label} display has no virtual observer")
+    with entry.get("observer")(lattice, display_config, layers, entry.shader) as observer:
         return perceived_quality(observer, target)
 
 
@@ -241,7 +238,7 @@ def virtual_report(result_dir: Path, sequence: SubframeSequence, prototype: Prot
     report = play_virtual(sequence, prototype, frames, clock, record)
     scale = float(summary["target_scale"])
     quality = observe(report.last_frame, prototype, scene.lattice, summary["display_config"],
-                      lambda index: scene.reference(index) * scale)
+                      lambda index: scene.reference(index) * scale, summary["display"])
     record_json = {**quality.summary(), "numpy_psnr_db": summary.get("psnr_db"), "backend": report.backend,
                    "panels": [{"name": p.name, "calibration": p.calibration.describe()} for p in prototype.panels],
                    "timing": report.timing.summary()}

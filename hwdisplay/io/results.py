@@ -35,10 +35,10 @@ from pathlib import Path
 
 import numpy as np
 
+from hwdisplay import registry
 from hwdisplay.animation import Animation
 from hwdisplay.io.images import linear_to_srgb, write_exr, write_exr_parts, write_png
 from hwdisplay.io.outdir import atomic_directory
-from hwdisplay.io.transparencies import write_transparency
 from hwdisplay.plots import convergence_plot, density_plot, perceived_timeline_plot
 from hwdisplay.synthesis import SynthesisResult, json_ready
 from hwdisplay.temporal import DEFAULT_SUBFRAME_HZ
@@ -116,10 +116,9 @@ def write_result(result: SynthesisResult, out: str | Path, print_dpi: float = 60
             warnings.warn(f"views/perceived.exr not written: the perceived light field is "
                           f"{perceived_bytes / 2**30:.1f} GiB of float32, more than {MAX_PERCEIVED_BYTES >> 20} MiB "
                           "(the previews are written)", stacklevel=2)
-        if display.name == "multilayer":  # printed and stacked: print-ready sheets with registration marks
-            (work / "transparencies").mkdir()
-            for n, (name, frames) in enumerate(display.parameters().items()):
-                write_transparency(work / "transparencies" / f"{name}.png", frames[0], print_dpi, print_dots, label=n)
+        own_files = registry.get(display.name).get("files")  # multilayer: print-ready sheets, registration marks
+        if own_files is not None:
+            own_files(display, work, print_dpi=print_dpi, print_dots=print_dots)
         if lat.height == 1:  # a 2D slice: show the epipolar image, views × pixels
             vx, x = np.mgrid[0 : lat.views_x, 0 : lat.width]
             index = lat.index(0, 0, vx.ravel(), 0, x.ravel())

@@ -2,9 +2,10 @@
 
 Three kinds are written (``hwdisplay/io/results.py``, ``hwdisplay/hdr.py``):
 
-* a light-field result (``synth``, ``dryrun``, a frame of an animation): ``display`` one of
-  :data:`LIGHT_FIELD_DISPLAYS`, ``lattice`` (the target's ray lattice), ``display_config`` (the display's
-  configuration; for stacked layers the geometry of :class:`~hwdisplay.displays.layers.LayerStack`, which
+* a light-field result (``synth``, ``dryrun``, a frame of an animation): ``display`` a light-field display
+  of :mod:`hwdisplay.registry`, ``lattice`` (the target's ray lattice), ``display_config`` (the display's
+  configuration, checked by its registry entry's ``geometry``; for stacked layers the geometry of
+  :class:`~hwdisplay.displays.layers.LayerStack`, which
   must be the one its ``layer_depths``, ``layer_scale`` and ``lattice`` give, for pixel sharing the panel
   size its ``factor`` gives), ``scene`` and ``target_scale`` where present;
 * an animation (``animate``): ``display``, ``frames`` and ``display_config`` with its ``rank``, one light-field
@@ -23,10 +24,9 @@ import math
 from pathlib import Path
 from typing import Any
 
+from hwdisplay import registry
 from hwdisplay.errors import InputError
 
-#: The displays of light-field results.
-LIGHT_FIELD_DISPLAYS = ("dual-layer", "multilayer", "pixel-sharing")
 _LATTICE_KEYS = ("frames", "views_y", "views_x", "height", "width", "channels")
 
 
@@ -79,13 +79,13 @@ def _display(record: dict, path: Path, displays: tuple[str, ...]) -> str:
     got = repr(display)[:40]
     if displays == ("hdr",):
         raise InputError(f"{path}: display is {got}, not 'hdr' (play other results with `hwdisplay play`)")
-    hint = " (an HDR result? play it with hwdisplay hdr play)" if display == "hdr" else ""
+    hint = " (an HDR result? play it with hwdisplay hdr play)" if display in registry.names("hdr") else ""
     raise InputError(f"{path}: display is {got}, not one of {', '.join(displays)}{hint}")
 
 
 def _rank(config: dict, path: Path, display: str) -> int:
     rank = config.get("rank")
-    fixed = {"multilayer": 1, "pixel-sharing": 2}.get(display)
+    fixed = registry.get(display).rank
     if not _integer(rank) or (fixed is not None and rank != fixed):
         raise _field(path, "display_config.rank", rank, f"{fixed} for {display}" if fixed else "an integer >= 1")
     return rank
@@ -107,10 +107,9 @@ def check_light_field_record(record: dict, path: Path) -> dict:
         Naming ``path``, the field and its value, where a field is missing, of the wrong type or out of range,
         or the layer geometry is not the one the record's depths, scale and lattice give.
     """
-    from hwdisplay.displays.layers import LayerStack
     from hwdisplay.rays import RayLattice
 
-    display = _display(record, path, LIGHT_FIELD_DISPLAYS)
+    display = _display(record, path, registry.names())
     lattice = record.get("lattice")
     if not isinstance(lattice, dict) or not all(_integer(lattice.get(k)) for k in _LATTICE_KEYS):
         raise _field(path, "lattice", lattice, f"an object of positive integers {', '.join(_LATTICE_KEYS)}")
@@ -125,30 +124,7 @@ def check_light_field_record(record: dict, path: Path) -> dict:
                      "[height, width], two integers >= 1")
     lat = RayLattice(*(lattice[k] for k in ("views_y", "views_x", "height", "width")), frames=lattice["frames"],
                      channels=lattice["channels"])
-    if display == "pixel-sharing":
-        from hwdisplay.displays.pixel_sharing import JUMBLES
-
-        factor = config.get("factor")
-        if not _integer(factor, 2):
-            raise _field(path, "display_config.factor", factor, "an integer >= 2")
-        if "jumble" in config and config["jumble"] not in JUMBLES:
-            raise _field(path, "display_config.jumble", config["jumble"], f"one of {', '.join(JUMBLES)}")
-        expected = {"layer_shape": [-(-lat.height // factor), -(-lat.width // factor)]}
-    else:
-        depths, scale = config.get("layer_depths"), config.get("layer_scale", 1.0)
-        count = 2 if display == "dual-layer" else config.get("layers")
-        if display == "multilayer" and not _integer(count, 2):
-            raise _field(path, "display_config.layers", count, "an integer >= 2")
-        if not (isinstance(depths, list) and len(depths) == count and all(_number(d) for d in depths)):
-            raise _field(path, "display_config.layer_depths", depths, f"a list of {count} finite numbers")
-        if not (_number(scale) and 0 < scale <= 16):
-            raise _field(path, "display_config.layer_scale", scale, "a number in (0, 16]")
-        if not _pair(config.get("margin"), 0):
-            raise _field(path, "display_config.margin", config.get("margin"), "[y, x], two integers >= 0")
-        try:
-            expected = LayerStack(lat, tuple(depths), scale).config()
-        except InputError as error:
-            raise InputError(f"{path}: display_config: {error}") from None
+    expected = registry.get(display).get("geometry")(config, lat, path)
     for key in ("layer_shape", "margin"):
         if key in expected and list(config[key]) != list(expected[key]):
             shown = [f"{v[1]}x{v[0]}" if key == "layer_shape" else str(list(v)) for v in (config[key], expected[key])]
@@ -158,10 +134,61 @@ def check_light_field_record(record: dict, path: Path) -> dict:
 
 
 def layer_names(record: dict) -> list[str]:
-    """The layer names a checked light-field record's display has, front first."""
-    if record["display"] == "multilayer":
-        return [f"layer_{n}" for n in range(record["display_config"]["layers"])]
+    """The layer names a checked light-field record's display has, front first (its registry entry's)."""
+    return list(registry.get(record["display"]).get("layer_names")(record["display_config"]))
+
+
+def front_back(config: dict) -> list[str]:
+    """The layers of a display of two: ``front``, ``back``."""
     return ["front", "back"]
+
+
+def numbered_layers(config: dict) -> list[str]:
+    """The layers of a stack of ``config["layers"]``: ``layer_0`` (the front) to ``layer_{N-1}``."""
+    return [f"layer_{n}" for n in range(config["layers"])]
+
+
+def sharing_geometry(config: dict, lat, path: Path) -> dict:
+    """Check a pixel-sharing ``display_config`` (``factor``, ``jumble``); the panel size its factor gives."""
+    from hwdisplay.displays.pixel_sharing import JUMBLES
+
+    factor = config.get("factor")
+    if not _integer(factor, 2):
+        raise _field(path, "display_config.factor", factor, "an integer >= 2")
+    if "jumble" in config and config["jumble"] not in JUMBLES:
+        raise _field(path, "display_config.jumble", config["jumble"], f"one of {', '.join(JUMBLES)}")
+    return {"layer_shape": [-(-lat.height // factor), -(-lat.width // factor)]}
+
+
+def pair_geometry(config: dict, lat, path: Path) -> dict:
+    """Check the ``display_config`` of two stacked layers (dual-layer); the geometry :func:`layer_geometry` gives."""
+    return layer_geometry(config, lat, path, 2)
+
+
+def stack_geometry(config: dict, lat, path: Path) -> dict:
+    """Check the ``display_config`` of ``layers`` >= 2 stacked layers (multilayer); see :func:`layer_geometry`."""
+    count = config.get("layers")
+    if not _integer(count, 2):
+        raise _field(path, "display_config.layers", count, "an integer >= 2")
+    return layer_geometry(config, lat, path, count)
+
+
+def layer_geometry(config: dict, lat, path: Path, count: int) -> dict:
+    """Check the ``layer_depths`` (``count`` of them), ``layer_scale`` and ``margin`` of a stack of layers over
+    the lattice ``lat``; the geometry they give (:meth:`~hwdisplay.displays.layers.LayerStack.config`)."""
+    from hwdisplay.displays.layers import LayerStack
+
+    depths, scale = config.get("layer_depths"), config.get("layer_scale", 1.0)
+    if not (isinstance(depths, list) and len(depths) == count and all(_number(d) for d in depths)):
+        raise _field(path, "display_config.layer_depths", depths, f"a list of {count} finite numbers")
+    if not (_number(scale) and 0 < scale <= 16):
+        raise _field(path, "display_config.layer_scale", scale, "a number in (0, 16]")
+    if not _pair(config.get("margin"), 0):
+        raise _field(path, "display_config.margin", config.get("margin"), "[y, x], two integers >= 0")
+    try:
+        return LayerStack(lat, tuple(depths), scale).config()
+    except InputError as error:
+        raise InputError(f"{path}: display_config: {error}") from None
 
 
 def check_layer_files(record: dict, path: Path, shapes: dict[str, tuple[int, int]]) -> None:
@@ -192,7 +219,7 @@ def check_animation_record(record: dict, path: Path) -> int:
     InputError
         Naming ``path``, the field and its value.
     """
-    display = _display(record, path, LIGHT_FIELD_DISPLAYS)
+    display = _display(record, path, registry.names())
     frames = record.get("frames")
     if not _integer(frames):
         raise _field(path, "frames", frames, "an integer >= 1")
