@@ -1,35 +1,39 @@
-"""The synthesis loop: Algorithm 2 (adaptive or uniform sampling) and Algorithm 1 (every ray).
+"""Synthesis: Algorithm 2 (adaptive or uniform sampling), Algorithm 1 (every ray), a display's closed-form start.
+
+This module holds the loop's options, its record and :func:`synthesize`; the loop itself, one for stills,
+animation frames and HDR frames alike, is :mod:`hwdisplay.synthesis_loop`, its stopping rules
+:mod:`hwdisplay.stops`.
 
 Algorithm 2 alternates sampling new rays (line 4; :mod:`hwdisplay.sampling`), finding the display
-parameters they touch (line 6; ``DisplayModel.prepare``) and solving the small problem of Eq. 5 on all rays
-sampled so far (line 8; ``DisplayModel.update``). Algorithm 1 renders every ray first and then solves.
+parameters they touch (line 6; ``Solver.set_samples``) and solving the small problem of Eq. 5 on all rays
+sampled so far (line 8; ``Solver.run``, the display's solver of :mod:`hwdisplay.solvers`). Algorithm 1
+renders every ray first and then solves.
 Both are measured the same way: rays rendered (the validation rays included), rays used by the solver,
 a PSNR estimated on a small uniform validation set held out of the solve, and optionally the PSNR against
 the whole target. The target is scaled into the display's range first (the scale is reported).
 A display may first read the whole target in a pre-pass for parameters it fixes outright (pixel sharing's
 low-resolution image); those reads are reported apart, as ``prepass_rays``, not as rendered samples, and
 such a display's PSNR is then measured on the whole target at every iteration instead of estimated (its
-solve takes whole groups of rays, ``DisplayModel.companions``, so validation rays could not stay out).
+solve takes whole groups of rays, ``Solver.companions``, so validation rays could not stay out).
 """
 
 from __future__ import annotations
 
-import time
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
 import numpy as np
 
+from hwdisplay import stops
 from hwdisplay.displays.base import DisplayModel
 from hwdisplay.errors import InputError
-from hwdisplay.memory import check_allocation
-from hwdisplay.metrics import chunked_psnr, psnr_from_mse, psnr_standard_error
-from hwdisplay.progress import Progress
-from hwdisplay.rays import RayStore
 from hwdisplay.sampling import MetropolisSampler, Sampler, StratifiedSampler, UniformSampler
 from hwdisplay.scenes.base import Scene
+from hwdisplay.stops import FULL_TOLERANCE, MIN_RISE_DB, PATIENCE, STOP_WORDS  # noqa: F401 (the loop's rules)
 
-METHODS = ("adaptive", "uniform", "full")
+#: ``greedy`` keeps a display's closed-form start (:class:`~hwdisplay.synthesis_loop.GreedyStart`: the HDR
+#: display's LED levels of Seetzen et al. 2004).
+METHODS = ("adaptive", "uniform", "full", "greedy")
 #: The residual-following samplers of ``adaptive``.
 SAMPLERS = ("metropolis", "stratified")
 EVALUATE = ("none", "final", "every")
@@ -41,21 +45,6 @@ BATCH_MIN, BATCH_MAX = 500, 200_000
 #: lattice would hold more than :data:`MAX_STRATA` strata (the sampler keeps a few numbers per stratum).
 STRATUM = (4, 4, 4, 4)
 MAX_STRATA = 1 << 16
-#: ``full`` stops when an iteration lowers the objective of Eq. 5 by less than this fraction of it (the
-#: default of ``tolerance``). Measured (30 iterations of 20 updates, dual-layer rank 3): on builtin:planes it
-#: stops at iteration 15, 0.038 dB under the 30th, on builtin:slice2d at 17, 0.034 dB under.
-FULL_TOLERANCE = 1.5e-3
-#: ``adaptive`` and ``uniform`` with no budget and no target stop when over the last :data:`PATIENCE`
-#: iterations the validation estimate rose by less than the standard error of that rise, or by less than
-#: :data:`MIN_RISE_DB` (with the default batch, what rendering 3 % more of the rays still buys).
-PATIENCE = 3
-MIN_RISE_DB = 0.1
-#: Why a run stopped (``stop_reason``) that is not reaching ``--target-psnr``, in words for the summary line.
-STOP_WORDS = {"ray-budget": "the ray budget was spent", "sample-budget": "the sample budget was reached",
-              "time-budget": "the time budget ran out", "max-iterations": "--max-iterations ran out",
-              "converged": "it stopped improving"}
-
-
 @dataclass
 class SynthesisOptions:
     """Knobs of the synthesis loop; each trades speed for accuracy.
@@ -64,7 +53,8 @@ class SynthesisOptions:
     ----------
     method
         ``adaptive`` (Algorithm 2 with a sampler that follows the residual), ``uniform`` (Algorithm 2 with
-        uniform samples: the ablation) or ``full`` (Algorithm 1: every ray).
+        uniform samples: the ablation), ``full`` (Algorithm 1: every ray) or ``greedy`` (every ray read, no
+        solve: the display's closed-form start, where it has one, e.g. HDR's Seetzen et al. 2004).
     sampler
         ``adaptive``'s sampler: ``metropolis``, the Metropolis–Hastings chains of Algorithm 3
         (:class:`~hwdisplay.sampling.MetropolisSampler`), or ``stratified``, residual-driven stratified
@@ -112,7 +102,7 @@ class SynthesisOptions:
         ``stratified``: α, the share of each iteration's rays allocated to the strata by size alone.
     record_rejected
         Solve on every rendered ray, rejected proposals included (``False``: accepted moves only, as in
-        Algorithm 3, line 10); ``None``: the display's choice (``DisplayModel.records_rejected``).
+        Algorithm 3, line 10); ``None``: the display's solver's choice (``Solver.records_rejected``).
     validation_rays
         Size of the held-out uniform validation set; ``None`` picks 1 % of the lattice, 256 to 16384.
     evaluate
@@ -145,46 +135,52 @@ class SynthesisOptions:
     seed: int = 0
 
     def check(self) -> None:
-        """Raise ``InputError`` naming the option that makes no sense."""
+        """Raise ``InputError`` naming the field (and its value) that makes no sense."""
         if self.method not in METHODS:
-            raise InputError(f"--method must be one of {', '.join(METHODS)}, got {self.method!r}")
+            raise InputError(f"method must be one of {', '.join(METHODS)}, got {self.method!r}", field="method")
         if self.sampler is not None and self.sampler not in SAMPLERS:
-            raise InputError(f"--sampler must be one of {', '.join(SAMPLERS)}, got {self.sampler!r}")
+            raise InputError(f"sampler must be one of {', '.join(SAMPLERS)}, got {self.sampler!r}", field="sampler")
         if self.sampler not in (None, "metropolis") and self.method != "adaptive":
-            raise InputError(f"--sampler {self.sampler} is adaptive's sampler; --method {self.method} has its own")
+            raise InputError(f"sampler {self.sampler} is adaptive's sampler; method {self.method} has its own",
+                             field=("sampler", "method"))
         strata = STRATUM if self.strata is None else self.strata
         if len(strata) != 4 or not all(isinstance(v, (int, np.integer)) and v >= 1 for v in strata):
-            raise InputError(f"--strata must be 4 positive integers VIEW_Y,VIEW_X,Y,X, got {self.strata!r}")
+            raise InputError(f"strata must be 4 positive integers VIEW_Y,VIEW_X,Y,X, got {self.strata!r}",
+                             field="strata")
         MetropolisSampler.check(self.epsilon, self.sigma, self.restart_below, self.temper)  # whichever sampler runs
         if not 0 <= self.uniform_share <= 1:
-            raise InputError(f"--uniform-share must be in [0, 1], got {self.uniform_share}")
+            raise InputError(f"uniform_share must be in [0, 1], got {self.uniform_share}", field="uniform_share")
         if self.evaluate not in EVALUATE:
-            raise InputError(f"evaluate must be one of {', '.join(EVALUATE)}, got {self.evaluate!r}")
+            raise InputError(f"evaluate must be one of {', '.join(EVALUATE)}, got {self.evaluate!r}", field="evaluate")
         for name in ("samples_per_iteration", "chain_length", "solver_iterations", "max_iterations"):
             value = getattr(self, name)
             if value is None and name == "samples_per_iteration":
                 continue
             if not isinstance(value, (int, np.integer)) or value < 1:
-                raise InputError(f"--{name.replace('_', '-')} must be a positive integer, got {value!r}")
+                raise InputError(f"{name} must be a positive integer, got {value!r}", field=name)
         if not (np.isfinite(self.tolerance) and 0 <= self.tolerance < 1):
-            raise InputError(f"--tolerance must be in [0, 1), got {self.tolerance}")
+            raise InputError(f"tolerance must be in [0, 1), got {self.tolerance}", field="tolerance")
         if self.target_psnr is not None and not np.isfinite(self.target_psnr):
-            raise InputError(f"--target-psnr must be a finite number of dB, got {self.target_psnr}")
+            raise InputError(f"target_psnr must be a finite number of dB, got {self.target_psnr}",
+                             field="target_psnr")
         if self.ray_budget is not None and not 0 < self.ray_budget <= 1:
-            raise InputError(f"--ray-budget is a fraction of the rays in (0, 1], got {self.ray_budget}")
+            raise InputError(f"ray_budget is a fraction of the rays in (0, 1], got {self.ray_budget}",
+                             field="ray_budget")
         if self.sample_budget is not None and not 0 < self.sample_budget <= 1:
-            raise InputError(f"--sample-budget is a fraction of the rays in (0, 1], got {self.sample_budget}")
+            raise InputError(f"sample_budget is a fraction of the rays in (0, 1], got {self.sample_budget}",
+                             field="sample_budget")
         if self.time_budget is not None and not self.time_budget > 0:
-            raise InputError(f"--time-budget must be > 0 seconds, got {self.time_budget}")
+            raise InputError(f"time_budget must be > 0 seconds, got {self.time_budget}", field="time_budget")
         if self.validation_rays is not None and self.validation_rays < 0:
-            raise InputError(f"--validation-rays must be >= 0, got {self.validation_rays}")
+            raise InputError(f"validation_rays must be >= 0, got {self.validation_rays}", field="validation_rays")
         if self.target_psnr is not None and self.validation_rays is not None and self.validation_rays < 2:
-            raise InputError(f"--target-psnr needs at least 2 validation rays to estimate PSNR on, got "
-                             f"--validation-rays {self.validation_rays}")
-        if self.method == "full" and (self.ray_budget is not None or self.sample_budget is not None):
-            raise InputError("--ray-budget and --sample-budget apply to adaptive and uniform; full renders every ray")
+            raise InputError(f"target_psnr needs at least 2 validation rays to estimate PSNR on, got "
+                             f"validation_rays {self.validation_rays}", field=("target_psnr", "validation_rays"))
+        if self.method in stops.EVERY_RAY and (self.ray_budget is not None or self.sample_budget is not None):
+            raise InputError("ray_budget and sample_budget apply to adaptive and uniform; "
+                             f"{self.method} renders every ray", field=("ray_budget", "sample_budget"))
         if not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
-            raise InputError(f"--seed must be an integer >= 0, got {self.seed!r}")
+            raise InputError(f"seed must be an integer >= 0, got {self.seed!r}", field="seed")
 
 
 @dataclass
@@ -228,7 +224,7 @@ class SynthesisResult:
     render_s: float = 0.0
     sample_s: float = 0.0
     optimize_s: float = 0.0
-    #: Rays the display read in a pre-pass over the whole target (``DisplayModel.prepass``), and its time.
+    #: Rays the display read in a pre-pass over the whole target (``Solver.prepass``), and its time.
     prepass_rays: int = 0
     prepass_s: float = 0.0
     stop_reason: str = ""
@@ -313,7 +309,9 @@ def json_ready(value: Any) -> Any:
     return value
 
 
-def _validation_size(options: SynthesisOptions, total: int) -> int:
+def validation_size(options: SynthesisOptions, total: int) -> int:
+    """The size of the held-out validation set of a lattice of ``total`` rays: ``options.validation_rays``, or
+    1 % of the rays, between 256 (a quarter of the rays at most) and 16384."""
     if options.validation_rays is not None:
         return min(options.validation_rays, total)
     return int(min(max(total // 100, min(256, total // 4)), 16384))
@@ -339,7 +337,7 @@ def resolve(options: SynthesisOptions, display: DisplayModel, total: int) -> Syn
     """``options`` with the choices left to the run made: the sampler (``stratified`` where ``display``
     weights its samples, else ``metropolis``), the batch (:func:`default_batch` of ``total`` rays) and the
     strata (:func:`default_strata`)."""
-    sampler = options.sampler or ("stratified" if options.method == "adaptive" and display.weighted
+    sampler = options.sampler or ("stratified" if options.method == "adaptive" and display.solver.weighted
                                   else "metropolis")
     batch = options.samples_per_iteration or default_batch(total)
     return replace(options, sampler=sampler, samples_per_iteration=batch,
@@ -352,15 +350,16 @@ def make_sampler(options: SynthesisOptions, scene: Scene, display: DisplayModel,
     chain_length``, at most one per ray of the lattice or of the ``budget``."""
     options = resolve(options, display, scene.lattice.size)
     if options.method == "adaptive" and options.sampler == "stratified":
-        if not display.weighted:
-            raise InputError(f"--sampler stratified weights the samples in the solve, which the {display.name} "
-                             "display does not do; use dual-layer or multilayer, or --sampler metropolis")
+        if not display.solver.weighted:
+            raise InputError(f"sampler stratified weights the samples in the solve, which the {display.name} "
+                             "display does not do; use dual-layer or multilayer, or sampler metropolis",
+                             field=("sampler", "sampler"))
         return StratifiedSampler(scene.lattice, options.samples_per_iteration, scene.cache.contains,
                                  (1, *options.strata), options.uniform_share, seed=options.seed)
     if options.method == "adaptive":
         cap = scene.lattice.size if budget is None else min(budget, scene.lattice.size)
         chains = max(1, min(options.samples_per_iteration // options.chain_length, cap))
-        record = display.records_rejected if options.record_rejected is None else options.record_rejected
+        record = display.solver.records_rejected if options.record_rejected is None else options.record_rejected
         return MetropolisSampler(scene.lattice, chains, options.chain_length, options.epsilon, options.sigma,
                                  options.restart_below, options.temper, record,
                                  seed=options.seed)
@@ -370,7 +369,8 @@ def make_sampler(options: SynthesisOptions, scene: Scene, display: DisplayModel,
 
 def synthesize(scene: Scene, display: DisplayModel, options: SynthesisOptions,
                progress: bool = False) -> SynthesisResult:
-    """Run Algorithm 2 (``adaptive``/``uniform``) or Algorithm 1 (``full``) until a stopping rule fires.
+    """Run Algorithm 2 (``adaptive``/``uniform``), Algorithm 1 (``full``) or a display's closed-form start
+    (``greedy``) until a stopping rule fires (:class:`~hwdisplay.synthesis_loop.SynthesisLoop`).
 
     Parameters
     ----------
@@ -387,163 +387,7 @@ def synthesize(scene: Scene, display: DisplayModel, options: SynthesisOptions,
     -------
     SynthesisResult
     """
+    from hwdisplay.synthesis_loop import LOOPS  # the loop's module builds on this one's options and record
+
     options.check()
-    if display.lattice != scene.lattice:
-        raise InputError("the display model was made for another lattice than the scene's")
-    start = time.perf_counter()
-    lattice = scene.lattice
-    total = lattice.size
-    options = resolve(options, display, total)
-    if options.method == "full":  # Algorithm 1 takes every ray: the render cache and the sample set hold them all
-        check_allocation(f"--method full on a lattice of {total} rays x {lattice.channels} channels",
-                         2 * RayStore.merge_bytes(total, lattice.channels))
-    budget = total if options.ray_budget is None else int(np.floor(options.ray_budget * total))
-
-    validation = UniformSampler(lattice, 1, scene.cache.contains, seed=options.seed + 1).draw(
-        _validation_size(options, total))
-    validation_raw = scene.render(validation)
-    peak = scene.peak()
-    if peak is None:
-        peak = float(np.quantile(validation_raw, 0.999)) if validation_raw.size else 1.0
-    scale = display.target_scale(peak)
-    validation_target = validation_raw * scale
-    tick = time.perf_counter()
-    prepass_rays = display.prepass(lattice.chunks(), lambda i: scene.reference(i) * scale)
-    prepass_s = time.perf_counter() - tick
-
-    def residual(index: np.ndarray) -> np.ndarray:
-        return display.penalty(scene.render(index) * scale, display.forward(index))
-
-    def full_psnr() -> float:
-        return chunked_psnr(lattice.chunks(), display.forward, lambda i: scene.reference(i) * scale,
-                            display.psnr_peak, display.squared_error)
-
-    # a display that read the whole target in its pre-pass is measured on all of it: exact, at no rendering
-    # cost, and free of the bias of validation rays that a solve on whole groups of rays takes in
-    exact = prepass_rays >= total
-    if options.method != "full" and not exact and _validation_size(options, total) >= budget:  # as asked for,
-        # however many rays a choice made before the run (hwdisplay.selection) left to draw them from
-        raise InputError(f"the ray budget ({budget} of {total} rays) leaves nothing to solve on beyond the "
-                         f"{_validation_size(options, total)} validation rays: raise --ray-budget or lower "
-                         "--validation-rays")
-
-    def estimate_psnr() -> tuple[float, float]:
-        if exact:
-            error = display.total_error(samples.keys, samples.values)
-            if error is None:
-                return full_psnr(), 0.0
-            return psnr_from_mse(error / (total * lattice.channels), display.psnr_peak), 0.0
-        if not validation.size:
-            return float("nan"), float("nan")
-        error = display.squared_error(display.forward(validation), validation_target)
-        errors.append(error.reshape(error.shape[0], -1).mean(axis=1))
-        return psnr_from_mse(float(np.mean(error)), display.psnr_peak), psnr_standard_error(error)
-
-    sampler = make_sampler(options, scene, display, budget)
-    samples = RayStore(lattice.channels)
-    result = SynthesisResult(display, scene, options, scale, samples.keys, validation, prepass_rays=prepass_rays,
-                             prepass_s=prepass_s)
-    bar = Progress(options.max_iterations, f"{display.name}/{options.method}", enabled=progress)
-    sample_s = optimize_s = 0.0
-    design, objective, errors = None, [], []  # the objective of full's solves; per-ray validation errors
-    try:
-        for k in range(1, options.max_iterations + 1):
-            # Algorithm 2, line 4 (or Algorithm 1, line 2): new samples, rendered and added to the set
-            tick, render_before = time.perf_counter(), scene.render_s
-            acceptance, restarts, exhausted = 1.0, 0, False
-            if options.method == "full":
-                if k == 1:
-                    for index in lattice.chunks():
-                        samples.add(index, scene.render(index) * scale)
-            else:
-                batch = sampler.sample(residual, budget - scene.rays_rendered)
-                proposed = batch.index
-                if k == 1:
-                    known = display.initial_samples()
-                    fresh = ~scene.cache.contains(known)  # rays rendered before (a choice's) cost nothing more
-                    proposed = np.concatenate([known[~fresh], known[fresh][:max(budget - scene.rays_rendered
-                                                                               - proposed.size, 0)], proposed])
-                # validation rays stay out of the solve, unless the display solves whole groups of rays
-                groups = display.companions(proposed)
-                new = np.unique(proposed[~np.isin(proposed, validation)] if groups is None else groups)
-                new = new[~samples.contains(new)]
-                samples.add(new, scene.render(new) * scale)
-                acceptance, restarts = batch.acceptance, batch.restarts
-                exhausted = batch.proposals == 0  # the budget affords no further proposal
-            samples.flush()
-            sample_s += time.perf_counter() - tick - (scene.render_s - render_before)
-
-            # lines 6 and 8: the parameters the set touches, and the small solve on them
-            tick = time.perf_counter()
-            if samples.keys.size:
-                if design is None or options.method != "full":  # full's sample set is the same after k = 1
-                    design = display.prepare(samples.keys, sampler.weights(samples.keys))
-                display.update(design, samples.values, options.solver_iterations)
-                if options.method == "full":
-                    objective.append(display.objective(design, samples.values))
-            optimize_s += time.perf_counter() - tick
-
-            estimate, estimate_se = estimate_psnr()
-            true_psnr = estimate if exact else full_psnr() if options.evaluate == "every" else None
-            result.history.append(Iteration(k, scene.rays_rendered, samples.keys.size, estimate, true_psnr,
-                                            time.perf_counter() - start, acceptance, restarts, estimate_se,
-                                            objective[-1] if objective else float("nan")))
-            bar.update(k, f"rays {100 * scene.rays_rendered / total:5.2f}%  PSNR~ {estimate:6.2f} dB")
-            reason = "ray-budget" if exhausted else _stop_reason(
-                options, estimate, scene.rays_rendered, samples.keys.size, budget, total, time.perf_counter() - start)
-            reason = reason or _converged(options, objective, errors)
-            del errors[:-PATIENCE - 1]
-            if reason:
-                result.stop_reason = reason
-                break
-        else:
-            result.stop_reason = "max-iterations"
-    finally:
-        bar.close()
-    result.sample_index = samples.keys
-    result.sample_s, result.optimize_s, result.render_s = sample_s, optimize_s, scene.render_s
-    if (options.evaluate == "every" or exact) and result.history:
-        result.psnr_db = result.history[-1].psnr_db
-    elif options.evaluate == "final":
-        result.psnr_db = full_psnr()
-    if options.evaluate != "none" or exact:  # display-specific measures
-        result.evaluation = display.evaluation(lambda i: scene.reference(i) * scale)
-    result.wall_s = time.perf_counter() - start
-    return result
-
-
-def _stop_reason(options: SynthesisOptions, estimate: float, rendered: int, used: int, budget: int, total: int,
-                 elapsed: float) -> str:
-    if options.target_psnr is not None and estimate >= options.target_psnr:
-        return "target-psnr"
-    if options.method != "full" and rendered >= min(budget, total):
-        return "ray-budget"
-    if options.method != "full" and options.sample_budget is not None and used >= options.sample_budget * total:
-        return "sample-budget"
-    if options.time_budget is not None and elapsed >= options.time_budget:
-        return "time-budget"
-    return ""
-
-
-def _converged(options: SynthesisOptions, objective: list[float], errors: list[np.ndarray]) -> str:
-    """``converged`` when the run has stopped improving, else ``""``.
-
-    ``full``: the last iteration lowered the objective of Eq. 5 (on all rays) by less than
-    ``options.tolerance`` of its value. ``adaptive`` and ``uniform`` with no ray, sample or time budget and
-    no target: over the last :data:`PATIENCE` iterations the squared error on the validation rays (``errors``,
-    per ray, one array per iteration) fell by less than the standard error of that fall (paired, ray by
-    ray: the set is fixed, so what the estimate gained is measured against the noise of the gain itself),
-    or the estimate rose by less than :data:`MIN_RISE_DB`. A budget or a target is the user's own rule and
-    replaces this one; a run with no validation rays (or measured exactly, on the whole target) has only
-    ``--max-iterations``.
-    """
-    if options.method == "full":
-        return "converged" if len(objective) >= 2 and objective[-2] - objective[-1] < options.tolerance * abs(
-            objective[-2]) else ""
-    if any(v is not None for v in (options.ray_budget, options.sample_budget, options.time_budget,
-                                   options.target_psnr)) or len(errors) <= PATIENCE or errors[-1].size < 2:
-        return ""
-    before, now = errors[-1 - PATIENCE], errors[-1]
-    fall = before - now
-    rise_db = 10 * np.log10(before.mean() / now.mean()) if now.mean() > 0 else np.inf
-    return "converged" if fall.mean() < fall.std(ddof=1) / np.sqrt(fall.size) or rise_db < MIN_RISE_DB else ""
+    return LOOPS[options.method](scene, display, options, progress).run()

@@ -1,0 +1,72 @@
+"""The stopping rules of the synthesis loop (:mod:`hwdisplay.synthesis`): budgets, a target PSNR, convergence.
+
+A run stops at the first rule that fires after an iteration: the target PSNR reached by the validation
+estimate, the ray, sample or time budget spent (:func:`stop_reason`), or, with none of those given, the run
+no longer improving (:func:`converged`); else after ``max_iterations``. Why it stopped is recorded as
+``stop_reason`` (one of :data:`STOP_WORDS` or ``target-psnr``).
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from hwdisplay.synthesis import SynthesisOptions
+
+#: ``full`` stops when an iteration lowers the objective of Eq. 5 by less than this fraction of it (the
+#: default of ``tolerance``). Measured (30 iterations of 20 updates, dual-layer rank 3): on builtin:planes it
+#: stops at iteration 15, 0.038 dB under the 30th, on builtin:slice2d at 17, 0.034 dB under.
+FULL_TOLERANCE = 1.5e-3
+#: ``adaptive`` and ``uniform`` with no budget and no target stop when over the last :data:`PATIENCE`
+#: iterations the validation estimate rose by less than the standard error of that rise, or by less than
+#: :data:`MIN_RISE_DB` (with the default batch, what rendering 3 % more of the rays still buys).
+PATIENCE = 3
+MIN_RISE_DB = 0.1
+#: Why a run stopped (``stop_reason``) that is not reaching ``--target-psnr``, in words for the summary line.
+STOP_WORDS = {"ray-budget": "the ray budget was spent", "sample-budget": "the sample budget was reached",
+              "time-budget": "the time budget ran out", "max-iterations": "--max-iterations ran out",
+              "converged": "it stopped improving", "closed-form": "the method has no iterations to run"}
+#: The methods that render every ray and so take no ray or sample budget.
+EVERY_RAY = ("full", "greedy")
+
+
+def stop_reason(options: SynthesisOptions, estimate: float, rendered: int, used: int, budget: int, total: int,
+                elapsed: float) -> str:
+    """The user's rule that fires after an iteration, else ``""``: ``target-psnr`` (the validation estimate
+    reached ``target_psnr``), ``ray-budget`` (``rendered`` reached the ``budget`` of the ``total`` rays),
+    ``sample-budget`` (the sample set holds ``used`` rays, ``sample_budget`` of them) or ``time-budget``."""
+    if options.target_psnr is not None and estimate >= options.target_psnr:
+        return "target-psnr"
+    if options.method not in EVERY_RAY and rendered >= min(budget, total):
+        return "ray-budget"
+    if options.method not in EVERY_RAY and options.sample_budget is not None and used >= options.sample_budget * total:
+        return "sample-budget"
+    if options.time_budget is not None and elapsed >= options.time_budget:
+        return "time-budget"
+    return ""
+
+
+def converged(options: SynthesisOptions, objective: list[float], errors: list[np.ndarray]) -> str:
+    """``converged`` when the run has stopped improving, else ``""``.
+
+    ``full``: the last iteration lowered the objective of Eq. 5 (on all rays) by less than
+    ``options.tolerance`` of its value. ``adaptive`` and ``uniform`` with no ray, sample or time budget and
+    no target: over the last :data:`PATIENCE` iterations the squared error on the validation rays (``errors``,
+    per ray, one array per iteration) fell by less than the standard error of that fall (paired, ray by
+    ray: the set is fixed, so what the estimate gained is measured against the noise of the gain itself),
+    or the estimate rose by less than :data:`MIN_RISE_DB`. A budget or a target is the user's own rule and
+    replaces this one; a run with no validation rays (or measured exactly, on the whole target) has only
+    ``--max-iterations``.
+    """
+    if options.method == "full":
+        return "converged" if len(objective) >= 2 and objective[-2] - objective[-1] < options.tolerance * abs(
+            objective[-2]) else ""
+    if any(v is not None for v in (options.ray_budget, options.sample_budget, options.time_budget,
+                                   options.target_psnr)) or len(errors) <= PATIENCE or errors[-1].size < 2:
+        return ""
+    before, now = errors[-1 - PATIENCE], errors[-1]
+    fall = before - now
+    rise_db = 10 * np.log10(before.mean() / now.mean()) if now.mean() > 0 else np.inf
+    return "converged" if fall.mean() < fall.std(ddof=1) / np.sqrt(fall.size) or rise_db < MIN_RISE_DB else ""
