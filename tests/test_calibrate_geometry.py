@@ -98,3 +98,43 @@ def test_a_board_not_found_names_the_panel_and_the_markers_seen(tmp_path):
         calibrate_geometry(bench, prototype)
     message = str(caught.value)
     assert "panel 'front'" in message and "of its 44 markers seen" in message and "\n" not in message
+
+
+def test_calibrate_command_writes_the_profile_play_reads(tmp_path, capsys):
+    from hwdisplay.cli import main
+
+    quick = RIG.replace("[640, 480]", "[480, 360]").replace("1400.0", "1050.0").replace("supersample = 4",
+                                                                                       "supersample = 3")
+    proto, rig = write(tmp_path, quick)
+    out = tmp_path / "lab" / "profile.toml"
+    out.parent.mkdir()
+    assert main(["calibrate", "--prototype", str(proto), "--camera", f"virtual:{rig}", "--out", str(out),
+                 "--keep-captures"]) == 0
+    assert "wrote" in capsys.readouterr().out
+    report = json.loads(out.with_suffix(".report.json").read_text())
+    assert report["geometry"]["reprojection_px"] < 0.5 and report["steps"] == ["geometry"]
+    assert (tmp_path / "lab" / "profile-captures" / "geometry-back.png").is_file()
+    # the prototype, pointed at the profile, now warps the back panel by the measured M
+    (tmp_path / "calibrated.toml").write_text(f'calibration = "lab/profile.toml"\n{PROTOTYPE}')
+    calibrated = load_prototype(tmp_path / "calibrated.toml")
+    truth = VirtualCamera(rig).rig.truth("back").misplacement((320, 240))
+    assert corner_distance(calibrated.panel("back").calibration.homography, truth, (320, 240)) < 0.4
+    assert calibrated.panel("front").calibration.identity_warp
+
+
+def test_calibrate_command_refuses_a_camera_it_cannot_open_before_showing_anything(tmp_path, capsys, monkeypatch):
+    from hwdisplay.drivers.cameras import bench
+
+    from hwdisplay.cli import main
+
+    proto, _ = write(tmp_path)
+    shown = []
+    monkeypatch.setattr(bench, "VirtualOutput", lambda *a, **k: shown.append(a))
+    status = main(["calibrate", "--prototype", str(proto), "--camera", "uvc:97", "--virtual", "--out",
+                   str(tmp_path / "p.toml")])
+    err = capsys.readouterr().err
+    assert status == 1 and "device error" in err and "uvc:97: cannot be opened" in err
+    assert shown == [] and not (tmp_path / "p.toml").exists()
+    assert main(["calibrate", "--prototype", str(proto), "--camera", "uvc:0", "--steps", "geometry,response",
+                 "--out", str(tmp_path / "p.toml")]) == 2
+    assert "response step(s) are not built yet" in capsys.readouterr().err

@@ -1,0 +1,100 @@
+"""What ``hwdisplay calibrate`` writes: the profile ``play`` reads, its report, and the captures it used.
+
+The profile is the format of ``drivers/calibration.py`` (one table per panel; the geometry step writes
+``homography``); the report (``PROFILE.report.json``) holds the pose, reprojection errors and residuals; with
+``keep_captures`` the captures go to ``PROFILE-captures/NAME.png`` (16-bit, linear).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import re
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hwdisplay.calibrate.geometry import GeometryResult, calibrate_geometry
+from hwdisplay.drivers.calibration import PanelCalibration
+from hwdisplay.drivers.cameras import Camera
+from hwdisplay.drivers.cameras.bench import Bench
+from hwdisplay.drivers.prototype import Prototype
+from hwdisplay.errors import InputError
+from hwdisplay.io.png import write_png_levels
+
+STEPS = ("geometry", "response", "backlight")
+BUILT = ("geometry",)
+
+
+def toml_value(value: Any) -> str:
+    """``value`` (a number, string, bool or nested list of them) as TOML."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int | np.integer):
+        return str(int(value))
+    if isinstance(value, float | np.floating):
+        if not math.isfinite(value):
+            raise ValueError(f"TOML profile: {value} is not finite")
+        return repr(float(value))
+    if isinstance(value, str):
+        return json.dumps(value)
+    if isinstance(value, list | tuple | np.ndarray):
+        return "[" + ", ".join(toml_value(v) for v in value) + "]"
+    raise TypeError(f"TOML profile: cannot write {type(value).__name__}")
+
+
+def write_profile(path: Path, tables: dict[str, dict[str, Any]], comment: str) -> None:
+    """Write a profile: ``comment`` lines, then one ``[panel]`` table per name."""
+    lines = [f"# {line}" for line in comment.splitlines()]
+    for name, table in tables.items():
+        lines += ["", f"[{name}]" if re.fullmatch(r"[A-Za-z0-9_-]+", name) else f"[{json.dumps(name)}]"]
+        lines += [f"{key} = {toml_value(value)}" for key, value in table.items()]
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+
+
+def parse_steps(text: str) -> tuple[str, ...]:
+    """``--steps``: a comma-separated subset of :data:`STEPS`, of those built so far."""
+    steps = tuple(s.strip() for s in text.split(",") if s.strip())
+    unknown = [s for s in steps if s not in STEPS]
+    if not steps or unknown:
+        raise InputError(f"--steps {text!r}: expected a comma-separated list of {', '.join(STEPS)}")
+    missing = [s for s in steps if s not in BUILT]
+    if missing:
+        raise InputError(f"--steps: the {', '.join(missing)} step(s) are not built yet (have {', '.join(BUILT)})")
+    return steps
+
+
+def uncalibrated(prototype: Prototype) -> Prototype:
+    """The prototype with every panel's calibration the identity (what a calibration measures through)."""
+    panels = [dataclasses.replace(p, calibration=PanelCalibration(bits=p.bit_depth)) for p in prototype.panels]
+    return dataclasses.replace(prototype, panels=panels)
+
+
+def keep(captures: dict[str, np.ndarray], folder: Path) -> None:
+    """Write the captures as 16-bit linear PNGs ``folder/NAME.png``."""
+    folder.mkdir(parents=True, exist_ok=True)
+    for name, image in captures.items():
+        levels = np.rint(np.clip(image, 0.0, 1.0) * 65535).astype(np.uint16)
+        write_png_levels(folder / f"{name}.png", levels, linear=True)
+
+
+def calibrate(prototype: Prototype, camera: Camera, out: Path, steps: tuple[str, ...] = BUILT,
+              virtual: bool = False, keep_captures: bool = False, square_px: int | None = None) -> GeometryResult:
+    """Run the calibration ``steps`` on ``prototype`` seen by ``camera``; write the profile ``out``, its report
+    and (``keep_captures``) the captures. The camera is opened before any pattern is shown."""
+    measured = uncalibrated(prototype)
+    with Bench(measured, camera, virtual=virtual) as bench:
+        geometry = calibrate_geometry(bench, measured, square_px)
+    tables = {name: {"homography": g.homography.tolist()} for name, g in geometry.panels.items()}
+    write_profile(out, tables, f"hwdisplay calibrate --steps {','.join(steps)} of {prototype.source}, camera "
+                               f"{camera.spec}\nhomography: panel pixel -> layer pixel (drivers/calibration.py)")
+    report = {"prototype": str(prototype.source), "camera": camera.spec, "steps": list(steps),
+              "geometry": geometry.report()}
+    if keep_captures:
+        folder = out.with_name(f"{out.stem}-captures")
+        keep(geometry.captures, folder)
+        report["captures"] = str(folder)
+    out.with_suffix(".report.json").write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
+    return geometry
