@@ -7,6 +7,12 @@ A prototype is a TOML file (an annotated example: ``calibration/example-prototyp
                                # "windows": one window per panel, vsync on the last one only
     calibration = "lab-profile.toml"   # optional, relative to this file (drivers/calibration.py)
 
+    [viewing]                  # optional: the geometry of synthesis for this prototype (hwdisplay/geometry.py)
+    viewer_distance_mm = 500.0 # the viewer's distance from the front panel (default 500)
+    fov_x_deg = 10.0           # the field of view the views span, horizontally and vertically (default 10, 10)
+    fov_y_deg = 10.0
+    display_plane_mm = 3.0     # the plane of disparity 0, as a position_mm (default: midway front to back)
+
     [[panels]]                 # front to back
     name = "front"             # which layer of a result it shows (front, back, …)
     monitor = "DP-1"           # monitor name, or its index in `hwdisplay monitors`
@@ -58,6 +64,7 @@ from hwdisplay.drivers.backlight.protocol import MAX_LEDS, PROTOCOLS
 from hwdisplay.drivers.calibration import PanelCalibration, calibration_from_table, load_profile
 
 from hwdisplay.errors import InputError
+from hwdisplay.geometry import Viewing, viewing_from_table
 from hwdisplay.io.config import read_csv, read_toml
 from hwdisplay.memory import check_allocation
 
@@ -69,7 +76,7 @@ _BACKLIGHT_KEYS = {"url", "protocol", "baudrate", "leds", "led_count", "position
 PANEL_BYTES_PER_PIXEL = 3 * (2 + 4 + 8 + 8)
 _PANEL_KEYS = {"name", "monitor", "resolution", "refresh_hz", "bit_depth", "pixel_pitch_mm", "position_mm",
                "fullscreen", "window_position"}
-_TOP_KEYS = {"name", "layout", "calibration", "panels", "backlight"}
+_TOP_KEYS = {"name", "layout", "calibration", "panels", "backlight", "viewing"}
 
 
 @dataclass
@@ -215,13 +222,15 @@ class BacklightSpec:
 
 @dataclass
 class Prototype:
-    """A display prototype: its panels, front to back, and how they are laid out on the desktop."""
+    """A display prototype: its panels, front to back, how they are laid out on the desktop, and where they are
+    seen from (``viewing``)."""
 
     panels: list[PanelSpec]
     name: str = "prototype"
     layout: str = "span"
     backlight: BacklightSpec | None = None
     source: Path | None = None
+    viewing: Viewing = field(default_factory=Viewing)
 
     @property
     def refresh_hz(self) -> float:
@@ -262,8 +271,8 @@ class Prototype:
             h, w = layer_shapes[p.name]
             if (w, h) != p.resolution:
                 raise InputError(f"{where}: panel {p.name!r} is {p.width}x{p.height} but the result's "
-                                 f"{p.name} layer is {w}x{h} (synthesize for the panel, e.g. with "
-                                 "--layer-scale, or fix resolution)")
+                                 f"{p.name} layer is {w}x{h} (synthesize for the panels with "
+                                 "--prototype, or fix resolution)")
         unshown = [name for name in layer_shapes if name not in {p.name for p in self.panels}]
         if unshown:
             raise InputError(f"{where}: no panel shows the result's layer(s) {', '.join(unshown)} (its panels: "
@@ -479,4 +488,4 @@ def load_prototype(path: str | Path) -> Prototype:
                          f"{sorted(rates)} Hz")
     backlight = _backlight(data["backlight"], path, panels) if "backlight" in data else None
     return Prototype(panels, name=str(data.get("name", path.stem)), layout=layout, backlight=backlight,
-                     source=path)
+                     source=path, viewing=viewing_from_table(data.get("viewing"), str(path)))

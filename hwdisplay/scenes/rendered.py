@@ -60,6 +60,7 @@ OPTIONS = {
     "spp": (int, 16, "samples per ray"),
     "fov": (float, None, "horizontal field of view of the central view in degrees (default: the sensor's, else 40)"),
     "baseline": (float, None, "scene units between neighbouring views (default: focus / 100)"),
+    "view_slope": (float, None, "baseline / focus, the slope between neighbouring views (set by --prototype)"),
     "focus": (float, None, "distance of the display plane from the views' plane in scene units (default: the median "
                            "first-hit depth of the central view)"),
     "seed": (int, 0, "seed of the rays' random streams"),
@@ -273,6 +274,8 @@ def _parse(options: dict[str, str], spec: str) -> dict[str, float | int | None]:
         values[key] = value
     if values["spp"] > MAX_SPP:
         raise InputError(f"--scene {spec}: option spp={values['spp']} is above the {MAX_SPP} samples per ray taken")
+    if values["baseline"] is not None and values["view_slope"] is not None:
+        raise InputError(f"--scene {spec}: options baseline and view_slope both set the views' spacing: give one")
     if values["fov"] is not None and not MIN_FOV <= values["fov"] < 180:  # NaN too
         raise InputError(f"--scene {spec}: option fov must be at least {MIN_FOV:g} and below 180 degrees, got "
                          f"{values['fov']:g}")
@@ -308,12 +311,14 @@ class RenderedScene(Scene):
     fov
         Horizontal field of view of the central view in degrees; ``None``: the sensor's (else 40).
     baseline
-        Scene units per view step; ``None``: ``focus / 100``.
+        Scene units per view step; ``None``: ``focus · view_slope`` (``focus / 100`` without it).
     focus
         Distance of the display plane; ``None``: the median first-hit depth of a grid of central rays (1 where
         they hit nothing).
     seed
         Seed of the rays' random streams (:func:`ray_streams`).
+    view_slope
+        ``baseline / focus`` where ``baseline`` is ``None`` (``None``: 1/100).
 
     Attributes
     ----------
@@ -324,7 +329,8 @@ class RenderedScene(Scene):
     """
 
     def __init__(self, mi_scene, lattice: RayLattice, name: str, spp: int = 16, fov: float | None = None,
-                 baseline: float | None = None, focus: float | None = None, seed: int = 0) -> None:
+                 baseline: float | None = None, focus: float | None = None, seed: int = 0,
+                 view_slope: float | None = None) -> None:
         super().__init__(lattice, name)
         self._mi, self._dr, self.variant = load_backend()
         self._scene = mi_scene
@@ -346,7 +352,7 @@ class RenderedScene(Scene):
             depths = self._first_hit_depths(self._depth_sample(central=True))
             hit = np.isfinite(depths)
             self.focus = float(np.median(depths[hit])) if hit.any() else 1.0
-        self.baseline = float(baseline) if baseline is not None else self.focus / 100
+        self.baseline = float(baseline) if baseline is not None else self.focus * (view_slope or 0.01)
         sample = self._depth_sample(central=False)
         disparity = self.disparity(self._first_hit_depths(sample))
         far, near = np.percentile(disparity, [DEPTH_PERCENTILE, 100 - DEPTH_PERCENTILE])
@@ -491,4 +497,4 @@ def open_rendered(path: str, options: dict[str, str], spec: str) -> RenderedScen
         height = max(1, round(width * int(film[1]) / int(film[0])))
     lattice = RayLattice(values["views_y"], values["views_x"], height, width)
     return RenderedScene(mi_scene, lattice, spec, spp=values["spp"], fov=values["fov"], baseline=values["baseline"],
-                         focus=values["focus"], seed=values["seed"])
+                         focus=values["focus"], seed=values["seed"], view_slope=values["view_slope"])
