@@ -6,7 +6,7 @@ import argparse
 
 import numpy as np
 
-from hwdisplay.commands import arguments, displays, runs
+from hwdisplay.commands import arguments, displays, for_prototype, runs
 from hwdisplay.errors import InputError
 from hwdisplay.io.outdir import holding_out
 from hwdisplay.temporal import DEFAULT_SUBFRAME_HZ
@@ -38,6 +38,7 @@ def add_parser(sub) -> None:
                         "about K rays through a layer pixel say otherwise (0: a plain warm start; default 2)")
     displays.add_display_options(p, ("dual-layer", "multilayer", "pixel-sharing"))
     arguments.add_synthesis_options(p)
+    for_prototype.add_option(p)
 
 
 @holding_out
@@ -45,7 +46,6 @@ def run(args: argparse.Namespace) -> int:
     """``hwdisplay animate``: an animation solved frame by frame, one result per frame."""
     from hwdisplay.animation import animate
     from hwdisplay.io.results import write_animation
-    from hwdisplay.scenes.sequence import open_sequence
     from hwdisplay.temporal import TemporalFilter
 
     options = runs.synthesis_options(args, evaluate="none")
@@ -57,10 +57,12 @@ def run(args: argparse.Namespace) -> int:
     for name in ("still_weight", "warm_prior"):
         if not (np.isfinite(getattr(args, name)) and getattr(args, name) >= 0):
             raise InputError(f"--{name.replace('_', '-')} must be finite and >= 0, got {getattr(args, name)}")
-    frames = open_sequence(args.scene)
+    frames, geometry = for_prototype.open_frames(args)
     runs.check_footprint(args, options.method, frames[0].lattice, len(frames), choosing=False)
     animation = animate(frames, options, args.temporal, filt, lambda scene: displays.make_display(args, scene),
                         still_weight=args.still_weight, warm_prior=args.warm_prior, progress=not args.quiet)
+    for record in animation.frames:  # each frame's result.json, and the animation's frame_results
+        record.result.choices.update(for_prototype.record(geometry))
     write_animation(animation, args.out, args.scene)
     m = animation.metrics
     print(f"{args.temporal} ({filt.spec}), {len(frames)} frames -> {args.out}")

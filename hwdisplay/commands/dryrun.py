@@ -3,9 +3,8 @@
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
-from hwdisplay.commands import arguments, displays, runs
+from hwdisplay.commands import arguments, displays, for_prototype, runs
 from hwdisplay.commands.synth import DISPLAYS
 from hwdisplay.errors import InputError
 from hwdisplay.io.outdir import holding_out
@@ -20,8 +19,8 @@ def add_parser(sub) -> None:
                                    "(DIR/observer.json, DIR/view_psnr.png) and the timing record "
                                    "(DIR/timing.json).")
     arguments.add_target_options(p, "SPEC", "as for synth", DISPLAYS)
-    p.add_argument("--prototype", type=Path, metavar="FILE",
-                   help="simulate these panels (default: one 60 Hz 8-bit panel per layer)")
+    for_prototype.add_option(p, "simulate these panels (default: one 60 Hz 8-bit panel per layer) and, where they "
+                                "give position_mm and pixel_pitch_mm, synthesize for them as synth --prototype does")
     p.add_argument("--frames", type=int, default=10, metavar="N", help="perceived frames to play (default 10)")
     arguments.add_virtual_options(p)
     displays.add_display_options(p, DISPLAYS)
@@ -48,14 +47,15 @@ def run(args: argparse.Namespace) -> int:
             raise InputError(f"--record {args.record}: lies in --out {args.out}, which the result replaces")
     options = runs.synthesis_options(args, evaluate="final" if args.evaluate == "none" else args.evaluate)
     prototype = load_prototype(args.prototype) if args.prototype else None
-    scene = runs.open_still(args, options.method)
+    scene, geometry = for_prototype.open_still(args, options.method, optional=True)
     runs.attach_render_pool(args, scene)
     display, choices = displays.choose_display(args, scene, options)
     shapes = {name: layers.shape[1:3] for name, layers in display.parameters().items()}
     if prototype is not None:
         prototype.check_layers(shapes)  # before any work
     result = synthesize(scene, display, options, progress=not args.quiet)
-    result.choices = choices
+    for_prototype.check_display(display, geometry)
+    result.choices = {**choices, **for_prototype.record(geometry)}
     with atomic_directory(args.out) as work:  # the result and its playback report, all or nothing
         write_result(result, work, args.print_dpi, args.print_dots)
         sequence = read_result_layers(work)  # play exactly what was written

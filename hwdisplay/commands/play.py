@@ -44,6 +44,10 @@ def run(args: argparse.Namespace) -> int:
     sequence = read_result_layers(args.result)
     prototype = load_prototype(args.prototype) if args.prototype else Prototype.virtual(sequence.shapes)
     prototype.check_layers(sequence.shapes)
+    if args.prototype:  # a result made for a prototype's geometry plays on that geometry only
+        from hwdisplay.geometry import check_result_geometry
+
+        check_result_geometry(prototype, args.result)
     timing_path = args.timing or args.result / "timing.json"
     TimingRecord.check_path(timing_path)  # before playing
     if args.observe:

@@ -6,7 +6,7 @@ import argparse
 
 import numpy as np
 
-from hwdisplay.commands import arguments, displays, runs
+from hwdisplay.commands import arguments, displays, for_prototype, runs
 from hwdisplay.io.outdir import holding_out
 
 #: The display families synth and dryrun solve for.
@@ -27,6 +27,7 @@ def add_parser(sub) -> None:
     displays.add_display_options(p, DISPLAYS)
     arguments.add_synthesis_options(p)
     arguments.add_render_options(p)
+    for_prototype.add_option(p)
 
 
 @holding_out
@@ -37,11 +38,12 @@ def run(args: argparse.Namespace) -> int:
     from hwdisplay.synthesis import synthesize
 
     options = runs.synthesis_options(args)
-    scene = runs.open_still(args, options.method)
+    scene, geometry = for_prototype.open_still(args, options.method)
     runs.attach_render_pool(args, scene)
     display, choices = displays.choose_display(args, scene, options)
     result = synthesize(scene, display, options, progress=not args.quiet)
-    result.choices = choices
+    for_prototype.check_display(display, geometry)
+    result.choices = {**choices, **for_prototype.record(geometry)}
     write_result(result, args.out, args.print_dpi, args.print_dots)
     s = result.summary()
     psnr = "not evaluated" if result.psnr_db is None else f"{result.psnr_db:.2f} dB"
