@@ -21,7 +21,7 @@ try:  # a Ctrl-C while the modules load is one line, as later while the parser l
     from collections.abc import Iterator, Sequence
     from typing import NoReturn
 
-    from hwdisplay.commands import animate, demo, dryrun, export, hdr, monitors, play, synth
+    from hwdisplay.commands import animate, calibrate, demo, dryrun, export, hdr, monitors, play, synth
     from hwdisplay.errors import DeviceError, InputError
 except KeyboardInterrupt:
     print("hwdisplay: interrupted while starting; nothing was written", file=sys.stderr)
@@ -30,7 +30,7 @@ except KeyboardInterrupt:
 #: The subcommands by name, in the order ``--help`` lists them: each a module of :mod:`hwdisplay.commands` with
 #: ``add_parser(sub)`` and ``run(args)``.
 COMMANDS = {"synth": synth, "animate": animate, "play": play, "dryrun": dryrun, "monitors": monitors, "demo": demo,
-            "export": export, "hdr": hdr}
+            "export": export, "hdr": hdr, "calibrate": calibrate}
 
 
 class _Parser(argparse.ArgumentParser):
