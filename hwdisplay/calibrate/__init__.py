@@ -3,5 +3,6 @@
 ==============  =============================================================================================
 ``boards.py``   ChArUco boards drawn at a panel's pixel grid, and their detection in a capture
 ``geometry.py`` the geometry step: camera pose from the front panel, each panel's homography (panel → layer pixel)
+``profile.py``  the run: the profile ``play`` reads, its report (``PROFILE.report.json``), the kept captures
 ==============  =============================================================================================
 """
