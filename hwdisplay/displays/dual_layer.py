@@ -47,7 +47,7 @@ class DualLayerDisplay(DisplayModel):
         Layer pixels per target pixel (the layers' resolution relative to the target's).
     regularization
         λ of the Tikhonov regulariser ``Γ = λ M (‖F_S‖² + ‖G_S‖²)`` on the layer pixels the sample set
-        touches (see :meth:`objective`).
+        touches (see :meth:`~hwdisplay.solvers.multiplicative.MultiplicativeUpdates.objective`).
     dtype
         Floating type of the layers and of the arithmetic (float32 or float64).
     seed
@@ -78,15 +78,17 @@ class DualLayerDisplay(DisplayModel):
         if lattice.frames != 1:
             raise InputError(f"dual-layer synthesis takes one frame, the target has {lattice.frames}")
         if not 1 <= int(rank) <= 64:
-            raise InputError(f"--rank must be between 1 and 64, got {rank}")
+            raise InputError(f"rank must be between 1 and 64, got {rank}", field="rank")
         if len(depths) != 2:
-            raise InputError(f"--layer-depths must be two numbers for the dual-layer display, got {depths}")
+            raise InputError(f"layer_depths must be two numbers for the dual-layer display, got {depths}",
+                             field="layer_depths")
         if regularization < 0 or not np.isfinite(regularization):
-            raise InputError(f"regularization must be finite and >= 0, got {regularization}")
+            raise InputError(f"regularization must be finite and >= 0, got {regularization}", field="regularization")
         self.rank = int(rank)
         self.kernels = fused.resolve(kernels, self.name, gl=True)
         if self.kernels == "gl" and np.dtype(dtype) != np.float32:
-            raise InputError(f"--kernels gl computes in float32, not --dtype {np.dtype(dtype).name}")
+            raise InputError(f"kernels gl computes in float32, not dtype {np.dtype(dtype).name}",
+                             field=("kernels", "dtype"))
         #: Whether the forward model and the objective run on the numba kernels.
         self.fused_cpu = self.kernels == "numba" or (self.kernels == "gl" and fused.numba is not None)
         #: ``W``, ``(T, M)``: the eye sees ``P_i = C_i + Σ_m W_im F_m G_m`` at T times. A still frame has
@@ -148,8 +150,8 @@ class DualLayerDisplay(DisplayModel):
         if not strength >= 0:
             raise InputError(f"prior strength must be >= 0, got {strength}")
         if self.kernels == "gl":
-            raise InputError("--kernels gl solves without a prior: an animation's warm-started frames need "
-                             "--kernels numba or numpy")
+            raise InputError("kernels gl solves without a prior: an animation's warm-started frames need "
+                             "kernels numba or numpy", field=("kernels", "kernels"))
         self.front[:], self.back[:] = front, back
         # in the layers' dtype: the kernels compile once per dtype, not per mix of dtypes
         self.prior = (self.front.copy(), self.back.copy(), float(strength))
@@ -177,10 +179,7 @@ class DualLayerDisplay(DisplayModel):
             out = np.empty((index.size, self.lattice.channels), dtype=self.dtype)
             fused.dual_layer_forward(self.front, self.back, front, back, mean, out)
         else:
-            trailing = (self.rank, self.lattice.channels)
-            seen = [operators.gather(p, self.stack.pixels, trailing, self.dtype).forward(layer)
-                    for p, layer in ((front, self.front), (back, self.back))]
-            out = np.einsum("nmc,nmc,m->nc", *seen, mean)
+            out = np.einsum("nmc,nmc,m->nc", *self._seen(front, back), mean)
         if self.carry is None:
             return out
         return out + np.einsum("nic,i->nc", self.carry(index), rows).astype(self.dtype)
@@ -211,10 +210,17 @@ class DualLayerDisplay(DisplayModel):
         return operators.LinearOperator((2, *front.in_shape), (index.size, self.lattice.channels), forward, adjoint,
                                         name="dual-layer Jacobian")
 
+    def _seen(self, front: np.ndarray, back: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``A_F F`` and ``A_G G``: the layers' values at the rays' front and back pixels, each ``(n, M, channels)``
+        (the gathers of :func:`hwdisplay.operators.gather`)."""
+        trailing = (self.rank, self.lattice.channels)
+        return tuple(operators.gather(p, self.stack.pixels, trailing, self.dtype).forward(layer)
+                     for p, layer in ((front, self.front), (back, self.back)))
+
     def subframes(self, index: np.ndarray) -> np.ndarray:
         """Radiance of rays in each subframe, ``F_m · G_m``, shape ``(n, M, channels)``."""
-        front, back = self.layer_pixels(index)
-        return self.front[front] * self.back[back]
+        seen_front, seen_back = self._seen(*self.layer_pixels(index))
+        return seen_front * seen_back
 
     # -- parameters -------------------------------------------------------------------------------------
     def layers(self) -> dict[str, np.ndarray]:
