@@ -165,7 +165,8 @@ class HDRDisplay(DisplayModel):
         if levels.shape != (self.backlight.count,) or not np.all(np.isfinite(levels)):
             raise ValueError(f"expected {self.backlight.count} finite LED levels, got shape {levels.shape}")
         self._leds = np.clip(levels, 0.0, 1.0)
-        self._image = self.backlight.image(self._leds).ravel()
+        # B = H ξ_b (the blur of hwdisplay.operators), its FFT round-off below 0 cut as in Backlight.image
+        self._image = np.maximum(operators.blur(self.backlight).forward(self._leds), 0.0).ravel()
         self._lcd: np.ndarray | None = None  # follows the new backlight (:attr:`lcd`)
 
     @property

@@ -66,8 +66,9 @@ class LBFGSB(Solver):
         super().__init__(display)
         b = display.backlight
         self._row_cache = (np.zeros(0, np.int64), sparse.csr_matrix((0, b.count)))
-        self._whole = operators.LinearOperator((b.count,), (b.pixels,), lambda x: b.image(x).ravel(),
-                                               lambda y: b.adjoint(y.reshape(b.height, b.width)), name="blur")
+        h = operators.blur(b)  # on the whole image, by FFT: its round-off below 0 cut (Backlight.image)
+        self._whole = operators.LinearOperator((b.count,), (b.pixels,), lambda x: np.maximum(h.forward(x), 0.0).ravel(),
+                                               lambda y: h.adjoint(y.reshape(b.height, b.width)), name="blur")
 
     def prepare(self, index: np.ndarray, weights: np.ndarray | None) -> HDRDesign:
         """The pixels of a sample set and the blur onto them (Algorithm 2, line 6)."""
