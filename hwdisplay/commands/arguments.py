@@ -1,34 +1,13 @@
 """The option groups that several subcommands share (the synthesis loop, rendering, the target, playback) and
-their argument types; the display families' own options are in :mod:`hwdisplay.commands.displays`."""
+their argument types; the display families' own options are in :mod:`hwdisplay.commands.displays` (built from
+:mod:`hwdisplay.registry`)."""
 
 from __future__ import annotations
 
 import argparse
 from pathlib import Path
 
-import numpy as np
-
 CLOCKS = ("realtime", "simulated")
-
-
-def depths(text: str) -> tuple[float, ...]:
-    try:
-        values = tuple(float(v) for v in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected comma-separated numbers D1,D2,…, got {text!r}") from None
-    if not all(np.isfinite(values)):
-        raise argparse.ArgumentTypeError(f"expected finite numbers D1,D2,…, got {text!r}")
-    return values
-
-
-def count(text: str) -> int | str:
-    """A positive count (``--rank``, ``--layers``) or ``auto`` (chosen by :mod:`hwdisplay.selection`)."""
-    if text == "auto":
-        return text
-    try:
-        return int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer or auto, got {text!r}") from None
 
 
 def sigma(text: str) -> float | tuple[float, ...]:
@@ -145,9 +124,9 @@ def add_render_options(p: argparse.ArgumentParser) -> None:
 
 def add_target_options(p: argparse.ArgumentParser, metavar: str, scene_help: str,
                         displays: tuple[str, ...] = ("dual-layer",)) -> None:
-    p.add_argument("--display", choices=displays, default="dual-layer",
-                   help="display family: dual-layer (low rank, Eq. 8), multilayer (tomographic, Eq. 6), "
-                        "pixel-sharing (super-resolution projector, Eq. 13) (default dual-layer)")
+    from hwdisplay import registry
+
+    p.add_argument("--display", choices=displays, default="dual-layer", help=registry.display_help())
     p.add_argument("--scene", required=True, metavar=metavar, help=scene_help)
     p.add_argument("--out", required=True, type=Path, metavar="DIR", help="result directory (replaced)")
 

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from hwdisplay import registry
 from hwdisplay.commands import arguments, displays, for_prototype, runs
-from hwdisplay.commands.synth import DISPLAYS
 from hwdisplay.errors import InputError
 from hwdisplay.io.outdir import holding_out
 
@@ -18,12 +18,12 @@ def add_parser(sub) -> None:
                                    "PSNR of every view as the virtual observer sees the read-back 8-bit panels "
                                    "(DIR/observer.json, DIR/view_psnr.png) and the timing record "
                                    "(DIR/timing.json).")
-    arguments.add_target_options(p, "SPEC", "as for synth", DISPLAYS)
+    arguments.add_target_options(p, "SPEC", "as for synth", registry.names())
     for_prototype.add_option(p, "simulate these panels (default: one 60 Hz 8-bit panel per layer) and, where they "
                                 "give position_mm and pixel_pitch_mm, synthesize for them as synth --prototype does")
     p.add_argument("--frames", type=int, default=10, metavar="N", help="perceived frames to play (default 10)")
     arguments.add_virtual_options(p)
-    displays.add_display_options(p, DISPLAYS)
+    displays.add_display_options(p, registry.names())
     arguments.add_synthesis_options(p)
     arguments.add_render_options(p)
 

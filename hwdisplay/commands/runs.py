@@ -55,20 +55,22 @@ def check_footprint(args: argparse.Namespace, method: str, lattice, frames: int 
     against the budget, before any work (:func:`hwdisplay.footprint.check_run`): its display, or where the layers'
     placement or count is chosen (``choosing``, :func:`hwdisplay.commands.displays.choose_display`) the most
     displays the choice holds at once (every placement, every candidate count and the chosen placement's display)."""
+    from hwdisplay import registry
     from hwdisplay.footprint import check_run
     from hwdisplay.selection import AUTO_LAYERS, AUTO_RANKS, CENTRES, HALF_GAPS
 
     kind = getattr(args, "display", "dual-layer")
-    count = args.rank if kind == "dual-layer" else getattr(args, "layers", 1)
+    counted = registry.get(kind).count  # what the display's size is counted in (None: nothing is chosen)
+    count = getattr(args, counted.field) if counted else 1
     auto = count == "auto"
-    default = (3 if kind == "dual-layer" else 4) if auto else int(count)
+    default = registry.get(kind).default(counted.field) if auto else int(count)
     phases = [((default,), "")]
-    placing = choosing and kind != "pixel-sharing" and args.layer_depths is None
+    placing = choosing and counted is not None and args.layer_depths is None
     if placing:
         phases.append(((default,) * (len(HALF_GAPS) * len(CENTRES)), "the layer placements tried without "
                        "--layer-depths"))
     if auto and choosing:
-        option, candidates = ("--rank", AUTO_RANKS) if kind == "dual-layer" else ("--layers", AUTO_LAYERS)
+        option, candidates = f"--{counted.field}", AUTO_LAYERS if counted.layers else AUTO_RANKS
         phases.append(((*candidates, *((default,) if placing else ())), f"the counts tried for {option} auto"))
     counts, why = max(phases, key=lambda phase: sum(phase[0]))
     check_run(args.scene, lattice, kind, method, counts, np.dtype(getattr(args, "dtype", "float32")).itemsize,

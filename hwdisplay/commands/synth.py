@@ -6,11 +6,10 @@ import argparse
 
 import numpy as np
 
+from hwdisplay import registry
 from hwdisplay.commands import arguments, displays, for_prototype, runs
 from hwdisplay.io.outdir import holding_out
 
-#: The display families synth and dryrun solve for.
-DISPLAYS = ("dual-layer", "multilayer", "pixel-sharing")
 SCENE_HELP = ("builtin:NAME[?key=value&...] (builtin:planes, builtin:slice2d) or a path: an HCI light-field folder, a "
               "Stanford archive folder, an image pattern with {y} and {x} (and * or named fields such as {v}), a tiled "
               "EXR (path?views_y=N&views_x=N, &layer=NAME of a multi-layer EXR) or a Looking Glass quilt "
@@ -23,8 +22,8 @@ def add_parser(sub) -> None:
                        description="Synthesize display parameters for a target and write a result directory "
                                    "(layers as 16-bit PNG and EXR, perceived views, sample density, "
                                    "convergence plot, result.json).")
-    arguments.add_target_options(p, "SPEC", SCENE_HELP, DISPLAYS)
-    displays.add_display_options(p, DISPLAYS)
+    arguments.add_target_options(p, "SPEC", SCENE_HELP, registry.names())  # every light-field display
+    displays.add_display_options(p, registry.names())
     arguments.add_synthesis_options(p)
     arguments.add_render_options(p)
     for_prototype.add_option(p)
