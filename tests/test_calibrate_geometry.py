@@ -135,6 +135,6 @@ def test_calibrate_command_refuses_a_camera_it_cannot_open_before_showing_anythi
     err = capsys.readouterr().err
     assert status == 1 and "device error" in err and "uvc:97: cannot be opened" in err
     assert shown == [] and not (tmp_path / "p.toml").exists()
-    assert main(["calibrate", "--prototype", str(proto), "--camera", "uvc:0", "--steps", "geometry,response",
+    assert main(["calibrate", "--prototype", str(proto), "--camera", "uvc:0", "--steps", "geometry,backlight",
                  "--out", str(tmp_path / "p.toml")]) == 2
-    assert "response step(s) are not built yet" in capsys.readouterr().err
+    assert "backlight step(s) are not built yet" in capsys.readouterr().err

@@ -3,6 +3,7 @@
 ==============  =============================================================================================
 ``boards.py``   ChArUco boards drawn at a panel's pixel grid, and their detection in a capture
 ``geometry.py`` the geometry step: camera pose from the front panel, each panel's homography (panel → layer pixel)
+``response.py`` the response step: ramps per panel, the camera's response removed by bracketing, inverse LUTs
 ``profile.py``  the run: the profile ``play`` reads, its report (``PROFILE.report.json``), the kept captures
 ==============  =============================================================================================
 """

@@ -68,6 +68,8 @@ class GeometryResult:
     ----------
     rotation, translation
         The camera pose (world → camera, ``cv2.solvePnP``'s; world: mm from the front panel's centre).
+    intrinsics
+        The camera's ``K`` and distortion the pose was found with.
     reprojection_px
         RMS reprojection error of the front board's corners, camera pixels.
     panels
@@ -79,6 +81,7 @@ class GeometryResult:
     rotation: np.ndarray
     translation: np.ndarray
     reprojection_px: float
+    intrinsics: Intrinsics
     panels: dict[str, PanelGeometry] = field(default_factory=dict)
     captures: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
 
@@ -107,6 +110,15 @@ def apply(h: np.ndarray, points: np.ndarray) -> np.ndarray:
     """Homography ``h`` applied to points ``(n, 2)``."""
     mapped = np.c_[points, np.ones(len(points))] @ np.asarray(h, dtype=np.float64).T
     return mapped[:, :2] / mapped[:, 2:]
+
+
+def project(spec: PanelSpec, geometry: GeometryResult, points_px: np.ndarray) -> np.ndarray:
+    """Where the camera sees panel pixel positions ``points_px`` ``(n, 2)`` of a calibrated panel: through its
+    fitted ``M`` onto its plane, then projected; camera pixels ``(n, 2)``."""
+    world = panel_mm(spec, apply(geometry.panels[spec.name].fitted, points_px))
+    seen, _ = cv2.projectPoints(world, cv2.Rodrigues(geometry.rotation)[0], geometry.translation,
+                                geometry.intrinsics.matrix, geometry.intrinsics.distortion)
+    return seen.reshape(-1, 2)
 
 
 def board_patterns(prototype: Prototype, panel: str, board: PanelBoard, inverse: bool = False) -> dict[str, np.ndarray]:
@@ -203,7 +215,7 @@ def calibrate_geometry(bench: Bench, prototype: Prototype, square_px: int | None
     size = captures[f"geometry-{front.name}"].shape[1::-1]
     intrinsics, rotation, translation, rms = camera_pose(front, boards[front.name], found[front.name],
                                                          bench.camera.intrinsics, size)
-    result = GeometryResult(rotation, translation, rms, captures=captures)
+    result = GeometryResult(rotation, translation, rms, intrinsics, captures=captures)
     for i, spec in enumerate(prototype.panels):
         result.panels[spec.name] = fit_panel(spec, boards[spec.name], found[spec.name], intrinsics, rotation,
                                              translation, front=i == 0)

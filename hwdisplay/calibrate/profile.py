@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from hwdisplay.calibrate.geometry import GeometryResult, calibrate_geometry
+from hwdisplay.calibrate.response import PanelResponse, calibrate_response
 from hwdisplay.drivers.calibration import PanelCalibration
 from hwdisplay.drivers.cameras import Camera
 from hwdisplay.drivers.cameras.bench import Bench
@@ -25,7 +26,7 @@ from hwdisplay.errors import InputError
 from hwdisplay.io.png import write_png_levels
 
 STEPS = ("geometry", "response", "backlight")
-BUILT = ("geometry",)
+BUILT = ("geometry", "response")
 
 
 def toml_value(value: Any) -> str:
@@ -80,18 +81,41 @@ def keep(captures: dict[str, np.ndarray], folder: Path) -> None:
         write_png_levels(folder / f"{name}.png", levels, linear=True)
 
 
+def write_lut(path: Path, response: PanelResponse) -> None:
+    """The inverse response as the profile's ``lut`` CSV: one ``r,g,b`` row of drive per transmittance."""
+    np.savetxt(path, response.lut, delimiter=",", fmt="%.6f")
+
+
 def calibrate(prototype: Prototype, camera: Camera, out: Path, steps: tuple[str, ...] = BUILT,
               virtual: bool = False, keep_captures: bool = False, square_px: int | None = None) -> GeometryResult:
-    """Run the calibration ``steps`` on ``prototype`` seen by ``camera``; write the profile ``out``, its report
-    and (``keep_captures``) the captures. The camera is opened before any pattern is shown."""
+    """Run the calibration ``steps`` on ``prototype`` seen by ``camera``; write the profile ``out`` (and each
+    panel's ``lut`` CSV beside it), its report and (``keep_captures``) the captures. The camera is opened
+    before any pattern is shown; the response step places its patches by the geometry step's fit, which runs
+    in any case."""
     measured = uncalibrated(prototype)
+    responses: dict[str, PanelResponse] = {}
     with Bench(measured, camera, virtual=virtual) as bench:
         geometry = calibrate_geometry(bench, measured, square_px)
-    tables = {name: {"homography": g.homography.tolist()} for name, g in geometry.panels.items()}
+        if "response" in steps:
+            responses = calibrate_response(bench, measured, geometry)
+    tables: dict[str, dict[str, Any]] = {name: {} for name in geometry.panels}
+    report: dict[str, Any] = {"prototype": str(prototype.source), "camera": camera.spec, "steps": list(steps),
+                              "geometry": geometry.report()}
+    if "geometry" in steps:
+        for name, g in geometry.panels.items():
+            tables[name]["homography"] = g.homography.tolist()
+    for name, response in responses.items():
+        lut = out.with_name(f"{out.stem}-{name}-inverse-response.csv")
+        write_lut(lut, response)
+        tables[name]["lut"] = lut.name
+    if responses:
+        report["response"] = {name: {"gamma": r.gamma.round(4).tolist(), "drive": r.drive.round(6).tolist(),
+                                     "transmittance": np.round(r.transmittance, 6).tolist()}
+                              for name, r in responses.items()}
+    gammas = "".join(f"\n{name}: fitted gamma (r, g, b) {r.gamma.round(3).tolist()}" for name, r in responses.items())
     write_profile(out, tables, f"hwdisplay calibrate --steps {','.join(steps)} of {prototype.source}, camera "
-                               f"{camera.spec}\nhomography: panel pixel -> layer pixel (drivers/calibration.py)")
-    report = {"prototype": str(prototype.source), "camera": camera.spec, "steps": list(steps),
-              "geometry": geometry.report()}
+                               f"{camera.spec}\nhomography: panel pixel -> layer pixel; lut: drive per transmittance "
+                               f"(drivers/calibration.py){gammas}")
     if keep_captures:
         folder = out.with_name(f"{out.stem}-captures")
         keep(geometry.captures, folder)
