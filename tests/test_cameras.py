@@ -59,6 +59,9 @@ class FakeCapture:
         self.props[prop] = value
         return True
 
+    def get(self, prop: int) -> float:
+        return self.props.get(prop, 0.0)
+
     def read(self):
         self.reads += 1
         level = self.value if self.value is not None else 10 * self.reads
@@ -83,6 +86,8 @@ def test_uvc_turns_auto_exposure_off_drops_warmup_and_averages():
         assert fake.props[cv2.CAP_PROP_AUTO_EXPOSURE] == V4L2_MANUAL_EXPOSURE
         assert fake.props[cv2.CAP_PROP_EXPOSURE] == 50.0
         assert fake.reads == 7  # 3 dropped, 4 averaged
+        camera.exposure = 200.0  # bracketing sets it on the device at once
+        assert fake.props[cv2.CAP_PROP_EXPOSURE] == 200.0 and camera.exposure == 200.0
     assert fake.released
     # frames 4..7 of values 40, 50, 60, 70: their mean
     np.testing.assert_allclose(image, 55 / 255, rtol=1e-6)
@@ -92,7 +97,9 @@ def test_uvc_turns_auto_exposure_off_drops_warmup_and_averages():
 def test_uvc_saturated_and_dark_captures_say_which_way_to_change_the_exposure():
     for value, word in ((255, "decrease the exposure"), (2, "increase the exposure")):
         camera = UvcCamera(1, frames=2, warmup=0, capture=lambda i, v=value: FakeCapture(i, value=v))
+        assert camera.exposure is None
         with camera, pytest.raises(ExposureError) as caught:
+            assert camera.exposure is None  # the device reports none: the response step cannot bracket
             camera.capture("board")
         message = str(caught.value)
         assert word in message and "'board'" in message and "uvc:1" in message and "\n" not in message

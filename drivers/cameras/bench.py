@@ -7,11 +7,14 @@ shown; the panels are the camera's own (the virtual rig), else the live panels (
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
 import numpy as np
 from hwdisplay.drivers.cameras.base import Camera
 from hwdisplay.drivers.panels import LiveOutput, PanelOutput, VirtualOutput
 from hwdisplay.drivers.prototype import Prototype
+
+from hwdisplay.io.png import write_png_levels
 
 
 class Bench:
@@ -27,10 +30,13 @@ class Bench:
         Show the patterns on the virtual panel when the camera brings no panels of its own.
     settle_s
         Wait after each flip before capturing (an LCD's response time); not on the virtual panel.
+    keep
+        A folder to write every capture to, as ``NAME.png`` (16-bit linear), or ``None``.
     """
 
-    def __init__(self, prototype: Prototype, camera: Camera, virtual: bool = False, settle_s: float = 0.2) -> None:
-        self.prototype, self.camera, self.virtual, self.settle_s = prototype, camera, virtual, settle_s
+    def __init__(self, prototype: Prototype, camera: Camera, virtual: bool = False, settle_s: float = 0.2,
+                 keep: Path | None = None) -> None:
+        self.prototype, self.camera, self.virtual, self.settle_s, self.keep = prototype, camera, virtual, settle_s, keep
         self.output: PanelOutput | None = None
         self.captures = 0
 
@@ -57,7 +63,12 @@ class Bench:
             time.sleep(self.settle_s)
         self.camera.shown(name, images, presented)
         self.captures += 1
-        return self.camera.capture(name, check=check)
+        image = self.camera.capture(name, check=check)
+        if self.keep is not None:
+            self.keep.mkdir(parents=True, exist_ok=True)
+            levels = np.rint(np.clip(image, 0.0, 1.0) * 65535).astype(np.uint16)
+            write_png_levels(self.keep / f"{name}.png", levels, linear=True)
+        return image
 
     def close(self) -> None:
         """Close the camera and the panels."""

@@ -37,9 +37,24 @@ class UvcCamera(Camera):
 
     def __init__(self, index: int, frames: int = 8, warmup: int = 5, exposure: float | None = None,
                  intrinsics: Intrinsics | None = None, capture: Callable[[int], Any] = cv2.VideoCapture) -> None:
-        self.index, self.frames, self.warmup, self.exposure = index, max(1, frames), max(0, warmup), exposure
+        self.index, self.frames, self.warmup, self._exposure = index, max(1, frames), max(0, warmup), exposure
         self.spec, self.intrinsics, self._factory = f"uvc:{index}", intrinsics, capture
         self._capture: Any = None
+
+    @property
+    def exposure(self) -> float | None:
+        """``CAP_PROP_EXPOSURE`` (driver units): the one set, else the device's own once open, else ``None``."""
+        if self._exposure is None and self._capture is not None:
+            value = float(self._capture.get(cv2.CAP_PROP_EXPOSURE))
+            return value if value > 0 else None
+        return self._exposure
+
+    @exposure.setter
+    def exposure(self, value: float | None) -> None:
+        """Set the exposure (on the device at once, if it is open)."""
+        self._exposure = value
+        if value is not None and self._capture is not None:
+            self._capture.set(cv2.CAP_PROP_EXPOSURE, float(value))
 
     def open(self) -> None:
         """Open the device and switch auto-exposure (and auto white balance) off."""
@@ -50,8 +65,8 @@ class UvcCamera(Camera):
         self._capture = capture
         capture.set(cv2.CAP_PROP_AUTO_EXPOSURE, V4L2_MANUAL_EXPOSURE)
         capture.set(cv2.CAP_PROP_AUTO_WB, 0)
-        if self.exposure is not None:
-            capture.set(cv2.CAP_PROP_EXPOSURE, float(self.exposure))
+        if self._exposure is not None:
+            capture.set(cv2.CAP_PROP_EXPOSURE, float(self._exposure))
 
     def close(self) -> None:
         """Release the device."""

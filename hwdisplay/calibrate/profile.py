@@ -23,7 +23,6 @@ from hwdisplay.drivers.cameras import Camera
 from hwdisplay.drivers.cameras.bench import Bench
 from hwdisplay.drivers.prototype import Prototype
 from hwdisplay.errors import InputError
-from hwdisplay.io.png import write_png_levels
 
 STEPS = ("geometry", "response", "backlight")
 BUILT = ("geometry", "response")
@@ -73,14 +72,6 @@ def uncalibrated(prototype: Prototype) -> Prototype:
     return dataclasses.replace(prototype, panels=panels)
 
 
-def keep(captures: dict[str, np.ndarray], folder: Path) -> None:
-    """Write the captures as 16-bit linear PNGs ``folder/NAME.png``."""
-    folder.mkdir(parents=True, exist_ok=True)
-    for name, image in captures.items():
-        levels = np.rint(np.clip(image, 0.0, 1.0) * 65535).astype(np.uint16)
-        write_png_levels(folder / f"{name}.png", levels, linear=True)
-
-
 def write_lut(path: Path, response: PanelResponse) -> None:
     """The inverse response as the profile's ``lut`` CSV: one ``r,g,b`` row of drive per transmittance."""
     np.savetxt(path, response.lut, delimiter=",", fmt="%.6f")
@@ -94,7 +85,8 @@ def calibrate(prototype: Prototype, camera: Camera, out: Path, steps: tuple[str,
     in any case."""
     measured = uncalibrated(prototype)
     responses: dict[str, PanelResponse] = {}
-    with Bench(measured, camera, virtual=virtual) as bench:
+    folder = out.with_name(f"{out.stem}-captures") if keep_captures else None
+    with Bench(measured, camera, virtual=virtual, keep=folder) as bench:
         geometry = calibrate_geometry(bench, measured, square_px)
         if "response" in steps:
             responses = calibrate_response(bench, measured, geometry)
@@ -116,9 +108,7 @@ def calibrate(prototype: Prototype, camera: Camera, out: Path, steps: tuple[str,
     write_profile(out, tables, f"hwdisplay calibrate --steps {','.join(steps)} of {prototype.source}, camera "
                                f"{camera.spec}\nhomography: panel pixel -> layer pixel; lut: drive per transmittance "
                                f"(drivers/calibration.py){gammas}")
-    if keep_captures:
-        folder = out.with_name(f"{out.stem}-captures")
-        keep(geometry.captures, folder)
+    if folder is not None:
         report["captures"] = str(folder)
     out.with_suffix(".report.json").write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
     return geometry
