@@ -9,7 +9,7 @@ import numpy as np
 
 from hwdisplay.errors import InputError
 from hwdisplay.io.images import read_png_levels
-from hwdisplay.io.record import read_record, record_kind
+from hwdisplay.io.record import check_kind, read_record, record_kind
 from hwdisplay.io.schema import check_animation_record, check_layer_files, check_light_field_record
 
 #: Bytes of subframes an animation may hold in memory before it is memory-mapped from a temporary file.
@@ -86,6 +86,7 @@ def read_result_layers(result_dir: str | Path, memory_limit: int = MEMORY_LIMIT)
         check_animation_record(summary, record)
         return _read_animation(result_dir, memory_limit)
     rank = check_light_field_record(summary, record)["rank"]
+    check_kind(summary, record, "light-field")
     names = sorted({p.name.rsplit("_", 1)[0] for p in (result_dir / "layers").glob("*_[0-9][0-9].png")},
                    key=lambda n: (n != "front", n != "back", n))
     if not names:

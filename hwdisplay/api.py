@@ -119,7 +119,7 @@ def read_result(path: str | Path) -> StoredResult:
         If the directory, its ``result.json`` or a subframe file is missing, or they disagree.
     """
     from hwdisplay.drivers.sequence import read_result_layers
-    from hwdisplay.io.schema import read_record
+    from hwdisplay.io.record import read_record
 
     path = Path(path)
     return StoredResult(path, read_record(path), read_result_layers(path))

@@ -23,7 +23,8 @@ from hwdisplay.errors import InputError
 from hwdisplay.io.images import read_exr
 from hwdisplay.io.outdir import record_written
 from hwdisplay.io.quilt import ASPECT_TOLERANCE, SUFFIXES, QuiltLayout, layout_for, parse_quilt_name, write_quilt
-from hwdisplay.io.schema import check_light_field_record, read_record
+from hwdisplay.io.record import read_record
+from hwdisplay.io.schema import check_light_field_record
 from hwdisplay.rays import RayLattice
 
 SOURCES = ("perceived", "target")

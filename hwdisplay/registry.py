@@ -335,4 +335,4 @@ register(DisplayEntry(
     target_bytes=PIXEL_SHARING_BYTES))
 register(DisplayEntry(
     "hdr", "hwdisplay.displays.hdr:HDRDisplay", summary="dual modulation, Eq. 11–12", kind="hdr",
-    writer="hwdisplay.hdr:write_hdr_result", reader=f"{_SCHEMA}:check_hdr_record"))
+    writer="hwdisplay.io.hdr_results:write_hdr_result", reader=f"{_SCHEMA}:check_hdr_record"))

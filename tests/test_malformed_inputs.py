@@ -521,6 +521,8 @@ TAMPERED = {
     ("display_config", None): [None, [], "x"],
     ("lattice", None): [None, [], {"views_y": 3}],
     ("lattice", "height"): [0, "8", -1, 9, None], ("lattice", "views_x"): [0, 101, 1.0],
+    ("format_version", None): [2, 10**9, "1", -1, True, None, 1.0], ("kind", None): ["hdr", "animation", "x", None, 5],
+    ("hwdisplay_version", None): [None, 1, ["0.1.0"]], ("command_line", None): ["hwdisplay synth", [1], {"a": 1}],
 }
 
 

@@ -15,7 +15,7 @@ import pytest
 
 from hwdisplay.displays.dual_layer import DualLayerDisplay
 from hwdisplay.errors import InputError
-from hwdisplay.hdr_play import read_hdr_result
+from hwdisplay.io.hdr_results import read_hdr_result
 from hwdisplay.io.results import write_result
 from hwdisplay.scenes import open_scene
 from hwdisplay.synthesis import SynthesisOptions, synthesize

@@ -117,13 +117,14 @@ def read_hdr_result(result_dir: str | Path) -> HdrResult:
         or LED counts disagree.
     """
     from hwdisplay.io.leds import read_leds_csv
-    from hwdisplay.io.record import read_record
+    from hwdisplay.io.record import check_kind, read_record
     from hwdisplay.io.schema import check_hdr_record
 
     root = Path(result_dir)
     meta_path = root / "result.json"
     meta = read_record(root)
     count = check_hdr_record(meta, meta_path)
+    check_kind(meta, meta_path, "hdr")
     lcd = _read_lcd(root, count)
     h, w = lcd[0].shape[:2]
     size = meta.get("lcd_size")

@@ -228,6 +228,20 @@ def record_kind(record: dict[str, Any], result_dir: str | Path) -> str:
     return "animation" if (Path(result_dir) / "frames").is_dir() else "light-field"
 
 
+def check_kind(record: dict[str, Any], path: Path, kind: str) -> None:
+    """Raise unless the record read from ``path`` (its kind's own fields checked) is of ``kind``: a record of
+    format version 1 or later says so in its ``kind`` (one of version 0 is what its reader takes it for).
+
+    Raises
+    ------
+    InputError
+        Naming ``path``, its ``kind`` and the kind its fields are.
+    """
+    if format_version(record, path) >= 1 and record["kind"] != kind:
+        raise InputError(f"{path}: kind is {record['kind']!r}, but its fields are a {kind} result's (the record "
+                         "was changed?)")
+
+
 def open_result(result_dir: str | Path, **kwargs: Any) -> Any:
     """Read the result directory ``result_dir`` with its kind's reader (:attr:`ResultKind.reader`).
 

@@ -2,7 +2,8 @@
 
 Layout::
 
-    result.json              the record (SynthesisResult.summary)
+    result.json              the record (:mod:`hwdisplay.io.record`, kind ``light-field``: its header, then
+                             SynthesisResult.summary)
     layers/front_MM.png      subframe MM of each layer: 16-bit PNG, linear transmittance in [0, 1] (gAMA 1.0)
     layers/front_MM.exr      the same as float32 EXR (back_MM.* likewise)
     layers/layers.exr        all of them in one multi-part float32 EXR: one part per layer (named as the
@@ -28,9 +29,8 @@ complete new one, never a partial one; only a directory hwdisplay wrote (its man
 
 from __future__ import annotations
 
-import json
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -39,6 +39,7 @@ from hwdisplay import registry
 from hwdisplay.animation import Animation
 from hwdisplay.io.images import linear_to_srgb, write_exr, write_exr_parts, write_png
 from hwdisplay.io.outdir import atomic_directory
+from hwdisplay.io.record import write_record
 from hwdisplay.plots import convergence_plot, density_plot, perceived_timeline_plot
 from hwdisplay.synthesis import SynthesisResult, json_ready
 from hwdisplay.temporal import DEFAULT_SUBFRAME_HZ
@@ -86,11 +87,13 @@ def _grey(image: np.ndarray) -> np.ndarray:
     return linear_to_srgb(np.clip(grey / max(float(grey.max()), 1e-12), 0.0, 1.0))
 
 
-def write_result(result: SynthesisResult, out: str | Path, print_dpi: float = 600.0, print_dots: int = 4) -> Path:
+def write_result(result: SynthesisResult, out: str | Path, print_dpi: float = 600.0, print_dots: int = 4, *,
+                 command_line: Sequence[str] | None = None) -> Path:
     """Write the result directory of a synthesis run (see the module docstring); return its path.
 
     Multilayer results also get ``transparencies/LAYER.png``: print-ready sheets at ``print_dpi`` with
-    ``print_dots`` printer dots per layer pixel (:mod:`hwdisplay.io.transparencies`).
+    ``print_dots`` printer dots per layer pixel (:mod:`hwdisplay.io.transparencies`). ``command_line`` is
+    recorded in ``result.json`` as the command that made it (``None``: none).
     """
     out = Path(out)
     lat = result.scene.lattice
@@ -150,20 +153,22 @@ def write_result(result: SynthesisResult, out: str | Path, print_dpi: float = 60
         convergence_plot(work / "convergence.png", [(result.options.method, summary["history"])],
                          lat.size, f"{display.name} on {result.scene.name}",
                          {"target (--target-psnr)": result.options.target_psnr})
-        (work / "result.json").write_text(json.dumps(summary, indent=2) + "\n")
+        write_record(work, "light-field", summary, command_line)
     return out
 
 
-def write_animation(animation: Animation, out: str | Path, scene: str) -> Path:
+def write_animation(animation: Animation, out: str | Path, scene: str, *,
+                    command_line: Sequence[str] | None = None) -> Path:
     """Write an animation: ``frames/NNN/`` (one result directory per frame, see :func:`write_result`),
-    ``perceived.png`` (perceived PSNR at every subframe time) and ``result.json`` (the per-frame and
-    per-transition metrics and each frame's record), atomically."""
+    ``perceived.png`` (perceived PSNR at every subframe time) and ``result.json`` (kind ``animation``: the
+    per-frame and per-transition metrics and each frame's record), atomically. ``command_line`` is recorded
+    in every ``result.json`` (the animation's and its frames') as the command that made it."""
     out = Path(out)
     first = animation.frames[0]
     with atomic_directory(out) as work:
         (work / "frames").mkdir()
         for record in animation.frames:
-            write_result(record.result, work / "frames" / f"{record.frame:03d}")
+            write_result(record.result, work / "frames" / f"{record.frame:03d}", command_line=command_line)
         m = animation.metrics
         perceived_timeline_plot(work / "perceived.png", m["subframe_psnr_db"], first.display.rank,
                                 f"{animation.temporal}, filter {animation.filter.spec}: worst transition "
@@ -177,5 +182,5 @@ def write_animation(animation: Animation, out: str | Path, scene: str) -> Path:
             "frame_results": [{k: v for k, v in r.result.summary().items() if k not in ("history", "options")}
                               for r in animation.frames],
         }
-        (work / "result.json").write_text(json.dumps(json_ready(summary), indent=1) + "\n")
+        write_record(work, "animation", json_ready(summary), command_line)
     return out

@@ -1,6 +1,8 @@
 """The schema of ``result.json``, one per kind of result, checked before any reader uses a record.
 
-Three kinds are written (``hwdisplay/io/results.py``, ``hwdisplay/hdr.py``):
+The record is written and read by :mod:`hwdisplay.io.record` (which checks its header: ``format_version``,
+``kind``, ``hwdisplay_version``, ``command_line``); three kinds are written (``hwdisplay/io/results.py``,
+``hwdisplay/io/hdr_results.py``):
 
 * a light-field result (``synth``, ``dryrun``, a frame of an animation): ``display`` a light-field display
   of :mod:`hwdisplay.registry`, ``lattice`` (the target's ray lattice), ``display_config`` (the display's
@@ -22,7 +24,6 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
-from typing import Any
 
 from hwdisplay import registry
 from hwdisplay.errors import InputError
@@ -30,30 +31,12 @@ from hwdisplay.errors import InputError
 _LATTICE_KEYS = ("frames", "views_y", "views_x", "height", "width", "channels")
 
 
-def read_record(result_dir: str | Path) -> dict[str, Any]:
-    """The record ``result_dir/result.json`` as a dict (not yet checked against a schema).
+def read_record(result_dir: str | Path) -> dict:
+    """The record of ``result_dir``: :func:`hwdisplay.io.record.read_record` (which reads every ``result.json``;
+    this name stays for callers that have not moved yet)."""
+    from hwdisplay.io.record import read_record as read
 
-    Raises
-    ------
-    InputError
-        If the directory or its ``result.json`` is missing, is not JSON (also nested too deeply to parse), or
-        is not a JSON object.
-    """
-    result_dir = Path(result_dir)
-    path = result_dir / "result.json"
-    if not result_dir.is_dir():
-        raise InputError(f"{result_dir}: result directory not found")
-    if not path.is_file():
-        raise InputError(f"{result_dir}: not a result directory (no result.json)")
-    try:
-        record = json.loads(path.read_bytes())
-    except (ValueError, UnicodeDecodeError) as error:
-        raise InputError(f"{path}: not valid JSON ({error})") from None
-    except RecursionError:
-        raise InputError(f"{path}: not a result record (JSON nested too deeply to parse)") from None
-    if not isinstance(record, dict):
-        raise InputError(f"{path}: not a result record (a JSON {type(record).__name__}, not an object)")
-    return record
+    return read(result_dir)
 
 
 def _integer(value: object, low: int = 1) -> bool:
