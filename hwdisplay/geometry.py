@@ -236,6 +236,18 @@ def prototype_geometry(prototype, views: tuple[int, int]) -> PrototypeGeometry:
                              target)
 
 
+def lcd_geometry(prototype) -> dict[str, Any]:
+    """The ``geometry`` of an HDR result (``hdr synth --prototype``): the prototype's ``[viewing]`` table and its
+    LCD (``backlight.lcd``), whose resolution the target is resampled to; one image serves every view."""
+    v, lcd = prototype.viewing, prototype.lcd
+    return {"prototype": prototype.name,
+            "viewing": {"viewer_distance_mm": v.viewer_distance_mm, "fov_x_deg": v.fov_x_deg,
+                        "fov_y_deg": v.fov_y_deg, "display_plane_mm": v.display_plane_mm},
+            "panels": [{"name": lcd.name, "resolution": list(lcd.resolution), "pixel_pitch_mm": lcd.pixel_pitch_mm,
+                        "position_mm": lcd.position_mm}],
+            "layer_shape": [lcd.height, lcd.width]}
+
+
 def _flat(value: Any, prefix: str = "") -> dict[str, Any]:
     """``{"a.b": leaf}`` of nested dicts, panels keyed by their name."""
     if isinstance(value, dict):

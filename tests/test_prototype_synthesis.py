@@ -206,3 +206,15 @@ def test_animate_and_dryrun_take_the_prototype(tmp_path, capsys):
                  str(proto), "--frames", "1", "--clock", "simulated", *QUICK]) == 0
     record = json.loads((dry / "result.json").read_text())
     assert record["display_config"]["layer_shape"] == [30, 40] and "geometry" in record
+
+
+def test_hdr_synth_records_the_lcd_it_was_made_for(tmp_path):
+    proto = tmp_path / "hdr.toml"
+    proto.write_text("[viewing]\nviewer_distance_mm = 700\n[[panels]]\nname = 'lcd'\nresolution = [80, 45]\n"
+                     "pixel_pitch_mm = 0.3\n[backlight]\nleds = [8, 4]\n")
+    out = tmp_path / "hdr"
+    assert main(["hdr", "synth", "builtin:hdr?height=90&width=160", "--out", str(out), "--prototype", str(proto),
+                 "--method", "greedy", "--quiet"]) == 0
+    geometry = json.loads((out / "result.json").read_text())["geometry"]
+    assert geometry["layer_shape"] == [45, 80] and geometry["viewing"]["viewer_distance_mm"] == 700.0
+    assert geometry["panels"] == [{"name": "lcd", "resolution": [80, 45], "pixel_pitch_mm": 0.3, "position_mm": None}]
