@@ -156,12 +156,15 @@ def solve(args: argparse.Namespace) -> dict:
     before any work); return its summary."""
     import sys
 
+    from hwdisplay.drivers.prototype import load_prototype
+    from hwdisplay.geometry import lcd_geometry
     from hwdisplay.hdr import check_exposure_warning, open_hdr_target, resize_target, run_hdr
     from hwdisplay.io.hdr_results import write_hdr_result
     from hwdisplay.synthesis import SynthesisOptions
 
     check_synth_options(args)
     spec, panel = _prototype_backlight(args.prototype)
+    geometry = None if args.prototype is None else lcd_geometry(load_prototype(args.prototype))
     target = open_hdr_target(args.targets, args.exposure)
     if panel is not None and (target.frames.shape[2], target.frames.shape[1]) != panel.resolution:
         print(f"hdr synth: resampling {target.frames.shape[2]}x{target.frames.shape[1]} to the LCD's "
@@ -180,5 +183,5 @@ def solve(args: argparse.Namespace) -> dict:
     run = run_hdr(target, backlight, args.method, args.temporal, options, progress=not args.quiet,
                   power=args.power, smooth=args.smooth, temporal_weight=args.temporal_weight,
                   sequence_iterations=args.sequence_iterations, **display)
-    return write_hdr_result(run, args.out)
+    return write_hdr_result(run, args.out, geometry=geometry)
 

@@ -65,17 +65,19 @@ def _log_tonemap(image: np.ndarray, floor: float = 1e-5) -> np.ndarray:
     return np.clip(np.log10(np.maximum(image, 0.0) + floor) / -np.log10(floor) + 1.0, 0.0, 1.0)
 
 
-def write_hdr_result(run: HDRRun, out: str | Path, *, command_line: Sequence[str] | None = None) -> dict[str, Any]:
+def write_hdr_result(run: HDRRun, out: str | Path, *, command_line: Sequence[str] | None = None,
+                     geometry: dict[str, Any] | None = None) -> dict[str, Any]:
     """Write the result directory of ``run`` atomically (layout in the module docstring); return its record.
 
-    ``command_line`` is recorded in ``result.json`` as the command that made it (``None``: none).
+    ``command_line`` is recorded in ``result.json`` as the command that made it (``None``: none), ``geometry``
+    as its ``geometry`` (:func:`hwdisplay.geometry.lcd_geometry`; ``None``: made for no prototype).
     """
     from hwdisplay.io.images import write_exr, write_png
     from hwdisplay.io.leds import write_leds_csv
     from hwdisplay.io.outdir import atomic_directory
     from hwdisplay.io.record import write_record
 
-    summary = run.summary()
+    summary = {**run.summary(), **({} if geometry is None else {"geometry": geometry})}
     with atomic_directory(out) as work:
         (work / "lcd").mkdir()
         (work / "views").mkdir()
