@@ -83,6 +83,10 @@ def calibrate(prototype: Prototype, camera: Camera, out: Path, steps: tuple[str,
     panel's ``lut`` CSV beside it), its report and (``keep_captures``) the captures. The camera is opened
     before any pattern is shown; the response step places its patches by the geometry step's fit, which runs
     in any case."""
+    if not out.parent.is_dir():
+        raise InputError(f"--out {out}: its folder {out.parent} does not exist")
+    if out.suffix != ".toml" or out.is_dir():
+        raise InputError(f"--out {out}: must be the profile's .toml file")
     measured = uncalibrated(prototype)
     responses: dict[str, PanelResponse] = {}
     folder = out.with_name(f"{out.stem}-captures") if keep_captures else None
