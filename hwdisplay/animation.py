@@ -1,14 +1,20 @@
-"""Light-field animations on the dual-layer display: frame by frame, independent or temporally filtered.
+"""Light-field animations on any display with a temporal model: frame by frame, independent or filtered.
+
+A display *has a temporal model* (:class:`TemporalModel`) when it shows M time-multiplexed subframes per
+frame (``rank``), gives the radiance of each (``subframes``) and can be solved for what the eye sees at T
+times instead of the subframes' mean (``set_temporal``: weights ``W``, the carry ``C`` of earlier frames and
+row weights ``r`` of Eq. 10). The dual-layer display has one. A display that also keeps layers ``front`` and
+``back`` and a proximal prior on them (:class:`LayerPrior`) is warm-started from the previous frame.
 
 ``independent`` solves every frame as a still (Eq. 8): the eye is assumed to average exactly the M
 subframes of one frame. ``filtered`` is the backward-only smoothing of Sec. 5.3 (Eq. 10, the filter of
 :mod:`hwdisplay.temporal`): frame n is solved after frame n−1; the contribution of earlier frames'
 subframes to what the eye sees at each of frame n's subframe times is subtracted from the target there,
-and the differences are solved with the adaptive framework
-(:meth:`~hwdisplay.displays.dual_layer.DualLayerDisplay.set_temporal`). Every frame after the first is
-warm-started from the previous frame's layers, held near them where few new rays fall (a proximal
-prior). Where nothing moved (the frame's probe rays equal the previous frame's), the temporal model is
-skipped.
+and the differences are solved with the adaptive framework. The frames run on the one synthesis loop
+under :mod:`hwdisplay.frame_sequence`'s strategies; :class:`LightFieldCoupling` is how light-field frames
+are tied. Every frame after the first is warm-started from the previous frame's layers, held near them
+where few new rays fall (a proximal prior). Where nothing moved (the frame's probe rays equal the previous
+frame's), the temporal model is skipped.
 
 Both are scored the same way (:func:`perceived_metrics`): the perceived image ``P(s)`` at every subframe
 time under the filter, against the target of the frame being shown.
@@ -19,17 +25,22 @@ from __future__ import annotations
 import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 
 from hwdisplay.content import frames_identical
-from hwdisplay.displays.dual_layer import DualLayerDisplay
+from hwdisplay.displays.base import DisplayModel
 from hwdisplay.errors import InputError
+from hwdisplay.frame_sequence import FrameRecord, FrameScene, check_strategy, solve_frames
 from hwdisplay.metrics import psnr_from_mse
 from hwdisplay.sampling import UniformSampler
 from hwdisplay.scenes.base import Scene
-from hwdisplay.synthesis import SynthesisOptions, SynthesisResult, synthesize
+from hwdisplay.synthesis import SynthesisOptions
 from hwdisplay.temporal import TemporalFilter
+
+__all__ = ["Animation", "FrameRecord", "FrameScene", "LayerPrior", "LightFieldCoupling", "TemporalModel",
+           "animate", "perceived_metrics"]
 
 TEMPORAL = ("filtered", "independent")
 #: Rays (per frame) compared to decide whether anything moved, and rays the perceived metrics use at most.
@@ -37,42 +48,33 @@ PROBE_RAYS = 1024
 METRIC_RAYS = 1 << 17
 
 
-class FrameScene(Scene):
-    """Frame ``frame`` of an animated scene (or a still scene as one frame of a sequence), as a still scene
-    with its own render cache and counters, and the animation's common target scale."""
+@runtime_checkable
+class TemporalModel(Protocol):
+    """A display with a temporal model (Sec. 5.3): what :func:`animate` needs of it."""
 
-    def __init__(self, scene: Scene, frame: int = 0, name: str | None = None) -> None:
-        super().__init__(replace(scene.lattice, frames=1), name or f"{scene.name}#frame={frame}")
-        self.base, self.frame = scene, frame
-        self.offset = frame * self.lattice.size
-        self.peak_override: float | None = None
+    #: M, the subframes shown per frame.
+    rank: int
 
-    def _radiance(self, index: np.ndarray) -> np.ndarray:
-        return self.base.reference(index + self.offset)
+    def subframes(self, index: np.ndarray) -> np.ndarray:
+        """Radiance of rays in each subframe, ``(n, M, channels)``."""
+        ...
 
-    def peak(self) -> float | None:
-        """The animation's peak (all frames share one target scale)."""
-        return self.peak_override if self.peak_override is not None else self.base.peak()
-
-    def depth_range(self) -> tuple[float, float] | None:
-        """The animated scene's depth range."""
-        return self.base.depth_range()
+    def set_temporal(self, weights: np.ndarray, carry: Callable[[np.ndarray], np.ndarray],
+                     row_weights: np.ndarray | None = None) -> None:
+        """Solve for ``P_i = C_i + Σ_m W_im I(m)`` at T times, each counted with ``r_i`` (Eq. 10)."""
+        ...
 
 
-@dataclass
-class FrameRecord:
-    """One solved animation frame."""
+@runtime_checkable
+class LayerPrior(Protocol):
+    """A display that starts from earlier layers and is held near them (a warm start with a proximal prior)."""
 
-    frame: int
-    result: SynthesisResult
-    display: DualLayerDisplay
-    scene: FrameScene
-    temporal_model: bool
+    front: np.ndarray
+    back: np.ndarray
 
-    @property
-    def rays_rendered_fraction(self) -> float:
-        """Rays of this frame rendered (probe, validation and samples), as a fraction of its rays."""
-        return self.scene.rays_rendered / self.scene.lattice.size
+    def set_prior(self, front: np.ndarray, back: np.ndarray, strength: float) -> None:
+        """Start from ``(front, back)`` and keep pixels near them, worth ``strength`` rays per layer pixel."""
+        ...
 
 
 @dataclass
@@ -87,7 +89,7 @@ class Animation:
 
 
 def animate(frames: list[Scene], options: SynthesisOptions, temporal: str, filt: TemporalFilter,
-            make_display: Callable[[Scene], DualLayerDisplay], still_weight: float = 3.0,
+            make_display: Callable[[Scene], DisplayModel], still_weight: float = 3.0,
             warm_prior: float = 2.0, progress: bool = False) -> Animation:
     """Solve every frame of an animation (see the module docstring).
 
@@ -102,7 +104,7 @@ def animate(frames: list[Scene], options: SynthesisOptions, temporal: str, filt:
     filt
         The eye's temporal filter (also used by the metrics).
     make_display
-        A fresh display for a frame's scene.
+        A fresh display for a frame's scene; it must have a temporal model (:class:`TemporalModel`).
     still_weight
         ``filtered``: the weight of the frame's own subframe average against its target, beside the M
         subframe times. Fitting only the subframe times makes the backward-only recursion marginally
@@ -110,54 +112,87 @@ def animate(frames: list[Scene], options: SynthesisOptions, temporal: str, filt:
         term damps it. Measured on ``builtin:moving`` (8 frames, box, before the warm prior): 1 → worst
         transition +0.5 dB over independent but stills -0.4 dB, 3 → +1.1 dB and stills equal.
     warm_prior
-        ``κ`` of :meth:`~hwdisplay.displays.dual_layer.DualLayerDisplay.set_prior` for frames after the
+        ``κ`` of the proximal prior (:class:`LayerPrior`, e.g.
+        :meth:`~hwdisplay.displays.dual_layer.DualLayerDisplay.set_prior`) for frames after the
         first: how many rays a layer pixel must be seen through before the warm start gives way. Without
         it the first update of a warm-started frame fits the few new rays per pixel and drops the estimate
         from the previous frame's 25 dB to 21 dB. Measured on ``builtin:moving`` (8 frames, box,
         independent): κ = 0 → rays per frame 20, 16, 11, 14, 11, 13, 17, 26 %; κ = 2 → 20, 10, 7, 11, 8,
         11, 11, 10 % and +0.6 dB over all subframe times; κ = 8 or more holds too hard (more rays again).
     """
-    if temporal not in TEMPORAL:
-        raise InputError(f"--temporal must be one of {', '.join(TEMPORAL)}, got {temporal!r}")
+    check_strategy(temporal, LightFieldCoupling.strategies)
     if not frames:
         raise InputError("the animation has no frames")
-    for option, value in (("--still-weight", still_weight), ("--warm-prior", warm_prior)):
+    for name, value in (("still_weight", still_weight), ("warm_prior", warm_prior)):
         if not (np.isfinite(value) and value >= 0):
-            raise InputError(f"{option} must be a finite number >= 0, got {value}")
+            raise InputError(f"{name} must be finite and >= 0, got {value}", field=name)
     # the chains by default: they follow a warm start's residual to what moved; measured on builtin:moving
     # (5 frames, box, target 25 dB, 2000 rays per iteration) the stratified sampler rendered 18 % of the first
     # frame's rays, then 16, 8, 13 and 16 %; the chains 20 %, then 10, 7, 11 and 9 %
     options = replace(options, sampler=options.sampler or "metropolis")
-    records: list[FrameRecord] = []
-    scale = 1.0
-    probe = UniformSampler(frames[0].lattice, 1, frames[0].cache.contains, seed=options.seed + 2).draw(
-        min(PROBE_RAYS, frames[0].lattice.size))
+    coupling = LightFieldCoupling(frames[0], filt, still_weight, warm_prior, options.seed)
     still = frames_identical(frames, options.seed)
     if still:
         warnings.warn(f"the {len(frames)} frames of the sequence are identical: frame 0 is solved once and shown "
                       "in every frame (a still is hwdisplay synth's)", stacklevel=2)
-    for n, frame in enumerate(frames):
-        if still and n:  # the same target: the same solution
-            records.append(FrameRecord(n, records[0].result, records[0].display, frame, False))
-            continue
-        if n:
-            frame.peak_override = records[0].display.reach / scale
-        display = make_display(frame)
-        if records:  # warm start, held near the previous frame's layers where few new rays fall
-            display.set_prior(records[-1].display.front, records[-1].display.back, warm_prior)
-        moved = n > 0 and not np.array_equal(frame.render(probe), records[-1].scene.render(probe))
-        if temporal == "filtered" and moved:
-            rank = display.rank
-            weights = np.vstack([filt.own_matrix(rank), np.full((1, rank), 1.0 / rank)])
-            display.set_temporal(weights, _carry(records, filt, rank),
-                                 np.r_[np.ones(rank), still_weight])
-        result = synthesize(frame, display, options, progress=progress)
-        if n == 0:
-            scale = result.scale
-        records.append(FrameRecord(n, result, display, frame, temporal == "filtered" and moved))
-    animation = Animation(records, temporal, filt, scale)
+    records = solve_frames(frames[:1] if still else frames, lambda frame: _temporal_display(make_display(frame)),
+                           temporal, coupling, lambda n: options, progress)
+    # the same target in every frame: the same solution
+    records += [FrameRecord(n, records[0].result, records[0].display, frames[n], False) for n in
+                range(len(records), len(frames))]
+    animation = Animation(records, temporal, filt, records[0].result.scale)
     animation.metrics = perceived_metrics(animation, seed=options.seed)
     return animation
+
+
+def _temporal_display(display: DisplayModel) -> DisplayModel:
+    """``display``, refused unless it has a temporal model."""
+    if not isinstance(display, TemporalModel):
+        raise InputError(f"the {display.name} display has no temporal model (subframes per frame, their radiance "
+                         "and a solve for what the eye sees at each subframe time): animations need one, e.g. "
+                         "dual-layer")
+    return display
+
+
+class LightFieldCoupling:
+    """How light-field frames are tied (:class:`~hwdisplay.frame_sequence.Coupling`): every frame after the
+    first warm-started from the previous frame's layers (:class:`LayerPrior`), and under ``filtered``, where
+    anything moved, solved for what the eye sees at each of its subframe times (Eq. 10).
+
+    Parameters
+    ----------
+    first
+        The first frame (the probe rays that tell whether anything moved are drawn on its lattice).
+    filt, still_weight, warm_prior, seed
+        As :func:`animate` takes them.
+    """
+
+    strategies = TEMPORAL
+
+    def __init__(self, first: Scene, filt: TemporalFilter, still_weight: float, warm_prior: float,
+                 seed: int) -> None:
+        self.filt, self.still_weight, self.warm_prior = filt, still_weight, warm_prior
+        self.probe = UniformSampler(first.lattice, 1, first.cache.contains, seed=seed + 2).draw(
+            min(PROBE_RAYS, first.lattice.size))
+
+    def follow(self, display: DisplayModel, frame: FrameScene, records: list[FrameRecord], tie: bool) -> bool:
+        """The animation's target scale, the warm start, and (``tie``, where the probe rays changed) the
+        temporal model of Eq. 10 with what earlier frames carry (:func:`_carry`)."""
+        first, previous = records[0], records[-1]
+        frame.peak_override = first.display.reach / first.result.scale
+        if isinstance(display, LayerPrior) and isinstance(previous.display, LayerPrior):
+            display.set_prior(previous.display.front, previous.display.back, self.warm_prior)
+        moved = not np.array_equal(frame.render(self.probe), previous.scene.render(self.probe))
+        if not (tie and moved):
+            return False
+        rank = display.rank
+        weights = np.vstack([self.filt.own_matrix(rank), np.full((1, rank), 1.0 / rank)])
+        display.set_temporal(weights, _carry(records, self.filt, rank), np.r_[np.ones(rank), self.still_weight])
+        return True
+
+    def joint(self, records: list[FrameRecord]) -> None:
+        """Light fields offer no ``smoothed`` strategy."""
+        raise InputError("light-field animations are solved independent or filtered, not smoothed")
 
 
 def _carry(records: list[FrameRecord], filt: TemporalFilter, rank: int) -> Callable[[np.ndarray], np.ndarray]:
