@@ -14,10 +14,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from hwdisplay import registry
 from hwdisplay.errors import InputError
 
-#: ``--layers``' default: taken as "not given" (the panel count is used).
-DEFAULT_LAYERS = 4
 HELP = ("synthesize for this prototype (TOML, calibration/example-prototype.toml): its [viewing] table and its "
         "panels' position_mm and pixel_pitch_mm fix the layer disparities, and the target is made for its field "
         "of view at the resolution that gives layers of exactly its panels' resolution (not with --layer-depths "
@@ -33,13 +32,15 @@ def _fix_options(args: argparse.Namespace, geometry) -> None:
     """Set the layer options of ``args`` to ``geometry``'s, refusing explicit ones that would conflict."""
     where = f"--prototype {args.prototype}"
     display = getattr(args, "display", "dual-layer")
-    count = len(geometry.layer_depths)
-    if display not in ("dual-layer", "multilayer"):
-        raise InputError(f"{where} makes the layers of a stack (dual-layer, multilayer), not {display}")
-    if display == "multilayer":
-        if args.layers not in (count, DEFAULT_LAYERS):
-            raise InputError(f"--layers {args.layers} and {where} (which has {count} panels) disagree")
-        args.layers = count
+    entry, count = registry.get(display), len(geometry.layer_depths)
+    if entry.count is None:  # a display whose layers are not placed in a stack (its registry entry counts nothing)
+        stacks = ", ".join(e.name for e in registry.entries() if e.count is not None)
+        raise InputError(f"{where} makes the layers of a stack ({stacks}), not {display}")
+    if entry.count.layers:  # the layer count is an option: its default is taken as "not given" (the panel count)
+        given = getattr(args, entry.count.field)
+        if given not in (count, entry.default(entry.count.field)):
+            raise InputError(f"--{entry.count.field} {given} and {where} (which has {count} panels) disagree")
+        setattr(args, entry.count.field, count)
     if getattr(args, "layer_depths", None) is not None and tuple(args.layer_depths) != geometry.layer_depths:
         raise InputError(f"--layer-depths {','.join(f'{d:g}' for d in args.layer_depths)} and {where} (which gives "
                          f"{','.join(f'{d:.6g}' for d in geometry.layer_depths)}) both place the layers: give one")
@@ -53,8 +54,10 @@ def _load(args: argparse.Namespace):
     from hwdisplay.drivers.prototype import load_prototype
 
     prototype = load_prototype(args.prototype)
-    if getattr(args, "display", "dual-layer") == "dual-layer" and len(prototype.panels) != 2:
-        raise InputError(f"--prototype {args.prototype} has {len(prototype.panels)} panel(s); a dual-layer display "
+    display = getattr(args, "display", "dual-layer")
+    counted = registry.get(display).count
+    if counted is not None and not counted.layers and len(prototype.panels) != 2:  # a stack of two (dual-layer)
+        raise InputError(f"--prototype {args.prototype} has {len(prototype.panels)} panel(s); a {display} display "
                          "needs 2 (or --display multilayer)")
     return prototype
 
