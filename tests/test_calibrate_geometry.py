@@ -141,3 +141,6 @@ def test_calibrate_command_refuses_a_camera_it_cannot_open_before_showing_anythi
     assert main(["calibrate", "--prototype", str(proto), "--camera", "uvc:97", "--out",
                  str(tmp_path / "no" / "p.toml")]) == 2
     assert "does not exist" in capsys.readouterr().err and shown == []
+    assert main(["calibrate", "--prototype", str(proto), "--camera", f"folder:{tmp_path / 'cam'}", "--virtual",
+                 "--steps", "geometry,response", "--out", str(tmp_path / "p.toml")]) == 2
+    assert "cannot set its exposure" in capsys.readouterr().err and shown == []

@@ -87,6 +87,9 @@ def calibrate(prototype: Prototype, camera: Camera, out: Path, steps: tuple[str,
         raise InputError(f"--out {out}: its folder {out.parent} does not exist")
     if out.suffix != ".toml" or out.is_dir():
         raise InputError(f"--out {out}: must be the profile's .toml file")
+    if "response" in steps and not hasattr(camera, "exposure"):
+        raise InputError(f"--steps response brackets exposures, and camera {camera.spec} cannot set its exposure "
+                         "(calibrate the response with a uvc: or virtual: camera, or give the profile a lut)")
     measured = uncalibrated(prototype)
     responses: dict[str, PanelResponse] = {}
     folder = out.with_name(f"{out.stem}-captures") if keep_captures else None

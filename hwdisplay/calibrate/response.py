@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hwdisplay.calibrate.geometry import GeometryResult, project
+from hwdisplay.drivers.cameras.base import ExposureError
 from hwdisplay.drivers.cameras.bench import Bench
 from hwdisplay.drivers.prototype import PanelSpec, Prototype
 from hwdisplay.errors import DeviceError
@@ -157,6 +158,11 @@ def calibrate_response(bench: Bench, prototype: Prototype, geometry: GeometryRes
                 values[len(at) :, j] = sample(flats[j], at, radius)
             x = np.stack([solve_radiance(values[..., c], exposures) for c in range(3)], axis=1)
             t = np.exp(x[: len(at)] - x[len(at) :])
+            measured = np.sum(np.isfinite(t) & (t >= GAMMA_FIT[0]), axis=0)
+            if measured.min() < 4:
+                raise ExposureError(f"camera {camera.spec}: only {measured.min()} of panel {spec.name!r}'s ramp "
+                                    f"patches measurable at exposures {exposures.round(4).tolist()}: "
+                                    f"{'increase' if np.nanmax(values) < USABLE[1] else 'decrease'} the exposure")
             luts, gammas = zip(*(inverse_lut(levels, t[:, c]) for c in range(3)), strict=True)
             out[spec.name] = PanelResponse(levels, t, np.array(gammas), np.stack(luts, axis=1))
     finally:
