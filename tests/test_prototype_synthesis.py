@@ -210,11 +210,10 @@ def test_animate_and_dryrun_take_the_prototype(tmp_path, capsys):
 
 def test_hdr_synth_records_the_lcd_it_was_made_for(tmp_path):
     proto = tmp_path / "hdr.toml"
-    proto.write_text("[viewing]\nviewer_distance_mm = 700\n[[panels]]\nname = 'lcd'\nresolution = [80, 45]\n"
-                     "pixel_pitch_mm = 0.3\n[backlight]\nleds = [8, 4]\n")
-    out = tmp_path / "hdr"
-    assert main(["hdr", "synth", "builtin:hdr?height=90&width=160", "--out", str(out), "--prototype", str(proto),
-                 "--method", "greedy", "--quiet"]) == 0
-    geometry = json.loads((out / "result.json").read_text())["geometry"]
+    proto.write_text("[viewing]\nviewer_distance_mm = 700\n" + PANEL.format(name="lcd", w=80, h=45, pitch=0.3, z=0)
+                     + "[backlight]\nleds = [8, 4]\n")
+    command = ["hdr", "synth", "builtin:hdr?height=90&width=160", "--method", "greedy", "--quiet"]
+    assert main([*command, "--out", str(tmp_path / "hdr"), "--prototype", str(proto)]) == 0
+    geometry = json.loads((tmp_path / "hdr" / "result.json").read_text())["geometry"]
     assert geometry["layer_shape"] == [45, 80] and geometry["viewing"]["viewer_distance_mm"] == 700.0
-    assert geometry["panels"] == [{"name": "lcd", "resolution": [80, 45], "pixel_pitch_mm": 0.3, "position_mm": None}]
+    assert geometry["panels"] == [{"name": "lcd", "resolution": [80, 45], "pixel_pitch_mm": 0.3, "position_mm": 0.0}]
