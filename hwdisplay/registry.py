@@ -149,7 +149,8 @@ class DisplayEntry:
     construct
         ``(scene, **keyword options) -> display``: the Python API's :func:`hwdisplay.api.make_display`.
     writer, reader
-        Write its result directory; check a record of it (``(record, path) -> display_config``).
+        Write its result directory (light field: :func:`~hwdisplay.io.results.write_result`); read one back for
+        playback, its record checked (light field: :func:`~hwdisplay.drivers.sequence.read_result_layers`).
     files
         ``(display, folder, **options)``: the files of its own a result directory holds beyond the layers
         (multilayer: print-ready transparencies), or ``None``.
@@ -190,7 +191,7 @@ class DisplayEntry:
     kind: str = "light-field"
     construct: Ref = None
     writer: Ref = "hwdisplay.io.results:write_result"
-    reader: Ref = "hwdisplay.io.schema:check_light_field_record"
+    reader: Ref = "hwdisplay.drivers.sequence:read_result_layers"
     files: Ref = None
     geometry: Ref = None
     rank: int | None = None
@@ -335,4 +336,4 @@ register(DisplayEntry(
     target_bytes=PIXEL_SHARING_BYTES))
 register(DisplayEntry(
     "hdr", "hwdisplay.displays.hdr:HDRDisplay", summary="dual modulation, Eq. 11–12", kind="hdr",
-    writer="hwdisplay.io.hdr_results:write_hdr_result", reader=f"{_SCHEMA}:check_hdr_record"))
+    writer="hwdisplay.io.hdr_results:write_hdr_result", reader="hwdisplay.io.hdr_results:read_hdr_result"))
