@@ -186,6 +186,21 @@ def test_long_filters_are_refused_before_any_work(tmp_path, capsys):
 @pytest.mark.parametrize("value", [np.inf, np.nan, -1.0])
 def test_animate_refuses_weights_that_are_not_finite(option, value):
     frames = open_sequence("builtin:moving?frames=2&views_y=3&views_x=3&height=8&width=8")
-    with pytest.raises(InputError, match=f"--{option.replace('_', '-')}"):
+    with pytest.raises(InputError, match=f"^{option} must be") as error:
         animate(frames, SynthesisOptions(**OPTIONS), "filtered", TemporalFilter.parse("box", 3),
                 lambda s: DualLayerDisplay.for_scene(s, seed=0), **{option: value})
+    assert error.value.fields == (option,)  # animate writes it as --still-weight, --warm-prior
+
+
+def test_an_animation_needs_a_display_with_a_temporal_model():
+    from hwdisplay.animation import LayerPrior, TemporalModel
+    from hwdisplay.displays.multilayer import MultilayerDisplay
+
+    frames = open_sequence("builtin:moving?frames=2&views_y=3&views_x=3&height=8&width=8")
+    dual = DualLayerDisplay.for_scene(frames[0], seed=0)
+    assert isinstance(dual, TemporalModel) and isinstance(dual, LayerPrior)
+    assert not isinstance(MultilayerDisplay.for_scene(frames[0], 2), TemporalModel)
+    with pytest.raises(InputError, match="multilayer display has no temporal model"):
+        animate(frames, SynthesisOptions(**OPTIONS), "independent", TemporalFilter.parse("box", 3),
+                lambda s: MultilayerDisplay.for_scene(s, 2))
+    assert frames[0].rays_rendered == 0  # refused before any work

@@ -64,10 +64,11 @@ def test_objective_gradient_matches_finite_differences():
     d.set_previous(b.image(np.full(b.count, 0.3)))
     rng = np.random.default_rng(1)
     x = 0.2 + 0.6 * rng.random(b.count)
-    for design in (d.prepare(np.arange(b.pixels)), d.prepare(rng.choice(b.pixels, 500, replace=False))):
-        value, grad = d._objective(x, design)
+    for index in (np.arange(b.pixels), rng.choice(b.pixels, 500, replace=False)):
+        solver = d.default_solver().set_samples(index, None)
+        value, grad = solver.value_and_gradient(x)
         step = 1e-7 * rng.standard_normal(b.count)
-        assert d._objective(x + step, design)[0] - value == pytest.approx(grad @ step, rel=1e-3)
+        assert solver.value_and_gradient(x + step)[0] - value == pytest.approx(grad @ step, rel=1e-3)
 
 
 def test_the_led_solve_never_increases_the_sampled_objective():
@@ -79,8 +80,7 @@ def test_the_led_solve_never_increases_the_sampled_objective():
     rng = np.random.default_rng(2)
     for index in (np.arange(b.pixels), rng.choice(b.pixels, 500, replace=False)):
         d = HDRDisplay(target, b, lcd_bits=8, power=1e-3, smooth=1e-2)
-        design = d.prepare(index)
-        values = objective_trace(d, design, target, 5, iterations=3)
+        values = objective_trace(d.default_solver().set_samples(index, None), 5, iterations=3)
         assert np.all(np.diff(values) <= 1e-12)
         assert values[-1] < 0.9 * values[0]
 
@@ -180,20 +180,19 @@ def test_temporal_term_lowers_the_walking_led_metric():
 
 
 def test_sequence_objective_gradient():
-    from hwdisplay.displays.hdr import sequence_design, sequence_objective
     from hwdisplay.hdr import static_pixels
+    from hwdisplay.solvers.lbfgsb import sequence_design, sequence_objective
 
     frames = comet(frames=3, height=24, width=40, speed=0.1).astype(np.float64)
     b = Backlight.gaussian(24, 40, 3, 5)
     models = [HDRDisplay(f, b, lcd_bits=8) for f in frames]
     rng = np.random.default_rng(2)
-    designs = [m.prepare(rng.choice(b.pixels, 300, replace=False)) for m in models]
+    solvers = [m.default_solver().set_samples(rng.choice(b.pixels, 300, replace=False), None) for m in models]
     static = sequence_design(b, [static_pixels(frames[t - 1], frames[t]) for t in (1, 2)])
     x = 0.1 + 0.8 * rng.random(3 * b.count)
-    value, grad = sequence_objective(x, models, designs, static, 0.5)
+    value, grad = sequence_objective(x, solvers, static, 0.5)
     step = 1e-7 * rng.standard_normal(x.size)
-    assert sequence_objective(x + step, models, designs, static, 0.5)[0] - value == pytest.approx(grad @ step,
-                                                                                                  rel=1e-3)
+    assert sequence_objective(x + step, solvers, static, 0.5)[0] - value == pytest.approx(grad @ step, rel=1e-3)
 
 
 # --- command line --------------------------------------------------------------------------------------------
@@ -360,7 +359,7 @@ def test_hdr_synth_for_a_prototype_resamples_to_its_lcd(tmp_path, capsys):
 
 @pytest.mark.parametrize("sigma", [np.nan, np.inf, 0.0, -1.0])
 def test_backlight_refuses_a_psf_sigma_that_is_not_finite_and_positive(sigma):
-    with pytest.raises(InputError, match="--psf-sigma"):
+    with pytest.raises(InputError, match="psf_sigma"):
         Backlight.gaussian(24, 40, 3, 5, sigma)
     with pytest.raises(InputError, match="sigma"):
         gaussian_psf(sigma, 3)
@@ -385,9 +384,9 @@ def test_run_hdr_refuses_bad_sequence_settings():
 
     target = HDRTarget(np.full((2, 8, 8, 3), 0.5), 1.0, "test")
     backlight = make_backlight(8, 8, (2, 2))
-    with pytest.raises(InputError, match="--sequence-iterations"):
+    with pytest.raises(InputError, match="sequence_iterations"):
         run_hdr(target, backlight, "greedy", sequence_iterations=0)
-    with pytest.raises(InputError, match="--temporal-weight"):
+    with pytest.raises(InputError, match="temporal_weight"):
         run_hdr(target, backlight, "greedy", temporal_weight=float("inf"))
 
 
@@ -399,3 +398,27 @@ def test_hdr_play_checks_its_options_before_solving(tmp_path, capsys):
         captured = capsys.readouterr()
         assert option in captured.err and len(captured.err.strip().splitlines()) == 1, captured.err
         assert "hdr adaptive" not in captured.out and "log-luminance PSNR" not in captured.out  # nothing solved
+
+
+def test_greedy_is_the_loops_own_method_on_every_pixel_of_each_frame():
+    from hwdisplay.hdr import HDRTarget, make_backlight
+
+    frames = comet(frames=2, height=24, width=40, speed=0.1).astype(np.float64)
+    backlight = make_backlight(24, 40, (5, 3))
+    run = run_hdr(HDRTarget(frames, 1.0, "comet"), backlight, "greedy", "filtered")
+    for n, frame in enumerate(run.frames):  # greedy frames are neither solved nor tied to each other
+        np.testing.assert_array_equal(run.leds[n], greedy_leds(luminance(frames[n]).ravel(), backlight))
+        assert frame["pixels_used_fraction"] == 1.0 and frame["psnr_db"] == pytest.approx(frame["psnr_greedy_db"])
+
+
+def test_the_target_is_one_scene_whose_frames_the_loop_renders_as_they_are():
+    from hwdisplay.frame_sequence import FrameScene
+    from hwdisplay.io.hdr_targets import HDRTarget, TargetScene
+
+    frames = comet(frames=3, height=12, width=20, speed=0.1).astype(np.float64)
+    scene = TargetScene(HDRTarget(frames, 1.0, "comet"))
+    frame = FrameScene(scene, 2)
+    assert frame.name == "comet#frame=2" and frame.lattice.frames == 1
+    np.testing.assert_array_equal(frame.render(np.arange(frame.lattice.size)),
+                                  frames[2].reshape(-1, frames.shape[-1]).astype(np.float32))
+    assert frame.rays_rendered == frame.lattice.size and scene.rays_rendered == 0

@@ -126,3 +126,24 @@ def test_a_warning_is_its_one_stderr_line_in_every_in_process_run_and_reaches_th
             assert main([*args, "--out", str(tmp_path / f"out{run}")]) == 0
         err = capsys.readouterr().err.splitlines()
         assert len(caught) == 1 and err == [f"hwdisplay: warning: {caught[0].message}"]
+
+
+def test_the_stopping_rules_fire_in_order_and_converged_compares_the_gain_with_its_noise():
+    from hwdisplay import stops
+
+    options = SynthesisOptions(target_psnr=30.0, ray_budget=0.5, time_budget=10.0)
+    assert stops.stop_reason(options, 31.0, 60, 5, 50, 100, 20.0) == "target-psnr"
+    assert stops.stop_reason(options, 20.0, 50, 5, 50, 100, 20.0) == "ray-budget"
+    assert stops.stop_reason(options, 20.0, 10, 5, 50, 100, 20.0) == "time-budget"
+    assert stops.stop_reason(options, 20.0, 10, 5, 50, 100, 1.0) == ""
+    full = SynthesisOptions(method="full")
+    assert stops.converged(full, [1.0, 0.9999], []) == "converged"
+    assert stops.converged(full, [1.0, 0.5], []) == ""
+    rng = np.random.default_rng(0)
+    before = 0.01 + rng.random(500) * 0.01
+    halved = [before, before * 0.8, before * 0.6, before * 0.5]  # 3 dB over PATIENCE iterations, on every ray
+    noise = [before, before, before, before + 1e-4 * rng.standard_normal(500)]
+    adaptive = SynthesisOptions()
+    assert stops.converged(adaptive, [], halved) == ""
+    assert stops.converged(adaptive, [], noise) == "converged"
+    assert stops.converged(adaptive, [], noise[:stops.PATIENCE]) == ""  # too few iterations to tell

@@ -9,6 +9,7 @@ from hwdisplay.displays.dual_layer import DualLayerDisplay
 from hwdisplay.errors import InputError
 from hwdisplay.metrics import psnr_standard_error
 from hwdisplay.scenes import open_scene
+from hwdisplay.solvers.multiplicative import MultiplicativeUpdates
 from hwdisplay.synthesis import SynthesisOptions, synthesize
 
 SMALL = "builtin:planes?views_y=5&views_x=5&height=24&width=32"
@@ -136,13 +137,13 @@ def test_stratified_memory_scales_with_the_strata_and_samples_not_the_lattice():
 
 def test_stratified_adaptive_renders_uniform_batches_and_solves_with_stratum_weights(monkeypatch):
     weights = []
-    prepare = DualLayerDisplay.prepare
+    prepare = MultiplicativeUpdates.prepare  # the dual-layer display's solver
 
     def spy(self, index, w=None):
         weights.append((index, w))
         return prepare(self, index, w)
 
-    monkeypatch.setattr(DualLayerDisplay, "prepare", spy)
+    monkeypatch.setattr(MultiplicativeUpdates, "prepare", spy)
     result = run(method="adaptive", sampler="stratified", samples_per_iteration=1500, max_iterations=5,
                  strata=(2, 2, 4, 4), seed=3)
     s = result.summary()
@@ -158,18 +159,22 @@ def test_stratified_adaptive_renders_uniform_batches_and_solves_with_stratum_wei
     np.testing.assert_array_equal(again.display.front, result.display.front)
 
 
-@pytest.mark.parametrize("options, message", [
-    ({"method": "magic"}, "--method"), ({"samples_per_iteration": 0}, "--samples-per-iteration"),
-    ({"ray_budget": 1.5}, "--ray-budget"), ({"ray_budget": 0}, "--ray-budget"),
-    ({"max_iterations": -2}, "--max-iterations"), ({"target_psnr": float("nan")}, "--target-psnr"),
-    ({"time_budget": 0}, "--time-budget"), ({"sample_budget": 0}, "--sample-budget"),
-    ({"sample_budget": 2.0}, "--sample-budget"),
-    ({"sampler": "magic"}, "--sampler"), ({"sampler": "stratified", "method": "full"}, "adaptive's sampler"),
-    ({"strata": (4, 4, 4)}, "--strata"), ({"strata": (4, 4, 0, 4)}, "--strata"), ({"uniform_share": -0.1}, "--uniform"),
+@pytest.mark.parametrize("options, field", [
+    ({"method": "magic"}, "method"), ({"samples_per_iteration": 0}, "samples_per_iteration"),
+    ({"ray_budget": 1.5}, "ray_budget"), ({"ray_budget": 0}, "ray_budget"),
+    ({"max_iterations": -2}, "max_iterations"), ({"target_psnr": float("nan")}, "target_psnr"),
+    ({"time_budget": 0}, "time_budget"), ({"sample_budget": 0}, "sample_budget"),
+    ({"sample_budget": 2.0}, "sample_budget"),
+    ({"sampler": "magic"}, "sampler"), ({"sampler": "stratified", "method": "full"}, "sampler"),
+    ({"strata": (4, 4, 4)}, "strata"), ({"strata": (4, 4, 0, 4)}, "strata"), ({"uniform_share": -0.1}, "uniform_share"),
 ])
-def test_nonsensical_options(options, message):
-    with pytest.raises(InputError, match=message):
+def test_nonsensical_options(options, field):
+    """The library names the field and its value, not a command-line option (the command line maps fields to
+    its options: tests/test_cli.py)."""
+    with pytest.raises(InputError, match=field) as error:
         SynthesisOptions(**options).check()
+    assert field in error.value.fields and "--" not in str(error.value)
+    assert str(options[field]) in str(error.value) or "adaptive's sampler" in str(error.value)
 
 
 def test_a_display_that_read_the_whole_target_is_measured_not_estimated():
@@ -191,3 +196,36 @@ def test_no_validation_rays_gives_no_estimate_and_a_zero_ray_estimate_is_nan():
     result = run(validation_rays=0, max_iterations=2)
     assert result.validation_index.size == 0 and np.isnan(result.psnr_estimate_db)
     assert np.all(np.isfinite(result.display.front)) and result.stop_reason == "max-iterations"
+
+
+def test_every_method_runs_on_a_subclass_of_the_one_loop():
+    from hwdisplay.synthesis import METHODS
+    from hwdisplay.synthesis_loop import LOOPS, SynthesisLoop
+
+    assert set(LOOPS) == set(METHODS)
+    assert all(issubclass(loop, SynthesisLoop) for loop in LOOPS.values())
+
+
+def test_greedy_needs_a_display_with_a_closed_form_start_and_takes_no_budget():
+    scene = open_scene(SMALL)
+    with pytest.raises(InputError, match="closed-form start"):
+        synthesize(scene, DualLayerDisplay.for_scene(scene), SynthesisOptions(method="greedy"))
+    assert scene.rays_rendered == 0  # refused before any work
+    with pytest.raises(InputError, match="greedy renders every ray"):
+        SynthesisOptions(method="greedy", ray_budget=0.5).check()
+
+
+def test_greedy_reads_every_ray_measures_once_and_leaves_the_start_unsolved():
+    from hwdisplay.displays.backlight import Backlight
+    from hwdisplay.displays.hdr import HDRDisplay
+    from hwdisplay.scenes.lightfield import LightFieldScene
+
+    image = np.random.default_rng(0).random((16, 24, 3)) ** 4
+    display = HDRDisplay(image, Backlight.gaussian(16, 24, 2, 3))
+    start = display.leds.copy()
+    scene = LightFieldScene(image[None, None], "random")
+    result = synthesize(scene, display, SynthesisOptions(method="greedy"))
+    assert result.stop_reason == "closed-form" and len(result.history) == 1
+    assert result.sample_index.size == scene.lattice.size == scene.rays_rendered
+    np.testing.assert_array_equal(display.leds, start)
+    assert np.isfinite(result.psnr_estimate_db)
