@@ -24,8 +24,8 @@ A rig is a TOML file (an annotated example: ``calibration/rig-example.toml``)::
     rotation_deg = 0.3               # M rotates about the panel centre, then offsets
     gamma = 2.4                      # the panel's true response T = drive^gamma
 
-    [backlight]
-    psf_sigma = 1.1                  # LED pitches
+    [backlight]                      # (read, for the backlight step; the virtual camera lights the rear
+    psf_sigma = 1.1                  # panel uniformly for now) LED pitches
     gain_spread = 0.05               # LED gains ~ 1 + gain_spread N(0, 1)
 
     [defects]                        # what the display model does not know
