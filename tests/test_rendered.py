@@ -131,7 +131,7 @@ def test_a_bad_scene_file_is_one_line_naming_it_and_leaves_no_output(tmp_path, c
 @pytest.mark.parametrize("options, message", [
     ("spp=0", "option spp must be a positive integer, got 0"),
     ("spp=4&colour=red", "unknown option 'colour' for a Mitsuba scene (accepted: views_y, views_x, height, width, "
-                         "spp, fov, baseline, focus, seed)"),
+                         "spp, fov, baseline, focus, seed, view_slope)"),
     ("fov=180", "option fov must be at least 0.01 and below 180 degrees, got 180"),
     ("baseline=-1", "option baseline must be in [1e-06, 1e+06] scene units, got '-1'"),
     ("focus=1e-6&baseline=1e6", "baseline 1e+06, focus 1e-06 and fov 39.3077 give disparities up to 4.47999e+13 px per "

@@ -60,10 +60,10 @@ OPTIONS = {
     "spp": (int, 16, "samples per ray"),
     "fov": (float, None, "horizontal field of view of the central view in degrees (default: the sensor's, else 40)"),
     "baseline": (float, None, "scene units between neighbouring views (default: focus / 100)"),
-    "view_slope": (float, None, "baseline / focus, the slope between neighbouring views (set by --prototype)"),
     "focus": (float, None, "distance of the display plane from the views' plane in scene units (default: the median "
                            "first-hit depth of the central view)"),
     "seed": (int, 0, "seed of the rays' random streams"),
+    "view_slope": (float, None, "baseline / focus, the slope between neighbouring views (set by --prototype)"),
 }
 #: The most samples per ray (a ray's samples are traced in one kernel launch).
 MAX_SPP = 1 << 16
