@@ -176,6 +176,14 @@ def test_a_rendered_scene_is_framed_for_the_viewer(tmp_path):
     assert float(options["fov"]) == pytest.approx(math.degrees(2 * math.atan(w * 0.25 / (2 * 400))))
     with pytest.raises(InputError, match="baseline and --prototype"):
         fitted_spec("builtin:cornell?baseline=0.1", geometry)
+    out = tmp_path / "cornell"  # rendered by Mitsuba for that cone and resolution
+    assert main(["synth", "--scene", "builtin:cornell?spp=1&views_y=5&views_x=5", "--out", str(out), "--prototype",
+                 str(prototype_file(tmp_path)), *QUICK]) == 0
+    record = json.loads((out / "result.json").read_text())
+    meta = record["scene_metadata"]
+    assert meta["baseline"] == pytest.approx(meta["focus"] * geometry.slope)
+    assert meta["fov_deg"] == pytest.approx(float(options["fov"]))
+    assert record["display_config"]["layer_shape"] == [30, 40]
 
 
 def test_multilayer_takes_one_layer_per_panel(tmp_path):
