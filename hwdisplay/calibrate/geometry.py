@@ -8,8 +8,8 @@ The front panel defines the frame: its board's corners, in millimetres from the 
 camera's pose (``cv2.solvePnP``). Each panel's detected corners are then traced back along their camera
 rays to the panel's plane at its known ``position_mm``, which separates the parallax of the separation
 (what the camera's offset makes of it) from misplacement: the ray meets the plane at ``q`` in the ideal
-panel's pixel frame, where the panel's own pixel ``b`` appears, ``q = M b``. The least-squares homography
-``M`` from the board corners is the profile's ``homography`` (panel pixel → layer pixel,
+panel's pixel frame, where the panel's own pixel ``b`` appears, ``q = M b``. The least-squares affine
+``M`` from the board corners (:func:`fit_panel`) is the profile's ``homography`` (panel pixel → layer pixel,
 ``drivers/calibration.py``): with it, panel pixel ``p`` shows the layer's content at ``M p``, where it
 physically is, so every layer pixel appears where the prototype file puts it. The front panel's own fit is
 reported as a check (the identity within the detection noise); its written homography is the identity.
@@ -176,13 +176,14 @@ def trace_to_panel(spec: PanelSpec, image_px: np.ndarray, intrinsics: Intrinsics
 
 def fit_panel(spec: PanelSpec, board: PanelBoard, found: Detection, intrinsics: Intrinsics, rotation: np.ndarray,
               translation: np.ndarray, front: bool) -> PanelGeometry:
-    """The panel's homography ``M`` (board corner → traced position, least squares) and its residual."""
+    """The panel's ``M`` (board corner → traced position, least squares) and its residual. ``M`` is affine: the
+    panels are parallel planes (the prototype's model), so a panel's misplacement within its plane is a
+    rotation, an offset and at most a pitch or skew error; a full homography's perspective terms would only
+    fit the detection noise (they doubled the error at the panel's corners on the virtual rig)."""
     source = board.corners_px(found.ids)
     traced = trace_to_panel(spec, found.image_px, intrinsics, rotation, translation)
-    fitted, _ = cv2.findHomography(source, traced, 0)
-    if fitted is None:
-        raise InputError(f"panel {spec.name!r}: no homography fits its {len(source)} board corners")
-    fitted = fitted / fitted[2, 2]
+    affine = np.linalg.lstsq(np.c_[source, np.ones(len(source))], traced, rcond=None)[0].T
+    fitted = np.vstack([affine, [0.0, 0.0, 1.0]])
     residual = float(np.sqrt(np.mean(np.sum((apply(fitted, source) - traced) ** 2, axis=1))))
     return PanelGeometry(np.eye(3) if front else fitted, fitted, len(source), found.markers_seen, board.markers,
                          residual)
