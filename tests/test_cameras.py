@@ -185,3 +185,22 @@ def test_virtual_camera_sees_the_misplaced_back_panel_and_its_exposure_is_checke
         bench.camera.exposure = 0.01
         with pytest.raises(ExposureError, match="increase the exposure"):
             bench.capture("white", white)
+
+
+def test_the_rigs_defects_leak_light_and_blur_between_the_layers(tmp_path):
+    proto, _ = files(tmp_path)
+    prototype = load_prototype(proto)
+    half = np.full((48, 64, 3), 65535, np.uint16)
+    half[:, 32:] = 0  # the back panel's right half closed
+    images = {"front": np.full((48, 64, 3), 65535, np.uint16), "back": half}
+    rows = {}
+    for name, defects in (("ideal", ""), ("defects", "[defects]\nscatter_sigma_px = 3.0\nleakage = 0.01\n")):
+        (tmp_path / f"{name}.toml").write_text(RIG.format(exposure=0.8) + defects)
+        with Bench(prototype, VirtualCamera(tmp_path / f"{name}.toml")) as bench:
+            bench.capture("half", images, check=False)
+            rows[name] = bench.camera.radiance()[36]
+    ideal, blurred = rows["ideal"][:, 0], rows["defects"][:, 0]
+    assert ideal[70] == 0.0 and 0.009 < blurred[70] < 0.02  # closed: the leak (plus the blur's tail)
+    # the edge (back pixel 32, ideal 35 with the offset: camera x 48 + 3 / 1.04 = 50.9) spread by the scatter
+    assert np.count_nonzero((ideal > 0.05) & (ideal < 0.95)) <= 2
+    assert np.count_nonzero((blurred > 0.05) & (blurred < 0.95)) >= 6
