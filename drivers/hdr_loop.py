@@ -36,7 +36,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from hwdisplay.drivers.backlight.driver import LINK_WAIT_S, BacklightDriver, DriverStats, power_cap
-from hwdisplay.drivers.loop import OutputLoop, Refresh
+from hwdisplay.drivers.loop import OutputLoop, Refresh, check_frames
 from hwdisplay.drivers.panels import PanelOutput
 from hwdisplay.drivers.prototype import PanelSpec
 from hwdisplay.drivers.timing import TimingRecord
@@ -152,8 +152,8 @@ def frame_hold(refresh_hz: float, frame_rate: float | None) -> int:
         return 1
     if (isinstance(frame_rate, bool) or not isinstance(frame_rate, (int, float))
             or not (np.isfinite(frame_rate) and frame_rate >= MIN_FRAME_RATE)):
-        raise InputError(f"--frame-rate must be a finite number of frames per second, at least {MIN_FRAME_RATE:g}, "
-                         f"got {frame_rate!r}")
+        raise InputError(f"frame_rate must be a finite number of frames per second, at least {MIN_FRAME_RATE:g}, "
+                         f"got {frame_rate!r}", field="frame_rate")
     return max(1, int(round(refresh_hz / float(frame_rate))))
 
 
@@ -245,8 +245,7 @@ def _check_hdr(output: PanelOutput, count: int, levels: np.ndarray, driver: Back
                          f"{led_count} LEDs per LCD frame")
     if not np.all(np.isfinite(levels)):
         raise InputError("LED levels hold NaN or infinite values")
-    if frames is not None and (isinstance(frames, bool) or not isinstance(frames, int) or frames < 1):
-        raise InputError(f"--frames must be at least 1, got {frames!r}")
+    check_frames(frames)
     return renderers[lcd_panel].spec
 
 

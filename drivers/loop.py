@@ -266,6 +266,19 @@ class Subframes:
         return Flip(**vars(refresh), frame=f, subframe=m)
 
 
+def check_frames(frames: int | None) -> None:
+    """Refuse a count of frames to show that is not a positive integer (``None``: no count, until quit); the one
+    check of every playback's ``frames``, made before any work.
+
+    Raises
+    ------
+    InputError
+        Naming the field ``frames`` and its value.
+    """
+    if frames is not None and (isinstance(frames, bool) or not isinstance(frames, (int, np.integer)) or frames < 1):
+        raise InputError(f"frames must be at least 1, got {frames!r}", field="frames")
+
+
 def play(output: PanelOutput, sequence: SubframeSequence, frames: int | None = None,
          on_flip: Callable[[Flip], None] | None = None, notify: Callable[[str], None] | None = None
          ) -> TimingRecord:
@@ -291,8 +304,7 @@ def play(output: PanelOutput, sequence: SubframeSequence, frames: int | None = N
         The timestamps of all flips, those made while paused marked.
     """
     output.prototype.check_layers(sequence.shapes)  # every panel has a layer of its resolution
-    if frames is not None and frames < 1:
-        raise InputError(f"--frames must be at least 1, got {frames}")
+    check_frames(frames)
     program = Subframes(sequence)
     loop = OutputLoop(output, program, notify)
     if on_flip is not None:

@@ -179,6 +179,17 @@ class TimingRecord:
         Path(path).write_text(json.dumps(record, indent=1) + "\n")
 
 
+#: The virtual panel's clocks: ``realtime`` follows the wall clock, ``simulated`` runs as fast as the machine goes
+#: (:class:`VblankClock`'s ``realtime``).
+CLOCKS = ("realtime", "simulated")
+
+
+def check_clock(clock: str) -> None:
+    """Refuse a virtual clock that is not one of :data:`CLOCKS`, naming the field ``clock``."""
+    if clock not in CLOCKS:
+        raise InputError(f"clock must be one of {', '.join(CLOCKS)}, got {clock!r}", field="clock")
+
+
 class VblankClock:
     """A simulated vertical blank at ``refresh_hz`` for panels whose swaps do not wait (the virtual panel).
 

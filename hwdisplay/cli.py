@@ -209,6 +209,34 @@ def join_negative_values(parser: argparse.ArgumentParser, argv: Sequence[str]) -
     return out
 
 
+#: The library's fields whose option has another name than the field (the rest are their options' ``dest``).
+FIELD_OPTIONS = {"backlight_url": "--backlight"}
+
+
+def _subcommand(parser: argparse.ArgumentParser, args: argparse.Namespace) -> argparse.ArgumentParser:
+    """The parser of the (sub)subcommand that ``args`` ran: ``synth``'s, or ``hdr synth``'s."""
+    for name in (args.command, getattr(args, "hdr_command", None)):
+        children = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+        if name is None or not children:
+            break
+        parser = children[0].choices[name]
+    return parser
+
+
+def in_options(error: InputError, parser: argparse.ArgumentParser) -> str:
+    """``error``'s message with each field it names (:attr:`InputError.fields`) written as the option of
+    ``parser`` that sets it (its long option string, or a positional's metavar), e.g. ``ray_budget must be in
+    (0, 1], got 3`` as ``--ray-budget must be in (0, 1], got 3``; a field no option sets stays as it is."""
+    options = {action.dest: action.option_strings[-1] if action.option_strings else action.metavar or action.dest
+               for action in parser._actions}
+    message = str(error)
+    for field in error.fields:
+        option = FIELD_OPTIONS.get(field) or options.get(field)
+        if option is not None:
+            message = re.sub(rf"(?<![\w-]){re.escape(field)}(?![\w-])", option, message, count=1)
+    return message
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``hwdisplay`` console script; returns the exit status."""
     from hwdisplay.memory import set_budget
@@ -216,6 +244,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         parser = build_parser()  # loads the displays' modules (scipy): a Ctrl-C may come meanwhile
         args = parser.parse_args(join_negative_values(parser, sys.argv[1:] if argv is None else argv))
+        args.command_line = ["hwdisplay", *(sys.argv[1:] if argv is None else argv)]  # recorded in result.json
     except KeyboardInterrupt:
         print("hwdisplay: interrupted while starting; nothing was written", file=sys.stderr)
         return 130
@@ -232,7 +261,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except InputError as error:
         if args.debug:
             raise
-        print(f"hwdisplay {command}: error: {error}", file=sys.stderr)
+        print(f"hwdisplay {command}: error: {in_options(error, _subcommand(parser, args))}", file=sys.stderr)
         return 2
     except DeviceError as error:
         if args.debug:

@@ -85,7 +85,7 @@ class UniformSampler(Sampler):
                  seed: int = 0) -> None:
         super().__init__(lattice, seed)
         if per_iteration < 1:
-            raise InputError(f"--samples-per-iteration must be >= 1, got {per_iteration}")
+            raise InputError(f"samples_per_iteration must be >= 1, got {per_iteration}", field="samples_per_iteration")
         self.per_iteration = int(per_iteration)
         self.rendered = rendered
 
@@ -177,19 +177,20 @@ class MetropolisSampler(Sampler):
 
     @staticmethod
     def check(epsilon: float, sigma: float | tuple[float, ...], restart_below: float, temper: float) -> np.ndarray:
-        """Raise ``InputError`` naming the chains' option that makes no sense; return σ per dimension."""
+        """Raise ``InputError`` naming the chains' field (and its value) that makes no sense; return σ per
+        dimension."""
         if not (epsilon >= 0 and np.isfinite(epsilon)):
-            raise InputError(f"--epsilon must be finite and >= 0, got {epsilon}")
+            raise InputError(f"epsilon must be finite and >= 0, got {epsilon}", field="epsilon")
         try:
             sigma_arr = np.broadcast_to(np.asarray(sigma, dtype=np.float64), (len(DIMENSIONS),)).copy()
         except ValueError:
-            raise InputError(f"--sigma takes 1 or {len(DIMENSIONS)} values, got {sigma}") from None
+            raise InputError(f"sigma takes 1 or {len(DIMENSIONS)} values, got {sigma}", field="sigma") from None
         if np.any(~np.isfinite(sigma_arr)) or np.any(sigma_arr < 0):
-            raise InputError(f"--sigma must be finite and >= 0, got {sigma}")
+            raise InputError(f"sigma must be finite and >= 0, got {sigma}", field="sigma")
         if not 0 <= restart_below <= 1:
-            raise InputError(f"--restart-below must be in [0, 1], got {restart_below}")
+            raise InputError(f"restart_below must be in [0, 1], got {restart_below}", field="restart_below")
         if not 0 < temper <= 4:
-            raise InputError(f"--temper must be in (0, 4], got {temper}")
+            raise InputError(f"temper must be in (0, 4], got {temper}", field="temper")
         return sigma_arr
 
     def _uniform_positions(self, count: int) -> np.ndarray:
@@ -289,12 +290,12 @@ class StratifiedSampler(Sampler):
                  strata: tuple[int, ...] = (1, 4, 4, 4, 4), uniform_share: float = 0.6, seed: int = 0) -> None:
         super().__init__(lattice, seed)
         if per_iteration < 1:
-            raise InputError(f"--samples-per-iteration must be >= 1, got {per_iteration}")
+            raise InputError(f"samples_per_iteration must be >= 1, got {per_iteration}", field="samples_per_iteration")
         block = np.asarray(strata, dtype=np.int64)
         if block.shape != (len(DIMENSIONS),) or np.any(block < 1):
             raise InputError(f"strata must be {len(DIMENSIONS)} positive ray counts {DIMENSIONS}, got {strata}")
         if not 0 <= uniform_share <= 1:
-            raise InputError(f"--uniform-share must be in [0, 1], got {uniform_share}")
+            raise InputError(f"uniform_share must be in [0, 1], got {uniform_share}", field="uniform_share")
         self.per_iteration = int(per_iteration)
         self.rendered = rendered
         self.uniform_share = float(uniform_share)

@@ -82,11 +82,12 @@ class TemporalFilter:
             else:
                 raise ValueError
         except ValueError:
-            raise InputError(f"--filter {spec!r}: expected box:K (K >= 1 subframes) or exp:TAU (seconds > 0)") from None
+            raise InputError(f"filter {spec!r}: expected box:K (K >= 1 subframes) or exp:TAU (seconds > 0)",
+                             field="filter") from None
         if length > MAX_TAPS:
             longest = MAX_TAPS / (-math.log(1e-3) * subframe_hz)
-            raise InputError(f"--filter {spec!r}: spans {length:.0f} subframes, at most {MAX_TAPS} "
-                             f"(box:{MAX_TAPS}, exp:{longest:.3g} at {subframe_hz:g} Hz subframes)")
+            raise InputError(f"filter {spec!r}: spans {length:.0f} subframes, at most {MAX_TAPS} "
+                             f"(box:{MAX_TAPS}, exp:{longest:.3g} at {subframe_hz:g} Hz subframes)", field="filter")
         if kind == "box":
             taps = np.full(int(length), 1.0 / length)
         else:

@@ -264,3 +264,31 @@ def test_synth_with_the_stratified_sampler_records_it(tmp_path):
     assert code == 0
     options = json.loads((out / "result.json").read_text())["options"]
     assert (options["sampler"], options["strata"], options["uniform_share"]) == ("stratified", [1, 1, 4, 4], 0.5)
+
+
+@pytest.mark.parametrize("args", [["--layers", "4"], ["--factor", "2"], ["--jumble", "mirror"], ["--sart-subsets", "4"],
+                                  ["--print-dpi", "300"], ["--evaluate"], ["--evaluate", "final"],
+                                  ["--display", "multilayer"]])
+def test_animate_refuses_the_options_it_would_ignore(tmp_path, capsys, args):
+    """animate solves dual-layer frames and always measures them: the multilayer and pixel-sharing options and
+    ``--evaluate`` are parser errors (one line, exit 2), not silently ignored."""
+    out = tmp_path / "anim"
+    with pytest.raises(SystemExit) as exit_:
+        main(["animate", "--scene", "builtin:moving?frames=2&views_y=3&views_x=3&height=8&width=8", "--out",
+              str(out), "--quiet", *args])
+    err = capsys.readouterr().err.strip()
+    assert exit_.value.code == 2 and len(err.splitlines()) == 1 and args[0] in err and not out.exists()
+
+
+def test_the_commands_do_not_import_the_command_line():
+    """The subcommands' modules stand below :mod:`hwdisplay.cli` (which assembles them): none imports it."""
+    import ast
+
+    import hwdisplay.commands
+
+    folder = Path(hwdisplay.commands.__file__).parent
+    for path in folder.glob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = [a.name for a in node.names] if isinstance(node, ast.Import) else \
+                [node.module or ""] if isinstance(node, ast.ImportFrom) else []
+            assert not any(n == "hwdisplay.cli" or n.startswith("hwdisplay.cli.") for n in names), path.name

@@ -105,12 +105,14 @@ def test_targets_above_the_reach_stay_bounded():
 
 
 @pytest.mark.parametrize("kwargs, message", [
-    ({"rank": 0}, "--rank"), ({"depths": (1.0, np.nan)}, "--layer-depths"),
-    ({"layer_scale": 0}, "--layer-scale"), ({"regularization": -1}, "regularization"),
+    ({"rank": 0}, "rank"), ({"depths": (1.0, np.nan)}, "layer_depths"),
+    ({"layer_scale": 0}, "layer_scale"), ({"regularization": -1}, "regularization"),
 ])
 def test_nonsensical_display_options(kwargs, message):
-    with pytest.raises(InputError, match=message):
+    """The display names the field it refuses (the command line writes it as its option)."""
+    with pytest.raises(InputError, match=f"^{message} ") as error:
         DualLayerDisplay(LATTICE, **kwargs)
+    assert error.value.fields == (message,)
 
 
 def test_half_resolution_layers():

@@ -76,7 +76,7 @@ def result(tmp_path):
 def test_frame_hold():
     assert frame_hold(60, None) == 1 and frame_hold(60, 20) == 3 and frame_hold(60, 24) == 2
     assert frame_hold(60, 200) == 1
-    with pytest.raises(InputError, match="frame-rate"):
+    with pytest.raises(InputError, match="^frame_rate must be"):
         frame_hold(60, 0)
 
 
@@ -194,7 +194,7 @@ def test_a_virtual_backlight_records_the_levels(result, tmp_path):
     # without a prototype file: one LCD of the result's size and a virtual backlight of its grid
     alone = play_result(out, None, virtual=True, clock="simulated")
     assert alone.frame_index == [0, 1, 2] and alone.driver_stats is None
-    with pytest.raises(InputError, match="--prototype is needed"):
+    with pytest.raises(InputError, match="prototype is needed"):
         play_result(out, None)
 
 
@@ -234,8 +234,9 @@ def test_open_backlight(tmp_path):
 
     spec = load_prototype(write_prototype(tmp_path / "p.toml", "virtual")).backlight
     assert open_backlight(spec, None, None) is None
-    with pytest.raises(InputError, match="--protocol must be one of"):
+    with pytest.raises(InputError, match="protocol must be one of") as error:
         open_backlight(spec, None, "dmx")
+    assert error.value.fields == ("protocol",) and "--" not in str(error.value)
     with pytest.raises(DeviceError, match="/dev/ttyDOESNOTEXIST"):
         open_backlight(spec, "/dev/ttyDOESNOTEXIST", None)
     with DeviceEmulator(K + 1) as emu, pytest.raises(DeviceError, match=f"has {K + 1} LEDs"):
@@ -366,8 +367,9 @@ def test_bad_backlight_urls_are_refused_before_the_result_is_read(tmp_path, url)
         open_transport(url)
     proto = write_prototype(tmp_path / "p.toml", "virtual")
     missing = tmp_path / "no-result"  # reading it would be an error of its own
-    with pytest.raises(InputError, match="--backlight: backlight URL"):
+    with pytest.raises(InputError, match="backlight_url: backlight URL") as error:
         play_result(missing, proto, backlight_url=url, virtual=True)
+    assert error.value.fields == ("backlight_url",)  # hdr play writes it as --backlight
 
 
 @pytest.mark.parametrize(("url", "kind", "port", "vid_pid"), [
@@ -398,5 +400,5 @@ def test_a_bad_url_in_the_prototype_is_named(result, tmp_path):
 @pytest.mark.parametrize("rate", [float("inf"), float("nan"), 0, -5, 1e-320, 1e-4])
 def test_frame_rate_must_be_finite_and_positive(result, tmp_path, rate):
     out, _, _ = result
-    with pytest.raises(InputError, match="--frame-rate"):
+    with pytest.raises(InputError, match="frame_rate"):
         play_result(out, write_prototype(tmp_path / "p.toml", "virtual"), virtual=True, frame_rate=rate)

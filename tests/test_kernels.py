@@ -144,12 +144,12 @@ def test_gl_compute_update_matches_the_numpy_updates_over_100_iterations(gl, tem
 
 
 def test_gl_path_refuses_float64_a_prior_and_other_displays_by_name():
-    with pytest.raises(InputError, match=r"^--kernels gl computes in float32, not --dtype float64$"):
+    with pytest.raises(InputError, match=r"^kernels gl computes in float32, not dtype float64$"):
         DualLayerDisplay(LATTICE, dtype=np.float64, kernels="gl")
     display = DualLayerDisplay(LATTICE, kernels="gl")
-    with pytest.raises(InputError, match="^--kernels gl solves without a prior"):
+    with pytest.raises(InputError, match="^kernels gl solves without a prior"):
         display.set_prior(display.front, display.back, 1.0)
-    with pytest.raises(InputError, match="^--kernels gl solves the dual-layer display only; the multilayer display"):
+    with pytest.raises(InputError, match="^kernels gl solves the dual-layer display only; the multilayer display"):
         MultilayerDisplay(LATTICE, (0.5, -0.5), kernels="gl")
 
 

@@ -263,20 +263,20 @@ def test_synth_writes_both_time_steps_plays_them_in_sequence_and_the_observer_ag
 def test_bad_input():
     with pytest.raises(InputError, match="pixel sharing shows an image"):
         PixelSharingDisplay(RayLattice(3, 3, 8, 8))
-    with pytest.raises(InputError, match="--factor must be 2-8"):
+    with pytest.raises(InputError, match="factor must be 2-8"):
         PixelSharingDisplay(RayLattice(1, 1, 8, 8), factor=1)
     with pytest.raises(InputError, match="not a PNG or EXR image"):
         open_image("picture.tiff")
-    with pytest.raises(InputError, match="--low-resolution must be one of min, mean"):
+    with pytest.raises(InputError, match="low_resolution must be one of min, mean"):
         PixelSharingDisplay(RayLattice(1, 1, 8, 8), low_resolution="median")
     for sparsity in (np.inf, np.nan, -1.0):
-        with pytest.raises(InputError, match="--sparsity must be finite and >= 0"):
+        with pytest.raises(InputError, match="sparsity must be finite and >= 0"):
             PixelSharingDisplay(RayLattice(1, 1, 8, 8), sparsity=sparsity)
     for shape, factor in (((1, 1), 2), ((1, 40), 2), ((40, 1), 2), ((3, 3), 8), ((7, 9), 8)):
-        with pytest.raises(InputError, match=f"--factor {factor} needs an image of at least {factor}x{factor}"):
+        with pytest.raises(InputError, match=f"factor {factor} needs an image of at least {factor}x{factor}"):
             PixelSharingDisplay(RayLattice(1, 1, *shape), factor=factor)
     PixelSharingDisplay(RayLattice(1, 1, 2, 2), factor=2)  # one block is enough
-    with pytest.raises(InputError, match="--jumble must be one of tile, mirror"):
+    with pytest.raises(InputError, match="jumble must be one of tile, mirror"):
         PixelSharingDisplay(RayLattice(1, 1, 8, 8), jumble="spiral")
     with pytest.raises(RuntimeError, match="prepass"):  # the edge image needs step 1 first
         display = PixelSharingDisplay(RayLattice(1, 1, 8, 8))

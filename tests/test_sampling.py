@@ -135,7 +135,7 @@ def test_uniform_sampler_never_repeats_and_exhausts_the_lattice():
 
 
 @pytest.mark.parametrize("kwargs, message", [
-    ({"chains": 0}, "chain"), ({"epsilon": -1.0}, "--epsilon"), ({"sigma": -2.0}, "--sigma"),
+    ({"chains": 0}, "chain"), ({"epsilon": -1.0}, "epsilon must be"), ({"sigma": -2.0}, "sigma must be"),
     ({"restart_below": 2.0}, "restart"),
 ])
 def test_nonsensical_sampler_options(kwargs, message):
@@ -233,8 +233,8 @@ def test_stratified_seeded_runs_repeat_and_different_seeds_differ():
 
 
 @pytest.mark.parametrize("kwargs, message", [
-    ({"per_iteration": 0}, "samples-per-iteration"), ({"strata": (1, 4, 4)}, "strata"),
-    ({"strata": (1, 0, 4, 4, 4)}, "strata"), ({"uniform_share": 1.5}, "uniform-share"),
+    ({"per_iteration": 0}, "samples_per_iteration"), ({"strata": (1, 4, 4)}, "strata"),
+    ({"strata": (1, 0, 4, 4, 4)}, "strata"), ({"uniform_share": 1.5}, "uniform_share"),
 ])
 def test_nonsensical_stratified_options(kwargs, message):
     args = {"per_iteration": 10} | kwargs

@@ -40,7 +40,7 @@ def test_perceived_sequence_of_a_still_frame_is_its_mean():
 
 @pytest.mark.parametrize("spec", ["box:0", "exp:-1", "gauss:3", "box:x"])
 def test_bad_filters(spec):
-    with pytest.raises(InputError, match="--filter"):
+    with pytest.raises(InputError, match="^filter "):
         TemporalFilter.parse(spec, rank=3)
 
 
@@ -83,7 +83,7 @@ def test_static_sequence_skips_the_temporal_model_and_agrees():
 
 @pytest.mark.parametrize("spec", ["exp:1e9", "box:1000000000", "box:1025", "exp:1e308"])
 def test_filters_longer_than_the_cap_are_refused(spec):
-    with pytest.raises(InputError, match=r"--filter .*at most 1024"):
+    with pytest.raises(InputError, match=r"^filter .*at most 1024"):
         TemporalFilter.parse(spec, rank=3)
     assert TemporalFilter.parse("box:1024", rank=3).length == 1024
 

@@ -164,20 +164,20 @@ def test_a_label_too_long_for_the_border_is_refused():
 @pytest.mark.parametrize("dpi", [float("inf"), float("-inf"), float("nan"), 0, 0.0, -300, 10000.5, 1e10, "600", True,
                                  None, np.array([300.0, 600.0])])
 def test_a_bad_print_dpi_is_refused_in_one_line(tmp_path, dpi):
-    with pytest.raises(InputError, match="^--print-dpi must be a finite number in \\(0, 10000\\]") as error:
+    with pytest.raises(InputError, match="^print_dpi must be a finite number in \\(0, 10000\\]") as error:
         check_print(dpi, 4, (10, 10, 3))
     assert "\n" not in str(error.value)
-    with pytest.raises(InputError, match="--print-dpi"):
+    with pytest.raises(InputError, match="print_dpi"):
         write_transparency(tmp_path / "x.png", layer(), dpi=dpi, dots=2)
     assert not (tmp_path / "x.png").exists()
 
 
 @pytest.mark.parametrize("dots", [0, -1, 65, 10**12, 2.0, 4.5, "4", True, None])
 def test_bad_print_dots_are_refused_in_one_line(tmp_path, dots):
-    with pytest.raises(InputError, match="^--print-dots must be an integer in \\[1, 64\\]") as error:
+    with pytest.raises(InputError, match="^print_dots must be an integer in \\[1, 64\\]") as error:
         check_print(600, dots, (10, 10, 3))
     assert "\n" not in str(error.value)
-    with pytest.raises(InputError, match="--print-dots"):
+    with pytest.raises(InputError, match="print_dots"):
         write_transparency(tmp_path / "x.png", layer(), dpi=600, dots=dots)
     assert not (tmp_path / "x.png").exists()
 
@@ -194,7 +194,7 @@ def test_the_bounds_are_inclusive():
 
 def test_a_sheet_too_big_is_refused_before_anything_is_allocated(tmp_path):
     huge = np.broadcast_to(np.float64(0.5), (10000, 10000, 3))  # a view: no memory behind it
-    message = ("^--print-dpi 600 with --print-dots 64: the sheet would be 640120 x 640120 pixels "
+    message = ("^print_dpi 600 with print_dots 64: the sheet would be 640120 x 640120 pixels "
                "\\(1066.9 x 1066.9 in\\), over the limit of 268435456 \\(2\\*\\*28\\) pixels$")
     with pytest.raises(InputError, match=message):
         check_print(600, 64, huge.shape)

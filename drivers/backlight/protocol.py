@@ -235,6 +235,14 @@ class Tpm2Protocol(_EightBitProtocol):
 _CLASSES = {"native": NativeProtocol, "adalight": AdalightProtocol, "tpm2": Tpm2Protocol}
 
 
+def check_protocol(name: str) -> None:
+    """Refuse a backlight protocol that is not one of :data:`PROTOCOLS`, naming the field ``protocol``."""
+    from hwdisplay.errors import InputError
+
+    if name not in PROTOCOLS:
+        raise InputError(f"protocol must be one of {', '.join(PROTOCOLS)}, got {name!r}", field="protocol")
+
+
 def make_protocol(name: str, led_count: int) -> Protocol:
     """The encoder of protocol `name` (one of PROTOCOLS) for `led_count` LEDs (1 … 4096)."""
     if name in NETWORK_PROTOCOLS:

@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import argparse
 
-import numpy as np
-
 from hwdisplay.commands import arguments, displays, for_prototype, runs
 from hwdisplay.errors import InputError
 from hwdisplay.io.outdir import holding_out
@@ -36,8 +34,8 @@ def add_parser(sub) -> None:
     p.add_argument("--warm-prior", type=float, default=2.0, metavar="K",
                    help="frames after the first start from the previous frame's layers and stay near them until "
                         "about K rays through a layer pixel say otherwise (0: a plain warm start; default 2)")
-    displays.add_display_options(p, ("dual-layer", "multilayer", "pixel-sharing"))
-    arguments.add_synthesis_options(p)
+    displays.add_display_options(p, ("dual-layer",))  # the frames' temporal model is the dual-layer one's
+    arguments.add_synthesis_options(p, evaluate=False)  # the frames' PSNRs are always measured
     for_prototype.add_option(p)
 
 
@@ -49,21 +47,18 @@ def run(args: argparse.Namespace) -> int:
     from hwdisplay.temporal import TemporalFilter
 
     options = runs.synthesis_options(args, evaluate="none")
-    if "auto" in (args.rank, args.layers):
+    if args.rank == "auto":
         raise InputError("--rank auto and --layers auto apply to synth and dryrun; animate takes --rank M")
     if args.rank < 1:
         raise InputError(f"--rank must be at least 1, got {args.rank}")
     filt = TemporalFilter.parse(args.filter, args.rank)
-    for name in ("still_weight", "warm_prior"):
-        if not (np.isfinite(getattr(args, name)) and getattr(args, name) >= 0):
-            raise InputError(f"--{name.replace('_', '-')} must be finite and >= 0, got {getattr(args, name)}")
     frames, geometry = for_prototype.open_frames(args)
     runs.check_footprint(args, options.method, frames[0].lattice, len(frames), choosing=False)
     animation = animate(frames, options, args.temporal, filt, lambda scene: displays.make_display(args, scene),
                         still_weight=args.still_weight, warm_prior=args.warm_prior, progress=not args.quiet)
     for record in animation.frames:  # each frame's result.json, and the animation's frame_results
         record.result.choices.update(for_prototype.record(geometry))
-    write_animation(animation, args.out, args.scene)
+    write_animation(animation, args.out, args.scene, command_line=getattr(args, "command_line", None))
     m = animation.metrics
     print(f"{args.temporal} ({filt.spec}), {len(frames)} frames -> {args.out}")
     print(f"{'frame':>5}{'% rendered':>12}{'perceived dB':>14}{'still dB':>10}{'transition dB':>15}")

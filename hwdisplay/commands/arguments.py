@@ -7,7 +7,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-CLOCKS = ("realtime", "simulated")
+from hwdisplay.drivers.timing import CLOCKS
 
 
 def sigma(text: str) -> float | tuple[float, ...]:
@@ -119,7 +119,6 @@ def add_render_options(p: argparse.ArgumentParser) -> None:
                    help="render the rays as tasks on Ray actors holding the scene, on the cluster at ADDRESS "
                         "(HOST:PORT of `ray start --head`, auto, or local for one started here; default: the "
                         "RAY_ADDRESS environment variable; needs pip install 'hwdisplay[cluster]')")
-
 
 
 def add_target_options(p: argparse.ArgumentParser, metavar: str, scene_help: str,

@@ -26,7 +26,6 @@ def add_parser(sub) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
-
 #: The demo's runs: name (its result directory), method and sampler.
 DEMO_RUNS = (("adaptive", "adaptive", "metropolis"), ("adaptive-stratified", "adaptive", "stratified"),
              ("uniform", "uniform", "metropolis"))
@@ -62,7 +61,7 @@ def run(args: argparse.Namespace) -> int:
                                        solver_iterations=30, max_iterations=200, ray_budget=budget or 0.1,
                                        evaluate="final", seed=args.seed)
             result = synthesize(scene, display, options, progress=not args.quiet)
-            write_result(result, work / name)
+            write_result(result, work / name, command_line=getattr(args, "command_line", None))
             s = result.summary()
             budget = s["rays_rendered_fraction"]
             rows.append({"run": name, "method": method, "sampler": sampler if method == "adaptive" else None,

@@ -32,6 +32,7 @@ def add_parser(sub) -> None:
 @runs.closes_render_pool
 def run(args: argparse.Namespace) -> int:
     """``hwdisplay dryrun``: synthesis, virtual playback of the written result, observer report."""
+    from hwdisplay.drivers.loop import check_frames
     from hwdisplay.drivers.prototype import Prototype, load_prototype
     from hwdisplay.drivers.sequence import read_result_layers
     from hwdisplay.io.outdir import atomic_directory
@@ -39,8 +40,7 @@ def run(args: argparse.Namespace) -> int:
     from hwdisplay.playback import check_record_dir, virtual_report
     from hwdisplay.synthesis import synthesize
 
-    if args.frames < 1:
-        raise InputError(f"--frames must be at least 1, got {args.frames}")
+    check_frames(args.frames)
     if args.record is not None:
         check_record_dir(args.record)
         if args.record.resolve() == args.out.resolve() or args.out.resolve() in args.record.resolve().parents:
@@ -57,7 +57,7 @@ def run(args: argparse.Namespace) -> int:
     for_prototype.check_display(display, geometry)
     result.choices = {**choices, **for_prototype.record(geometry)}
     with atomic_directory(args.out) as work:  # the result and its playback report, all or nothing
-        write_result(result, work, args.print_dpi, args.print_dots)
+        write_result(result, work, args.print_dpi, args.print_dots, command_line=getattr(args, "command_line", None))
         sequence = read_result_layers(work)  # play exactly what was written
         prototype = prototype or Prototype.virtual(sequence.shapes)
         report, quality, numpy_psnr = virtual_report(work, sequence, prototype, args.frames, args.clock,

@@ -54,7 +54,6 @@ def add_parser(commands) -> None:
                         f"{LINK_WAIT_S:g} s), so there only a stalled link supersedes one")
 
 
-
 def run(args: argparse.Namespace) -> int:
     """``hwdisplay hdr play``: a result directory, or frames solved into a temporary one first."""
     import tempfile
@@ -80,19 +79,9 @@ def run(args: argparse.Namespace) -> int:
         return _play(args, given, timing)
     check_devices(args.prototype, args.backlight, args.protocol, args.virtual)  # a solve is not thrown away
     with tempfile.TemporaryDirectory(prefix="hwdisplay-hdr-") as work:
-        solve = _synth_args(args, Path(work) / "result")
+        solve = hdr_synth.Settings(targets=list(args.frames_in), out=Path(work) / "result", prototype=args.prototype)
         print(f"{hdr_synth.summary(solve.method, hdr_synth.solve(solve))}; playing it")
         return _play(args, Path(work) / "result", timing)
-
-
-def _synth_args(args: argparse.Namespace, out: Path) -> argparse.Namespace:
-    """The ``hdr synth`` options that solve ``hdr play``'s frames: the defaults, on the prototype's grid."""
-    from hwdisplay.cli import build_parser
-
-    argv = ["hdr", "synth", *args.frames_in, "--out", str(out)]
-    if args.prototype is not None:
-        argv += ["--prototype", str(args.prototype)]
-    return build_parser().parse_args(argv)
 
 
 def _play(args: argparse.Namespace, result: Path, timing: Path | None) -> int:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 from pathlib import Path
 
 from hwdisplay.drivers.backlight.protocol import MAX_LEDS
@@ -29,9 +30,39 @@ TARGETS_HELP = ("a linear HDR EXR, several EXRs (the frames of an animation, in 
                 "positive values (compression noise) are clamped to 0 with a warning")
 
 
+@dataclasses.dataclass
+class Settings:
+    """What ``hdr synth`` solves and how: its options' values, each default the option's (``hdr play`` solves
+    frames with these defaults, on its prototype's grid)."""
+
+    targets: list[str] = dataclasses.field(default_factory=list)
+    out: Path | None = None
+    method: str = "adaptive"
+    seed: int = 0
+    prototype: Path | None = None
+    leds: tuple[int, int] | None = None
+    psf_sigma: float | None = None
+    leakage: float | None = None
+    lcd_bits: int | None = None
+    exposure: float | None = None
+    pixel_budget: float = 0.25
+    iterations: int = 30
+    power: float = 0.0
+    smooth: float = 0.0
+    temporal: str = "smoothed"
+    temporal_weight: float | None = None
+    sequence_iterations: int = 1500
+    quiet: bool = False
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> Settings:
+        """The settings that ``hdr synth``'s parsed options give."""
+        return cls(**{f.name: getattr(args, f.name) for f in dataclasses.fields(cls)})
+
 
 def add_parser(commands) -> None:
     """Add ``synth`` to the ``hdr`` subcommands ``commands``."""
+    d = Settings()
     p = commands.add_parser("synth", help="LED levels and LCD images for HDR targets",
                             description="Compute LED levels and LCD images for an HDR image or animation and "
                                         "write a result directory (lcd/lcd_FFF.png 16-bit LCD, leds.csv, views/, "
@@ -40,10 +71,10 @@ def add_parser(commands) -> None:
     p.add_argument("targets", nargs="+", metavar="IMAGE.exr",
                    help=TARGETS_HELP)
     p.add_argument("--out", type=Path, required=True, metavar="DIR", help="the result directory")
-    p.add_argument("--method", choices=("greedy", "adaptive", "full"), default="adaptive",
+    p.add_argument("--method", choices=("greedy", "adaptive", "full"), default=d.method,
                    help="greedy: Seetzen et al. 2004 (the baseline); adaptive: Eq. 12 on a fraction of the pixels "
                         "chosen by the Metropolis-Hastings chains; full: Eq. 12 on every pixel (default adaptive)")
-    p.add_argument("--seed", type=int, default=0, help="seed of every random process (default 0)")
+    p.add_argument("--seed", type=int, default=d.seed, help=f"seed of every random process (default {d.seed})")
     p.add_argument("--prototype", type=Path, metavar="FILE",
                    help="take the LED grid, PSF, leakage and LCD bit depth from this prototype's [backlight]")
     p.add_argument("--leds", type=_leds, default=None, metavar="COLSxROWS", help="LED grid (default 32x18)")
@@ -54,21 +85,23 @@ def add_parser(commands) -> None:
     p.add_argument("--exposure", type=float, default=None,
                    help="factor from file values to full white (default: the 99th percentile luminance of the "
                         "first frame maps to full white)")
-    p.add_argument("--pixel-budget", type=float, default=0.25, metavar="F",
-                   help="adaptive: fraction of the pixels in the LED subproblem (default 0.25)")
-    p.add_argument("--iterations", type=int, default=30, help="adaptive/full: iterations of Algorithm 2 "
-                                                             "(default 30; full uses 10)")
-    p.add_argument("--power", type=float, default=0.0, help="weight of the power-saving term of Γ (default 0)")
-    p.add_argument("--smooth", type=float, default=0.0, help="weight of the LED smoothness term of Γ (default 0)")
-    p.add_argument("--temporal", choices=("smoothed", "filtered", "independent"), default="smoothed",
+    p.add_argument("--pixel-budget", type=float, default=d.pixel_budget, metavar="F",
+                   help=f"adaptive: fraction of the pixels in the LED subproblem (default {d.pixel_budget})")
+    p.add_argument("--iterations", type=int, default=d.iterations,
+                   help=f"adaptive/full: iterations of Algorithm 2 (default {d.iterations}; full uses 10)")
+    p.add_argument("--power", type=float, default=d.power,
+                   help=f"weight of the power-saving term of Γ (default {d.power:g})")
+    p.add_argument("--smooth", type=float, default=d.smooth,
+                   help=f"weight of the LED smoothness term of Γ (default {d.smooth:g})")
+    p.add_argument("--temporal", choices=("smoothed", "filtered", "independent"), default=d.temporal,
                    help="animations: smoothed solves all frames' LED levels jointly with the spatio-temporal PSF of "
                         "Eq. 12 (non-causal; the default); filtered ties each frame to the previous one only (for "
                         "frames that arrive one at a time); independent solves every frame alone")
     p.add_argument("--temporal-weight", type=float, default=None, metavar="W",
                    help="weight of the temporal term (default 0.014 smoothed, 0.01 filtered; benchmarks/hdr.py "
                         "measures the trade-off)")
-    p.add_argument("--sequence-iterations", type=int, default=1500, metavar="N",
-                   help="smoothed: L-BFGS-B iterations of the joint solve (default 1500)")
+    p.add_argument("--sequence-iterations", type=int, default=d.sequence_iterations, metavar="N",
+                   help=f"smoothed: L-BFGS-B iterations of the joint solve (default {d.sequence_iterations})")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -84,7 +117,7 @@ def _prototype_backlight(path: Path | None):
     return prototype.backlight, prototype.panel(prototype.backlight.lcd)
 
 
-def _backlight_settings(args: argparse.Namespace, spec, panel, height: int, width: int):
+def _backlight_settings(args: Settings, spec, panel, height: int, width: int):
     """The backlight and display options from the prototype's [backlight] table and the options."""
     from hwdisplay.hdr import make_backlight
 
@@ -101,7 +134,7 @@ def _backlight_settings(args: argparse.Namespace, spec, panel, height: int, widt
 LCD_BITS = (1, 16)
 
 
-def check_synth_options(args: argparse.Namespace) -> None:
+def check_synth_options(args: Settings) -> None:
     """Refuse ``hdr synth``'s out-of-range options before anything is read or solved.
 
     Raises
@@ -134,7 +167,8 @@ def check_synth_options(args: argparse.Namespace) -> None:
 @holding_out
 def run(args: argparse.Namespace) -> int:
     """``hwdisplay hdr synth``."""
-    print(f"{summary(args.method, solve(args))} -> {args.out}")
+    made = solve(Settings.from_args(args), command_line=getattr(args, "command_line", None))
+    print(f"{summary(args.method, made)} -> {args.out}")
     return 0
 
 
@@ -151,9 +185,9 @@ def summary(method: str, s: dict) -> str:
 
 
 @holding_out
-def solve(args: argparse.Namespace) -> dict:
+def solve(args: Settings, command_line: list[str] | None = None) -> dict:
     """Solve ``hdr synth``'s targets and write the result directory ``args.out`` (held from the start, checked
-    before any work); return its summary."""
+    before any work; ``command_line`` recorded in its ``result.json``); return its summary."""
     import sys
 
     from hwdisplay.drivers.prototype import load_prototype
@@ -173,7 +207,7 @@ def solve(args: argparse.Namespace) -> dict:
     _, height, width, _ = target.frames.shape
     backlight, display = _backlight_settings(args, spec, panel, height, width)  # the LED grid refused first
     pixels = height * width
-    options = SynthesisOptions(method=args.method if args.method != "greedy" else "full",
+    options = SynthesisOptions(method=args.method,
                                samples_per_iteration=max(1000, pixels // 32), solver_iterations=20,
                                max_iterations=args.iterations if args.method == "adaptive" else 10,
                                ray_budget=args.pixel_budget if args.method == "adaptive" else None,
@@ -183,5 +217,5 @@ def solve(args: argparse.Namespace) -> dict:
     run = run_hdr(target, backlight, args.method, args.temporal, options, progress=not args.quiet,
                   power=args.power, smooth=args.smooth, temporal_weight=args.temporal_weight,
                   sequence_iterations=args.sequence_iterations, **display)
-    return write_hdr_result(run, args.out, geometry=geometry)
+    return write_hdr_result(run, args.out, command_line=command_line, geometry=geometry)
 

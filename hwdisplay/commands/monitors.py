@@ -13,7 +13,6 @@ def add_parser(sub) -> None:
                                    "backlight could use.")
 
 
-
 def run(args: argparse.Namespace) -> int:
     """``hwdisplay monitors``: what a prototype can be connected to."""
     from hwdisplay.drivers.devices import report

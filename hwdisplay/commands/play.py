@@ -27,6 +27,7 @@ def add_parser(sub) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """``hwdisplay play``: a result on live panels or on the virtual panel."""
+    from hwdisplay.drivers.loop import check_frames
     from hwdisplay.drivers.prototype import Prototype, load_prototype
     from hwdisplay.drivers.sequence import read_result_layers
     from hwdisplay.drivers.timing import TimingRecord
@@ -37,8 +38,7 @@ def run(args: argparse.Namespace) -> int:
         raise InputError("give --prototype FILE to drive live panels, or --virtual for the virtual panel")
     if not args.virtual and (args.record or args.observe or args.clock != "realtime"):
         raise InputError("--record, --observe and --clock need --virtual")
-    if args.frames is not None and args.frames < 1:
-        raise InputError(f"--frames must be at least 1, got {args.frames}")
+    check_frames(args.frames)
     if args.record is not None:
         check_record_dir(args.record)
     sequence = read_result_layers(args.result)

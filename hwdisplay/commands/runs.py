@@ -43,7 +43,7 @@ def synthesis_options(args: argparse.Namespace, **overrides):
               "tolerance", "target_psnr", "ray_budget", "sample_budget", "time_budget", "epsilon", "sigma",
               "restart_below", "temper", "strata", "uniform_share", "record_rejected", "validation_rays", "evaluate",
               "seed")
-    values = {name: getattr(args, name) for name in fields}
+    values = {name: getattr(args, name) for name in fields if name not in overrides}  # animate has no --evaluate
     values.update(overrides)
     options = SynthesisOptions(**values)
     options.check()

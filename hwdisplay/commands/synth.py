@@ -43,7 +43,7 @@ def run(args: argparse.Namespace) -> int:
     result = synthesize(scene, display, options, progress=not args.quiet)
     for_prototype.check_display(display, geometry)
     result.choices = {**choices, **for_prototype.record(geometry)}
-    write_result(result, args.out, args.print_dpi, args.print_dots)
+    write_result(result, args.out, args.print_dpi, args.print_dots, command_line=getattr(args, "command_line", None))
     s = result.summary()
     psnr = "not evaluated" if result.psnr_db is None else f"{result.psnr_db:.2f} dB"
     se = result.history[-1].psnr_estimate_se_db if result.history else float("nan")

@@ -90,7 +90,7 @@ class Backlight:
         if rows < 1 or cols < 1:
             raise InputError(f"the LED grid must be at least 1x1, got {cols}x{rows}")
         if not (np.isfinite(sigma) and sigma > 0):
-            raise InputError(f"--psf-sigma must be a finite number > 0 of LED pitches, got {sigma}")
+            raise InputError(f"psf_sigma must be a finite number > 0 of LED pitches, got {sigma}", field="psf_sigma")
         pitch = max(height / rows, width / cols)
         sigma_px = sigma * pitch
         radius = int(min(np.ceil(3 * sigma_px), max(height, width)))

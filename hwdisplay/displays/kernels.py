@@ -48,11 +48,13 @@ def resolve(kernels: str | None, display: str, gl: bool = False) -> str:
     if kernels is None:
         return "numpy" if numba is None else "numba"
     if kernels not in KERNELS:
-        raise InputError(f"--kernels must be one of {', '.join(KERNELS)}, got {kernels!r}")
+        raise InputError(f"kernels must be one of {', '.join(KERNELS)}, got {kernels!r}", field="kernels")
     if kernels == "gl" and not gl:
-        raise InputError(f"--kernels gl solves the dual-layer display only; the {display} display takes numba or numpy")
+        raise InputError(f"kernels gl solves the dual-layer display only; the {display} display takes numba or numpy",
+                         field="kernels")
     if kernels == "numba" and numba is None:
-        raise InputError("--kernels numba needs the numba package (pip install numba); --kernels numpy runs without")
+        raise InputError("kernels numba needs the numba package (pip install numba); kernels numpy runs without",
+                         field=("kernels", "kernels"))
     return kernels
 
 

@@ -34,9 +34,9 @@ class LayerStack:
     def __init__(self, lattice: RayLattice, depths: tuple[float, ...], layer_scale: float = 1.0) -> None:
         depths = tuple(float(d) for d in depths)
         if not depths or not np.all(np.isfinite(depths)):
-            raise InputError(f"--layer-depths must be finite numbers, got {depths}")
+            raise InputError(f"layer_depths must be finite numbers, got {depths}", field="layer_depths")
         if not 0 < layer_scale <= 16:
-            raise InputError(f"--layer-scale must be in (0, 16], got {layer_scale}")
+            raise InputError(f"layer_scale must be in (0, 16], got {layer_scale}", field="layer_scale")
         self.lattice, self.depths, self.layer_scale = lattice, depths, float(layer_scale)
         reach = max(abs(d) for d in depths)
         # in floats first: a depth such as 1e308 gives an infinite margin, refused before any int is made of it
@@ -46,10 +46,10 @@ class LayerStack:
                      max(1.0, np.ceil((lattice.width + 2 * margin[1]) * self.layer_scale)))
             pixels = shape[0] * shape[1]
         if not pixels <= MAX_LAYER_PIXELS:
-            raise InputError(f"--layer-depths {','.join(f'{d:g}' for d in depths)} with --layer-scale {layer_scale:g} "
+            raise InputError(f"layer_depths {','.join(f'{d:g}' for d in depths)} with layer_scale {layer_scale:g} "
                              f"make each layer {shape[0]:.4g} x {shape[1]:.4g} pixels (a margin of "
                              f"{max(margin):.4g} target pixels), more than {MAX_LAYER_PIXELS}; depths are disparities "
-                             "in target pixels per view step")
+                             "in target pixels per view step", field=("layer_depths", "layer_scale"))
         #: Target pixels of margin beyond the view, ``(y, x)``, so every ray crosses every layer.
         self.margin = (int(margin[0]), int(margin[1]))
         #: ``(height, width)`` of each layer in layer pixels.

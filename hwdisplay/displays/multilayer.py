@@ -58,13 +58,13 @@ class MultilayerDisplay(DisplayModel):
         if lattice.frames != 1:
             raise InputError(f"multilayer synthesis takes one frame, the target has {lattice.frames}")
         if not 2 <= len(depths) <= 8:
-            raise InputError(f"--layers must be 2-8, got {len(depths)} layer depths")
+            raise InputError(f"layers must be 2-8, got {len(depths)} layer depths", field="layers")
         if not 0 < min_transmittance < 1:
-            raise InputError(f"--min-transmittance must be in (0, 1), got {min_transmittance}")
+            raise InputError(f"min_transmittance must be in (0, 1), got {min_transmittance}", field="min_transmittance")
         if not 0 < relaxation < 2:
-            raise InputError(f"--relaxation must be in (0, 2), got {relaxation}")
+            raise InputError(f"relaxation must be in (0, 2), got {relaxation}", field="relaxation")
         if subsets < 1:
-            raise InputError(f"--sart-subsets must be at least 1, got {subsets}")
+            raise InputError(f"subsets must be at least 1, got {subsets}", field="subsets")
         self.stack = LayerStack(lattice, depths, layer_scale)
         self.min_transmittance, self.relaxation = float(min_transmittance), float(relaxation)
         self.subsets = min(int(subsets), lattice.views)

@@ -97,6 +97,12 @@ JUMBLES: dict[str, Callable[[np.ndarray, np.ndarray, tuple[int, int]], tuple[np.
     "tile": _tile, "mirror": _mirror}
 #: How the low-resolution image of step 1 is made from each ``factor × factor`` block of the target.
 LOW_RESOLUTION = ("min", "mean")
+def check_jumble(jumble: str) -> None:
+    """Refuse a jumbling function that is not one of :data:`JUMBLES`, naming the field ``jumble``."""
+    if jumble not in JUMBLES:
+        raise InputError(f"jumble must be one of {', '.join(JUMBLES)}, got {jumble!r}", field="jumble")
+
+
 def jumble_pixels(jumble: str, y: np.ndarray, x: np.ndarray,
                   panel_shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
     """The back pixel that target pixel ``(y, x)`` sees through the jumbling function h (Eq. 13).
@@ -115,8 +121,7 @@ def jumble_pixels(jumble: str, y: np.ndarray, x: np.ndarray,
     tuple of numpy.ndarray
         ``(by, bx)``, the back pixel's row and column, each of the shape of ``y``.
     """
-    if jumble not in JUMBLES:
-        raise InputError(f"--jumble must be one of {', '.join(JUMBLES)}, got {jumble!r}")
+    check_jumble(jumble)
     return JUMBLES[jumble](np.asarray(y, dtype=np.int64), np.asarray(x, dtype=np.int64),
                            (int(panel_shape[0]), int(panel_shape[1])))
 
@@ -160,16 +165,16 @@ class PixelSharingDisplay(DisplayModel):
             raise InputError(f"pixel sharing shows an image: the target has {lattice.views_y}x{lattice.views_x} "
                              f"views and {lattice.frames} frames")
         if not 2 <= int(factor) <= 8:
-            raise InputError(f"--factor must be 2-8, got {factor}")
+            raise InputError(f"factor must be 2-8, got {factor}", field="factor")
         if lattice.height < int(factor) or lattice.width < int(factor):
-            raise InputError(f"--factor {int(factor)} needs an image of at least {int(factor)}x{int(factor)} pixels, "
-                             f"got {lattice.height}x{lattice.width}")
-        if jumble not in JUMBLES:
-            raise InputError(f"--jumble must be one of {', '.join(JUMBLES)}, got {jumble!r}")
+            raise InputError(f"factor {int(factor)} needs an image of at least {int(factor)}x{int(factor)} pixels, "
+                             f"got {lattice.height}x{lattice.width}", field="factor")
+        check_jumble(jumble)
         if low_resolution not in LOW_RESOLUTION:
-            raise InputError(f"--low-resolution must be one of {', '.join(LOW_RESOLUTION)}, got {low_resolution!r}")
+            raise InputError(f"low_resolution must be one of {', '.join(LOW_RESOLUTION)}, got {low_resolution!r}",
+                             field="low_resolution")
         if not (np.isfinite(sparsity) and sparsity >= 0):
-            raise InputError(f"--sparsity must be finite and >= 0, got {sparsity}")
+            raise InputError(f"sparsity must be finite and >= 0, got {sparsity}", field="sparsity")
         self.factor, self.jumble, self.low_resolution = int(factor), jumble, low_resolution
         self.sparsity = float(sparsity)
         check_allocation(f"a pixel-sharing display of an image of {lattice.width} x {lattice.height} pixels x "

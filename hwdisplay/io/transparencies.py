@@ -78,23 +78,24 @@ def check_print(dpi: float, dots: int, layer_shape: tuple[int, ...]) -> None:
     Raises
     ------
     InputError
-        With a one-line message naming ``--print-dpi`` or ``--print-dots``, if one is out of bounds or the
+        With a one-line message naming the field ``print_dpi`` or ``print_dots``, if one is out of bounds or the
         sheet (layer and border) would have more than :data:`MAX_SHEET_PIXELS` pixels; naming the shape if the
         layer has fewer than two axes or no pixels.
     """
     if isinstance(dpi, bool) or not isinstance(dpi, numbers.Real) or not (math.isfinite(dpi) and 0 < dpi <= MAX_DPI):
-        raise InputError(f"--print-dpi must be a finite number in (0, {MAX_DPI:g}], got {_one_line(dpi)}")
+        raise InputError(f"print_dpi must be a finite number in (0, {MAX_DPI:g}], got {_one_line(dpi)}",
+                         field="print_dpi")
     if isinstance(dots, bool) or not isinstance(dots, numbers.Integral) or not 1 <= dots <= MAX_DOTS:
-        raise InputError(f"--print-dots must be an integer in [1, {MAX_DOTS}], got {_one_line(dots)}")
+        raise InputError(f"print_dots must be an integer in [1, {MAX_DOTS}], got {_one_line(dots)}", field="print_dots")
     shape = tuple(layer_shape)
     if len(shape) < 2 or not all(isinstance(n, numbers.Integral) and n > 0 for n in shape[:2]):
         raise InputError(f"transparency: a layer needs a height and a width of at least 1, got shape {shape}")
     border = sheet_border(float(dpi))
     height, width = (int(n) * int(dots) + 2 * border for n in shape[:2])
     if height * width > MAX_SHEET_PIXELS:
-        raise InputError(f"--print-dpi {float(dpi):g} with --print-dots {int(dots)}: the sheet would be {width} x "
+        raise InputError(f"print_dpi {float(dpi):g} with print_dots {int(dots)}: the sheet would be {width} x "
                          f"{height} pixels ({width / dpi:.1f} x {height / dpi:.1f} in), over the limit of "
-                         f"{MAX_SHEET_PIXELS} (2**28) pixels")
+                         f"{MAX_SHEET_PIXELS} (2**28) pixels", field=("print_dpi", "print_dots"))
 
 
 def _geometry(border: int) -> tuple[int, int, int, int, int]:
