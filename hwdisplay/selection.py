@@ -180,7 +180,7 @@ class EarlySamples:
     def solve(self, display: DisplayModel, r: int, iterations: int) -> float:
         """Solve ``display`` on round ``r``'s rays (Eq. 5, Algorithm 2 line 8); its held-out estimate."""
         keys, values = self.round(r)
-        display.update(display.prepare(keys), values * display.target_scale(self.peak), iterations)
+        display.default_solver().set_samples(keys, values * display.target_scale(self.peak)).run(iterations)
         return self.estimate(display)[0]
 
 
