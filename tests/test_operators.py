@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+import toy_display
 from descent import objective_trace
 
 from hwdisplay import operators, registry
@@ -126,11 +127,12 @@ def _registered(name: str) -> Case:
     return Case(display, index, scene.reference(index) * scale, None, None, display.bounds)
 
 
-#: The contract's cases by display: one for every display of the registry (:mod:`hwdisplay.registry`), and an
-#: animation frame of the dual-layer display (its temporal model).
+#: The contract's cases by display: one for every display of the registry (:mod:`hwdisplay.registry`), an
+#: animation frame of the dual-layer display (its temporal model), and the toy display of ``tests/toy_display.py``
+#: (added as every display is: one module, one registry entry), registered for its cases.
 CASES = {"dual-layer": _dual_layer, "dual-layer-animation": _dual_layer_animation_frame, "multilayer": _multilayer,
          "pixel-sharing": _pixel_sharing, "hdr": _hdr}
-DISPLAYS = [*dict.fromkeys([*registry.names(None), *CASES])]
+DISPLAYS = [*dict.fromkeys([*registry.names(None), *CASES, toy_display.NAME])]
 
 
 def _emitted(case: Case) -> np.ndarray:
@@ -140,6 +142,9 @@ def _emitted(case: Case) -> np.ndarray:
 
 @pytest.fixture(params=DISPLAYS)
 def case(request) -> Case:
+    if request.param == toy_display.NAME and toy_display.NAME not in registry.names(None):
+        registry.register(toy_display.ENTRY)
+        request.addfinalizer(lambda: registry.unregister(toy_display.NAME))
     return CASES.get(request.param, functools.partial(_registered, request.param))()
 
 
@@ -156,9 +161,10 @@ def test_each_displays_jacobian_is_adjoint_to_round_off(case):
     assert operators.adjoint_mismatch(jacobian, seed=7) < ROUND_OFF
 
 
-def test_each_displays_jacobian_matches_central_differences_of_its_forward_model(case):
-    if case.get is None:
-        pytest.skip("a registered display without a case of its own: its parameters are not one array here")
+@pytest.mark.parametrize("name", list(CASES))
+def test_each_displays_jacobian_matches_central_differences_of_its_forward_model(name):
+    """On the displays whose case sets their parameters as one array (every built-in display)."""
+    case = CASES[name]()
     jacobian = case.display.linearize(case.index)
     xi = case.get()
     step = np.random.default_rng(8).standard_normal(xi.shape)
