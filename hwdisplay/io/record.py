@@ -38,7 +38,7 @@ from importlib import import_module
 from pathlib import Path
 from typing import Any
 
-from hwdisplay import __version__
+from hwdisplay import __version__, registry
 from hwdisplay.errors import InputError
 from hwdisplay.io.schema import check_animation_record, check_hdr_record, check_light_field_record
 
@@ -223,7 +223,7 @@ def record_kind(record: dict[str, Any], result_dir: str | Path) -> str:
     without a header (format version 0) the kind its ``display`` and its directory tell."""
     if format_version(record, Path(result_dir) / RECORD) >= 1:
         return record["kind"]
-    if record.get("display") == "hdr":
+    if record.get("display") in registry.names("hdr"):  # an HDR display's result
         return "hdr"
     return "animation" if (Path(result_dir) / "frames").is_dir() else "light-field"
 

@@ -60,7 +60,7 @@ def _display(record: dict, path: Path, displays: tuple[str, ...]) -> str:
     if display in displays:
         return display
     got = repr(display)[:40]
-    if displays == ("hdr",):
+    if displays == registry.names("hdr"):
         raise InputError(f"{path}: display is {got}, not 'hdr' (play other results with `hwdisplay play`)")
     hint = " (an HDR result? play it with hwdisplay hdr play)" if display in registry.names("hdr") else ""
     raise InputError(f"{path}: display is {got}, not one of {', '.join(displays)}{hint}")
@@ -225,7 +225,7 @@ def check_hdr_record(record: dict, path: Path) -> int:
     InputError
         Naming ``path``, the field and its value.
     """
-    _display(record, path, ("hdr",))
+    _display(record, path, registry.names("hdr"))
     if not _integer(record.get("frames")):
         raise _field(path, "frames", record.get("frames"), "a positive integer")
     for key, what in (("lcd_size", "[width, height]"), ("led_grid", "[columns, rows]")):
