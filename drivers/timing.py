@@ -152,25 +152,27 @@ class TimingRecord:
         ``interval_mean_s`` and ``timestamps_s``), never another file."""
         path = Path(path)
         if path.is_dir():
-            raise InputError(f"--timing {path}: is a directory; give a file name such as {path / 'timing.json'}")
+            raise InputError(f"timing {path}: is a directory; give a file name such as {path / 'timing.json'}",
+                             field="timing")
         parent = path.resolve().parent
         if not parent.is_dir():
-            raise InputError(f"--timing {path}: parent directory {parent} does not exist")
+            raise InputError(f"timing {path}: parent directory {parent} does not exist", field="timing")
         try:  # writable: found now, not after a whole session was played
             descriptor, probe = tempfile.mkstemp(prefix=".timing-check-", dir=parent)
             os.close(descriptor)
             os.unlink(probe)
         except OSError as error:
-            raise InputError(f"--timing {path}: cannot write in {parent} ({error.strerror or error})") from None
+            raise InputError(f"timing {path}: cannot write in {parent} ({error.strerror or error})",
+                             field="timing") from None
         if path.exists() and not os.access(path, os.W_OK):
-            raise InputError(f"--timing {path}: exists and is not writable")
+            raise InputError(f"timing {path}: exists and is not writable", field="timing")
         if path.exists():
             try:
                 record = json.loads(path.read_text())
             except (OSError, UnicodeDecodeError, ValueError):
                 record = None
             if not (isinstance(record, dict) and {"interval_mean_s", "timestamps_s"} <= record.keys()):
-                raise InputError(f"--timing {path}: exists and is not a timing record; not overwritten")
+                raise InputError(f"timing {path}: exists and is not a timing record; not overwritten", field="timing")
 
     def write(self, path: str | Path) -> None:
         """Write the summary, every timestamp and the paused flips' indices as JSON."""

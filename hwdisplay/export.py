@@ -183,16 +183,16 @@ def quilt_path(out: Path | None, result_dir: Path, source: str, layout: QuiltLay
     if out is None or out.is_dir():
         return (out or result_dir) / f"{source}_{layout.tag()}.png"
     if not out.parent.is_dir():
-        raise InputError(f"--out {out}: no folder {out.parent}")
+        raise InputError(f"out {out}: no folder {out.parent}", field="out")
     if out.suffix.lower() not in SUFFIXES:
-        raise InputError(f"--out {out}: a quilt is written as .png (8-bit sRGB) or .exr (float)")
+        raise InputError(f"out {out}: a quilt is written as .png (8-bit sRGB) or .exr (float)", field="out")
     named = parse_quilt_name(out)
     if named is None:
         return out.with_name(f"{out.stem}_{layout.tag()}{out.suffix}")
     if (named.columns, named.rows) != (layout.columns, layout.rows) or (
             named.aspect is not None and abs(named.aspect / layout.aspect - 1) > ASPECT_TOLERANCE):
-        raise InputError(f"--out {out}: its name says {named.tag()}, but the quilt is {layout.tag()}; name it "
-                         "without the tag to have it added")
+        raise InputError(f"out {out}: its name says {named.tag()}, but the quilt is {layout.tag()}; name it "
+                         "without the tag to have it added", field="out")
     return out
 
 
@@ -204,12 +204,12 @@ def _check_overwrite(path: Path) -> None:
     """Raise ``InputError`` unless ``path`` is new or an earlier image of its format (an earlier quilt, replaced):
     never a folder, a link or another program's file."""
     if path.is_symlink() or path.is_dir():
-        raise InputError(f"--out {path}: is a {'link' if path.is_symlink() else 'folder'}; not overwritten")
+        raise InputError(f"out {path}: is a {'link' if path.is_symlink() else 'folder'}; not overwritten", field="out")
     if path.exists():
         with path.open("rb") as stream:
             if stream.read(8)[:len(_MAGIC[path.suffix.lower()])] != _MAGIC[path.suffix.lower()]:
-                raise InputError(f"--out {path}: exists and is not a {path.suffix.lower()[1:].upper()} image; "
-                                 "not overwritten")
+                raise InputError(f"out {path}: exists and is not a {path.suffix.lower()[1:].upper()} image; "
+                                 "not overwritten", field="out")
 
 
 def export_quilt(result_dir: str | Path, source: str = "perceived", out: str | Path | None = None,
@@ -242,13 +242,13 @@ def export_quilt(result_dir: str | Path, source: str = "perceived", out: str | P
     """
     result_dir = Path(result_dir)
     if source not in SOURCES:
-        raise InputError(f"--source must be one of {', '.join(SOURCES)}, got {source!r}")
+        raise InputError(f"source must be one of {', '.join(SOURCES)}, got {source!r}", field="source")
     summary = read_summary(result_dir)
     lattice = _lattice(summary)
     row = (lattice.views_y - 1) // 2 if row is None else row
     if not 0 <= row < lattice.views_y:
-        raise InputError(f"--row must be a view row 0-{lattice.views_y - 1} of the result's "
-                         f"{lattice.views_y} x {lattice.views_x} views, got {row}")
+        raise InputError(f"row must be a view row 0-{lattice.views_y - 1} of the result's "
+                         f"{lattice.views_y} x {lattice.views_x} views, got {row}", field="row")
     layout = layout_for(lattice.views_x, lattice.height, lattice.width)
     path = quilt_path(None if out is None else Path(out), result_dir, source, layout)
     _check_overwrite(path)

@@ -65,5 +65,6 @@ def check_run(spec: str, lattice: RayLattice, display: str, method: str, counts:
     counted = registry.get(display).count
     kind = f"{display} display {counted.phrase.format(count)}" if counted else f"{display} display"
     what = f"a {kind}" if len(counts) == 1 else f"{len(counts)} {kind.replace('display', 'displays', 1)} at once"
-    check_allocation(f"--scene {spec}: {animation}{lattice.views_y} x {lattice.views_x} views of {lattice.width} x "
-                     f"{lattice.height} pixels for {what}{f' ({why})' if why else ''} with --method {method}", nbytes)
+    check_allocation(f"scene {spec}: {animation}{lattice.views_y} x {lattice.views_x} views of {lattice.width} x "
+                     f"{lattice.height} pixels for {what}{f' ({why})' if why else ''} with method {method}", nbytes,
+                     field=("scene", "method"))

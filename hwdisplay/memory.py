@@ -91,14 +91,17 @@ def budget() -> int:
         raise InputError(f"{ENV_VAR}={text}: {error}") from None
 
 
-def check_allocation(what: str, nbytes: float) -> None:
+def check_allocation(what: str, nbytes: float, field: str | tuple[str, ...] | None = None) -> None:
     """Raise ``InputError`` if ``nbytes`` exceed the budget, naming ``what`` (the input and the size it gives,
-    e.g. ``"x.png: 20000 x 20000 pixels"``), the bytes it implies and the budget.
+    e.g. ``"x.png: 20000 x 20000 pixels"``; ``field``, the fields it names), the bytes it implies and the budget
+    (and the field ``max_memory`` that sets it).
 
     Call it before allocating anything whose size follows from input; ``nbytes`` is the peak the work of that
     size holds at once (Python ints: no overflow however large the size).
     """
     limit = budget()
     if nbytes > limit:
+        named = (field,) if isinstance(field, str) else tuple(field or ())
         raise InputError(f"{what} needs {format_size(nbytes)} of memory, more than the budget of "
-                         f"{format_size(limit)} (--max-memory SIZE or {ENV_VAR} to change it)")
+                         f"{format_size(limit)} (max_memory SIZE or {ENV_VAR} to change it)",
+                         field=(*named, "max_memory"))

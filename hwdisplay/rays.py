@@ -148,8 +148,8 @@ class RayStore:
         if not self._pending:
             return
         rays = len(self)
-        check_allocation(f"the rays rendered and stored ({rays} rays x {self.channels} channels; --ray-budget "
-                         "limits them)", self.merge_bytes(rays, self.channels, self.dtype))
+        check_allocation(f"the rays rendered and stored ({rays} rays x {self.channels} channels; ray_budget "
+                         "limits them)", self.merge_bytes(rays, self.channels, self.dtype), field="ray_budget")
         keys = np.concatenate([self.keys, *(k for k, _ in self._pending)])
         values = np.concatenate([self.values, *(v for _, v in self._pending)])
         self._pending = []

@@ -182,7 +182,8 @@ class SampledLoop(SynthesisLoop):
         if not self.exact and validation >= self.budget:  # as asked for, however many rays a choice made before
             # the run (hwdisplay.selection) left to draw them from
             raise InputError(f"the ray budget ({self.budget} of {self.total} rays) leaves nothing to solve on beyond "
-                             f"the {validation} validation rays: raise --ray-budget or lower --validation-rays")
+                             f"the {validation} validation rays: raise ray_budget or lower validation_rays",
+                             field=("ray_budget", "validation_rays"))
 
     def _residual(self, index: np.ndarray) -> np.ndarray:
         """ρ of rays at the current ξ (what the adaptive sampler follows, Eq. 4)."""
@@ -216,8 +217,8 @@ class FullLoop(SynthesisLoop):
 
     def _begin(self) -> None:
         lattice = self.lattice  # the render cache and the sample set hold every ray
-        check_allocation(f"--method {self.options.method} on a lattice of {self.total} rays x {lattice.channels} "
-                         "channels", 2 * RayStore.merge_bytes(self.total, lattice.channels))
+        check_allocation(f"method {self.options.method} on a lattice of {self.total} rays x {lattice.channels} "
+                         "channels", 2 * RayStore.merge_bytes(self.total, lattice.channels), field="method")
         super()._begin()
 
     def _sample(self, k: int) -> tuple[float, int, bool]:

@@ -63,7 +63,7 @@ def test_the_budget_comes_from_the_option_the_environment_or_half_the_memory(mon
     set_budget(1 << 20)
     assert budget() == 1 << 20
     with pytest.raises(Exception, match=r"a\.png: 600 x 600 pixels needs 1\.0 MiB of memory, more than the budget "
-                                        r"of 1\.0 MiB \(--max-memory SIZE or HWDISPLAY_MAX_MEMORY"):
+                                        r"of 1\.0 MiB \(max_memory SIZE or HWDISPLAY_MAX_MEMORY"):
         check_allocation("a.png: 600 x 600 pixels", (1 << 20) + 1)
     check_allocation("exactly the budget", 1 << 20)
 
@@ -232,7 +232,7 @@ def test_the_library_checks_its_own_allocations():
     for block in range(4):
         store.add(np.arange(block * 100000, (block + 1) * 100000), np.zeros((100000, 3), np.float32))
     set_budget(10 << 20)
-    with pytest.raises(InputError, match=r"^the rays rendered and stored \(500000 rays x 3 channels; --ray-budget "
+    with pytest.raises(InputError, match=r"^the rays rendered and stored \(500000 rays x 3 channels; ray_budget "
                                          r"limits them\) needs 19\.1 MiB of memory, more than the budget of 10\.0 MiB"):
         store.add(np.arange(400000, 500000), np.zeros((100000, 3), np.float32))  # the fifth pending: merged
 

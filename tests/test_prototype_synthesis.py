@@ -174,8 +174,9 @@ def test_a_rendered_scene_is_framed_for_the_viewer(tmp_path):
     assert (int(options["height"]), int(options["width"])) == (h, w)
     assert float(options["view_slope"]) == pytest.approx(geometry.slope)
     assert float(options["fov"]) == pytest.approx(math.degrees(2 * math.atan(w * 0.25 / (2 * 400))))
-    with pytest.raises(InputError, match="baseline and --prototype"):
+    with pytest.raises(InputError, match="baseline and prototype") as error:
         fitted_spec("builtin:cornell?baseline=0.1", geometry)
+    assert error.value.fields == ("scene", "prototype")  # synth writes them as --scene and --prototype
     out = tmp_path / "cornell"  # rendered by Mitsuba for that cone and resolution
     assert main(["synth", "--scene", "builtin:cornell?spp=1&views_y=5&views_x=5", "--out", str(out), "--prototype",
                  str(prototype_file(tmp_path)), *QUICK]) == 0

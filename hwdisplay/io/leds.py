@@ -86,17 +86,18 @@ def check_record_path(path: str | Path) -> None:
     an earlier record (its first line is the record header), which is replaced; never another file."""
     path = Path(path)
     if path.is_dir():
-        raise InputError(f"--led-record {path}: is a directory")
+        raise InputError(f"led_record {path}: is a directory", field="led_record")
     if path.exists():
         try:
             with path.open("rb") as stream:
                 first = stream.readline(256).decode("ascii", errors="replace")
         except OSError as error:
-            raise InputError(f"--led-record {path}: cannot read it ({error.strerror or error})") from None
+            raise InputError(f"led_record {path}: cannot read it ({error.strerror or error})",
+                             field="led_record") from None
         if [name.strip() for name in first.split(",")[:3]] != list(RECORD_COLUMNS):
-            raise InputError(f"--led-record {path}: exists and is not an LED record; name a new file")
+            raise InputError(f"led_record {path}: exists and is not an LED record; name a new file", field="led_record")
     elif not path.parent.is_dir():
-        raise InputError(f"--led-record {path}: no folder {path.parent}")
+        raise InputError(f"led_record {path}: no folder {path.parent}", field="led_record")
 
 
 def write_led_record(path: str | Path, shown_frames: list[int], times: list[float], levels: list[np.ndarray]) \

@@ -179,32 +179,33 @@ def check_replaceable(out: str | Path) -> bool:
     docstring); return whether it holds an earlier result."""
     out = Path(out)
     if out.is_symlink():
-        raise InputError(f"--out {out}: is a symbolic link; name the directory itself")
+        raise InputError(f"out {out}: is a symbolic link; name the directory itself", field="out")
     if not out.exists():
         return False
     if not out.is_dir():
-        raise InputError(f"--out {out}: exists and is not a directory")
+        raise InputError(f"out {out}: exists and is not a directory", field="out")
     try:
         files, folders = _entries(out)
     except OSError as error:
-        raise InputError(f"--out {out}: cannot be read ({error.strerror or error}), so it is not replaced") from None
+        raise InputError(f"out {out}: cannot be read ({error.strerror or error}), so it is not replaced",
+                         field="out") from None
     if not files and not folders:
         return False
     manifest = _read_manifest(out)
     if manifest is None:
         older = ": another program's result, or one an hwdisplay without manifests wrote" \
             if any(name in RECORDS for name in files) else ""
-        raise InputError(f"--out {out}: holds {_names(sorted(files + folders))}, which hwdisplay did not write (no "
-                         f"{MANIFEST}{older}), so it is not replaced; name a new or empty directory")
+        raise InputError(f"out {out}: holds {_names(sorted(files + folders))}, which hwdisplay did not write (no "
+                         f"{MANIFEST}{older}), so it is not replaced; name a new or empty directory", field="out")
     foreign = sorted(set(files) - set(manifest["files"]) - {MANIFEST}) + sorted(set(folders) - set(manifest["folders"]))
     if foreign:
-        raise InputError(f"--out {out}: holds {_names(foreign)}, which hwdisplay did not write there, so it is "
-                         "not replaced; move them or name a new directory")
+        raise InputError(f"out {out}: holds {_names(foreign)}, which hwdisplay did not write there, so it is "
+                         "not replaced; move them or name a new directory", field="out")
     locked = [name for name in [".", *folders] if not os.access(out / name, os.W_OK | os.X_OK)]
     if locked:  # the earlier result could not be removed once the new one is in place
         where = _names([str(out) if name == "." else name for name in locked])
-        raise InputError(f"--out {out}: the earlier result in it cannot be removed ({where}: not writable), so it "
-                         "is not replaced")
+        raise InputError(f"out {out}: the earlier result in it cannot be removed ({where}: not writable), so it "
+                         "is not replaced", field="out")
     return bool(set(files) - {MANIFEST})
 
 
@@ -306,14 +307,15 @@ def _lock(out: Path, location: Path) -> int:
         try:
             descriptor = os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
         except OSError as error:
-            raise InputError(f"--out {out}: cannot write in {location.parent} ({error.strerror or error})") from None
+            raise InputError(f"out {out}: cannot write in {location.parent} ({error.strerror or error})",
+                             field="out") from None
         try:
             fcntl.flock(descriptor, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             holder = os.read(descriptor, 32).decode(errors="replace").strip()
             os.close(descriptor)
-            raise InputError(f"--out {out}: is being written by another hwdisplay run"
-                             + (f" (pid {holder})" if holder.isdigit() else "")) from None
+            raise InputError(f"out {out}: is being written by another hwdisplay run"
+                             + (f" (pid {holder})" if holder.isdigit() else ""), field="out") from None
         try:
             if os.stat(path).st_ino == os.fstat(descriptor).st_ino:
                 break
@@ -329,10 +331,11 @@ def _location(out: Path) -> Path:
     """Check where ``out`` lies before any work: its absolute path (parent resolved)."""
     resolved, cwd = out.resolve(), Path.cwd().resolve()
     if resolved == cwd or resolved in cwd.parents:
-        raise InputError(f"--out {out}: is the working directory or one of its parents; name a new directory")
+        raise InputError(f"out {out}: is the working directory or one of its parents; name a new directory",
+                         field="out")
     parent = next(p for p in resolved.parents if p.exists())
     if not parent.is_dir():
-        raise InputError(f"--out {out}: {parent} is not a directory")
+        raise InputError(f"out {out}: {parent} is not a directory", field="out")
     return resolved
 
 
@@ -344,7 +347,7 @@ def _make_parents(out: Path, location: Path) -> list[Path]:
             folder.mkdir()
     except OSError as error:
         _remove_folders(missing)
-        raise InputError(f"--out {out}: cannot make {folder} ({error.strerror or error})") from None
+        raise InputError(f"out {out}: cannot make {folder} ({error.strerror or error})", field="out") from None
     return missing
 
 

@@ -29,11 +29,11 @@ def open_scene(spec: str) -> Scene:
     try:
         pairs = parse_qsl(query, keep_blank_values=True, strict_parsing=bool(query))
     except ValueError:
-        raise InputError(f"--scene {spec}: malformed options {query!r} (expected key=value&…)") from None
+        raise InputError(f"scene {spec}: malformed options {query!r} (expected key=value&…)", field="scene") from None
     options = dict(pairs)
     if len(options) < len(pairs):
         twice = next(key for i, (key, _) in enumerate(pairs) if key in dict(pairs[:i]))
-        raise InputError(f"--scene {spec}: option {twice!r} given twice")
+        raise InputError(f"scene {spec}: option {twice!r} given twice", field="scene")
     if _rendered(path):
         from hwdisplay.scenes.rendered import open_rendered
 
@@ -61,6 +61,6 @@ def open_target(spec: str, display: str) -> Scene:
         scene = open_scene(spec)
     if entry.target_bytes:  # pixel sharing: its pre-pass and solve hold images of the whole target
         lat = scene.lattice
-        check_allocation(f"--scene {spec}: an image of {lat.width} x {lat.height} pixels for {entry.label}",
-                         lat.size * lat.channels * entry.target_bytes)
+        check_allocation(f"scene {spec}: an image of {lat.width} x {lat.height} pixels for {entry.label}",
+                         lat.size * lat.channels * entry.target_bytes, field="scene")
     return scene

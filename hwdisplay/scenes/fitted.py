@@ -27,7 +27,7 @@ from hwdisplay.errors import InputError
 from hwdisplay.scenes.base import Scene
 
 #: How the built-in options and the prototype are told apart in errors.
-_WHAT = "--prototype"
+_WHAT = "prototype"
 
 
 def _split(spec: str) -> tuple[str, dict[str, str]]:
@@ -67,8 +67,8 @@ def _fix(options: dict[str, str], key: str, value: object, spec: str, close) -> 
         except ValueError:
             same = False
         if not same:
-            raise InputError(f"--scene {spec}: option {key}={options[key]} and {_WHAT} (which gives {key}={value}) "
-                             "disagree: leave the option out")
+            raise InputError(f"scene {spec}: option {key}={options[key]} and {_WHAT} (which gives {key}={value}) "
+                             "disagree: leave the option out", field=("scene", "prototype"))
     options[key] = str(value)
 
 
@@ -90,15 +90,16 @@ def fitted_spec(spec: str, geometry) -> str:
     if kind(spec) == "builtin":
         types = BUILTIN[path[len("builtin:"):]][1]
         if "height" not in types or "width" not in types:
-            raise InputError(f"--scene {spec}: has no height and width to render at the resolution {_WHAT} gives")
+            raise InputError(f"scene {spec}: has no height and width to render at the resolution {_WHAT} gives",
+                             field=("scene", "prototype"))
         if "depth" in types and "depth" not in options:
             options["depth"] = repr(float(abs(geometry.layer_depths[0])))
     else:
         pitch, distance = geometry.panels[0]["pixel_pitch_mm"], geometry.viewing.viewer_distance_mm
         _fix(options, "fov", repr(math.degrees(2 * math.atan(width * pitch / (2 * distance)))), spec, near)
         if "baseline" in options:
-            raise InputError(f"--scene {spec}: option baseline and {_WHAT} (which sets view_slope) disagree: leave "
-                             "baseline out")
+            raise InputError(f"scene {spec}: option baseline and {_WHAT} (which sets view_slope) disagree: leave "
+                             "baseline out", field=("scene", "prototype"))
         if geometry.slope > 0:
             _fix(options, "view_slope", repr(geometry.slope), spec, near)
     _fix(options, "height", height, spec, exact)
@@ -135,13 +136,13 @@ def fit_scene(scene: Scene, geometry) -> Scene:
     if (lat.height, lat.width) == (height, width):
         return scene
     if not isinstance(scene, LightFieldScene):
-        raise InputError(f"--scene {scene.name}: {lat.width}x{lat.height} pixels, and {_WHAT} needs "
-                         f"{width}x{height}: only light fields from files are resampled")
+        raise InputError(f"scene {scene.name}: {lat.width}x{lat.height} pixels, and {_WHAT} needs "
+                         f"{width}x{height}: only light fields from files are resampled", field=("scene", "prototype"))
     if not math.isclose(lat.width / lat.height, width / height, rel_tol=0.01):
         warnings.warn(f"--scene {scene.name}: {lat.width}x{lat.height} resampled to {width}x{height} for the "
                       "prototype's panels changes its aspect ratio", stacklevel=2)
-    check_allocation(f"--scene {scene.name} resampled to {width}x{height}",
-                     lat.views * height * width * lat.channels * 4)
+    check_allocation(f"scene {scene.name} resampled to {width}x{height}",
+                     lat.views * height * width * lat.channels * 4, field="scene")
     factor = width / lat.width
     found = scene.depth_range()
     disparity = None if found is None else (found[0] * factor, found[1] * factor)

@@ -482,7 +482,8 @@ def open_image(path: str) -> LightFieldScene:
     file, _, query = path.partition("?")
     file, options = Path(file), dict(parse_qsl(query, keep_blank_values=True))
     if query and (set(options) != {"layer"} or file.suffix.lower() != ".exr"):
-        raise InputError(f"--scene {path}: an image takes no options but ?layer=NAME (the layer of an EXR)")
+        raise InputError(f"scene {path}: an image takes no options but ?layer=NAME (the layer of an EXR)",
+                         field="scene")
     layer = options.get("layer")
     if file.suffix.lower() == ".png":
         return LightFieldScene(_read_view(file)[None, None], path)
@@ -490,4 +491,4 @@ def open_image(path: str) -> LightFieldScene:
         scene = load_exr_tiled(file, 1, 1, layer=layer)
         scene.name = path
         return scene
-    raise InputError(f"--scene {path}: not a PNG or EXR image")
+    raise InputError(f"scene {path}: not a PNG or EXR image", field="scene")

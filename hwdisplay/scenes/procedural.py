@@ -216,32 +216,32 @@ MAX_FLOAT_OPTION = 1e6
 def open_builtin(name: str, options: dict[str, str], spec: str) -> PlanesScene:
     """Make the built-in scene ``name`` with string ``options`` parsed to the factory's argument types."""
     if name not in BUILTIN:
-        raise InputError(f"--scene {spec}: unknown built-in scene {name!r} (known: "
-                         f"{', '.join([*BUILTIN, *RENDERED_BUILTIN])})")
+        raise InputError(f"scene {spec}: unknown built-in scene {name!r} (known: "
+                         f"{', '.join([*BUILTIN, *RENDERED_BUILTIN])})", field="scene")
     factory, types = BUILTIN[name]
     kwargs = {}
     for key, text in options.items():
         if key not in types:
-            raise InputError(f"--scene {spec}: unknown option {key!r} for builtin:{name} "
-                             f"(accepted: {', '.join(types)})")
+            raise InputError(f"scene {spec}: unknown option {key!r} for builtin:{name} "
+                             f"(accepted: {', '.join(types)})", field="scene")
         try:
             value = types[key](text)
         except ValueError:
-            raise InputError(f"--scene {spec}: option {key}={text!r} is not a valid "
-                             f"{types[key].__name__}") from None
+            raise InputError(f"scene {spec}: option {key}={text!r} is not a valid "
+                             f"{types[key].__name__}", field="scene") from None
         if types[key] is int and value < 1:
-            raise InputError(f"--scene {spec}: option {key} must be a positive integer, got {value}")
+            raise InputError(f"scene {spec}: option {key} must be a positive integer, got {value}", field="scene")
         if not np.isfinite(value):
-            raise InputError(f"--scene {spec}: option {key} must be finite, got {text!r}")
+            raise InputError(f"scene {spec}: option {key} must be finite, got {text!r}", field="scene")
         if types[key] is float and abs(value) > MAX_FLOAT_OPTION:
-            raise InputError(f"--scene {spec}: option {key}={text} is beyond ±{MAX_FLOAT_OPTION:g} (disparities "
-                             "are target pixels per view step, speeds image widths per frame)")
+            raise InputError(f"scene {spec}: option {key}={text} is beyond ±{MAX_FLOAT_OPTION:g} (disparities "
+                             "are target pixels per view step, speeds image widths per frame)", field="scene")
         kwargs[key] = value
     from hwdisplay.scenes.lightfield import MAX_VIEWS  # as many views as a light field of files may have
 
     views = kwargs.get("views", 1) * kwargs.get("views_y", 1) * kwargs.get("views_x", 1)
     if views > MAX_VIEWS:
-        raise InputError(f"--scene {spec}: {views} views, more than {MAX_VIEWS}")
+        raise InputError(f"scene {spec}: {views} views, more than {MAX_VIEWS}", field="scene")
     if kwargs.get("channels", 3) not in (1, 3):
-        raise InputError(f"--scene {spec}: channels must be 1 or 3")
+        raise InputError(f"scene {spec}: channels must be 1 or 3", field="scene")
     return factory(**kwargs, name=spec)

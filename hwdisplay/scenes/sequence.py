@@ -39,10 +39,10 @@ def open_sequence(spec: str) -> list[Scene]:
         return [FrameScene(scene, n) for n in range(scene.lattice.frames)]
     folder = Path(spec.partition("?")[0])
     if not folder.is_dir():
-        raise InputError(f"--scene {spec}: not a folder of numbered light-field folders")
+        raise InputError(f"scene {spec}: not a folder of numbered light-field folders", field="scene")
     broken = next((c for c in folder.iterdir() if c.is_symlink() and not c.exists()), None)
     if broken is not None:  # else skipped as not a folder: the animation would silently be shorter
-        raise InputError(f"--scene {spec}: {broken.name} is a broken link")
+        raise InputError(f"scene {spec}: {broken.name} is a broken link", field="scene")
     folders = numbered((c for c in folder.iterdir() if c.is_dir()), lambda c: c.name, f"--scene {spec}",
                        "numbered frame folders (frame_00/, frame_01/, …)")
     query = spec.partition("?")[2]
@@ -52,7 +52,7 @@ def open_sequence(spec: str) -> list[Scene]:
         lat = frame.lattice
         if (lat.views_y, lat.views_x, lat.height, lat.width) != (reference.views_y, reference.views_x,
                                                                  reference.height, reference.width):
-            raise InputError(f"--scene {spec}: {child.name} has {lat.views_y}x{lat.views_x} views of "
+            raise InputError(f"scene {spec}: {child.name} has {lat.views_y}x{lat.views_x} views of "
                              f"{lat.width}x{lat.height} px, {folders[0].name} has {reference.views_y}x"
-                             f"{reference.views_x} of {reference.width}x{reference.height}")
+                             f"{reference.views_x} of {reference.width}x{reference.height}", field="scene")
     return frames
