@@ -1,12 +1,8 @@
 """Playing an HDR result (``hwdisplay hdr synth``) on a prototype's LCD and LED backlight.
 
 An HDR result directory holds, per animation frame ``f``, the LCD transmittance ``ξ_f`` and the LED levels
-``ξ_b,f`` of the dual modulation ``L_f = ξ_f ⊙ (H ξ_b,f)`` (Sec. 5.4, Eq. 11)::
-
-    result.json          {"display": "hdr", "frames": F, "led_grid": [cols, rows], "lcd_size": [width, height], ...}
-    lcd/lcd_000.png ...  16-bit RGB PNG per frame: ξ_f (0 … 65535 ↔ 0 … 1)
-    leds.csv             a header row, then F rows × K columns, LED levels in [0, 1], LEDs row-major from the
-                         top-left (:mod:`hwdisplay.io.leds`; files without the header are read too)
+``ξ_b,f`` of the dual modulation ``L_f = ξ_f ⊙ (H ξ_b,f)`` (Sec. 5.4, Eq. 11); it is read by
+:func:`hwdisplay.io.hdr_results.read_hdr_result` (its layout there).
 
 :func:`play_result` checks the result against the prototype (the LCD panel's resolution, the LED count),
 opens the backlight *before* any frame is shown (so an unreachable port is a clear ``DeviceError``), and
@@ -17,10 +13,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass
 from pathlib import Path
-
-import numpy as np
 
 from hwdisplay.drivers.backlight.driver import BacklightDriver
 from hwdisplay.drivers.backlight.network import check_pairing
@@ -29,86 +22,11 @@ from hwdisplay.drivers.backlight.transport import default_baudrate, parse_transp
 from hwdisplay.drivers.hdr_loop import HdrFlip, HdrPlayback, frame_hold, play_hdr
 from hwdisplay.drivers.prototype import BacklightSpec, PanelSpec, Prototype, load_prototype
 from hwdisplay.errors import DeviceError, InputError
+from hwdisplay.io.hdr_results import HdrResult, read_hdr_result
 
 __all__ = ["HdrResult", "check_play_options", "open_backlight", "play_result", "read_hdr_result"]
 
 CLOCKS = ("realtime", "simulated")
-
-
-@dataclass
-class HdrResult:
-    """An HDR result read from its directory.
-
-    Attributes
-    ----------
-    lcd
-        Per frame, the LCD levels ``(H, W, 3)`` uint16 (``ξ_f × 65535``).
-    leds
-        ``(F, K)`` LED levels in [0, 1].
-    led_grid
-        ``(columns, rows)`` if ``result.json`` gives it.
-    lcd_size
-        ``(width, height)`` of the LCD images.
-    meta
-        ``result.json``.
-    """
-
-    lcd: list[np.ndarray]
-    leds: np.ndarray
-    led_grid: tuple[int, int] | None
-    lcd_size: tuple[int, int]
-    meta: dict
-
-    @property
-    def frames(self) -> int:
-        """Animation frames F."""
-        return len(self.lcd)
-
-
-def read_hdr_result(result_dir: str | Path) -> HdrResult:
-    """Read an HDR result directory (see the module docstring).
-
-    Raises
-    ------
-    InputError
-        If a file is missing or malformed, the result is not an HDR result, or the frame counts, image sizes
-        or LED counts disagree.
-    """
-    from hwdisplay.io.images import read_png_levels
-    from hwdisplay.io.leds import read_leds_csv
-    from hwdisplay.io.schema import check_hdr_record, read_record
-
-    root = Path(result_dir)
-    meta_path = root / "result.json"
-    meta = read_record(root)
-    count = check_hdr_record(meta, meta_path)
-    lcd = []
-    for f in range(count):
-        levels = read_png_levels(root / "lcd" / f"lcd_{f:03d}.png")
-        if levels.dtype != np.uint16:
-            raise InputError(f"{root / 'lcd' / f'lcd_{f:03d}.png'}: an 8-bit PNG; the LCD frames are 16-bit")
-        if lcd and levels.shape != lcd[0].shape:
-            raise InputError(f"{root / 'lcd' / f'lcd_{f:03d}.png'} is {levels.shape[1]}x{levels.shape[0]}, "
-                             f"lcd_000.png is {lcd[0].shape[1]}x{lcd[0].shape[0]}")
-        lcd.append(levels)
-    h, w = lcd[0].shape[:2]
-    size = meta.get("lcd_size")
-    if size is not None and list(size) != [w, h]:
-        raise InputError(f"{meta_path}: lcd_size {size} but the LCD frames are {w}x{h}")
-    leds_path = root / "leds.csv"
-    leds = read_leds_csv(leds_path)
-    if leds.shape[0] != count:
-        raise InputError(f"{leds_path}: {leds.shape[0]} rows, result.json says {count} frames")
-    if not np.all(np.isfinite(leds)) or leds.min(initial=0.0) < 0 or leds.max(initial=0.0) > 1:
-        raise InputError(f"{leds_path}: LED levels must be finite and in [0, 1]")
-    grid = meta.get("led_grid")
-    led_grid = None
-    if grid is not None:
-        led_grid = (grid[0], grid[1])
-        if grid[0] * grid[1] != leds.shape[1]:
-            raise InputError(f"{leds_path}: {leds.shape[1]} LEDs per row, result.json's led_grid {grid} is "
-                             f"{grid[0] * grid[1]}")
-    return HdrResult(lcd, leds, led_grid, (w, h), meta)
 
 
 def check_play_options(prototype: str | Path | Prototype | None, backlight_url: str | None = None,

@@ -26,7 +26,8 @@ from hwdisplay.drivers.sequence import SubframeSequence
 from hwdisplay.drivers.timing import TimingRecord, VblankClock
 from hwdisplay.errors import InputError
 from hwdisplay.io.images import write_png_levels
-from hwdisplay.io.schema import check_light_field_record, read_record
+from hwdisplay.io.record import read_record
+from hwdisplay.io.schema import check_light_field_record
 from hwdisplay.plots import view_psnr_plot
 from hwdisplay.rays import RayLattice
 from hwdisplay.scenes import open_target
