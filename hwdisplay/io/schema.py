@@ -31,14 +31,6 @@ from hwdisplay.errors import InputError
 _LATTICE_KEYS = ("frames", "views_y", "views_x", "height", "width", "channels")
 
 
-def read_record(result_dir: str | Path) -> dict:
-    """The record of ``result_dir``: :func:`hwdisplay.io.record.read_record` (which reads every ``result.json``;
-    this name stays for callers that have not moved yet)."""
-    from hwdisplay.io.record import read_record as read
-
-    return read(result_dir)
-
-
 def _integer(value: object, low: int = 1) -> bool:
     return isinstance(value, int) and not isinstance(value, bool) and value >= low
 
