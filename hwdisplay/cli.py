@@ -22,7 +22,9 @@ try:  # a Ctrl-C while the modules load is one line, as later while the parser l
     from typing import NoReturn
 
     from hwdisplay.commands import animate, calibrate, demo, dryrun, export, hdr, monitors, play, synth
-    from hwdisplay.errors import DeviceError, InputError
+    from hwdisplay.commands import refine as refine_command
+    from hwdisplay.commands import verify as verify_command
+    from hwdisplay.errors import DeviceError, FieldsNamed, InputError
 except KeyboardInterrupt:
     print("hwdisplay: interrupted while starting; nothing was written", file=sys.stderr)
     raise SystemExit(130) from None
@@ -30,7 +32,8 @@ except KeyboardInterrupt:
 #: The subcommands by name, in the order ``--help`` lists them: each a module of :mod:`hwdisplay.commands` with
 #: ``add_parser(sub)`` and ``run(args)``.
 COMMANDS = {"synth": synth, "animate": animate, "play": play, "dryrun": dryrun, "monitors": monitors, "demo": demo,
-            "export": export, "hdr": hdr, "calibrate": calibrate}
+            "export": export, "hdr": hdr, "calibrate": calibrate, "verify": verify_command,
+            "refine": refine_command}
 
 
 class _Parser(argparse.ArgumentParser):
@@ -223,17 +226,18 @@ def _subcommand(parser: argparse.ArgumentParser, args: argparse.Namespace) -> ar
     return parser
 
 
-def in_options(error: InputError, parser: argparse.ArgumentParser) -> str:
-    """``error``'s message with each field it names (:attr:`InputError.fields`) written as the option of
-    ``parser`` that sets it (its long option string, or a positional's metavar), e.g. ``ray_budget must be in
-    (0, 1], got 3`` as ``--ray-budget must be in (0, 1], got 3``; a field no option sets stays as it is."""
+def in_options(error: FieldsNamed, parser: argparse.ArgumentParser) -> str:
+    """``error``'s message with each field it names (:attr:`~hwdisplay.errors.FieldsNamed.fields`) written as the
+    option of ``parser`` that sets it (its long option string, or a positional's metavar), e.g. ``ray_budget must
+    be in (0, 1], got 3`` as ``--ray-budget must be in (0, 1], got 3``; a field no option sets stays as it is."""
     options = {action.dest: action.option_strings[-1] if action.option_strings else action.metavar or action.dest
                for action in parser._actions}
     message = str(error)
     for field in error.fields:
         option = FIELD_OPTIONS.get(field) or options.get(field)
         if option is not None:
-            message = re.sub(rf"(?<![\w-]){re.escape(field)}(?![\w-])", option, message, count=1)
+            # the field as a word of its own, not part of a path or a name (…/prototype.toml, prototype's)
+            message = re.sub(rf"(?<![^\s(]){re.escape(field)}(?=[\s:,;)]|$)", option, message, count=1)
     return message
 
 
@@ -266,7 +270,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except DeviceError as error:
         if args.debug:
             raise
-        print(f"hwdisplay {command}: device error: {error}", file=sys.stderr)
+        print(f"hwdisplay {command}: device error: {in_options(error, _subcommand(parser, args))}", file=sys.stderr)
         return 1
     except OSError as error:  # a file system or system error mid-run (disk full, permissions)
         if args.debug:
