@@ -105,9 +105,10 @@ class MultilayerOptions(DisplayOptions):
         from hwdisplay.io.transparencies import check_print
 
         if self.layer_depths is not None and len(self.layer_depths) != self.layers:
-            raise InputError(f"--layer-depths gives {len(self.layer_depths)} depths for --layers {self.layers}")
+            raise InputError(f"layer_depths gives {len(self.layer_depths)} depths for layers {self.layers}",
+                             field=("layer_depths", "layers"))
         if not 2 <= self.layers <= 8:
-            raise InputError(f"--layers must be 2-8, got {self.layers}")
+            raise InputError(f"layers must be 2-8, got {self.layers}", field="layers")
         display = MultilayerDisplay.for_scene(scene, self.layers, self.layer_depths, layer_scale=self.layer_scale,
                                               min_transmittance=self.min_transmittance, relaxation=self.relaxation,
                                               subsets=self.sart_subsets, kernels=self.kernels)
