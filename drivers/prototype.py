@@ -39,6 +39,7 @@ A prototype is a TOML file (an annotated example: ``calibration/example-prototyp
     psf = "gaussian"           # or the path (relative to this file) of a measured kernel in EXR: odd size,
                                # at LCD pixel resolution
     psf_sigma = 1.0            # the Gaussian's sigma in LED pitches
+    gains = "gains.csv"        # optional: measured LED gains, one value per line in wire order (default all 1)
     leakage = 0.001            # the LCD's transmittance when closed, in [0, 1)
     peak_nits = 4000.0         # full-white luminance
     max_total = 0.6            # host-side power cap: the most a frame draws, as a fraction of all LEDs at peak
@@ -47,7 +48,9 @@ A prototype is a TOML file (an annotated example: ``calibration/example-prototyp
                                # only panel, else the one named "lcd"
 
 An annotated HDR example: ``calibration/example-hdr-prototype.toml``. The LEDs are numbered row-major from
-the top-left LED (as in ``leds.csv`` of an HDR result and on the wire).
+the top-left LED (as in ``leds.csv`` of an HDR result and on the wire). A calibration profile's ``[backlight]``
+table (``hwdisplay calibrate --steps backlight``: ``psf``, ``psf_sigma``, ``positions``, ``gains``, paths relative
+to the profile) replaces those keys of the prototype's.
 
 All panels share one refresh rate: each presented subframe shows subframe m on every panel at once.
 """
@@ -61,16 +64,17 @@ from typing import Any
 
 import numpy as np
 from hwdisplay.drivers.backlight.protocol import MAX_LEDS, PROTOCOLS
+from hwdisplay.drivers.backlight_tables import led_gains, led_positions, profile_backlight
 from hwdisplay.drivers.calibration import PanelCalibration, calibration_from_table, load_profile
 
 from hwdisplay.errors import InputError
 from hwdisplay.geometry import Viewing, viewing_from_table
-from hwdisplay.io.config import read_csv, read_toml
+from hwdisplay.io.config import read_toml
 from hwdisplay.memory import check_allocation
 
 LAYOUTS = ("span", "windows")
 _BACKLIGHT_KEYS = {"url", "protocol", "baudrate", "leds", "led_count", "positions", "psf", "psf_sigma", "leakage",
-                   "peak_nits", "max_total", "max_per_led", "lcd"}
+                   "peak_nits", "max_total", "max_per_led", "lcd", "gains"}
 #: Bytes per panel pixel of one subframe on its way out: 16-bit RGB levels, the float32 warp of the calibration,
 #: the 64-bit LUT and dither integers per channel (``drivers/calibration.py``).
 PANEL_BYTES_PER_PIXEL = 3 * (2 + 4 + 8 + 8)
@@ -160,6 +164,8 @@ class BacklightSpec:
     positions
         Measured LED centres ``(K, 2)`` as LCD pixel ``(x, y)``, in wire order, or ``None`` for the grid's
         cell centres.
+    gains
+        Measured LED gains ``(K,)`` (light per unit drive, relative), in wire order, or ``None`` for all 1.
     """
 
     leds: tuple[int, int]
@@ -175,6 +181,7 @@ class BacklightSpec:
     max_per_led: float = 1.0
     lcd: str = "lcd"
     positions: np.ndarray | None = field(default=None, repr=False, compare=False)
+    gains: np.ndarray | None = field(default=None, repr=False, compare=False)
     _kernel: np.ndarray | None = field(default=None, repr=False, compare=False)
 
     @property
@@ -272,7 +279,7 @@ class Prototype:
             if (w, h) != p.resolution:
                 raise InputError(f"{where}: panel {p.name!r} is {p.width}x{p.height} but the result's "
                                  f"{p.name} layer is {w}x{h} (synthesize for the panels with "
-                                 "--prototype, or fix resolution)")
+                                 "prototype, or fix resolution)", field="prototype")
         unshown = [name for name in layer_shapes if name not in {p.name for p in self.panels}]
         if unshown:
             raise InputError(f"{where}: no panel shows the result's layer(s) {', '.join(unshown)} (its panels: "
@@ -375,23 +382,6 @@ def _leakage(table: dict[str, Any], where: str) -> float:
     return value
 
 
-def _led_positions(table: dict[str, Any], where: str, path: Path, count: int, panel: PanelSpec) -> np.ndarray:
-    """The ``positions`` CSV of the ``[backlight]`` table: ``count`` lines of ``x,y`` inside the LCD."""
-    file = table["positions"]
-    if not isinstance(file, str) or not file:
-        raise InputError(f"{where}.positions must be the path of a CSV file, got {file!r}")
-    csv = path.parent / file
-    xy = read_csv(csv, f"{where}.positions")
-    if xy.shape != (count, 2):
-        raise InputError(f"{where}.positions {csv}: {xy.shape[0]} lines of {xy.shape[1]} values, expected {count} "
-                         "lines of x,y (one per LED)")
-    inside = (xy[:, 0] >= -0.5) & (xy[:, 0] < panel.width - 0.5) & (xy[:, 1] >= -0.5) & (xy[:, 1] < panel.height - 0.5)
-    if not np.all(np.isfinite(xy)) or not inside.all():
-        raise InputError(f"{where}.positions {csv}: {np.count_nonzero(~inside)} LED(s) outside the "
-                         f"{panel.width}x{panel.height} LCD")
-    return xy
-
-
 def _backlight(table: Any, path: Path, panels: list[PanelSpec]) -> BacklightSpec:
     """The ``[backlight]`` table (see the module docstring); every problem is an ``InputError``."""
     where = f"{path}: backlight"
@@ -440,7 +430,8 @@ def _backlight(table: Any, path: Path, panels: list[PanelSpec]) -> BacklightSpec
         psf_path = path.parent / psf
         if not psf_path.is_file():
             raise InputError(f"{where}.psf: file not found: {psf_path}")
-    positions = _led_positions(table, where, path, count, panel) if "positions" in table else None
+    positions = led_positions(table, where, path, count, panel) if "positions" in table else None
+    gains = led_gains(table, where, path, count) if "gains" in table else None
     sigma = _number(table.get("psf_sigma", 1.0), f"{where}.psf_sigma")
     peak = _number(table.get("peak_nits", 4000.0), f"{where}.peak_nits")
     spec = BacklightSpec(leds=leds, url=url.strip(), protocol=protocol, baudrate=baudrate, psf=psf, psf_path=psf_path,
@@ -449,7 +440,7 @@ def _backlight(table: Any, path: Path, panels: list[PanelSpec]) -> BacklightSpec
                          peak_nits=peak,
                          max_total=_fraction(table, "max_total", where, 1.0),
                          max_per_led=_fraction(table, "max_per_led", where, 1.0),
-                         lcd=lcd, positions=positions)
+                         lcd=lcd, positions=positions, gains=gains)
     if psf_path is not None:
         try:
             spec.psf_kernel()
@@ -475,6 +466,8 @@ def load_prototype(path: str | Path) -> Prototype:
     if "calibration" in data:
         profile_path = path.parent / str(data["calibration"])
         profile = load_profile(profile_path)
+        if "backlight" in profile:
+            profile_backlight(data, profile, profile_path)
     panels = [_panel(t, i, path, profile, profile_path) for i, t in enumerate(tables)]
     names = [p.name for p in panels]
     if len(set(names)) != len(names):

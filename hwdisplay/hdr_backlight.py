@@ -9,13 +9,18 @@ from hwdisplay.displays.backlight import Backlight, grid_positions
 
 
 def make_backlight(height: int, width: int, leds: tuple[int, int], psf_sigma: float = 1.0,
-                   psf: np.ndarray | None = None, positions: np.ndarray | None = None) -> Backlight:
+                   psf: np.ndarray | None = None, positions: np.ndarray | None = None,
+                   gains: np.ndarray | None = None) -> Backlight:
     """The backlight for an LCD of ``height × width``: a ``leds = (columns, rows)`` grid, its LEDs at the cell
     centres or at measured ``positions`` ``(K, 2)`` (LCD pixel ``(x, y)``, wire order), with a Gaussian PSF of
-    ``psf_sigma`` LED pitches or the measured kernel ``psf`` (at LCD pixel resolution)."""
+    ``psf_sigma`` LED pitches or the measured kernel ``psf`` (at LCD pixel resolution), and the measured LED
+    ``gains`` ``(K,)`` (``None``: all 1)."""
     cols, rows = leds
     yx = None if positions is None else np.asarray(positions, dtype=np.float64)[:, ::-1]
     if psf is None:
-        return Backlight.gaussian(height, width, rows, cols, psf_sigma, yx)
+        gaussian = Backlight.gaussian(height, width, rows, cols, psf_sigma, yx)
+        if gains is None:
+            return gaussian
+        psf = gaussian.psf
     return Backlight(height, width, grid_positions(rows, cols, height, width) if yx is None else yx, psf,
-                     (rows, cols))
+                     (rows, cols), gains)

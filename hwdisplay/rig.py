@@ -24,9 +24,10 @@ A rig is a TOML file (an annotated example: ``calibration/rig-example.toml``)::
     rotation_deg = 0.3               # M rotates about the panel centre, then offsets
     gamma = 2.4                      # the panel's true response T = drive^gamma
 
-    [backlight]                      # (read, for the backlight step; the virtual camera lights the rear
-    psf_sigma = 1.1                  # panel uniformly for now) LED pitches
-    gain_spread = 0.05               # LED gains ~ 1 + gain_spread N(0, 1)
+    [backlight]                      # HDR prototypes: the LEDs behind the LCD (drivers/cameras/rig_backlight.py)
+    psf_sigma = 1.1                  # the true Gaussian PSF, LED pitches
+    gain_spread = 0.05               # LED gains ~ 1 + gain_spread N(0, 1) (seeded by the camera's seed)
+    position_spread_px = 0.3         # LED centres ~ the grid's cell centres + position_spread_px N(0, 1)
 
     [defects]                        # what the display model does not know
     scatter_sigma_px = 0.8           # a blur between the layers, in back-panel pixels
@@ -51,7 +52,7 @@ from hwdisplay.io.config import read_toml
 _CAMERA_KEYS = {"resolution", "focal_px", "principal_px", "distortion", "position_mm", "look_at_mm", "response_gamma",
                 "black_level", "read_noise", "shot_noise", "bit_depth", "exposure", "supersample", "blur_px", "seed"}
 _PANEL_KEYS = {"offset_px", "rotation_deg", "gamma"}
-_BACKLIGHT_KEYS = {"psf_sigma", "gain_spread"}
+_BACKLIGHT_KEYS = {"psf_sigma", "gain_spread", "position_spread_px"}
 _DEFECT_KEYS = {"scatter_sigma_px", "leakage"}
 _TOP_KEYS = {"camera", "panels", "backlight", "defects"}
 
@@ -120,6 +121,7 @@ class Rig:
     panels: dict[str, PanelTruth] = field(default_factory=dict)
     psf_sigma: float = 1.0
     gain_spread: float = 0.0
+    position_spread_px: float = 0.0
     scatter_sigma_px: float = 0.0
     leakage: float = 0.0
     source: Path | None = None
@@ -224,6 +226,8 @@ def load_rig(path: str | Path) -> Rig:
     return Rig(camera=camera, panels=truth,
                psf_sigma=_scalar(backlight.get("psf_sigma", 1.0), f"{path}: backlight.psf_sigma", 0.0, 100.0, True),
                gain_spread=_scalar(backlight.get("gain_spread", 0.0), f"{path}: backlight.gain_spread", 0.0, 1.0),
+               position_spread_px=_scalar(backlight.get("position_spread_px", 0.0),
+                                          f"{path}: backlight.position_spread_px", 0.0, 100.0),
                scatter_sigma_px=_scalar(defects.get("scatter_sigma_px", 0.0), f"{path}: defects.scatter_sigma_px",
                                         0.0, 100.0),
                leakage=_scalar(defects.get("leakage", 0.0), f"{path}: defects.leakage", 0.0, 0.5),

@@ -116,6 +116,11 @@ class Camera(ABC):
         """Called once the pattern ``name`` is on the panels (``images``: 16-bit levels per panel name)."""
         return None
 
+    def lit(self, levels: np.ndarray) -> None:
+        """Called once the LED backlight latched ``levels`` ``(K,)`` (HDR prototypes; the virtual rig lights its
+        LCD with them, a real camera just sees them)."""
+        return None
+
     @abstractmethod
     def grab(self, name: str) -> np.ndarray:
         """The raw capture of pattern ``name``: RGB ``float32`` in [0, 1], not checked."""

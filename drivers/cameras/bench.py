@@ -39,6 +39,9 @@ class Bench:
         self.prototype, self.camera, self.virtual, self.settle_s, self.keep = prototype, camera, virtual, settle_s, keep
         self.output: PanelOutput | None = None
         self.captures = 0
+        #: The LED driver of an HDR prototype (:func:`~hwdisplay.hdr_play.open_backlight`), set by the caller;
+        #: ``None``: a virtual backlight (the levels only told to the camera).
+        self.driver = None
 
     def open(self) -> Bench:
         """Open the camera, then the panels."""
@@ -54,8 +57,15 @@ class Bench:
             raise
         return self
 
-    def capture(self, name: str, images: dict[str, np.ndarray], check: bool = True) -> np.ndarray:
-        """Show ``images`` (16-bit levels per panel name), then capture pattern ``name`` (RGB float32)."""
+    def capture(self, name: str, images: dict[str, np.ndarray], check: bool = True,
+                leds: np.ndarray | None = None) -> np.ndarray:
+        """Show ``images`` (16-bit levels per panel name) and, for an HDR prototype, latch the LED levels
+        ``leds`` ``(K,)`` (on :attr:`driver`, and told to the camera), then capture pattern ``name`` (RGB
+        float32)."""
+        if leds is not None:
+            if self.driver is not None:
+                self.driver.submit(np.asarray(leds, dtype=np.float64))
+            self.camera.lit(leds)
         self.output.upload(0, (name, self.captures), images)
         self.output.show(0)
         presented = self.output.flip()

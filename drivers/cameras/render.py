@@ -124,15 +124,19 @@ class CameraRenderer:
         data = np.frombuffer(self.fbo.read(components=4, dtype="f4"), dtype=np.float32)  # RGBA reads fastest
         return data.reshape(h, w, 4)[..., :3]
 
-    def transmittances(self, scanned: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    def transmittances(self, scanned: dict[str, np.ndarray], backlight: np.ndarray | None = None
+                       ) -> dict[str, np.ndarray]:
         """Each panel's true transmittance for its scan-out, the panels behind the front one blurred by the
-        rig's ``scatter_sigma_px``."""
+        rig's ``scatter_sigma_px``; an HDR prototype's LCD times the light ``backlight`` ``(height, width)``
+        behind it (:mod:`~hwdisplay.drivers.cameras.rig_backlight`; ``None``: lit uniformly)."""
         out = {}
         for n, spec in enumerate(self.prototype.panels):
             t = panel_transmittance(scanned[spec.name], (1 << spec.bit_depth) - 1, self.rig.truth(spec.name).gamma,
                                     self.rig.leakage)
             if n > 0 and self.rig.scatter_sigma_px > 0:
                 t = cv2.GaussianBlur(t, (0, 0), self.rig.scatter_sigma_px, borderType=cv2.BORDER_REPLICATE)
+            if backlight is not None and spec.name == self.prototype.backlight.lcd:
+                t = t * backlight[..., None]
             out[spec.name] = t
         return out
 

@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from hwdisplay.calibrate.backlight import BacklightFit, calibrate_backlight
 from hwdisplay.calibrate.geometry import GeometryResult, calibrate_geometry
 from hwdisplay.calibrate.response import PanelResponse, calibrate_response
 from hwdisplay.drivers.calibration import PanelCalibration
@@ -25,7 +26,7 @@ from hwdisplay.drivers.prototype import Prototype
 from hwdisplay.errors import InputError
 
 STEPS = ("geometry", "response", "backlight")
-BUILT = ("geometry", "response")
+BUILT = ("geometry", "response", "backlight")
 
 
 def toml_value(value: Any) -> str:
@@ -77,6 +78,27 @@ def write_lut(path: Path, response: PanelResponse) -> None:
     np.savetxt(path, response.lut, delimiter=",", fmt="%.6f")
 
 
+def write_backlight(out: Path, fit: BacklightFit) -> dict[str, Any]:
+    """The backlight step's files beside the profile ``out`` (the measured PSF EXR, the LED ``positions`` and
+    ``gains`` CSVs) and the profile's ``[backlight]`` table naming them (``drivers/backlight_tables.py``)."""
+    from hwdisplay.io.exr import write_exr
+
+    names = {key: out.with_name(f"{out.stem}-{suffix}") for key, suffix in
+             (("psf", "psf.exr"), ("positions", "led-positions.csv"), ("gains", "led-gains.csv"))}
+    write_exr(names["psf"], np.repeat(fit.kernel[..., None], 3, axis=2))
+    np.savetxt(names["positions"], fit.positions, delimiter=",", fmt="%.4f")
+    np.savetxt(names["gains"], fit.gains, fmt="%.6f")
+    return {"psf_sigma": round(fit.psf_sigma, 6), **{key: path.name for key, path in names.items()}}
+
+
+def _open_leds(bench: Bench, prototype: Prototype, camera: Camera) -> None:
+    """The prototype's LED driver on the bench (none for a virtual rig, whose camera lights its own LCD)."""
+    if not camera.spec.startswith("virtual:") and prototype.backlight is not None:
+        from hwdisplay.hdr_play import open_backlight
+
+        bench.driver = open_backlight(prototype.backlight)
+
+
 def calibrate(prototype: Prototype, camera: Camera, out: Path, steps: tuple[str, ...] = BUILT,
               virtual: bool = False, keep_captures: bool = False, square_px: int | None = None) -> GeometryResult:
     """Run the calibration ``steps`` on ``prototype`` seen by ``camera``; write the profile ``out`` (and each
@@ -92,11 +114,21 @@ def calibrate(prototype: Prototype, camera: Camera, out: Path, steps: tuple[str,
                          "(calibrate the response with a uvc: or virtual: camera, or give the profile a lut)")
     measured = uncalibrated(prototype)
     responses: dict[str, PanelResponse] = {}
+    leds: BacklightFit | None = None
+    if "backlight" in steps and prototype.backlight is None:
+        raise InputError(f"--steps backlight: {prototype.source or 'the prototype'} has no [backlight] table")
     folder = out.with_name(f"{out.stem}-captures") if keep_captures else None
     with Bench(measured, camera, virtual=virtual, keep=folder) as bench:
         geometry = calibrate_geometry(bench, measured, square_px)
         if "response" in steps:
             responses = calibrate_response(bench, measured, geometry)
+        if "backlight" in steps:
+            _open_leds(bench, measured, camera)
+            try:
+                leds = calibrate_backlight(bench, measured, geometry)
+            finally:
+                if bench.driver is not None:
+                    bench.driver.close()
     tables: dict[str, dict[str, Any]] = {name: {} for name in geometry.panels}
     report: dict[str, Any] = {"prototype": str(prototype.source), "camera": camera.spec, "steps": list(steps),
                               "geometry": geometry.report()}
@@ -111,6 +143,9 @@ def calibrate(prototype: Prototype, camera: Camera, out: Path, steps: tuple[str,
         report["response"] = {name: {"gamma": r.gamma.round(4).tolist(), "drive": r.drive.round(6).tolist(),
                                      "transmittance": np.round(r.transmittance, 6).tolist()}
                               for name, r in responses.items()}
+    if leds is not None:
+        tables["backlight"] = write_backlight(out, leds)
+        report["backlight"] = leds.report()
     gammas = "".join(f"\n{name}: fitted gamma (r, g, b) {r.gamma.round(3).tolist()}" for name, r in responses.items())
     write_profile(out, tables, f"hwdisplay calibrate --steps {','.join(steps)} of {prototype.source}, camera "
                                f"{camera.spec}\nhomography: panel pixel -> layer pixel; lut: drive per transmittance "

@@ -14,7 +14,10 @@ def add_parser(sub) -> None:
                                    "ChArUco board on each panel in turn (the others open), the camera pose from "
                                    "the front panel, each panel's homography (the front defines the frame); "
                                    "response: a ramp of drive levels on each panel in turn at several exposures "
-                                   "(the camera's response removed), each panel's inverse response as a lut CSV. "
+                                   "(the camera's response removed), each panel's inverse response as a lut CSV; "
+                                   "backlight (HDR prototypes): the LEDs lit in sparse groups, the PSF (psf_sigma "
+                                   "and a measured kernel EXR), LED positions and gains as the profile's "
+                                   "[backlight] table (a linear camera). "
                                    "Writes PROFILE, PROFILE.report.json (pose, reprojection errors, residuals) "
                                    "and, with --keep-captures, the captures under PROFILE-captures/.")
     p.add_argument("--prototype", type=Path, required=True, metavar="FILE",
@@ -25,7 +28,7 @@ def add_parser(sub) -> None:
                         "calibration/rig-example.toml)")
     p.add_argument("--out", type=Path, required=True, metavar="PROFILE.toml", help="the profile to write")
     p.add_argument("--steps", default="geometry", metavar="STEPS",
-                   help="comma-separated steps: geometry, response (default geometry; backlight is not built yet)")
+                   help="comma-separated steps: geometry, response, backlight (default geometry)")
     p.add_argument("--capture-command", default=None, metavar="CMD",
                    help="folder: cameras: run CMD for each capture, {path} replaced by the file it must write "
                         "(e.g. 'gphoto2 --capture-image-and-download --filename {path}')")

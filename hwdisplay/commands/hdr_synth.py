@@ -127,7 +127,8 @@ def _backlight_settings(args: Settings, spec, panel, height: int, width: int):
     leakage = args.leakage if args.leakage is not None else (spec.leakage if spec else 1e-3)
     bits = args.lcd_bits if args.lcd_bits is not None else (panel.bit_depth if panel else 10)
     positions = spec.positions if spec is not None and args.leds is None else None
-    return make_backlight(height, width, leds, sigma, psf, positions), {"leakage": leakage, "lcd_bits": bits}
+    gains = spec.gains if spec is not None and args.leds is None else None
+    return make_backlight(height, width, leds, sigma, psf, positions, gains), {"leakage": leakage, "lcd_bits": bits}
 
 
 #: ``--lcd-bits``: 1 … 16 (the LCD frames are 16-bit PNGs; 0, no quantisation, is the library's model only).

@@ -58,10 +58,13 @@ class Backlight:
         measured kernel); scaled here so that all LEDs at 1 give at most 1.
     grid
         ``(rows, cols)`` when the LEDs form a regular grid (for smoothness and reports), else ``None``.
+    gains
+        Measured per-LED gains ``(K,)`` (``hwdisplay calibrate --steps backlight``): LED j at level ξ_j emits
+        ``g_j ξ_j``, so H's column j is scaled by ``g_j``; ``None``: all 1.
     """
 
     def __init__(self, height: int, width: int, positions: np.ndarray, psf: np.ndarray,
-                 grid: tuple[int, int] | None = None) -> None:
+                 grid: tuple[int, int] | None = None, gains: np.ndarray | None = None) -> None:
         psf = np.asarray(psf, dtype=np.float64)
         if psf.ndim != 2 or psf.shape[0] % 2 == 0 or psf.shape[1] % 2 == 0:
             raise InputError(f"the PSF must be a 2D kernel of odd size, got shape {psf.shape}")
@@ -77,6 +80,9 @@ class Backlight:
         self.height, self.width = int(height), int(width)
         self.positions = positions
         self.grid = grid
+        self.gains = np.ones(len(positions)) if gains is None else np.asarray(gains, dtype=np.float64).reshape(-1)
+        if self.gains.shape != (len(positions),) or not np.all(np.isfinite(self.gains)) or self.gains.min() <= 0:
+            raise InputError(f"LED gains must be {len(positions)} positive numbers, got shape {self.gains.shape}")
         self.radius = (psf.shape[0] // 2, psf.shape[1] // 2)
         self.psf = psf
         self.psf = psf / float(self.image(np.ones(self.count)).max())
@@ -109,7 +115,7 @@ class Backlight:
 
     def _impulses(self, levels: np.ndarray) -> np.ndarray:
         flat = self.positions[:, 0] * self.width + self.positions[:, 1]
-        return np.bincount(flat, weights=levels, minlength=self.pixels).reshape(self.height, self.width)
+        return np.bincount(flat, weights=levels * self.gains, minlength=self.pixels).reshape(self.height, self.width)
 
     def convolve(self, levels: np.ndarray) -> np.ndarray:
         """``H ξ_b`` over the whole image, ``(height, width)`` (Eq. 11, by FFT), for any real levels: the linear
@@ -128,7 +134,7 @@ class Backlight:
         """``Hᵀ g`` for a per-pixel image g ``(height, width)``: the correlation of g with h at each LED (for
         the gradient of Eq. 12 in ξ_b)."""
         correlated = signal.fftconvolve(np.asarray(image, dtype=np.float64), self.psf[::-1, ::-1], mode="same")
-        return correlated[self.positions[:, 0], self.positions[:, 1]]
+        return correlated[self.positions[:, 0], self.positions[:, 1]] * self.gains
 
     def rows(self, pixels: np.ndarray) -> sparse.csr_matrix:
         """The rows of H (Eq. 12) for flat pixel indices ``pixels``: a sparse ``(n, K)`` matrix (the LEDs within the
@@ -143,7 +149,7 @@ class Backlight:
         dx = yx[i, 1] - self.positions[j, 1] + self.radius[1]
         keep = (dy >= 0) & (dy < self.psf.shape[0]) & (dx >= 0) & (dx < self.psf.shape[1])
         i, j, dy, dx = i[keep], j[keep], dy[keep], dx[keep]
-        values = self.psf[dy, dx]
+        values = self.psf[dy, dx] * self.gains[j]
         return sparse.csr_matrix((values, (i, j)), shape=(pixels.size, self.count))
 
     def neighbours(self) -> np.ndarray:

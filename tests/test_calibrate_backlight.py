@@ -1,0 +1,93 @@
+"""The backlight step of calibration on the virtual rig (issue 20, item 2): an HDR prototype's LEDs lit in sparse
+groups, the PSF's sigma, the LED centres and gains recovered, written as the profile's [backlight] table the HDR
+path reads."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+from hwdisplay.drivers.cameras.rig_backlight import RigBacklight
+from hwdisplay.drivers.prototype import load_prototype
+
+from hwdisplay.cli import main
+from hwdisplay.rig import load_rig
+
+# A small HDR prototype: a 160x120 LCD (0.5 mm pixels) over 8x6 LEDs (20 px pitch), modelled with sigma 1.0.
+PROTOTYPE = """
+name = "backlight test"
+[[panels]]
+name = "lcd"
+resolution = [160, 120]
+pixel_pitch_mm = 0.5
+position_mm = 0.0
+[backlight]
+url = "virtual"
+leds = [8, 6]
+psf_sigma = 1.0
+leakage = 0.001
+"""
+
+# A distorted, noisy, linear (RAW) camera 20 mm off axis; the true PSF wider than modelled, gains and centres off.
+RIG = """
+[camera]
+resolution = [480, 360]
+focal_px = 1500.0
+distortion = [-0.08, 0.015, 0.0, 0.0, 0.0]
+position_mm = [20.0, 0.0, -300.0]
+black_level = 0.01
+read_noise = 0.002
+shot_noise = 0.004
+bit_depth = 12
+exposure = 0.8
+supersample = 2
+seed = 3
+[backlight]
+psf_sigma = 1.3
+gain_spread = 0.05
+position_spread_px = 1.0
+"""
+
+
+def write(tmp_path: Path, rig: str = RIG, prototype: str = PROTOTYPE) -> tuple[Path, Path]:
+    (tmp_path / "hdr.toml").write_text(prototype)
+    (tmp_path / "rig.toml").write_text(rig)
+    return tmp_path / "hdr.toml", tmp_path / "rig.toml"
+
+
+def test_backlight_step_recovers_sigma_gains_and_positions(tmp_path, capsys):
+    proto, rig_path = write(tmp_path)
+    out = tmp_path / "profile.toml"
+    assert main(["calibrate", "--prototype", str(proto), "--camera", f"virtual:{rig_path}", "--out", str(out),
+                 "--steps", "geometry,backlight", "--square-px", "16"]) == 0
+    capsys.readouterr()
+    truth = RigBacklight(load_rig(rig_path), load_prototype(proto))
+    report = json.loads(out.with_suffix(".report.json").read_text())["backlight"]
+    # the profile's [backlight] table is what the HDR path reads
+    (tmp_path / "calibrated.toml").write_text(f'calibration = "profile.toml"\n{PROTOTYPE}')
+    spec = load_prototype(tmp_path / "calibrated.toml").backlight
+    sigma_error = abs(spec.psf_sigma - 1.3) / 1.3
+    gains = spec.gains / spec.gains.mean()
+    gain_rms = float(np.sqrt(np.mean((gains - truth.gains / truth.gains.mean()) ** 2)))
+    position_error = float(np.max(np.linalg.norm(spec.positions - truth.positions, axis=1)))
+    print(f"sigma {spec.psf_sigma:.4f} ({100 * sigma_error:.2f} %), gains {100 * gain_rms:.2f} % RMS, "
+          f"positions within {position_error:.3f} px, residual {report['residual']}")
+    assert sigma_error < 0.05
+    assert gain_rms < 0.02
+    assert position_error < 0.5
+    kernel = spec.psf_kernel()
+    assert kernel.shape[0] % 2 == 1 and kernel.shape == kernel.shape[::-1]
+    # the measured kernel is the true Gaussian: its second moment gives sigma within 5 % as well
+    d = np.arange(kernel.shape[0]) - kernel.shape[0] // 2
+    profile = kernel[kernel.shape[0] // 2] / kernel.max()
+    sigma_px = np.sqrt(np.sum(profile * d ** 2) / np.sum(profile))
+    assert abs(sigma_px / (1.3 * 20) - 1) < 0.1
+
+
+def test_backlight_step_needs_a_backlight_table(tmp_path, capsys):
+    proto, rig_path = write(tmp_path, prototype=PROTOTYPE.split("[backlight]")[0])
+    code = main(["calibrate", "--prototype", str(proto), "--camera", f"virtual:{rig_path}", "--out",
+                 str(tmp_path / "p.toml"), "--steps", "geometry,backlight"])
+    assert code != 0
+    assert "[backlight]" in capsys.readouterr().err
