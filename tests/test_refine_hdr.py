@@ -1,0 +1,82 @@
+"""Camera-in-the-loop refinement of an HDR prototype (issue 20, item 6): the virtual rig's true PSF is wider than
+the modelled one; refining the LCD from what the camera sees gains at least 1 dB at the captured positions and
+loses nothing at a held-out one."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from hwdisplay.drivers.cameras import open_camera
+from hwdisplay.drivers.cameras.bench import Bench
+from hwdisplay.drivers.prototype import load_prototype
+
+from hwdisplay.displays.hdr import HDRDisplay
+from hwdisplay.hdr import make_backlight
+from hwdisplay.refine_hdr import poses_at, refine_hdr, verify_hdr
+
+PROTOTYPE = """
+name = "HDR refine test"
+calibration = "profile.toml"
+[[panels]]
+name = "lcd"
+resolution = [160, 120]
+pixel_pitch_mm = 0.5
+position_mm = 0.0
+[backlight]
+url = "virtual"
+leds = [8, 6]
+psf_sigma = 1.0
+leakage = 0.001
+"""
+
+RIG = """
+[camera]
+resolution = [480, 360]
+focal_px = 1500.0
+position_mm = [15.0, 0.0, -300.0]
+read_noise = 0.001
+shot_noise = 0.002
+bit_depth = 12
+exposure = 0.9
+supersample = 2
+seed = 5
+[panels.lcd]
+gamma = 2.2
+[backlight]
+psf_sigma = 1.5
+"""
+
+CAPTURED = [(15.0, 0.0, -300.0), (-15.0, 5.0, -300.0)]
+HELD_OUT = [(0.0, -10.0, -300.0)]
+
+
+def target(height: int, width: int) -> np.ndarray:
+    """A seeded HDR scene: three bright blobs over a dim gradient, 0.02-1 in display units."""
+    rng = np.random.default_rng(7)
+    yy, xx = np.mgrid[0:height, 0:width].astype(np.float64)
+    image = 0.05 + 0.15 * xx / width
+    for cx, cy, r in zip(rng.uniform(30, width - 30, 3), rng.uniform(25, height - 25, 3), rng.uniform(8, 14, 3),
+                         strict=True):
+        image += 0.8 * np.exp(-((xx - cx) ** 2 + (yy - cy) ** 2) / (2 * r * r))
+    return np.repeat(np.clip(image, 0.02, 1.0)[..., None], 3, axis=2)
+
+
+def test_refine_hdr_with_a_wider_psf_than_modelled(tmp_path: Path):
+    (tmp_path / "hdr.toml").write_text(PROTOTYPE)
+    (tmp_path / "profile.toml").write_text("[lcd]\ngamma = 2.2\n")
+    (tmp_path / "rig.toml").write_text(RIG)
+    prototype = load_prototype(tmp_path / "hdr.toml")
+    spec, lcd = prototype.backlight, prototype.lcd
+    model = make_backlight(lcd.height, lcd.width, spec.leds, spec.psf_sigma)
+    display = HDRDisplay(target(lcd.height, lcd.width), model, leakage=spec.leakage, lcd_bits=8)
+    with Bench(prototype, open_camera(f"virtual:{tmp_path / 'rig.toml'}")) as bench:
+        poses = poses_at(bench, CAPTURED + HELD_OUT, square_px=16)
+        before = verify_hdr(bench, display, CAPTURED + HELD_OUT, poses, "open-loop")
+        history = refine_hdr(bench, display, CAPTURED, poses[: len(CAPTURED)], rounds=4)
+        after = verify_hdr(bench, display, CAPTURED + HELD_OUT, poses, "refined")
+    gain = np.subtract(after, before)
+    print(f"camera PSNR open loop {np.round(before, 2)}, refined {np.round(after, 2)} dB (captured, captured, "
+          f"held out); loss per round {np.round(history.loss, 3)}")
+    assert np.all(gain[: len(CAPTURED)] >= 1.0)
+    assert gain[-1] >= -0.1
