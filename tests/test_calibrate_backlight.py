@@ -29,13 +29,14 @@ psf_sigma = 1.0
 leakage = 0.001
 """
 
-# A distorted, noisy, linear (RAW) camera 20 mm off axis; the true PSF wider than modelled, gains and centres off.
+# A distorted, noisy, gamma-encoding camera 20 mm off axis; the true PSF wider than modelled, gains and centres off.
 RIG = """
 [camera]
 resolution = [480, 360]
 focal_px = 1500.0
 distortion = [-0.08, 0.015, 0.0, 0.0, 0.0]
 position_mm = [20.0, 0.0, -300.0]
+response_gamma = 2.2
 black_level = 0.01
 read_noise = 0.002
 shot_noise = 0.004

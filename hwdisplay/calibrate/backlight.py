@@ -15,8 +15,9 @@ is written in LED pitches (the larger cell side, as the model takes it) as ``psf
 kernel is the mean, over the LEDs, of each LED's light ``/ a_j`` around its centre, the other LEDs of its
 group (as fitted) taken away: an EXR of odd size ``2 ⌈3σ⌉ + 1`` at LCD pixel resolution.
 
-The camera must record linearly (a RAW camera, ``response_gamma = 1`` on the virtual rig): the step measures
-light ratios at one exposure.
+The step measures light ratios at one exposure, so the captures must be linear: a RAW camera, or the virtual
+rig's camera, whose known response and black level are removed
+(:func:`hwdisplay.camera_view.linear_capture`).
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ from scipy import optimize, sparse
 
 from hwdisplay.calibrate.geometry import GeometryResult
 from hwdisplay.calibrate.warp import panel_maps, to_panel
+from hwdisplay.camera_view import linear_capture
 from hwdisplay.drivers.cameras.bench import Bench
 from hwdisplay.drivers.prototype import Prototype
 from hwdisplay.errors import InputError
@@ -169,7 +171,8 @@ def _group_captures(bench: Bench, prototype: Prototype, geometry: GeometryResult
     def seen(name: str, lit: np.ndarray, check: bool = True) -> np.ndarray:
         levels = np.zeros(spec.led_count)
         levels[lit] = 1.0
-        image = to_panel(bench.capture(name, open_all, check=check, leds=levels), maps).mean(axis=2)
+        image = linear_capture(camera, bench.capture(name, open_all, check=check, leds=levels))
+        image = to_panel(image, maps).mean(axis=2)
         image[[0, -1], :], image[:, [0, -1]] = np.nan, np.nan
         return image
 
