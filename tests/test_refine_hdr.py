@@ -80,3 +80,33 @@ def test_refine_hdr_with_a_wider_psf_than_modelled(tmp_path: Path):
           f"held out); loss per round {np.round(history.loss, 3)}")
     assert np.all(gain[: len(CAPTURED)] >= 1.0)
     assert gain[-1] >= -0.1
+
+
+def test_hdr_result_verified_and_refined_into_a_normal_result(tmp_path: Path, capsys, monkeypatch):
+    from hwdisplay.cli import main
+    from hwdisplay.io.exr import write_exr
+    from hwdisplay.io.hdr_results import read_hdr_result
+
+    from hwdisplay.verify_hdr import is_hdr_result, refine_hdr_result, verify_hdr_result
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "hdr.toml").write_text(PROTOTYPE)
+    (tmp_path / "profile.toml").write_text("[lcd]\ngamma = 2.2\n")
+    (tmp_path / "rig.toml").write_text(RIG)
+    write_exr(tmp_path / "scene.exr", target(120, 160).astype(np.float32))
+    assert main(["hdr", "synth", "scene.exr", "--prototype", "hdr.toml", "--out", "result", "--method", "greedy",
+                 "--exposure", "1", "--quiet"]) == 0
+    capsys.readouterr()
+    prototype = load_prototype(tmp_path / "hdr.toml")
+    assert is_hdr_result(tmp_path / "result")
+    record = verify_hdr_result(tmp_path / "result", prototype, open_camera("virtual:rig.toml"), tmp_path / "verify",
+                               square_px=16)
+    assert (tmp_path / "verify" / "error.png").is_file()
+    refined = refine_hdr_result(tmp_path / "result", prototype, open_camera("virtual:rig.toml"), tmp_path / "refined",
+                                positions=CAPTURED, rounds=3, square_px=16)
+    psnr = np.asarray(refined["refine"]["camera_psnr_db"])
+    print(f"verify {record['camera_psnr_db']} dB; refine per round {psnr.round(2).tolist()}")
+    assert abs(psnr[0, 0] - record["camera_psnr_db"]) < 0.2  # the same open-loop result, seen from the same place
+    assert np.all(psnr[-1] >= psnr[0] + 1.0)
+    result = read_hdr_result(tmp_path / "refined")  # a normal HDR result, hdr play's input
+    assert result.frames == 1 and result.lcd_size == (160, 120)
