@@ -86,7 +86,6 @@ def test_hdr_result_verified_and_refined_into_a_normal_result(tmp_path: Path, ca
     from hwdisplay.cli import main
     from hwdisplay.io.exr import write_exr
     from hwdisplay.io.hdr_results import read_hdr_result
-
     from hwdisplay.verify_hdr import is_hdr_result, refine_hdr_result, verify_hdr_result
 
     monkeypatch.chdir(tmp_path)
