@@ -95,22 +95,15 @@ def write_refined(out: Path, result: LightFieldTarget, display, fields: dict[str
                   command_line: Sequence[str] | None = None) -> Path:
     """The refined result directory ``out``: ``result``'s files, ``display``'s layers, the record with ``fields``
     under ``refine`` (the module docstring)."""
-    from hwdisplay.io.exr import write_exr, write_exr_parts
     from hwdisplay.io.outdir import MANIFEST, atomic_directory
-    from hwdisplay.io.png import write_png
     from hwdisplay.io.record import write_record
-    from hwdisplay.io.results import layer_channels
+    from hwdisplay.io.results import write_layers
 
     with atomic_directory(out) as work:
         shutil.copytree(result.path, work, dirs_exist_ok=True,
                         ignore=lambda folder, names: [n for n in names if n == MANIFEST or n.startswith("timing")
                                                       or n in ("verify", "observer.json")])
-        for name, frames in display.parameters().items():
-            for m, frame in enumerate(frames):
-                write_png(work / "layers" / f"{name}_{m:02d}.png", frame, bits=16, linear=True)
-                write_exr(work / "layers" / f"{name}_{m:02d}.exr", frame.astype(np.float32))
-        write_exr_parts(work / "layers" / "layers.exr",
-                        {name: layer_channels(frames) for name, frames in display.parameters().items()})
+        write_layers(work, display)
         own_files = registry.get(display.name).get("files")
         if own_files is not None:
             own_files(display, work)

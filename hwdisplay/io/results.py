@@ -71,6 +71,19 @@ def layer_channels(frames: np.ndarray) -> dict[str, np.ndarray]:
     return {f"s{m:02d}.{c}": frame[:, :, k] for m, frame in enumerate(frames) for k, c in enumerate(names)}
 
 
+def write_layers(work: Path, display) -> None:
+    """Write ``display``'s layers into the result folder ``work`` (see the module docstring):
+    ``layers/NAME_MM.png`` (16-bit, linear), ``layers/NAME_MM.exr`` (float32) and ``layers/layers.exr`` (all of
+    them, one part per layer); a refined result (:mod:`hwdisplay.refine`) writes its layers so too."""
+    (work / "layers").mkdir(exist_ok=True)
+    for name, frames in display.parameters().items():
+        for m, frame in enumerate(frames):
+            write_png(work / "layers" / f"{name}_{m:02d}.png", frame, bits=16, linear=True)
+            write_exr(work / "layers" / f"{name}_{m:02d}.exr", frame.astype(np.float32))
+    write_exr_parts(work / "layers" / "layers.exr",
+                    {name: layer_channels(frames) for name, frames in display.parameters().items()})
+
+
 def perceived_lightfield(result: SynthesisResult) -> np.ndarray:
     """The perceived light field of a result, tiled: ``(views_y·H, views_x·W, C)`` float32, view ``(vy, vx)``
     at rows ``vy·H …`` and columns ``vx·W …`` (the layout of ``load_exr_tiled``). One view row at a time."""
@@ -103,14 +116,8 @@ def write_result(result: SynthesisResult, out: str | Path, print_dpi: float = 60
         return result.scene.reference(index) * result.scale
 
     with atomic_directory(out) as work:
-        (work / "layers").mkdir()
+        write_layers(work, display)
         (work / "views").mkdir()
-        for name, frames in display.parameters().items():
-            for m, frame in enumerate(frames):
-                write_png(work / "layers" / f"{name}_{m:02d}.png", frame, bits=16, linear=True)
-                write_exr(work / "layers" / f"{name}_{m:02d}.exr", frame.astype(np.float32))
-        write_exr_parts(work / "layers" / "layers.exr",
-                        {name: layer_channels(frames) for name, frames in display.parameters().items()})
         perceived_bytes = 4 * lat.size * lat.channels
         if perceived_bytes <= MAX_PERCEIVED_BYTES:
             write_exr(work / "views" / "perceived.exr", perceived_lightfield(result),
