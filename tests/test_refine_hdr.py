@@ -4,6 +4,7 @@ loses nothing at a held-out one."""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -86,7 +87,8 @@ def test_hdr_result_verified_and_refined_into_a_normal_result(tmp_path: Path, ca
     from hwdisplay.cli import main
     from hwdisplay.io.exr import write_exr
     from hwdisplay.io.hdr_results import read_hdr_result
-    from hwdisplay.verify_hdr import is_hdr_result, refine_hdr_result, verify_hdr_result
+    from hwdisplay.io.record import read_record
+    from hwdisplay.verify_hdr import is_hdr_result
 
     monkeypatch.chdir(tmp_path)
     (tmp_path / "hdr.toml").write_text(PROTOTYPE)
@@ -96,14 +98,15 @@ def test_hdr_result_verified_and_refined_into_a_normal_result(tmp_path: Path, ca
     assert main(["hdr", "synth", "scene.exr", "--prototype", "hdr.toml", "--out", "result", "--method", "greedy",
                  "--exposure", "1", "--quiet"]) == 0
     capsys.readouterr()
-    prototype = load_prototype(tmp_path / "hdr.toml")
     assert is_hdr_result(tmp_path / "result")
-    record = verify_hdr_result(tmp_path / "result", prototype, open_camera("virtual:rig.toml"), tmp_path / "verify",
-                               square_px=16)
+    camera = ["--prototype", "hdr.toml", "--camera", "virtual:rig.toml", "--square-px", "16"]
+    assert main(["verify", "result", *camera, "--out", "verify"]) == 0
+    record = json.loads((tmp_path / "verify" / "verify.json").read_text())
     assert (tmp_path / "verify" / "error.png").is_file()
-    refined = refine_hdr_result(tmp_path / "result", prototype, open_camera("virtual:rig.toml"), tmp_path / "refined",
-                                positions=CAPTURED, rounds=3, square_px=16)
-    psnr = np.asarray(refined["refine"]["camera_psnr_db"])
+    positions = [arg for p in CAPTURED for arg in ("--position", ",".join(map(str, p)))]
+    assert main(["refine", "result", *camera, "--out", "refined", "--rounds", "3", *positions]) == 0
+    assert "camera PSNR" in capsys.readouterr().out
+    psnr = np.asarray(read_record(tmp_path / "refined")["refine"]["camera_psnr_db"])
     print(f"verify {record['camera_psnr_db']} dB; refine per round {psnr.round(2).tolist()}")
     assert abs(psnr[0, 0] - record["camera_psnr_db"]) < 0.2  # the same open-loop result, seen from the same place
     assert np.all(psnr[-1] >= psnr[0] + 1.0)

@@ -40,8 +40,17 @@ def add_parser(sub) -> None:
 def run(args: argparse.Namespace) -> int:
     """``hwdisplay refine``."""
     from hwdisplay.refine import refine
+    from hwdisplay.verify_hdr import is_hdr_result, refine_hdr_result
 
     prototype, camera = open_bench_parts(args)
+    if is_hdr_result(args.result):  # an HDR result: its LCD refined (hwdisplay/verify_hdr.py)
+        record = refine_hdr_result(args.result, prototype, camera, args.out, positions=args.position,
+                                   rounds=args.rounds, step=args.step, virtual=args.virtual, square_px=args.square_px,
+                                   command_line=getattr(args, "command_line", None))["refine"]
+        for n, row in enumerate(zip(*record["camera_psnr_db"], strict=True)):
+            print(f"  position {n} at {record['positions_mm'][n]} mm: camera PSNR {row[0]:.2f} -> {row[-1]:.2f} dB")
+        print(f"refined in {args.rounds} rounds -> {args.out}")
+        return 0
     fields = refine(args.result, prototype, camera, args.out, positions=args.position, rounds=args.rounds,
                     step=args.step, virtual=args.virtual, square_px=args.square_px,
                     command_line=getattr(args, "command_line", None))

@@ -59,9 +59,15 @@ def add_parser(sub) -> None:
 def run(args: argparse.Namespace) -> int:
     """``hwdisplay verify``."""
     from hwdisplay.verify import verify
+    from hwdisplay.verify_hdr import is_hdr_result, verify_hdr_result
 
     prototype, camera = open_bench_parts(args)
     out = args.out or args.result / "verify"
+    if is_hdr_result(args.result):  # an HDR result (hdr synth --prototype): hwdisplay/verify_hdr.py
+        record = verify_hdr_result(args.result, prototype, camera, out, virtual=args.virtual, square_px=args.square_px)
+        print(f"camera PSNR {record['camera_psnr_db']:.2f} dB (HDR, camera at {record['camera_position_mm']} mm) "
+              f"-> {out / 'verify.json'}")
+        return 0
     record = verify(args.result, prototype, camera, out, virtual=args.virtual, square_px=args.square_px)
     print(f"camera PSNR {record['camera_psnr_db']:.2f} dB (scale {record['radiometric_scale']:.4g}, camera at "
           f"{record['camera_position_mm']} mm, {100 * record['target_fraction_seen']:.0f} % of the target seen) "
