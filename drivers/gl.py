@@ -120,5 +120,5 @@ def virtual_context(order: tuple[str, ...] = BACKENDS) -> VirtualGL:
 def require_display() -> None:
     """Raise ``DeviceError`` unless a desktop to open windows on is reachable (before any window opens)."""
     if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
-        raise DeviceError("no display: neither DISPLAY nor WAYLAND_DISPLAY is set (use --virtual for the "
-                          "headless virtual panel)")
+        raise DeviceError("no display: neither DISPLAY nor WAYLAND_DISPLAY is set (use virtual for the "
+                          "headless virtual panel)", field="virtual")

@@ -101,16 +101,19 @@ def _interrupt(signum: int, frame) -> None:
 
 
 @contextlib.contextmanager
-def _one_line_warnings(own_process: bool) -> Iterator[None]:
+def _one_line_warnings(own_process: bool, parser: argparse.ArgumentParser) -> Iterator[None]:
     """This run's warnings on standard error as ``hwdisplay: warning: …``, one line each, like the errors: each
     distinct warning (message and place) once per run, whatever ran before in the process (the filters are
     copied and the once-per-place registries start afresh, so ``-W`` and a caller's filters still apply).
 
     In-process (``own_process`` false: :func:`main` called with its ``argv``) the caller gets the warnings too,
-    issued again on leaving, to its own filters and recorders (``pytest.warns``, ``catch_warnings``)."""
+    issued again on leaving, to its own filters and recorders (``pytest.warns``, ``catch_warnings``). A warning
+    that names fields (:class:`~hwdisplay.errors.FieldWarning`) names the options of ``parser`` instead."""
     shown: list[warnings.WarningMessage] = []
 
     def show(message, category, filename, lineno, file=None, line=None) -> None:
+        if isinstance(message, FieldsNamed):
+            message = category(in_options(message, parser))
         print(f"hwdisplay: warning: {message}", file=sys.stderr)  # the stream of now (a caller may capture it)
         shown.append(warnings.WarningMessage(message, category, filename, lineno))
 
@@ -260,7 +263,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, _interrupt)
     try:
         _check_path_lengths(args)
-        with _one_line_warnings(own_process=argv is None):
+        with _one_line_warnings(argv is None, _subcommand(parser, args)):
             return COMMANDS[args.command].run(args)
     except InputError as error:
         if args.debug:

@@ -149,7 +149,7 @@ def row_views(result_dir: Path, summary: dict, source: str, row: int) -> np.ndar
         from hwdisplay.scenes import open_target
 
         if "scene" not in summary:
-            raise InputError(f"{result_dir}/result.json: records no scene to reopen for --source target")
+            raise InputError(f"{result_dir}/result.json: records no scene to reopen for source target", field="source")
         scene = open_target(summary["scene"], summary["display"])
         if scene.lattice != lattice:
             raise InputError(f"{result_dir}: scene {summary['scene']!r} no longer has the result's lattice "

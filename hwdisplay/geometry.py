@@ -313,4 +313,4 @@ def check_result_geometry(prototype, result_dir: str | Path) -> None:
     differences = geometry_differences(recorded, prototype_geometry(prototype, (views[0], views[1])))
     if differences:
         raise InputError(f"{result_dir} was made for another geometry than {prototype.source or 'the prototype'} "
-                         f"({'; '.join(differences)}): synthesize it again with --prototype")
+                         f"({'; '.join(differences)}): synthesize it again with prototype", field="prototype")

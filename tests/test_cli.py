@@ -292,3 +292,43 @@ def test_the_commands_do_not_import_the_command_line():
             names = [a.name for a in node.names] if isinstance(node, ast.Import) else \
                 [node.module or ""] if isinstance(node, ast.ImportFrom) else []
             assert not any(n == "hwdisplay.cli" or n.startswith("hwdisplay.cli.") for n in names), path.name
+
+
+def test_the_library_names_fields_and_the_command_line_writes_their_options():
+    """An error of the library names fields (``field=``); the command line writes each as the option of the
+    subcommand that sets it, a word of its own only (not inside a path), and keeps the fields through a pickle
+    (a render worker's error)."""
+    import pickle
+
+    from hwdisplay.cli import build_parser, in_options
+    from hwdisplay.errors import DeviceError
+
+    parser = build_parser()
+
+    def written(error, *command):
+        return in_options(error, _subparser(parser, command))
+
+    assert written(InputError("ray_budget is a fraction of the rays in (0, 1], got 3", field="ray_budget"),
+                   "synth") == "--ray-budget is a fraction of the rays in (0, 1], got 3"
+    assert written(InputError("/x/prototype.toml: panel lcd is 8x8 (synthesize with prototype, or fix it)",
+                              field="prototype"), "play") == \
+        "/x/prototype.toml: panel lcd is 8x8 (synthesize with --prototype, or fix it)"
+    twice = InputError("sampler stratified weights its samples; use sampler metropolis", field=("sampler", "sampler"))
+    assert written(twice, "synth") == "--sampler stratified weights its samples; use --sampler metropolis"
+    assert written(InputError("frames must be at least 1, got 0", field="frames"), "hdr", "play") == \
+        "--frames must be at least 1, got 0"
+    assert written(InputError("backlight_url: no such port", field="backlight_url"), "hdr", "play") == \
+        "--backlight: no such port"
+    assert written(DeviceError("no display (use virtual for the panel)", field="virtual"), "play") == \
+        "no display (use --virtual for the panel)"
+    assert written(InputError("seed must be >= 0", field="seed"), "monitors") == "seed must be >= 0"  # no --seed
+    again = pickle.loads(pickle.dumps(InputError("layers must be 2-8", field="layers")))
+    assert isinstance(again, InputError) and again.fields == ("layers",)
+
+
+def _subparser(parser, names):
+    import argparse
+
+    for name in names:
+        parser = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction)).choices[name]
+    return parser

@@ -115,7 +115,8 @@ def test_a_small_two_row_folder_says_why_no_range_and_layer_depths_silence_the_a
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         found = estimate_range(open_scene(str(folder)))
-    assert found.source == "default" and [w.category for w in caught] == [UserWarning]
+    assert found.source == "default" and [issubclass(w.category, UserWarning) for w in caught] == [True]
+    assert caught[0].message.fields == ("layer_depths",)  # the command line advises --layer-depths
     assert "fewer than the 64 an estimate needs" in str(caught[0].message), caught[0].message
     assert "% of the sampled pixels" not in str(caught[0].message)
     out = tmp_path / "out"

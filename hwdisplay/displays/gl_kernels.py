@@ -100,8 +100,8 @@ def context():
         made = virtual_context(order=("egl", "osmesa"))  # kept for the process: not on GLFW where EGL works
         if made.ctx.version_code < 430:
             made.close()
-            raise DeviceError(f"--kernels gl needs OpenGL 4.3 compute shaders, {made.backend} gives "
-                              f"{made.ctx.info['GL_VERSION']}")
+            raise DeviceError(f"kernels gl needs OpenGL 4.3 compute shaders, {made.backend} gives "
+                              f"{made.ctx.info['GL_VERSION']}", field="kernels")
         if made.backend == "egl":
             _leave_egl_current()
         _context = made.ctx

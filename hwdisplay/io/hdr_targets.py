@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from hwdisplay.displays.hdr import luminance
-from hwdisplay.errors import InputError
+from hwdisplay.errors import FieldWarning, InputError
 from hwdisplay.io.images import check_finite_nonnegative, read_exr, read_png, read_png_levels
 from hwdisplay.io.numbered import numbered
 from hwdisplay.rays import RayLattice
@@ -140,5 +140,6 @@ class TargetScene(Scene):
 def check_exposure_warning(target: HDRTarget) -> None:
     """Warn when much of the target lies above full white (it clips)."""
     if target.clipped > 0.05:
-        warnings.warn(f"{target.name}: {100 * target.clipped:.1f}% of the pixels are above full white at "
-                      f"exposure {target.exposure:g} and clip (lower --exposure)", stacklevel=2)
+        warnings.warn(FieldWarning(f"{target.name}: {100 * target.clipped:.1f}% of the pixels are above full white "
+                                   f"and clip (lower exposure, {target.exposure:g} now)", field="exposure"),
+                      stacklevel=2)

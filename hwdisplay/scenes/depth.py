@@ -34,6 +34,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.ndimage import uniform_filter1d
 
+from hwdisplay.errors import FieldWarning
 from hwdisplay.scenes.base import Scene
 
 #: Provenances of a depth range, as ``result.json``'s ``depth_range_source`` records them.
@@ -169,9 +170,9 @@ def estimate_range(scene: Scene, max_disparity: float = MAX_DISPARITY, warn: boo
 def _default(scene: Scene, why: str, confidence: float | None, rays: int, start: float,
              index: np.ndarray | None = None, warn: bool = True) -> DepthRange:
     if warn:
-        warnings.warn(f"{scene.name}: the depth range could not be estimated ({why}); taking the default "
-                      f"{DEFAULT_RANGE[0]:g},{DEFAULT_RANGE[1]:g} px per view step (give --layer-depths)",
-                      stacklevel=3)
+        warnings.warn(FieldWarning(f"{scene.name}: the depth range could not be estimated ({why}); taking the "
+                                   f"default {DEFAULT_RANGE[0]:g},{DEFAULT_RANGE[1]:g} px per view step (give "
+                                   "layer_depths)", field="layer_depths"), stacklevel=3)
     return DepthRange(*DEFAULT_RANGE, "default", confidence, rays, time.perf_counter() - start,
                       np.zeros(0, dtype=np.int64) if index is None else index)
 
@@ -185,9 +186,9 @@ def disagreement(found: DepthRange, depths: tuple[float, ...]) -> str | None:
     offset = abs(0.5 * (max(depths) + min(depths)) - 0.5 * (found.near + found.far))
     if 0.5 * span <= extent <= 2 * span and offset <= 0.5 * span:
         return None
-    message = (f"--layer-depths {','.join(f'{d:g}' for d in depths)} disagrees with the content's depth range "
+    message = (f"layer_depths {','.join(f'{d:g}' for d in depths)} disagrees with the content's depth range "
                f"{found.near:.3g},{found.far:.3g} px per view step ({found.source}); the layers stay where given")
-    warnings.warn(message, stacklevel=3)
+    warnings.warn(FieldWarning(message, field="layer_depths"), stacklevel=3)
     return message
 
 

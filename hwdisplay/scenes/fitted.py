@@ -23,7 +23,7 @@ from urllib.parse import parse_qsl, urlencode
 
 import numpy as np
 
-from hwdisplay.errors import InputError
+from hwdisplay.errors import FieldWarning, InputError
 from hwdisplay.scenes.base import Scene
 
 #: How the built-in options and the prototype are told apart in errors.
@@ -139,8 +139,8 @@ def fit_scene(scene: Scene, geometry) -> Scene:
         raise InputError(f"scene {scene.name}: {lat.width}x{lat.height} pixels, and {_WHAT} needs "
                          f"{width}x{height}: only light fields from files are resampled", field=("scene", "prototype"))
     if not math.isclose(lat.width / lat.height, width / height, rel_tol=0.01):
-        warnings.warn(f"--scene {scene.name}: {lat.width}x{lat.height} resampled to {width}x{height} for the "
-                      "prototype's panels changes its aspect ratio", stacklevel=2)
+        warnings.warn(FieldWarning(f"scene {scene.name}: {lat.width}x{lat.height} resampled to {width}x{height} for "
+                                   "the prototype's panels changes its aspect ratio", field="scene"), stacklevel=2)
     check_allocation(f"scene {scene.name} resampled to {width}x{height}",
                      lat.views * height * width * lat.channels * 4, field="scene")
     factor = width / lat.width

@@ -84,8 +84,8 @@ class Solver(ABC):
         each ray counted with its weight in ``weights`` where the solver is :attr:`weighted` (``None``: each
         once). Returns the solver itself (``display.default_solver().set_samples(…).run(n)``)."""
         if weights is not None and not self.weighted:
-            raise InputError(f"the {self.display.name} display does not weight its samples; --sampler stratified "
-                             "needs a weighted display (dual-layer, multilayer)")
+            raise InputError(f"the {self.display.name} display does not weight its samples; sampler stratified "
+                             "needs a weighted display (dual-layer, multilayer)", field="sampler")
         index = np.asarray(index)
         self.design = self.prepare(index, check_weights(weights, index.size))
         self.target = target
