@@ -17,17 +17,15 @@ from pathlib import Path
 
 from hwdisplay.drivers.backlight.driver import BacklightDriver
 from hwdisplay.drivers.backlight.network import check_pairing
-from hwdisplay.drivers.backlight.protocol import PROTOCOLS
+from hwdisplay.drivers.backlight.protocol import check_protocol
 from hwdisplay.drivers.backlight.transport import default_baudrate, parse_transport_url
 from hwdisplay.drivers.hdr_loop import HdrFlip, HdrPlayback, frame_hold, play_hdr
+from hwdisplay.drivers.loop import check_frames
 from hwdisplay.drivers.prototype import BacklightSpec, PanelSpec, Prototype, load_prototype
 from hwdisplay.errors import DeviceError, InputError
 from hwdisplay.io.hdr_results import HdrResult, read_hdr_result
 
 __all__ = ["HdrResult", "check_play_options", "open_backlight", "play_result", "read_hdr_result"]
-
-CLOCKS = ("realtime", "simulated")
-
 
 def check_play_options(prototype: str | Path | Prototype | None, backlight_url: str | None = None,
                        protocol: str | None = None, frames: int | None = None,
@@ -39,23 +37,22 @@ def check_play_options(prototype: str | Path | Prototype | None, backlight_url: 
     prototype
         The prototype (or its file; loaded here); ``None``: the virtual one (its backlight URL ``virtual``).
     backlight_url, protocol
-        ``--backlight`` and ``--protocol`` (``None``: the prototype's).
+        The backlight's URL and protocol (``None``: the prototype's).
     frames, frame_rate
-        ``--frames`` (a positive integer) and ``--frame-rate`` (frames per second, finite, at least
+        Frames to show (a positive integer) and frames per second (finite, at least
         :data:`hwdisplay.drivers.hdr_loop.MIN_FRAME_RATE`).
 
     Raises
     ------
     InputError
-        Naming the option (or the prototype file) that is wrong.
+        Naming the field (or the prototype file) that is wrong.
     """
-    if frames is not None and (isinstance(frames, bool) or not isinstance(frames, int) or frames < 1):
-        raise InputError(f"--frames must be a positive integer, got {frames!r}")
+    check_frames(frames)
     if frame_rate is not None:
         frame_hold(1.0, frame_rate)  # its range check, before any work
-    if protocol is not None and protocol not in PROTOCOLS:
-        raise InputError(f"--protocol must be one of {', '.join(PROTOCOLS)}, got {protocol!r}")
-    url, where, wire = backlight_url, "--backlight", protocol or "native"
+    if protocol is not None:
+        check_protocol(protocol)
+    url, where, wire = backlight_url, "backlight_url", protocol or "native"
     if prototype is not None:
         loaded = prototype if isinstance(prototype, Prototype) else load_prototype(prototype)
         if loaded.backlight is None:
@@ -68,7 +65,7 @@ def check_play_options(prototype: str | Path | Prototype | None, backlight_url: 
             parse_transport_url(url)  # as open_transport will, without opening it
             check_pairing(wire, url)  # a UDP protocol on udp://, a serial one on a byte stream
         except InputError as error:
-            raise InputError(f"{where}: {error}") from None
+            raise InputError(f"{where}: {error}", field="backlight_url" if where == "backlight_url" else None) from None
 
 
 def check_devices(prototype: str | Path | Prototype | None, backlight_url: str | None, protocol: str | None,
@@ -133,8 +130,7 @@ def open_backlight(spec: BacklightSpec, url_override: str | None = None,
 
     url = (url_override if url_override is not None else spec.url).strip()
     protocol = protocol_override if protocol_override is not None else spec.protocol
-    if protocol not in PROTOCOLS:
-        raise InputError(f"--protocol must be one of {', '.join(PROTOCOLS)}, got {protocol!r}")
+    check_protocol(protocol)
     if url == "virtual":
         return None
     check_pairing(protocol, url)
@@ -241,12 +237,11 @@ def play_result(result_dir: str | Path, prototype_path: str | Path | None, backl
         are then blanked and the windows closed).
     """
     from hwdisplay.drivers.panels import LiveOutput, VirtualOutput
-    from hwdisplay.drivers.timing import VblankClock
+    from hwdisplay.drivers.timing import VblankClock, check_clock
 
-    if clock not in CLOCKS:
-        raise InputError(f"--clock must be one of {', '.join(CLOCKS)}, got {clock!r}")
+    check_clock(clock)
     if prototype_path is None and not virtual:
-        raise InputError("hdr play: --prototype is needed for the real panels (or use --virtual)")
+        raise InputError("prototype is needed for the real panels (or virtual)", field=("prototype", "virtual"))
     loaded = None if prototype_path is None else load_prototype(prototype_path)
     check_play_options(loaded, backlight_url, protocol, frames, frame_rate)
     result = read_hdr_result(result_dir)

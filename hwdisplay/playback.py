@@ -23,7 +23,7 @@ from hwdisplay.drivers.observer import PerceivedQuality, perceived_quality
 from hwdisplay.drivers.panels import LiveOutput, VirtualOutput
 from hwdisplay.drivers.prototype import Prototype
 from hwdisplay.drivers.sequence import SubframeSequence
-from hwdisplay.drivers.timing import TimingRecord, VblankClock
+from hwdisplay.drivers.timing import TimingRecord, VblankClock, check_clock
 from hwdisplay.errors import InputError
 from hwdisplay.io.images import write_png_levels
 from hwdisplay.io.record import read_record
@@ -33,15 +33,13 @@ from hwdisplay.rays import RayLattice
 from hwdisplay.scenes import open_target
 from hwdisplay.scenes.base import Scene
 
-CLOCKS = ("realtime", "simulated")
-
 
 def check_record_dir(path: Path) -> None:
     """Raise ``InputError`` unless ``path`` can take a recording (absent, or an empty directory)."""
     if path.exists() and (not path.is_dir() or any(path.iterdir())):
-        raise InputError(f"--record {path}: exists and is not an empty directory")
+        raise InputError(f"record {path}: exists and is not an empty directory", field="record")
     if not path.resolve().parent.is_dir():
-        raise InputError(f"--record {path}: parent directory does not exist")
+        raise InputError(f"record {path}: parent directory does not exist", field="record")
 
 
 class Recorder:
@@ -86,7 +84,7 @@ class Recorder:
         self._thread.join()
         (self.directory / "index.json").write_text(json.dumps(self.index, indent=1) + "\n")
         if self._error is not None:
-            raise InputError(f"--record {self.directory}: {self._error}")
+            raise InputError(f"record {self.directory}: {self._error}", field="record")
 
 
 @dataclass
@@ -130,8 +128,7 @@ def play_virtual(sequence: SubframeSequence, prototype: Prototype, frames: int, 
     on_flip
         Also called after every flip.
     """
-    if clock not in CLOCKS:
-        raise InputError(f"--clock must be one of {', '.join(CLOCKS)}, got {clock!r}")
+    check_clock(clock)
     prototype.check_layers(sequence.shapes)
     recorder = Recorder(record) if record is not None else None
     rank = sequence.rank
