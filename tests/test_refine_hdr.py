@@ -11,25 +11,14 @@ import numpy as np
 from hwdisplay.drivers.cameras import open_camera
 from hwdisplay.drivers.cameras.bench import Bench
 from hwdisplay.drivers.prototype import load_prototype
+from test_calibrate_backlight import PROTOTYPE as BACKLIGHT_PROTOTYPE
 
 from hwdisplay.displays.hdr import HDRDisplay
 from hwdisplay.hdr import make_backlight
 from hwdisplay.refine_hdr import poses_at, refine_hdr, verify_hdr
 
-PROTOTYPE = """
-name = "HDR refine test"
-calibration = "profile.toml"
-[[panels]]
-name = "lcd"
-resolution = [160, 120]
-pixel_pitch_mm = 0.5
-position_mm = 0.0
-[backlight]
-url = "virtual"
-leds = [8, 6]
-psf_sigma = 1.0
-leakage = 0.001
-"""
+# the backlight test's prototype (a 160x120 LCD over 8x6 LEDs modelled with sigma 1.0), its LCD of gamma 2.2
+PROTOTYPE = f'calibration = "profile.toml"\n{BACKLIGHT_PROTOTYPE}'
 
 RIG = """
 [camera]
