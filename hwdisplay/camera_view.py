@@ -198,5 +198,5 @@ def camera_psnr(seen: np.ndarray, target: np.ndarray, valid: np.ndarray | None =
     else:
         count = error.size
     if count == 0:
-        raise InputError("the camera sees none of the display (check its position and --profile)")
+        raise InputError("the camera sees none of the display (check its position and profile)", field="profile")
     return psnr_from_mse(float(np.sum(error ** 2)) / count, peak), scale, error

@@ -66,7 +66,8 @@ def _place(bench: Bench, position: Sequence[float] | None) -> None:
         return
     move = getattr(bench.camera, "move", None)
     if move is None:
-        raise InputError(f"camera {bench.camera.spec} cannot be moved: refine with one position (no --position)")
+        raise InputError(f"camera {bench.camera.spec} cannot be moved: refine with one position (no position)",
+                         field="position")
     move(position)
 
 
@@ -127,7 +128,7 @@ def refine(result_dir: Path, prototype: Prototype, camera, out: Path, positions:
     from hwdisplay.export import stored_display
 
     if rounds < 1:
-        raise InputError(f"--rounds must be at least 1, got {rounds}")
+        raise InputError(f"rounds must be at least 1, got {rounds}", field="rounds")
     result = open_result(result_dir, prototype)
     display = stored_display(result_dir, result.record)
     if display.name not in STATES:

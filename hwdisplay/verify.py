@@ -75,8 +75,8 @@ def open_result(result_dir: Path, prototype: Prototype) -> LightFieldTarget:
     if record.get("kind", "light-field") != "light-field" or not isinstance(record.get("scene"), str):
         raise InputError(f"{result_dir}: verify and refine take a still light-field result of synth")
     if not isinstance(record.get("geometry"), dict):
-        raise InputError(f"{result_dir}: made without --prototype; verify and refine need the geometry of "
-                         "synth --prototype (the camera's rays are traced through it)")
+        raise InputError(f"{result_dir}: made without prototype; verify and refine need the geometry of "
+                         "synth prototype (the camera's rays are traced through it)", field=("prototype", "prototype"))
     check_result_geometry(prototype, result_dir)
     scene = open_target(record["scene"], record.get("display", "dual-layer"))
     lat = record["lattice"]

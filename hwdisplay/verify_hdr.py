@@ -117,7 +117,7 @@ def refine_hdr_result(result_dir: Path, prototype: Prototype, camera, out: Path,
     from hwdisplay.io.record import read_record, write_record
 
     if rounds < 1:
-        raise InputError(f"--rounds must be at least 1, got {rounds}", field="rounds")
+        raise InputError(f"rounds must be at least 1, got {rounds}", field="rounds")
     display, meta = open_hdr_result(result_dir, prototype)
     where: list[Sequence[float] | None] = list(positions) if positions else [None]
     with Bench(prototype, camera, virtual=virtual) as bench:

@@ -145,9 +145,10 @@ def test_folder_camera_reads_what_the_capture_command_writes_and_drops_stale_cap
 
 def test_camera_specs_are_checked():
     for spec in ("webcam", "uvc:first", "virtual:", "folder"):
-        with pytest.raises(InputError, match="--camera"):
+        with pytest.raises(InputError, match="^camera ") as error:
             open_camera(spec)
-    with pytest.raises(InputError, match="capture-command"):
+        assert error.value.fields == ("camera",)  # the command line writes it as --camera
+    with pytest.raises(InputError, match="capture_command"):
         open_camera("uvc:0", capture_command="gphoto2 {path}")
 
 

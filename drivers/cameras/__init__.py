@@ -43,12 +43,12 @@ def open_camera(spec: str, capture_command: str | None = None, timeout_s: float 
     """
     kind, _, rest = spec.partition(":")
     if kind not in KINDS or not rest:
-        raise InputError(f"--camera {spec!r}: expected uvc:N, folder:DIR or virtual:RIG.toml")
+        raise InputError(f"camera {spec!r}: expected uvc:N, folder:DIR or virtual:RIG.toml", field="camera")
     if capture_command is not None and kind != "folder":
-        raise InputError(f"--capture-command is for folder: cameras, not {spec!r}")
+        raise InputError(f"capture_command is for folder: cameras, not {spec!r}", field="capture_command")
     if kind == "uvc":
         if not rest.isdigit():
-            raise InputError(f"--camera {spec!r}: uvc:N needs the device index N (0, 1, …)")
+            raise InputError(f"camera {spec!r}: uvc:N needs the device index N (0, 1, …)", field="camera")
         from hwdisplay.drivers.cameras.uvc import UvcCamera
 
         return UvcCamera(int(rest), intrinsics=intrinsics)

@@ -48,8 +48,8 @@ class FolderCamera(Camera):
         self.spec, self.command, self.timeout_s, self.poll_s = f"folder:{folder}", capture_command, timeout_s, poll_s
         self.intrinsics = intrinsics
         if capture_command is not None and "{path}" not in capture_command:
-            raise DeviceError(f"camera {self.spec}: --capture-command {capture_command!r} has no {{path}} to write "
-                              "the capture to")
+            raise DeviceError(f"camera {self.spec}: capture_command {capture_command!r} has no {{path}} to write "
+                              "the capture to", field="capture_command")
 
     @property
     def patterns(self) -> Path:

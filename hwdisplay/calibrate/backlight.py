@@ -199,7 +199,7 @@ def calibrate_backlight(bench: Bench, prototype: Prototype, geometry: GeometryRe
     from hwdisplay.displays.backlight import grid_positions
 
     if prototype.backlight is None:
-        raise InputError(f"{prototype.source or 'prototype'}: --steps backlight needs a [backlight] table")
+        raise InputError(f"{prototype.source or 'prototype'}: steps backlight needs a [backlight] table", field="steps")
     spec, lcd = prototype.backlight, prototype.lcd
     groups = led_groups(spec.rows, spec.columns)
     captures = _group_captures(bench, prototype, geometry, groups)

@@ -60,10 +60,11 @@ def parse_steps(text: str) -> tuple[str, ...]:
     steps = tuple(s.strip() for s in text.split(",") if s.strip())
     unknown = [s for s in steps if s not in STEPS]
     if not steps or unknown:
-        raise InputError(f"--steps {text!r}: expected a comma-separated list of {', '.join(STEPS)}")
+        raise InputError(f"steps {text!r}: expected a comma-separated list of {', '.join(STEPS)}", field="steps")
     missing = [s for s in steps if s not in BUILT]
     if missing:
-        raise InputError(f"--steps: the {', '.join(missing)} step(s) are not built yet (have {', '.join(BUILT)})")
+        raise InputError(f"steps: the {', '.join(missing)} step(s) are not built yet (have {', '.join(BUILT)})",
+                         field="steps")
     return steps
 
 
@@ -106,17 +107,19 @@ def calibrate(prototype: Prototype, camera: Camera, out: Path, steps: tuple[str,
     before any pattern is shown; the response step places its patches by the geometry step's fit, which runs
     in any case."""
     if not out.parent.is_dir():
-        raise InputError(f"--out {out}: its folder {out.parent} does not exist")
+        raise InputError(f"out {out}: its folder {out.parent} does not exist", field="out")
     if out.suffix != ".toml" or out.is_dir():
-        raise InputError(f"--out {out}: must be the profile's .toml file")
+        raise InputError(f"out {out}: must be the profile's .toml file", field="out")
     if "response" in steps and not hasattr(camera, "exposure"):
-        raise InputError(f"--steps response brackets exposures, and camera {camera.spec} cannot set its exposure "
-                         "(calibrate the response with a uvc: or virtual: camera, or give the profile a lut)")
+        raise InputError(f"steps response brackets exposures, and camera {camera.spec} cannot set its exposure "
+                         "(calibrate the response with a uvc: or virtual: camera, or give the profile a lut)",
+                         field="steps")
     measured = uncalibrated(prototype)
     responses: dict[str, PanelResponse] = {}
     leds: BacklightFit | None = None
     if "backlight" in steps and prototype.backlight is None:
-        raise InputError(f"--steps backlight: {prototype.source or 'the prototype'} has no [backlight] table")
+        raise InputError(f"steps backlight: {prototype.source or 'the prototype'} has no [backlight] table",
+                         field="steps")
     folder = out.with_name(f"{out.stem}-captures") if keep_captures else None
     with Bench(measured, camera, virtual=virtual, keep=folder) as bench:
         geometry = calibrate_geometry(bench, measured, square_px)
