@@ -137,7 +137,7 @@ def test_calibrate_command_refuses_a_camera_it_cannot_open_before_showing_anythi
     assert shown == [] and not (tmp_path / "p.toml").exists()
     assert main(["calibrate", "--prototype", str(proto), "--camera", "uvc:0", "--steps", "geometry,backlight",
                  "--out", str(tmp_path / "p.toml")]) == 2
-    assert "backlight step(s) are not built yet" in capsys.readouterr().err
+    assert "--steps backlight" in (err := capsys.readouterr().err) and "has no [backlight] table" in err
     assert main(["calibrate", "--prototype", str(proto), "--camera", "uvc:97", "--out",
                  str(tmp_path / "no" / "p.toml")]) == 2
     assert "does not exist" in capsys.readouterr().err and shown == []
