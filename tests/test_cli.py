@@ -332,3 +332,42 @@ def _subparser(parser, names):
     for name in names:
         parser = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction)).choices[name]
     return parser
+
+
+def test_the_library_names_no_command_line_options_in_its_errors():
+    """Outside the command line (hwdisplay/cli.py, hwdisplay/commands/) an error names fields, never an option:
+    no InputError, DeviceError, FieldWarning or memory-budget check of hwdisplay/ or drivers/ says one of the
+    ``hwdisplay`` options (another program's, as in ``ray start --head``, aside)."""
+    import argparse
+    import ast
+    import re
+
+    import hwdisplay
+    from hwdisplay.cli import build_parser
+
+    def options(parser):
+        for action in parser._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                for child in action.choices.values():
+                    yield from options(child)
+            yield from (o for o in action.option_strings if o.startswith("--"))
+
+    ours = set(options(build_parser()))
+    root = Path(hwdisplay.__file__).parent.parent
+    option = re.compile(r"(?<![\w-])--[a-z][a-z0-9-]*")
+    found = []
+    for path in [*(root / "hwdisplay").rglob("*.py"), *(root / "drivers").rglob("*.py")]:
+        relative = path.relative_to(root).as_posix()
+        if relative == "hwdisplay/cli.py" or relative.startswith("hwdisplay/commands/"):
+            continue
+        for node in ast.walk(ast.parse(path.read_text())):
+            name = getattr(node, "func", None)
+            name = getattr(name, "id", getattr(name, "attr", None))
+            if not (isinstance(node, ast.Call) and node.args and name in ("InputError", "DeviceError", "FieldWarning",
+                                                                           "check_allocation")):
+                continue
+            text = "".join(n.value for n in ast.walk(node.args[0]) if isinstance(n, ast.Constant)
+                           and isinstance(n.value, str))
+            if ours.intersection(option.findall(text)):
+                found.append(f"{relative}:{node.lineno}")
+    assert found == [], found
