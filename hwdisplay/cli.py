@@ -216,7 +216,7 @@ def join_negative_values(parser: argparse.ArgumentParser, argv: Sequence[str]) -
 
 
 #: The library's fields whose option has another name than the field (the rest are their options' ``dest``).
-FIELD_OPTIONS = {"backlight_url": "--backlight"}
+FIELD_OPTIONS = {"backlight_url": "--backlight", "subsets": "--sart-subsets"}
 
 
 def _subcommand(parser: argparse.ArgumentParser, args: argparse.Namespace) -> argparse.ArgumentParser:

@@ -371,3 +371,32 @@ def test_the_library_names_no_command_line_options_in_its_errors():
             if ours.intersection(option.findall(text)):
                 found.append(f"{relative}:{node.lineno}")
     assert found == [], found
+
+
+def test_every_field_the_library_names_is_an_option_of_the_command_line():
+    """Each ``field="…"`` of hwdisplay/ and drivers/ is the ``dest`` of an option of some subcommand, or in
+    :data:`hwdisplay.cli.FIELD_OPTIONS`: the command line can write every field as its option."""
+    import argparse
+    import ast
+
+    import hwdisplay
+    from hwdisplay.cli import FIELD_OPTIONS, build_parser
+
+    def dests(parser):
+        for action in parser._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                for child in action.choices.values():
+                    yield from dests(child)
+            yield action.dest
+
+    known = set(dests(build_parser())) | set(FIELD_OPTIONS)
+    root = Path(hwdisplay.__file__).parent.parent
+    named = {}
+    for path in [*(root / "hwdisplay").rglob("*.py"), *(root / "drivers").rglob("*.py")]:
+        for node in ast.walk(ast.parse(path.read_text())):
+            for keyword in getattr(node, "keywords", []) if isinstance(node, ast.Call) else []:
+                if keyword.arg == "field":
+                    for value in ast.walk(keyword.value):
+                        if isinstance(value, ast.Constant) and isinstance(value.value, str):
+                            named.setdefault(value.value, f"{path.relative_to(root)}:{node.lineno}")
+    assert {field: where for field, where in named.items() if field not in known} == {}
