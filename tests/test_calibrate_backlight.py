@@ -92,3 +92,27 @@ def test_backlight_step_needs_a_backlight_table(tmp_path, capsys):
                  str(tmp_path / "p.toml"), "--steps", "geometry,backlight"])
     assert code != 0
     assert "[backlight]" in capsys.readouterr().err
+
+
+def test_binned_fit_recovers_a_wide_psf_in_full_resolution_pixels():
+    """A 320x240 LCD over 8x6 LEDs (40 px pitch) is fitted binned 3x3 (FIT_PITCH_PX): sigma, centres and gains
+    come back in the full image's pixels."""
+    from hwdisplay.calibrate.backlight import binned_image, fit_leds, led_groups, unbinned
+    from hwdisplay.displays.backlight import grid_positions
+
+    rng = np.random.default_rng(0)
+    height, width, rows, cols, sigma = 240, 320, 6, 8, 1.3 * 40
+    centres = grid_positions(rows, cols, height, width)[:, ::-1]
+    true = centres + rng.standard_normal(centres.shape)
+    gains = 1 + 0.05 * rng.standard_normal(rows * cols)
+    groups = led_groups(rows, cols)
+    gy = np.exp(-0.5 * ((np.arange(height)[None, :] - true[:, 1:]) / sigma) ** 2)
+    gx = np.exp(-0.5 * ((np.arange(width)[None, :] - true[:, :1]) / sigma) ** 2)
+    images = [(gy[g].T * gains[g]) @ gx[g] + 0.002 * rng.standard_normal((height, width)) for g in groups]
+    fitted, _ = fit_leds([binned_image(i, 3) for i in images], groups, (centres - 1) / 3, 40.0 / 3)
+    params = unbinned(fitted, 3)
+    k = rows * cols
+    amplitude = params[1 : 1 + k]
+    assert abs(np.exp(params[0]) / sigma - 1) < 0.005
+    assert np.max(np.abs(np.stack([params[1 + k : 1 + 2 * k], params[1 + 2 * k :]], axis=1) - true)) < 0.1
+    assert np.sqrt(np.mean((amplitude / amplitude.mean() - gains / gains.mean()) ** 2)) < 0.002

@@ -38,6 +38,10 @@ from hwdisplay.errors import InputError
 #: LEDs lit together are this many grid pitches apart.
 SPACING = 3
 OPEN = 65535
+#: The captures are fitted binned to about this many pixels per LED pitch (the kernel from the full ones).
+FIT_PITCH_PX = 12
+#: Each LED's light is fitted within this many modelled sigmas of its grid centre.
+REACH = 6.0
 #: The exposure brings a group's brightest pixel to this fraction of full scale …
 FILL = 0.7
 #: … changing it by at most this factor.
@@ -92,31 +96,46 @@ def _gaussians(centres: np.ndarray, sigma: float, count: int) -> np.ndarray:
     return np.exp(-0.5 * ((np.arange(count)[None, :] - centres[:, None]) / sigma) ** 2)
 
 
-def _model(params: np.ndarray, groups: list[np.ndarray], shape: tuple[int, int]) -> list[np.ndarray]:
-    """Each group's image of Eq. 11 (LCD open): ``Σ_j a_j g(x - x_j) g(y - y_j)``, separably."""
+def _model(params: np.ndarray, groups: list[np.ndarray], shape: tuple[int, int],
+           windows: tuple[np.ndarray, np.ndarray] | None = None) -> list[np.ndarray]:
+    """Each group's image of Eq. 11 (LCD open): ``Σ_j a_j g(x - x_j) g(y - y_j)``, separably; with ``windows``
+    (``(K, w)`` and ``(K, h)`` masks) each LED's Gaussian cut outside its window."""
     k = (params.size - 1) // 3
     sigma, a, x, y = np.exp(params[0]), params[1 : 1 + k], params[1 + k : 1 + 2 * k], params[1 + 2 * k :]
     gx, gy = _gaussians(x, sigma, shape[1]), _gaussians(y, sigma, shape[0])
+    if windows is not None:
+        gx, gy = gx * windows[0], gy * windows[1]
     return [(gy[g].T * a[g]) @ gx[g] for g in groups]
 
 
-def _sparsity(groups: list[np.ndarray], pixels: int, k: int) -> sparse.lil_matrix:
-    """Which residuals each parameter moves: σ all, LED j's three those of its group."""
-    jac = sparse.lil_matrix((len(groups) * pixels, 1 + 3 * k), dtype=np.int8)
-    jac[:, 0] = 1
+def _windows(centres: np.ndarray, reach: float, shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """Each LED's window: the columns ``(K, w)`` and rows ``(K, h)`` within ``reach`` of its centre."""
+    return (np.abs(np.arange(shape[1])[None, :] - centres[:, :1]) <= reach,
+            np.abs(np.arange(shape[0])[None, :] - centres[:, 1:]) <= reach)
+
+
+def _sparsity(groups: list[np.ndarray], windows: tuple[np.ndarray, np.ndarray]) -> sparse.csr_matrix:
+    """Which residuals each parameter moves: σ all, LED j's three those of its window in its group's image."""
+    (k, w), h = windows[0].shape, windows[1].shape[1]
+    pixels = h * w
+    rows, cols = [np.arange(len(groups) * pixels)], [np.zeros(len(groups) * pixels, dtype=np.int64)]
     for n, g in enumerate(groups):
-        rows = slice(n * pixels, (n + 1) * pixels)
         for j in g:
+            inside = (np.flatnonzero(windows[1][j])[:, None] * w + np.flatnonzero(windows[0][j])[None, :]).ravel()
             for col in (1 + j, 1 + k + j, 1 + 2 * k + j):
-                jac[rows, col] = 1
-    return jac
+                rows.append(n * pixels + inside)
+                cols.append(np.full(inside.size, col))
+    r, c = np.concatenate(rows), np.concatenate(cols)
+    return sparse.csr_matrix((np.ones(r.size, dtype=np.int8), (r, c)), shape=(len(groups) * pixels, 1 + 3 * k))
 
 
 def fit_leds(images: list[np.ndarray], groups: list[np.ndarray], centres: np.ndarray, sigma0: float
              ) -> tuple[np.ndarray, float]:
     """Least-squares fit of the module's model to the groups' ``images`` (each ``(h, w)``, linear light),
     from the grid's ``centres`` ``(K, 2)`` (x, y) and ``sigma0`` pixels: the parameters ``[log σ, a, x, y]``
-    and the RMS residual over the brightest light."""
+    and the RMS residual over the brightest light. Each LED's light is cut :data:`REACH` ``σ0`` from its
+    grid centre (where a Gaussian up to 1.5 σ0 wide is below 2e-4 of its peak), so its parameters move only
+    the residuals there (a sparse Jacobian)."""
     shape, k = images[0].shape, len(centres)
     data = np.concatenate([i.ravel() for i in images])
     seen = np.isfinite(data)
@@ -127,12 +146,14 @@ def fit_leds(images: list[np.ndarray], groups: list[np.ndarray], centres: np.nda
         yx = np.clip(np.rint(centres[g][:, ::-1]).astype(int), 0, np.array(shape) - 1)
         a0[g] = np.maximum(np.nan_to_num(image[yx[:, 0], yx[:, 1]]), 1e-3 * peak)
     start = np.concatenate([[np.log(sigma0)], a0, centres[:, 0], centres[:, 1]])
+    windows = _windows(centres, REACH * sigma0, shape)
 
     def residual(p: np.ndarray) -> np.ndarray:
-        return np.where(seen, np.concatenate([m.ravel() for m in _model(p, groups, shape)]) - data, 0.0) / peak
+        model = np.concatenate([m.ravel() for m in _model(p, groups, shape, windows)])
+        return np.where(seen, model - data, 0.0) / peak
 
-    fit = optimize.least_squares(residual, start, jac_sparsity=_sparsity(groups, shape[0] * shape[1], k),
-                                 x_scale="jac", method="trf")
+    fit = optimize.least_squares(residual, start, jac_sparsity=_sparsity(groups, windows), x_scale="jac",
+                                 method="trf")
     return fit.x, float(np.sqrt(np.mean(fit.fun[seen] ** 2)))
 
 
@@ -188,6 +209,25 @@ def _group_captures(bench: Bench, prototype: Prototype, geometry: GeometryResult
             camera.exposure = base
 
 
+def binned_image(image: np.ndarray, step: int) -> np.ndarray:
+    """``image`` averaged over ``step × step`` blocks (the last partial row and column of blocks dropped)."""
+    h, w = (image.shape[0] // step) * step, (image.shape[1] // step) * step
+    return image[:h, :w].reshape(h // step, step, w // step, step).mean(axis=(1, 3))
+
+
+def unbinned(params: np.ndarray, step: int) -> np.ndarray:
+    """Parameters ``[log σ, a, x, y]`` fitted on a :func:`binned_image` in the full image's pixels: block i's
+    centre is pixel ``i step + (step - 1) / 2``, and the blocks' box (variance ``(step² - 1) / 12``) is taken
+    out of σ²; the amplitudes scale alike for every LED (the gains are relative)."""
+    if step == 1:
+        return params
+    k = (params.size - 1) // 3
+    out = params.copy()
+    out[0] = 0.5 * np.log(np.exp(2 * params[0]) * step ** 2 - (step ** 2 - 1) / 12.0)
+    out[1 + k :] = params[1 + k :] * step + (step - 1) / 2
+    return out
+
+
 def calibrate_backlight(bench: Bench, prototype: Prototype, geometry: GeometryResult) -> BacklightFit:
     """The backlight step on an open ``bench`` (see the module docstring), the LCD seen through ``geometry``.
 
@@ -206,7 +246,10 @@ def calibrate_backlight(bench: Bench, prototype: Prototype, geometry: GeometryRe
     pitch = max(lcd.height / spec.rows, lcd.width / spec.columns)
     centres = grid_positions(spec.rows, spec.columns, lcd.height, lcd.width)[:, ::-1]
     images = list(captures.values())
-    params, residual = fit_leds(images, groups, centres, spec.psf_sigma * pitch)
+    step = max(1, int(pitch // FIT_PITCH_PX))
+    binned = [binned_image(i, step) for i in images]
+    fitted, residual = fit_leds(binned, groups, (centres - (step - 1) / 2) / step, spec.psf_sigma * pitch / step)
+    params = unbinned(fitted, step)
     k = spec.led_count
     sigma = float(np.exp(params[0]))
     a = params[1 : 1 + k]
