@@ -400,3 +400,21 @@ def test_every_field_the_library_names_is_an_option_of_the_command_line():
                         if isinstance(value, ast.Constant) and isinstance(value.value, str):
                             named.setdefault(value.value, f"{path.relative_to(root)}:{node.lineno}")
     assert {field: where for field, where in named.items() if field not in known} == {}
+
+
+def test_hdr_play_solves_frames_as_hdr_synth_does_with_its_defaults(tmp_path, capsys):
+    """``hdr play FRAMES`` solves them first with ``hdr synth``'s defaults (its Settings, no argv made up and
+    parsed): the same solution as ``hdr synth`` on the same frames, then played."""
+    import re
+
+    spec = "builtin:comet?frames=1&height=36&width=64"
+    assert main(["hdr", "synth", spec, "--out", str(tmp_path / "o"), "--quiet"]) == 0
+    synthesized = capsys.readouterr().out
+    assert main(["hdr", "play", spec, "--virtual", "--frames", "2"]) == 0
+    played = capsys.readouterr().out
+
+    def solution(text):  # the summary line without its wall time and what follows it
+        return re.sub(r", [\d.]+ s.*", "", text.splitlines()[0])
+
+    assert "; playing it" in played and "hdr play:" in played
+    assert solution(played) == solution(synthesized) and "log-luminance PSNR" in solution(played)
