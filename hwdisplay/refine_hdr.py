@@ -6,11 +6,12 @@ its LCD with them through the rig's true PSF, :mod:`hwdisplay.drivers.cameras.ri
 made linear and warped into the LCD's frame and compared with the target after the fitted radiometric scale,
 all as the light-field path does (:mod:`hwdisplay.camera_view`: pose, linear capture, warp, scale, camera PSNR).
 
-Refinement (:func:`refine_hdr`) is :func:`hwdisplay.camera_loop.camera_in_the_loop` over the LCD ξ_f: the
-capture is the forward value ``f``, and the model's Jacobian of Eq. 11 in the LCD, ``δf = (1 - ℓ) B ∘ δξ_f``
-(``B = H ξ_b`` the *modelled* backlight; diagonal, its own adjoint), gives the update. A backlight whose PSF
-differs from the modelled one shows in the residual and is corrected on the LCD wherever it is not saturated;
-the LED levels stay the open-loop ones.
+Refinement (:func:`refine_hdr`) is :func:`hwdisplay.camera_loop.camera_in_the_loop` over ξ = (ξ_b, ξ_f), the
+LED levels and the LCD: the capture is the forward value ``f``, and the model's Jacobian of Eq. 11 gives the
+update, ``δf = t ∘ P H δξ_b + (1 - ℓ) B ∘ δξ_f`` (``B = H ξ_b`` the *modelled* backlight, ``t`` the LCD's
+transmittance; the LED part is :meth:`~hwdisplay.displays.hdr.HDRDisplay.linearize`, the LCD part diagonal).
+A backlight whose PSF differs from the modelled one shows in the residual and is corrected on the LCD, and on
+the LEDs where the LCD is saturated (``leds=False``: the LCD alone, the LED levels kept).
 """
 
 from __future__ import annotations
@@ -66,6 +67,21 @@ def lcd_jacobian(display: HDRDisplay, valid: np.ndarray) -> LinearOperator:
     return LinearOperator(shape, shape, lambda x: gain * x, lambda y: gain * y, name="HDR LCD Jacobian")
 
 
+def hdr_jacobian(display: HDRDisplay, valid: np.ndarray) -> LinearOperator:
+    """Eq. 11's Jacobian in ξ = (LED levels ``(K,)``, LCD ``(N, C)`` flattened) at the valid pixels, ``→ (N, C)``."""
+    k, pixels = display.backlight.count, display.backlight.pixels
+    leds, lcd, mask = display.linearize(np.arange(pixels)), lcd_jacobian(display, valid), valid[:, None]
+
+    def forward(x: np.ndarray) -> np.ndarray:
+        return mask * leds.forward(x[:k]) + lcd.forward(x[k:].reshape(lcd.in_shape))
+
+    def adjoint(y: np.ndarray) -> np.ndarray:
+        return np.concatenate([leds.adjoint(mask * y), lcd.adjoint(y).ravel()])
+
+    return LinearOperator((k + lcd.in_shape[0] * lcd.in_shape[1],), lcd.out_shape, forward, adjoint,
+                          name="HDR Jacobian (LEDs, LCD)")
+
+
 def poses_at(bench: Bench, positions: Sequence[Sequence[float] | None], square_px: int | None = None
              ) -> list[CameraPose]:
     """The camera's pose at each position (:func:`hwdisplay.camera_view.find_pose`)."""
@@ -87,20 +103,28 @@ def verify_hdr(bench: Bench, display: HDRDisplay, positions: Sequence[Sequence[f
 
 
 def refine_hdr(bench: Bench, display: HDRDisplay, positions: Sequence[Sequence[float] | None],
-               poses: list[CameraPose], rounds: int, step: float = 1.0) -> LoopHistory:
-    """Refine the display's LCD in place by ``rounds`` camera-in-the-loop steps (the module docstring) at the
-    camera ``positions`` (poses ``poses``)."""
+               poses: list[CameraPose], rounds: int, step: float = 1.0, leds: bool = True) -> LoopHistory:
+    """Refine the display's LED levels and LCD (``leds=False``: the LCD alone) in place by ``rounds``
+    camera-in-the-loop steps (the module docstring) at the camera ``positions`` (poses ``poses``)."""
     counter = iter(range(1 << 30))
+    k = display.backlight.count if leds else 0
+    jacobian = hdr_jacobian if leds else lcd_jacobian
 
     def measure() -> list[Measured]:
         out, k = [], next(counter)
         for n, (position, pose) in enumerate(zip(positions, poses, strict=True)):
             move(bench, position)
             psnr, residual, valid = look_hdr(bench, display, pose, f"refine-{k:02d}-p{n}")
-            out.append(Measured(residual, lcd_jacobian(display, valid), psnr))
+            out.append(Measured(residual, jacobian(display, valid), psnr))
         return out
 
-    def put(x: np.ndarray) -> None:
-        display.lcd = x
+    def get() -> np.ndarray:
+        return np.concatenate([display.leds, display.lcd.ravel()]) if leds else display.lcd.copy()
 
-    return camera_in_the_loop(lambda: display.lcd.copy(), put, (0.0, 1.0), measure, rounds, step)
+    def put(x: np.ndarray) -> None:
+        lcd = x[k:].reshape(display.lcd.shape).copy()
+        if leds:
+            display.leds = x[:k]  # (this resets the LCD to its closed form: set it after)
+        display.lcd = lcd
+
+    return camera_in_the_loop(get, put, (0.0, 1.0), measure, rounds, step)

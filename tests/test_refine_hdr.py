@@ -8,6 +8,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pytest
 from hwdisplay.drivers.cameras import open_camera
 from hwdisplay.drivers.cameras.bench import Bench
 from hwdisplay.drivers.prototype import load_prototype
@@ -52,7 +53,8 @@ def target(height: int, width: int) -> np.ndarray:
     return np.repeat(np.clip(image, 0.02, 1.0)[..., None], 3, axis=2)
 
 
-def test_refine_hdr_with_a_wider_psf_than_modelled(tmp_path: Path):
+@pytest.mark.parametrize("leds", [True, False], ids=["leds-and-lcd", "lcd-only"])
+def test_refine_hdr_with_a_wider_psf_than_modelled(tmp_path: Path, leds: bool):
     (tmp_path / "hdr.toml").write_text(PROTOTYPE)
     (tmp_path / "profile.toml").write_text("[lcd]\ngamma = 2.2\n")
     (tmp_path / "rig.toml").write_text(RIG)
@@ -63,7 +65,7 @@ def test_refine_hdr_with_a_wider_psf_than_modelled(tmp_path: Path):
     with Bench(prototype, open_camera(f"virtual:{tmp_path / 'rig.toml'}")) as bench:
         poses = poses_at(bench, CAPTURED + HELD_OUT, square_px=16)
         before = verify_hdr(bench, display, CAPTURED + HELD_OUT, poses, "open-loop")
-        history = refine_hdr(bench, display, CAPTURED, poses[: len(CAPTURED)], rounds=4)
+        history = refine_hdr(bench, display, CAPTURED, poses[: len(CAPTURED)], rounds=4, leds=leds)
         after = verify_hdr(bench, display, CAPTURED + HELD_OUT, poses, "refined")
     gain = np.subtract(after, before)
     print(f"camera PSNR open loop {np.round(before, 2)}, refined {np.round(after, 2)} dB (captured, captured, "
