@@ -9,8 +9,8 @@ camera PSNR against the target, linear, peak 1: full white).
 
 ``verify`` writes ``verify.json`` (``camera_psnr_db``, the camera position and pose error) and ``error.png``
 (``|a c - l|`` ×4, sRGB). ``refine`` writes a normal HDR result directory (:func:`~hwdisplay.io.hdr_results.
-write_hdr_result`; ``hdr play`` shows it) with the refined LCD, its record carrying ``refine``: the rounds, the
-camera positions and the camera PSNR per round and position, before and after.
+write_hdr_result`; ``hdr play`` shows it) with the refined LED levels and LCD, its record carrying ``refine``: the
+rounds, the camera positions and the camera PSNR per round and position, before and after.
 """
 
 from __future__ import annotations

@@ -43,7 +43,7 @@ def run(args: argparse.Namespace) -> int:
     from hwdisplay.verify_hdr import is_hdr_result, refine_hdr_result
 
     prototype, camera = open_bench_parts(args)
-    if is_hdr_result(args.result):  # an HDR result: its LCD refined (hwdisplay/verify_hdr.py)
+    if is_hdr_result(args.result):  # an HDR result: its LEDs and LCD refined (hwdisplay/verify_hdr.py)
         record = refine_hdr_result(args.result, prototype, camera, args.out, positions=args.position,
                                    rounds=args.rounds, step=args.step, virtual=args.virtual, square_px=args.square_px,
                                    command_line=getattr(args, "command_line", None))["refine"]
