@@ -7,6 +7,7 @@ from abc import ABC, abstractmethod
 
 import numpy as np
 
+from hwdisplay.errors import InputError
 from hwdisplay.rays import RayLattice, RayStore
 
 
@@ -89,3 +90,8 @@ class Scene(ABC):
     def depth_range(self) -> tuple[float, float] | None:
         """``(nearest, farthest)`` disparity of the content in pixels per view step, if known."""
         return None
+
+
+def scene_error(spec: str, problem: str) -> InputError:
+    """The error of the scene ``spec``, naming its field ``scene`` (the command line's ``--scene``): ``problem``."""
+    return InputError(f"scene {spec}: {problem}", field="scene")

@@ -47,9 +47,9 @@ from types import ModuleType
 
 import numpy as np
 
-from hwdisplay.errors import DeviceError, InputError
+from hwdisplay.errors import DeviceError
 from hwdisplay.rays import RayLattice
-from hwdisplay.scenes.base import Scene
+from hwdisplay.scenes.base import Scene, scene_error
 
 #: Options of a Mitsuba scene: name -> (type, default, meaning). ``None`` defaults come from the scene.
 OPTIONS = {
@@ -257,31 +257,28 @@ def _parse(options: dict[str, str], spec: str) -> dict[str, float | int | None]:
     values: dict[str, float | int | None] = {key: default for key, (_, default, _) in OPTIONS.items()}
     for key, text in options.items():
         if key not in OPTIONS:
-            raise InputError(f"scene {spec}: unknown option {key!r} for a Mitsuba scene (accepted: "
-                             f"{', '.join(OPTIONS)})", field="scene")
+            raise scene_error(spec, f"unknown option {key!r} for a Mitsuba scene (accepted: "
+                                    f"{', '.join(OPTIONS)})")
         kind = OPTIONS[key][0]
         try:
             value = kind(text)
         except ValueError:
-            raise InputError(f"scene {spec}: option {key}={text!r} is not a valid {kind.__name__}",
-                             field="scene") from None
+            raise scene_error(spec, f"option {key}={text!r} is not a valid {kind.__name__}") from None
         if key == "seed" and not 0 <= value < 2**64:
-            raise InputError(f"scene {spec}: option seed must be in [0, 2^64), got {value}", field="scene")
+            raise scene_error(spec, f"option seed must be in [0, 2^64), got {value}")
         if kind is int and key != "seed" and value < 1:
-            raise InputError(f"scene {spec}: option {key} must be a positive integer, got {value}", field="scene")
+            raise scene_error(spec, f"option {key} must be a positive integer, got {value}")
         if kind is float and key != "fov" and not LENGTHS[0] <= value <= LENGTHS[1]:
-            raise InputError(f"scene {spec}: option {key} must be in [{LENGTHS[0]:g}, {LENGTHS[1]:g}] scene units, "
-                             f"got {text!r}", field="scene")
+            raise scene_error(spec, f"option {key} must be in [{LENGTHS[0]:g}, {LENGTHS[1]:g}] scene units, "
+                                    f"got {text!r}")
         values[key] = value
     if values["spp"] > MAX_SPP:
-        raise InputError(f"scene {spec}: option spp={values['spp']} is above the {MAX_SPP} samples per ray taken",
-                         field="scene")
+        raise scene_error(spec, f"option spp={values['spp']} is above the {MAX_SPP} samples per ray taken")
     if values["baseline"] is not None and values["view_slope"] is not None:
-        raise InputError(f"scene {spec}: options baseline and view_slope both set the views' spacing: give one",
-                         field="scene")
+        raise scene_error(spec, "options baseline and view_slope both set the views' spacing: give one")
     if values["fov"] is not None and not MIN_FOV <= values["fov"] < 180:  # NaN too
-        raise InputError(f"scene {spec}: option fov must be at least {MIN_FOV:g} and below 180 degrees, got "
-                         f"{values['fov']:g}", field="scene")
+        raise scene_error(spec, f"option fov must be at least {MIN_FOV:g} and below 180 degrees, got "
+                                f"{values['fov']:g}")
     return values
 
 
@@ -290,12 +287,12 @@ def _load(mi: ModuleType, path: str, spec: str):
     if path == "builtin:cornell":
         return mi.load_dict(mi.cornell_box())
     if not Path(path).is_file():
-        raise InputError(f"scene {spec}: no such scene file", field="scene")
+        raise scene_error(spec, "no such scene file")
     try:
         return mi.load_file(path)
     except (RuntimeError, ValueError) as error:  # Mitsuba names the file, line and plugin; drop its source locations
         message = " ".join(re.sub(r"\[[\w.]+:\d+\]\s*", "", str(error)).split())
-        raise InputError(f"scene {spec}: Mitsuba cannot load it: {message}", field="scene") from None
+        raise scene_error(spec, f"Mitsuba cannot load it: {message}") from None
 
 
 class RenderedScene(Scene):
@@ -361,9 +358,8 @@ class RenderedScene(Scene):
         far, near = np.percentile(disparity, [DEPTH_PERCENTILE, 100 - DEPTH_PERCENTILE])
         worst = float(np.max(np.abs([near, far])))
         if not worst <= MAX_DISPARITY:
-            raise InputError(f"scene {name}: baseline {self.baseline:g}, focus {self.focus:g} and fov {self.fov:g} "
-                             f"give disparities up to {worst:g} px per view step, beyond ±{MAX_DISPARITY:g}",
-                             field="scene")
+            raise scene_error(name, f"baseline {self.baseline:g}, focus {self.focus:g} and fov {self.fov:g} "
+                                    f"give disparities up to {worst:g} px per view step, beyond ±{MAX_DISPARITY:g}")
         self._depths = (float(near), float(far))
         self.metadata = {"renderer": f"Mitsuba {self._mi.__version__}", "variant": self.variant, "spp": self.spp,
                          "fov_deg": self.fov, "focus": self.focus, "baseline": self.baseline, "seed": self.seed,
@@ -490,10 +486,10 @@ def open_rendered(path: str, options: dict[str, str], spec: str) -> RenderedScen
     mi, _, _ = load_backend()
     mi_scene = _load(mi, path, spec)
     if not mi_scene.sensors():
-        raise InputError(f"scene {spec}: the scene has no sensor to place the views at", field="scene")
+        raise scene_error(spec, "the scene has no sensor to place the views at")
     if not isinstance(mi_scene.integrator(), mi.SamplingIntegrator):
-        raise InputError(f"scene {spec}: its integrator {mi_scene.integrator().class_name()} traces no single rays "
-                         "(use a sampling integrator such as path)", field="scene")
+        raise scene_error(spec, f"its integrator {mi_scene.integrator().class_name()} traces no single rays "
+                                "(use a sampling integrator such as path)")
     width = values["width"]
     height = values["height"]
     if height is None:
