@@ -4,9 +4,12 @@ keeps the display's parameters where the display keeps them."""
 
 from __future__ import annotations
 
+import argparse
+
 import numpy as np
 import pytest
 
+from hwdisplay.cli import build_parser, in_options
 from hwdisplay.displays.backlight import Backlight
 from hwdisplay.displays.dual_layer import DualLayerDisplay
 from hwdisplay.displays.hdr import HDRDisplay, luminance
@@ -78,8 +81,11 @@ def test_a_solver_keeps_its_sample_set_between_runs():
 def test_weights_go_to_a_weighted_solver_only():
     image = open_scene("builtin:edges?height=24&width=32")
     solver = PixelSharingDisplay(image.lattice).default_solver()
-    with pytest.raises(InputError, match="does not weight its samples; --sampler stratified"):
+    with pytest.raises(InputError, match="does not weight its samples; sampler stratified needs a weighted") as err:
         solver.set_samples(np.arange(4), np.zeros((4, 3)), np.ones(4))
+    assert err.value.fields == ("sampler",)  # the library names the field; the command line writes it as an option
+    synth = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction)).choices["synth"]
+    assert "does not weight its samples; --sampler stratified needs a weighted" in in_options(err.value, synth)
     display, index, target = _layered("multilayer", "numpy")
     with pytest.raises(InputError, match="sample weights must be"):
         display.default_solver().set_samples(index, target, -np.ones(index.size))
