@@ -204,3 +204,65 @@ def test_an_animation_needs_a_display_with_a_temporal_model():
         animate(frames, SynthesisOptions(**OPTIONS), "independent", TemporalFilter.parse("box", 3),
                 lambda s: MultilayerDisplay.for_scene(s, 2))
     assert frames[0].rays_rendered == 0  # refused before any work
+
+
+class _TemporalToyUpdates:
+    """The toy's multiplicative updates on the frame's effective target under Eq. 10 (one subframe, M = 1):
+    ``Σ_i r_i ‖l - C_i - w_i A ξ‖²`` is ``(Σ_i r_i w_i²) ‖A ξ - l'‖²`` plus a constant, with
+    ``l' = Σ_i r_i w_i (l - C_i) / Σ_i r_i w_i²`` (clipped at 0, where the layer cannot reach)."""
+
+    def set_samples(self, index, target, weights=None):
+        super().set_samples(index, target, weights)
+        display = self.display
+        if display.time_weights is not None and target is not None:
+            rw = display.row_weights * display.time_weights
+            carried = display.carry(np.asarray(index))  # (rays, T, channels)
+            effective = np.einsum("t,ntc->nc", rw, np.asarray(target, dtype=np.float64)[:, None] - carried)
+            self.target = np.maximum(effective / np.sum(rw * display.time_weights), 0.0)
+        return self
+
+
+def _temporal_toy():
+    """The registry's toy display (tests/toy_display.py) given a temporal model of one subframe per frame."""
+    import toy_display
+
+    updates = type("TemporalToyUpdates", (_TemporalToyUpdates, toy_display.ToyUpdates), {})
+
+    class TemporalToy(toy_display.ToyDisplay):
+        rank = 1
+        solver = updates
+        time_weights = row_weights = carry = None
+
+        def subframes(self, index):
+            return self.forward(index)[:, None, :]
+
+        def set_temporal(self, weights, carry, row_weights=None):
+            weights = np.asarray(weights, dtype=np.float64)
+            assert weights.shape[1] == 1
+            self.time_weights, self.carry = weights[:, 0], carry
+            self.row_weights = np.ones(weights.shape[0]) if row_weights is None else np.asarray(row_weights, float)
+
+    return TemporalToy
+
+
+def test_an_animation_runs_on_any_display_with_a_temporal_model_not_only_the_dual_layer():
+    """The toy display of tests/toy_display.py with one subframe per frame and Eq. 10's solve: the one frame
+    loop ties its frames as it ties the dual-layer display's (the earlier frames' carry under an exp filter),
+    and the filtered frames are seen better at every transition than the independent ones (measured: 19.75,
+    18.17, 17.91 dB independent, 19.90, 18.38, 18.15 dB filtered)."""
+    from hwdisplay.animation import LayerPrior, TemporalModel
+
+    toy = _temporal_toy()
+    frames_of = lambda: open_sequence("builtin:moving?frames=4&speed=0.1&views_y=3&views_x=3&height=16&width=24")  # noqa: E731
+    assert isinstance(toy(frames_of()[0].lattice), TemporalModel)
+    assert not isinstance(toy(frames_of()[0].lattice), LayerPrior)  # no warm-start prior: not needed
+    options = SynthesisOptions(target_psnr=40.0, method="full", solver_iterations=20, max_iterations=6, seed=0)
+    filt = TemporalFilter.parse("exp:0.02", 1)  # at 180 subframes/s it reaches earlier frames
+    runs = {temporal: animate(frames_of(), options, temporal, filt, lambda s: toy(s.lattice)).metrics
+            for temporal in ("independent", "filtered")}
+    assert runs["independent"]["temporal_model"] == [False] * 4
+    assert runs["filtered"]["temporal_model"] == [False, True, True, True]
+    for metrics in runs.values():
+        assert np.all(np.isfinite(metrics["subframe_psnr_db"])) and len(metrics["subframe_psnr_db"]) == 4
+    gain = np.subtract(runs["filtered"]["transition_psnr_db"], runs["independent"]["transition_psnr_db"])
+    assert np.all(gain > 0.05) and gain.mean() > 0.1, gain
