@@ -47,7 +47,7 @@ def layer_bytes(display: str, pixels: int, count: int, channels: int, itemsize: 
 
 def check_run(spec: str, lattice: RayLattice, display: str, method: str, counts: Sequence[int], itemsize: int = 4,
               layer_scale: float = 1.0, frames: int = 1, why: str = "") -> None:
-    """Raise ``InputError`` (one line naming ``--scene spec``, the lattice, the displays and the method) if a run
+    """Raise ``InputError`` (one line naming the fields ``scene`` and ``method``, the lattice and the displays) if a run
     of ``method`` that holds a ``display`` of each of ``counts`` subframes or layers at once (``why``: the choice
     that makes them, :func:`hwdisplay.selection.choose_display`) needs more than the budget (see the module
     docstring for what is counted); an animation of ``frames`` stills on ``lattice`` keeps every frame's display

@@ -42,6 +42,7 @@ def run(args: argparse.Namespace) -> int:
     from hwdisplay.drivers.prototype import Prototype
     from hwdisplay.drivers.sequence import read_result_layers
     from hwdisplay.io.outdir import atomic_directory
+    from hwdisplay.io.record import read_record
     from hwdisplay.io.results import write_result
     from hwdisplay.playback import virtual_report
     from hwdisplay.plots import convergence_plot
@@ -79,7 +80,7 @@ def run(args: argparse.Namespace) -> int:
               + ", ".join(f"{r['run']} {r['psnr_db'] - uniform:+.2f} dB" for r in rows[:-1])
               + f"; results in {args.out}/" + ", ".join(r["run"] for r in rows))
         convergence_plot(work / "convergence.png",
-                         [(r["run"], json.loads((work / r["run"] / "result.json").read_text())["history"])
+                         [(r["run"], read_record(work / r["run"])["history"])
                           for r in rows], scene.lattice.size, f"dual-layer on {args.scene}: the demo's runs",
                          {"uniform at the same budget": uniform})
         sequence = read_result_layers(work / "adaptive")
