@@ -269,12 +269,13 @@ def _same(a: Any, b: Any) -> bool:
 COMPARED = ("viewing", "panels", "views", "layer_depths", "target", "layer_shape")
 
 
-def geometry_differences(recorded: dict[str, Any], geometry: PrototypeGeometry) -> list[str]:
-    """The fields of :data:`COMPARED` in which a recorded ``geometry`` differs from ``geometry``, one
-    ``"field: result X, prototype Y"`` each (empty where they are the same)."""
-    mine = geometry.record()
-    theirs = {k: v for k, v in _flat({k: recorded.get(k) for k in COMPARED}).items()}
-    ours = _flat({k: mine[k] for k in COMPARED})
+def geometry_differences(recorded: dict[str, Any], geometry: PrototypeGeometry | dict[str, Any],
+                         compared: tuple[str, ...] = COMPARED) -> list[str]:
+    """The fields of ``compared`` in which a recorded ``geometry`` differs from ``geometry`` (or from its
+    ``record()``), one ``"field: result X, prototype Y"`` each (empty where they are the same)."""
+    mine = geometry if isinstance(geometry, dict) else geometry.record()
+    theirs = {k: v for k, v in _flat({k: recorded.get(k) for k in compared}).items()}
+    ours = _flat({k: mine.get(k) for k in compared})
     return [f"{key}: result {json.dumps(theirs.get(key))}, prototype {json.dumps(ours.get(key))}"
             for key in sorted(set(theirs) | set(ours)) if not _same(theirs.get(key), ours.get(key))]
 
@@ -310,7 +311,31 @@ def check_result_geometry(prototype, result_dir: str | Path) -> None:
     if not (isinstance(views, list) and len(views) == 2 and all(isinstance(n, int) and n >= 1 for n in views)):
         raise InputError(f"{result_dir}/result.json: geometry.views must be two positive integers, got "
                          f"{json.dumps(views)[:80]}")
-    differences = geometry_differences(recorded, prototype_geometry(prototype, (views[0], views[1])))
+    _refuse(prototype, result_dir, geometry_differences(recorded, prototype_geometry(prototype, (views[0], views[1]))))
+
+
+#: The fields of an HDR result's geometry (:func:`lcd_geometry`) that say which LCD it was made for; its
+#: ``viewing`` is left out: one image serves every view.
+HDR_COMPARED = ("panels", "layer_shape")
+
+
+def check_hdr_result_geometry(prototype, result_dir: str | Path) -> None:
+    """Refuse to play on ``prototype`` an HDR result made for another LCD (``hdr play``, HDR ``verify``): its
+    recorded geometry must agree with :func:`lcd_geometry` of the prototype in :data:`HDR_COMPARED`.
+
+    Raises
+    ------
+    InputError
+        Naming each field that differs, with the result's and the prototype's value.
+    """
+    recorded = recorded_geometry(result_dir)
+    if recorded is not None:
+        _refuse(prototype, result_dir, geometry_differences(recorded, lcd_geometry(prototype), HDR_COMPARED))
+
+
+def _refuse(prototype, result_dir: str | Path, differences: list[str]) -> None:
+    """The error of a result made for another geometry, naming ``differences`` (none: nothing raised)."""
     if differences:
-        raise InputError(f"{result_dir} was made for another geometry than {prototype.source or 'the prototype'} "
-                         f"({'; '.join(differences)}): synthesize it again with prototype", field="prototype")
+        # "with prototype" before the differences: the command line writes the field's first word as its option
+        raise InputError(f"{result_dir} was made for another geometry than {prototype.source or 'the prototype'}: "
+                         f"synthesize it again with prototype ({'; '.join(differences)})", field="prototype")

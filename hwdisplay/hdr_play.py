@@ -249,6 +249,10 @@ def play_result(result_dir: str | Path, prototype_path: str | Path | None, backl
         loop = True  # a still is held on live panels until Esc/Q (as play holds a light field)
     prototype = _virtual_prototype(result) if loaded is None else loaded
     check_result(result, prototype)
+    if loaded is not None:  # a result made for a prototype's LCD plays on that LCD only
+        from hwdisplay.geometry import check_hdr_result_geometry
+
+        check_hdr_result_geometry(loaded, result_dir)
     spec = prototype.backlight
     driver = open_backlight(spec, backlight_url, protocol)
     try:

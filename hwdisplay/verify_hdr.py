@@ -43,6 +43,7 @@ def open_hdr_result(result_dir: Path, prototype: Prototype) -> tuple[HDRDisplay,
     InputError
         If the prototype has no backlight, the result is an animation, or it was made for another LCD or LED grid.
     """
+    from hwdisplay.geometry import check_hdr_result_geometry
     from hwdisplay.hdr import make_backlight, open_hdr_target, resize_target
     from hwdisplay.io.hdr_results import read_hdr_result
 
@@ -56,6 +57,7 @@ def open_hdr_result(result_dir: Path, prototype: Prototype) -> tuple[HDRDisplay,
     if result.lcd_size != lcd.resolution or (result.led_grid and tuple(result.led_grid) != spec.leds):
         raise InputError(f"{result_dir}: made for a {result.lcd_size} LCD and {result.led_grid} LEDs, the prototype "
                          f"has {list(lcd.resolution)} and {list(spec.leds)}")
+    check_hdr_result_geometry(prototype, result_dir)
     meta = result.meta
     target = open_hdr_target([meta["scene"]], meta.get("exposure"))
     if target.frames.shape[2:0:-1] != lcd.resolution:

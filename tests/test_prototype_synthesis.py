@@ -120,7 +120,8 @@ def test_synth_records_the_geometry_and_play_refuses_another(small_result, tmp_p
     capsys.readouterr()
     assert main(["play", str(out), "--prototype", str(other), *timing]) == 2
     err = capsys.readouterr().err
-    assert "made for another geometry" in err and "panels.back.position_mm: result 5.0, prototype 7.0" in err
+    assert "made for another geometry" in err and "again with --prototype (" in err
+    assert "panels.back.position_mm: result 5.0, prototype 7.0;" in err
     wider = prototype_file(tmp_path, "fov_x_deg = 24\nfov_y_deg = 24\n", name="wider.toml")
     assert main(["play", str(out), "--prototype", str(wider), *timing]) == 2
     assert "viewing.fov_x_deg: result 20.0, prototype 24.0" in capsys.readouterr().err
@@ -226,3 +227,20 @@ def test_hdr_synth_records_the_lcd_it_was_made_for(tmp_path):
     geometry = json.loads((tmp_path / "hdr" / "result.json").read_text())["geometry"]
     assert geometry["layer_shape"] == [45, 80] and geometry["viewing"]["viewer_distance_mm"] == 700.0
     assert geometry["panels"] == [{"name": "lcd", "resolution": [80, 45], "pixel_pitch_mm": 0.3, "position_mm": 0.0}]
+
+
+def test_hdr_play_refuses_a_result_made_for_another_lcd(tmp_path, capsys):
+    lcd = PANEL.format(name="lcd", w=80, h=45, pitch=0.3, z=0)
+    backlight = "[backlight]\nleds = [8, 4]\nurl = 'virtual'\n"
+    proto, other = tmp_path / "hdr.toml", tmp_path / "other.toml"
+    proto.write_text(lcd + backlight)
+    other.write_text(lcd.replace("0.3", "0.25") + backlight)
+    assert main(["hdr", "synth", "builtin:hdr?height=90&width=160", "--method", "greedy", "--quiet", "--out",
+                 str(tmp_path / "hdr"), "--prototype", str(proto)]) == 0
+    play = ["hdr", "play", str(tmp_path / "hdr"), "--virtual", "--frames", "1"]
+    assert main([*play, "--prototype", str(proto)]) == 0
+    capsys.readouterr()
+    assert main([*play, "--prototype", str(other)]) == 2
+    err = capsys.readouterr().err
+    assert "made for another geometry" in err and "again with --prototype (" in err
+    assert "(panels.lcd.pixel_pitch_mm: result 0.3, prototype 0.25)" in err
