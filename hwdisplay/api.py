@@ -161,3 +161,30 @@ def play_virtual(path: str | Path, frames: int = 2, clock: str = "simulated", sc
     report, quality, _ = virtual_report(Path(path), sequence, Prototype.virtual(sequence.shapes), frames, clock,
                                         scene=scene)
     return report, quality
+
+
+def solve_on_panels(display: DisplayModel, output, index: np.ndarray | None = None,
+                    weights: np.ndarray | None = None):
+    """Re-solve a dual-layer ``display`` (``kernels="gl"``) from a warm start on the GPU of the panel
+    ``output`` and show it there, the layers staying on the GPU (:class:`hwdisplay.gl_show.PanelSolve`): a
+    live prototype's loop calls ``solve.show(target)`` once per new target.
+
+    Parameters
+    ----------
+    display
+        The display; its layers start the first solve.
+    output
+        The open panels (:class:`~hwdisplay.drivers.panels.VirtualOutput` or
+        :class:`~hwdisplay.drivers.panels.LiveOutput`), ``front`` and ``back`` at the layers' resolution.
+    index, weights
+        The rays every frame solves on (default: all) and their weights.
+
+    Returns
+    -------
+    solve : hwdisplay.gl_show.PanelSolve
+        ``show(target, iterations)`` re-solves and presents the M subframes; ``read()`` brings the layers back
+        into ``display``; close it (``with``) before the output.
+    """
+    from hwdisplay.gl_show import PanelSolve
+
+    return PanelSolve(display, output, index, weights)

@@ -20,7 +20,7 @@ import numpy as np
 from hwdisplay.errors import DeviceError
 
 #: Invocations per work group (``local_size_x``).
-_GROUP = 64
+GROUP = 64
 #: The most work groups one dispatch may have along x (GL's guaranteed minimum of the limit).
 _MAX_GROUPS = 65535
 
@@ -121,7 +121,7 @@ class ComputeUpdate:
         self.ctx = ctx or context()
         #: Ours current while we work in it (and no longer); a caller's context is the caller's to make current.
         self._current = (lambda: self.ctx) if ctx is None else contextlib.nullcontext
-        header = f"#version 430\n#define GROUP {_GROUP}\n#define RANK {rank}\n#define CHANNELS {channels}\n"
+        header = f"#version 430\n#define GROUP {GROUP}\n#define RANK {rank}\n#define CHANNELS {channels}\n"
         with self._current():
             self.program = self.ctx.compute_shader(header + f"#define COLUMNS {columns}\n" + _SOURCE)
 
@@ -132,39 +132,82 @@ class ComputeUpdate:
         theirs, target, weight)`` of :class:`~hwdisplay.solvers.multiplicative.PairGroups` with the pairs'
         weighted targets in its order."""
         with self._current():
-            self._run(front, back, steps, mixing, inverse_weight, regularization, iterations)
+            resident = self.bind(front, back, steps, mixing, inverse_weight)
+            try:
+                self.iterate(resident, regularization, iterations)
+                front[:], back[:] = resident.read(0, front.shape), resident.read(1, back.shape)
+            finally:
+                resident.release()
 
-    def _run(self, front: np.ndarray, back: np.ndarray, steps, mixing: np.ndarray, inverse_weight: np.ndarray,
-             regularization: float, iterations: int) -> None:
-        ctx = self.ctx
-        buffers = []
+    def bind(self, front: np.ndarray, back: np.ndarray, steps, mixing: np.ndarray,
+             inverse_weight: np.ndarray) -> Resident:
+        """The arrays of :meth:`run` in GPU buffers of this context (current), for :meth:`iterate`."""
+        resident = Resident(self.ctx)
+        resident.layers = [resident.buffer(front, np.float32), resident.buffer(back, np.float32)]
+        resident.sizes = (front.shape[0], back.shape[0])
+        resident.terms = resident.buffer(np.concatenate([mixing.ravel(), inverse_weight]), np.float32)
+        resident.steps = [[resident.buffer(a, dtype) for a, dtype in zip(step, _STEP_TYPES, strict=True)]
+                          for step in steps]
+        return resident
 
-        def buffer(array: np.ndarray, dtype) -> object:
-            made = ctx.buffer(np.ascontiguousarray(array, dtype=dtype).tobytes() or b"\0" * 4)
-            buffers.append(made)
-            return made
+    def iterate(self, resident: Resident, regularization: float, iterations: int) -> None:
+        """``iterations`` updates of both layers held in ``resident``, which stay on the GPU (context current)."""
+        self.program["regularization"] = float(regularization)
+        layers, sizes = resident.layers, resident.sizes
+        for _ in range(iterations):
+            for mine, other in ((0, 1), (1, 0)):
+                layers[mine].bind_to_storage_buffer(0)
+                layers[other].bind_to_storage_buffer(1)
+                for binding, made in enumerate(resident.steps[mine], start=2):
+                    made.bind_to_storage_buffer(binding)
+                resident.terms.bind_to_storage_buffer(6)
+                self.program["pixels"] = sizes[mine]
+                dispatch(self.program, sizes[mine])
+                self.ctx.memory_barrier()
 
-        try:
-            layers = (buffer(front, np.float32), buffer(back, np.float32))
-            terms = buffer(np.concatenate([mixing.ravel(), inverse_weight]), np.float32)
-            bound = [[buffer(a, dtype) for a, dtype in zip(step, (np.int32, np.int32, np.float32, np.float32),
-                                                                 strict=True)] for step in steps]
-            self.program["regularization"] = float(regularization)
-            sizes = (front.shape[0], back.shape[0])
-            for _ in range(iterations):
-                for mine, other, arrays, pixels in ((0, 1, bound[0], sizes[0]), (1, 0, bound[1], sizes[1])):
-                    layers[mine].bind_to_storage_buffer(0)
-                    layers[other].bind_to_storage_buffer(1)
-                    for binding, made in enumerate(arrays, start=2):
-                        made.bind_to_storage_buffer(binding)
-                    terms.bind_to_storage_buffer(6)
-                    self.program["pixels"] = pixels
-                    for first in range(0, pixels, _GROUP * _MAX_GROUPS):
-                        self.program["first"] = first
-                        self.program.run(min(_MAX_GROUPS, -(-(pixels - first) // _GROUP)))
-                    ctx.memory_barrier()
-            front[:] = np.frombuffer(layers[0].read(), dtype=np.float32).reshape(front.shape)
-            back[:] = np.frombuffer(layers[1].read(), dtype=np.float32).reshape(back.shape)
-        finally:
-            for made in buffers:
-                made.release()
+
+def dispatch(program, invocations: int) -> None:
+    """Run compute ``program`` (``local_size_x = GROUP``, a ``first`` uniform: its first invocation's number)
+    over ``invocations`` invocations, in dispatches of at most :data:`_MAX_GROUPS` groups."""
+    for first in range(0, invocations, GROUP * _MAX_GROUPS):
+        program["first"] = first
+        program.run(min(_MAX_GROUPS, -(-(invocations - first) // GROUP)))
+
+
+#: The element types of a layer step's arrays ``(start, theirs, target, weight)``.
+_STEP_TYPES = (np.int32, np.int32, np.float32, np.float32)
+
+
+class Resident:
+    """The GPU buffers of one sample set's update (:meth:`ComputeUpdate.bind`): ``layers`` (front, back:
+    touched pixels, ``(pixels, k)`` float32), ``sizes`` (their pixel counts), ``terms`` (mixing and inverse
+    weights), ``steps`` (per layer, the buffers of ``(start, theirs, target, weight)``)."""
+
+    def __init__(self, ctx) -> None:
+        self.ctx = ctx
+        self.made: list = []
+        self.layers: list = []
+        self.sizes: tuple[int, int] = (0, 0)
+        self.terms = None
+        self.steps: list[list] = []
+
+    def buffer(self, array: np.ndarray, dtype) -> object:
+        """A buffer of ``array`` as ``dtype`` (at least 4 bytes), released with the others."""
+        made = self.ctx.buffer(np.ascontiguousarray(array, dtype=dtype).tobytes() or b"\0" * 4)
+        self.made.append(made)
+        return made
+
+    def write_targets(self, targets) -> None:
+        """New weighted pair targets (one per layer step, in its order): the next frame of a warm re-solve."""
+        for step, target in zip(self.steps, targets, strict=True):
+            step[2].write(np.ascontiguousarray(target, dtype=np.float32).tobytes())
+
+    def read(self, layer: int, shape: tuple[int, ...]) -> np.ndarray:
+        """Layer ``layer``'s touched pixels read back to the CPU, ``shape`` float32."""
+        return np.frombuffer(self.layers[layer].read(), dtype=np.float32).reshape(shape)
+
+    def release(self) -> None:
+        """Free the buffers."""
+        for made in self.made:
+            made.release()
+        self.made = []

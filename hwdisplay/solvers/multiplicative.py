@@ -17,6 +17,7 @@ import numpy as np
 
 from hwdisplay import operators
 from hwdisplay.displays import kernels as fused
+from hwdisplay.errors import InputError
 from hwdisplay.solvers.base import Solver
 
 _TINY = 1e-12
@@ -200,8 +201,7 @@ class MultiplicativeUpdates(Solver):
                                                                             dtype=d.dtype))
         pairs = design.pairs
         columns = aim.shape[1]
-        weighted = aim if pairs.ray_weight is None else aim * pairs.ray_weight[:, None]
-        summed = operators.gather(pairs.of_ray, pairs.by_front.weight.size, (columns,)).adjoint(weighted)
+        summed = _pair_targets(pairs, aim)
         tikhonov = (d.regularization * ws.inverse_weight).astype(d.dtype)
         none = np.zeros(front.shape[1], dtype=d.dtype)
         steps = [(layer, other, grouped, summed[grouped.order], prior)
@@ -221,6 +221,18 @@ class MultiplicativeUpdates(Solver):
                                                  * ws.prior_scale).astype(d.dtype)
                 fused.dual_layer_step(layer, other, grouped.start, grouped.theirs, aim_in_order, grouped.weight,
                                       ws.mixing, channels, still, tikhonov, mu, layer if prior is None else prior)
+
+    def gl_problem(self, target: np.ndarray) -> tuple[list, np.ndarray, np.ndarray, int]:
+        """What :class:`~hwdisplay.displays.gl_kernels.ComputeUpdate` solves for the design and ``target``
+        ``(rays, channels)`` (a still frame: no temporal rows, carry or prior): per layer step ``(start, theirs,
+        target, weight)`` in its pair order, the mixing, the inverse weights and the target's width."""
+        d, pairs = self.display, self.design.pairs
+        ws = _Workspace(0, d.time_weights, d.row_weights, d.lattice.channels, d.dtype)
+        if pairs is None or not ws.still or self.design.carry is not None or d.prior is not None:
+            raise InputError("the GL problem is a still frame's on kernels gl", field="kernels")
+        summed = _pair_targets(pairs, np.asarray(target, dtype=d.dtype))
+        steps = [(g.start, g.theirs, summed[g.order], g.weight) for g in (pairs.by_front, pairs.by_back)]
+        return steps, ws.mixing, ws.inverse_weight, summed.shape[1]
 
     def _step(self, layer: np.ndarray, other: np.ndarray, target: np.ndarray, ws: _Workspace, front_layer: bool,
               prior: np.ndarray | None = None) -> np.ndarray:
@@ -279,6 +291,12 @@ class MultiplicativeUpdates(Solver):
                 data += float(np.einsum("nic,nic,i,n->", diff, diff, d.row_weights, weight))
             offset += n
         return data + d.rank * d.regularization * float(np.sum(front**2) + np.sum(back**2))
+
+
+def _pair_targets(pairs: RayPairs, aim: np.ndarray) -> np.ndarray:
+    """Each pair's target summed over its rays with their weights, ``(pairs, columns)``."""
+    weighted = aim if pairs.ray_weight is None else aim * pairs.ray_weight[:, None]
+    return operators.gather(pairs.of_ray, pairs.by_front.weight.size, (aim.shape[1],)).adjoint(weighted)
 
 
 def _pairs(of_ray_f: np.ndarray, of_ray_b: np.ndarray, front: int, back: int, weights: np.ndarray | None) -> RayPairs:
