@@ -14,7 +14,8 @@ the design's arrays (the sample set's geometry and back-projection structure) pe
 dual-layer kernels sum over the rays' distinct (front, back) pixel pairs ("rays/pair": how many rays share
 one); a 10 % random sample set (what adaptive solves on) shows the kernels where few rays share one. The
 GL path (dual-layer only) runs on whatever the headless context offers: llvmpipe on the CPU cores here, no
-GPU. Then a 5 × 5-view 840 × 525 frame re-solved from a warm start, frames per second.
+GPU. Then a 5 × 5-view 840 × 525 frame re-solved from a warm start, frames per second (on the GL path also
+solved on the virtual panel's own context and shown from there: :mod:`hwdisplay.gl_show`).
 """
 
 from __future__ import annotations
@@ -26,6 +27,9 @@ import time
 
 import numpy as np
 import scipy.sparse as sp
+from hwdisplay.drivers.panels import VirtualOutput
+from hwdisplay.drivers.prototype import Prototype
+from hwdisplay.drivers.timing import VblankClock
 
 from benchmarks.common import description, machine, table
 from benchmarks.compare import DENSE, DUAL_FULL, DUAL_SAMPLED, STACK_FULL
@@ -33,6 +37,7 @@ from hwdisplay.displays.dual_layer import DualLayerDisplay
 from hwdisplay.displays.gl_kernels import context
 from hwdisplay.displays.multilayer import MultilayerDisplay
 from hwdisplay.displays.pixel_sharing import PixelSharingDisplay
+from hwdisplay.gl_show import PanelSolve
 from hwdisplay.scenes import open_scene
 from hwdisplay.synthesis import SynthesisOptions, synthesize
 
@@ -168,7 +173,21 @@ def frame_rows() -> list[list[object]]:
         solver.run(5)
         frame = seconds(solver.step)
         rows.append([kernels, index.size, 1.0 / frame, 1e3 * frame])
+    rows.append(panel_row(scene, index, target))
     return rows
+
+
+def panel_row(scene, index: np.ndarray, target: np.ndarray) -> list[object]:
+    """The GL path on the virtual panel's own context (:class:`~hwdisplay.gl_show.PanelSolve`): per frame one
+    update from the last frame's layers, then the subframes quantised and copied into the panels' textures on
+    the GPU and drawn, M flips (no read-back; the flip waits for the GL work to finish)."""
+    display = DualLayerDisplay.for_scene(scene, rank=3, kernels="gl")
+    prototype = Prototype.virtual({name: display.layer_shape for name in ("front", "back")})
+    clock = VblankClock(prototype.refresh_hz, realtime=False)
+    with VirtualOutput(prototype, 6, clock, readback=False) as output, PanelSolve(display, output) as solve:
+        solve.show(target, 5)
+        frame = seconds(lambda: solve.show(target))
+    return ["gl on the panels' context, + show", index.size, 1.0 / frame, 1e3 * frame]
 
 
 def synthesis_rows(families) -> list[list[object]]:
