@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from hwdisplay.displays.dual_layer import DualLayerDisplay
 from hwdisplay.displays.gl_kernels import GROUP, ComputeUpdate, dispatch
 from hwdisplay.errors import InputError
 
@@ -94,7 +95,7 @@ class PanelSolve:
     """
 
     def __init__(self, display, output, index: np.ndarray | None = None, weights: np.ndarray | None = None) -> None:
-        if getattr(display, "name", None) != "dual-layer" or display.kernels != "gl":
+        if not isinstance(display, DualLayerDisplay) or display.kernels != "gl":
             raise InputError("solving on the panels' GPU takes a dual-layer display on kernels gl", field="kernels")
         hl, wl = display.layer_shape
         output.prototype.check_layers({name: (hl, wl) for name in LAYERS})
