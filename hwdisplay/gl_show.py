@@ -26,7 +26,7 @@ import numpy as np
 
 from hwdisplay.displays.dual_layer import DualLayerDisplay
 from hwdisplay.displays.gl_kernels import GROUP, ComputeUpdate, dispatch
-from hwdisplay.errors import InputError
+from hwdisplay.errors import DeviceError, InputError
 
 #: The layer of a dual-layer display each panel shows, by panel name.
 LAYERS = {"front": 0, "back": 1}
@@ -106,6 +106,9 @@ class PanelSolve:
         self.surface.current()
         #: The context the solve, the layers and the panels' textures share.
         self.ctx = self.surface.ctx
+        if self.ctx.version_code < 430:
+            raise DeviceError(f"solving on the panels needs OpenGL 4.3 compute shaders, the panels' context gives "
+                              f"{self.ctx.info['GL_VERSION']}", field="kernels")
         self.solver = display.default_solver().set_samples(
             np.arange(display.lattice.size) if index is None else index, None, weights)
         self.frames = 0

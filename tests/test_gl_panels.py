@@ -54,19 +54,24 @@ def reads(monkeypatch):
     return count
 
 
-def test_gpu_solve_and_upload_show_what_the_cpu_path_shows(reads, monkeypatch):
+@pytest.mark.parametrize("share", [1.0, 0.3])
+def test_gpu_solve_and_upload_show_what_the_cpu_path_shows(share, reads, monkeypatch):
     def no_second_context():
         raise AssertionError("the solve made its own GL context")
 
     monkeypatch.setattr(gl_kernels, "context", no_second_context)
     scene = open_scene(SCENE)
-    index = np.arange(scene.lattice.size)
+    index, weights = np.arange(scene.lattice.size), None
+    if share < 1:  # a weighted sample set: pixels it does not touch keep their values through the scatter
+        rng = np.random.default_rng(1)
+        index = np.sort(rng.choice(index.size, int(share * index.size), replace=False))
+        weights = rng.uniform(0.5, 2.0, index.size)
     target = scene.reference(index)
     gpu = DualLayerDisplay.for_scene(scene, rank=RANK, kernels="gl")
     reference = DualLayerDisplay.for_scene(scene, rank=RANK, kernels="numpy")
-    reference.default_solver().set_samples(index, target).run(6)
+    reference.default_solver().set_samples(index, target, weights).run(6)
     with virtual(gpu) as output:
-        with api.solve_on_panels(gpu, output) as solve:
+        with api.solve_on_panels(gpu, output, index, weights) as solve:
             assert solve.ctx is output.gl.ctx and solve._compute is None
             first = solve.show(target, 3)
             second = solve.show(target, 3)  # warm: from the first frame's layers, still on the GPU
