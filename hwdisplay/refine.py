@@ -7,9 +7,10 @@ the current layers through the panel path ``play`` uses, captures them and compa
 that position sees (:func:`hwdisplay.verify.look`); the update is :func:`hwdisplay.camera_loop.camera_in_the_loop`
 over the display's Jacobian along the camera's rays (:meth:`hwdisplay.camera_rays.CameraRays.jacobian`).
 
-ξ in the Jacobian's layout (:data:`STATES`): the dual-layer display's front and back subframes
+ξ in the Jacobian's layout is the display's own
+(:meth:`~hwdisplay.displays.base.DisplayModel.jacobian_state`): the dual-layer display's front and back subframes
 ``(2, pixels, M, channels)`` in ``[0, 1]``; the multilayer display's attenuations ``(N, pixels, channels)`` in
-``[0, -log t_min]``.
+``[0, -log t_min]``; a display without one is refused.
 
 The refined result is a normal result directory (``play``, ``verify``, ``export`` read it): the input's files
 with the layers rewritten (``layers/NAME_MM.png`` and ``.exr``, ``layers/layers.exr``) and its ``result.json``
@@ -21,7 +22,7 @@ open-loop synthesis's (the model does not know what the camera corrected).
 from __future__ import annotations
 
 import shutil
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -34,25 +35,6 @@ from hwdisplay.drivers.cameras.bench import Bench
 from hwdisplay.drivers.prototype import Prototype
 from hwdisplay.errors import InputError
 from hwdisplay.verify import LightFieldTarget, look, open_result
-
-
-def _dual_layer(display) -> tuple[Callable, Callable, tuple[float, float]]:
-    def put(x: np.ndarray) -> None:
-        display.front[:], display.back[:] = x[0], x[1]
-
-    return lambda: np.stack([display.front, display.back]).astype(np.float64), put, (0.0, 1.0)
-
-
-def _multilayer(display) -> tuple[Callable, Callable, tuple[float, float]]:
-    def put(x: np.ndarray) -> None:
-        display.attenuation[:] = x
-
-    top = -float(np.log(display.min_transmittance))
-    return lambda: np.array(display.attenuation, dtype=np.float64), put, (0.0, top)
-
-
-#: Per display name: ``display -> (get, put, bounds)`` of ξ in its Jacobian's layout (the module docstring).
-STATES = {"dual-layer": _dual_layer, "multilayer": _multilayer}
 
 
 def panel_levels(display) -> dict[str, np.ndarray]:
@@ -78,7 +60,7 @@ def run_loop(bench: Bench, result: LightFieldTarget, display, positions: list[Se
     for position in positions:
         _place(bench, position)
         poses.append(find_pose(bench, bench.prototype, square_px))
-    get, put, bounds = STATES[display.name](display)
+    get, put, bounds = display.jacobian_state()
     counter = iter(range(1 << 30))
 
     def measure() -> list[Measured]:
@@ -131,8 +113,9 @@ def refine(result_dir: Path, prototype: Prototype, camera, out: Path, positions:
         raise InputError(f"rounds must be at least 1, got {rounds}", field="rounds")
     result = open_result(result_dir, prototype)
     display = stored_display(result_dir, result.record)
-    if display.name not in STATES:
-        raise InputError(f"{result_dir}: a {display.name} result; refine takes {', '.join(STATES)} results")
+    if display.jacobian_state() is None:
+        raise InputError(f"{result_dir}: a {display.name} result, whose display keeps no parameters refine can "
+                         "update (refine takes a display with jacobian_state)")
     places: list[Sequence[float] | None] = list(positions) if positions else [None]
     with Bench(prototype, camera, virtual=virtual) as bench:
         history, poses = run_loop(bench, result, display, places, rounds, step, square_px)

@@ -232,3 +232,23 @@ def test_the_base_operators_are_what_the_models_compute():
     np.testing.assert_array_equal(scatter, [10.0, 0.0, 101.0, 0.0])
     with pytest.raises(ValueError, match=r"gather: forward's input must have shape \(4,\), got \(3,\)"):
         operators.gather(np.array([2, 0, 2]), 4).forward(np.zeros(3))
+
+
+def test_a_displays_jacobian_state_is_xi_in_the_jacobians_layout(case):
+    """Where a display exposes ξ as one array (what camera-in-the-loop refinement updates), it has the
+    Jacobian's input shape, lies within the bounds it names, and setting it back changes nothing."""
+    state = case.display.jacobian_state()
+    if state is None:
+        return
+    get, put, (low, high) = state
+    xi = get()
+    assert xi.shape == case.display.linearize(case.index).in_shape and xi.dtype == np.float64
+    assert low <= xi.min() and xi.max() <= high
+    before = case.display.forward(case.index)
+    put(xi)
+    np.testing.assert_array_equal(case.display.forward(case.index), before)
+
+
+@pytest.mark.parametrize("name", ["dual-layer", "multilayer"])
+def test_the_light_field_displays_refine_takes_expose_their_jacobian_state(name):
+    assert CASES[name]().display.jacobian_state() is not None

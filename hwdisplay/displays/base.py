@@ -7,6 +7,8 @@ A display is what Eq. 1–2 need and no more:
 - its image formation ``f_ξ`` (:meth:`DisplayModel.forward`, a function of ξ alone), composed from the
   operators of :mod:`hwdisplay.operators` (gather/scatter of layer pixels onto rays, backlight blur, temporal
   filter), and its Jacobian at ξ with the adjoint (:meth:`DisplayModel.linearize`);
+- ξ as the one array the Jacobian takes, to read and to set, where a caller updates ξ by the adjoint itself
+  (camera-in-the-loop refinement, :mod:`hwdisplay.refine`): :meth:`DisplayModel.jacobian_state`;
 - its penalty ρ (:meth:`DisplayModel.penalty`) and the error its PSNR is measured in;
 - the solver it uses by default: the class attribute :attr:`DisplayModel.solver`, a
   :class:`hwdisplay.solvers.base.Solver` subclass, made over the display by
@@ -18,6 +20,7 @@ A display is what Eq. 1–2 need and no more:
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Callable
 from typing import ClassVar
 
 import numpy as np
@@ -80,6 +83,13 @@ class DisplayModel(ABC):
         """Penalty ρ per ray, summed over channels: the squared error ``(l - f_ξ)²`` (Eq. 2)."""
         diff = np.asarray(target, dtype=np.float64) - emitted
         return np.einsum("ij,ij->i", diff, diff)
+
+    def jacobian_state(self) -> tuple[Callable[[], np.ndarray], Callable[[np.ndarray], None],
+                                      tuple[float, float]] | None:
+        """ξ in the layout :meth:`linearize`'s operator takes: ``(get, put, bounds)``, ``get()`` a float64 copy,
+        ``put(x)`` setting ξ from one, ``bounds`` the interval each element keeps; ``None`` (the default) where
+        the display does not expose ξ as one array (:mod:`hwdisplay.refine` refuses its results)."""
+        return None
 
     def default_solver(self) -> Solver:
         """A new :attr:`solver` over this display (without a sample set yet: ``set_samples``)."""

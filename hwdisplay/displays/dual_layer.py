@@ -235,6 +235,13 @@ class DualLayerDisplay(DisplayModel):
         """ξ: the layer subframes (see :meth:`layers`)."""
         return self.layers()
 
+    def jacobian_state(self) -> tuple[Callable[[], np.ndarray], Callable[[np.ndarray], None], tuple[float, float]]:
+        """ξ as :meth:`linearize` takes it: front and back ``(2, pixels, M, channels)`` in ``[0, 1]``."""
+        def put(x: np.ndarray) -> None:
+            self.front[:], self.back[:] = x[0], x[1]
+
+        return lambda: np.stack([self.front, self.back]).astype(np.float64), put, (0.0, 1.0)
+
     def config(self) -> dict[str, object]:
         """The display's configuration, for ``result.json``."""
         return {"rank": self.rank, **self.stack.config(), "regularization": self.regularization,

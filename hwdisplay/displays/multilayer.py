@@ -11,6 +11,8 @@ difference; targets are floored at the minimum transmittance ``t_min`` so the lo
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
 from hwdisplay import operators
@@ -148,6 +150,14 @@ class MultilayerDisplay(DisplayModel):
     def parameters(self) -> dict[str, np.ndarray]:
         """ξ: the layers (see :meth:`layers`)."""
         return self.layers()
+
+    def jacobian_state(self) -> tuple[Callable[[], np.ndarray], Callable[[np.ndarray], None], tuple[float, float]]:
+        """ξ as :meth:`linearize` takes it: the attenuations ``(N, pixels, channels)`` in ``[0, -log t_min]``."""
+        def put(x: np.ndarray) -> None:
+            self.attenuation[:] = x
+
+        top = -float(np.log(self.min_transmittance))
+        return lambda: np.array(self.attenuation, dtype=np.float64), put, (0.0, top)
 
     def config(self) -> dict[str, object]:
         """The display's configuration, for ``result.json``."""
