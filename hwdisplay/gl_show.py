@@ -152,17 +152,19 @@ class PanelSolve:
         is on the solve's context, else through the CPU); returns the slots."""
         rank = self.display.rank
         slots = [bank * rank + m for m in range(rank)]
+        keys = [("panel solve", id(self), self.frames, m) for m in range(rank)]
         for surface in self.output.surfaces:
+            names = [t.renderer.spec.name for t in surface.targets]
+            images = {} if surface is self.surface else {name: self._cpu_subframes(LAYERS[name]) for name in names}
             surface.current()
             for t in surface.targets:
                 renderer, layer = t.renderer, LAYERS[t.renderer.spec.name]
                 for m, slot in enumerate(slots):
-                    key = ("panel solve", id(self), self.frames, m)
                     if surface is self.surface:
                         self._copy(layer, m, renderer, slot)
-                        renderer.resident[slot] = key
+                        renderer.resident[slot] = keys[m]
                     else:
-                        renderer.upload(slot, key, self._cpu_subframe(layer, m))
+                        renderer.upload(slot, keys[m], images[renderer.spec.name][m])
         self.surface.current()
         return slots
 
@@ -176,12 +178,13 @@ class PanelSolve:
         self.ctx.memory_barrier()
         renderer.texture.write(self._levels[m], viewport=(0, 0, slot, w, h, 1))
 
-    def _cpu_subframe(self, layer: int, m: int) -> np.ndarray:
-        """Subframe ``m`` of ``layer`` read back and quantised on the CPU (a panel on another context)."""
+    def _cpu_subframes(self, layer: int) -> np.ndarray:
+        """The M subframes of ``layer`` read back and quantised on the CPU, ``(M, h, w, 3)`` uint16 (for a panel
+        on another context; leaves the solve's context current)."""
         self.surface.current()
         hl, wl = self.display.layer_shape
         whole = np.frombuffer(self._whole[layer].read(), dtype=np.float32).reshape(hl, wl, self.display.rank, -1)
-        image = np.broadcast_to(whole[:, :, m], (hl, wl, 3))  # a grey layer on R, G and B
+        image = np.broadcast_to(np.moveaxis(whole, 2, 0), (self.display.rank, hl, wl, 3))  # grey on R, G and B
         return np.rint(np.clip(image, 0, 1) * 65535).astype(np.uint16)
 
     def show(self, target: np.ndarray, iterations: int = 1) -> list:

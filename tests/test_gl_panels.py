@@ -8,14 +8,17 @@ back between solve and display (every ``moderngl.Buffer.read`` is counted).
 
 from __future__ import annotations
 
+import shutil
+
 import moderngl
 import numpy as np
 import pytest
 from hwdisplay.drivers.loop import play
-from hwdisplay.drivers.panels import VirtualOutput
+from hwdisplay.drivers.panels import LiveOutput, VirtualOutput
 from hwdisplay.drivers.prototype import PanelSpec, Prototype
 from hwdisplay.drivers.sequence import SubframeSequence
 from hwdisplay.drivers.timing import VblankClock
+from test_live_window import xvfb as xvfb  # the module's private Xvfb server (a fixture)
 
 from hwdisplay import api
 from hwdisplay.displays import gl_kernels
@@ -79,7 +82,7 @@ def test_gpu_solve_and_upload_show_what_the_cpu_path_shows(share, reads, monkeyp
             assert reads[0] == 0  # nothing read back between solve and display
             shown = textures(output, gpu.layer_shape)
             solve.read()
-            grey = {name: solve._cpu_subframe(layer, 1) for name, layer in (("front", 0), ("back", 1))}
+            cpu_quantised = {name: solve._cpu_subframes(layer) for name, layer in (("front", 0), ("back", 1))}
         flips = []
         play(output, SubframeSequence.from_transmittance(reference.layers()), 1, flips.append)  # the CPU path
     assert [len(first), len(second)] == [RANK, RANK]
@@ -91,7 +94,7 @@ def test_gpu_solve_and_upload_show_what_the_cpu_path_shows(share, reads, monkeyp
             assert not np.array_equal(shown[name][m], shown[name][RANK + m])  # bank 0: the first frame's
             assert np.abs(shown[name][RANK + m].astype(int) - cpu.get(name, 0, m)).max() <= 16  # GL vs numpy: 1e-4
             assert np.abs(second[m].scanned[name].astype(int) - flips[m].scanned[name]).max() <= 1  # 8 bits
-        np.testing.assert_array_equal(grey[name], solved.get(name, 0, 1))
+        np.testing.assert_array_equal(cpu_quantised[name], solved.layers[name][0])
 
 
 def test_a_grey_layer_is_shown_on_red_green_and_blue(reads):
@@ -119,3 +122,34 @@ def test_refused_without_kernels_gl_or_panels_of_the_layers_size():
     small = Prototype([PanelSpec("front", (8, 8)), PanelSpec("back", (8, 8))])
     with VirtualOutput(small, 2 * RANK) as output, pytest.raises(InputError, match="resolution"):
         PanelSolve(display, output)
+
+
+@pytest.mark.skipif(shutil.which("Xvfb") is None, reason="Xvfb is not installed (scripts/system-packages.sh test)")
+@pytest.mark.parametrize("layout", ["span", "windows"])
+def test_live_windows_show_the_gpu_solve(layout, xvfb, reads, monkeypatch):
+    """On live GLFW windows (Xvfb, Mesa GLX): one context for both panels (``span``) solves and copies on the
+    GPU; with a context per panel (``windows``) the panel on the other context gets its layer through the CPU."""
+    monkeypatch.setenv("DISPLAY", xvfb)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    scene = open_scene(SCENE)
+    index = np.arange(scene.lattice.size)
+    display = DualLayerDisplay.for_scene(scene, rank=RANK, kernels="gl")
+    hl, wl = display.layer_shape
+    panels = [PanelSpec(name, (wl, hl), fullscreen=False, window_position=(40 + 100 * i, 40))
+              for i, name in enumerate(("front", "back"))]
+    with LiveOutput(Prototype(panels, layout=layout), 2 * RANK) as output:
+        with PanelSolve(display, output) as solve:
+            assert len(solve.show(scene.reference(index), 2)) == RANK
+            assert solve.ctx is output.surfaces[0].ctx
+            assert reads[0] == (0 if layout == "span" else 1)  # windows: the back layer read once for its context
+            shown = {}
+            for surface in output.surfaces:
+                surface.current()
+                for t in surface.targets:
+                    data = np.frombuffer(t.renderer.texture.read(), dtype=np.uint16)
+                    shown[t.renderer.spec.name] = data.reshape(2 * RANK, hl, wl, 3)
+            solve.read()
+    solved = SubframeSequence.from_transmittance(display.layers())
+    for name in ("front", "back"):
+        for m in range(RANK):
+            np.testing.assert_array_equal(shown[name][m], solved.get(name, 0, m), err_msg=f"{layout} {name} {m}")
