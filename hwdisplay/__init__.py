@@ -19,6 +19,7 @@ __version__ = "0.1.0"
 #: Where each name of the API lives.
 _SOURCES = {"open_scene": "hwdisplay.api", "scene_from_array": "hwdisplay.api", "make_display": "hwdisplay.api",
             "read_result": "hwdisplay.api", "play_virtual": "hwdisplay.api", "StoredResult": "hwdisplay.api",
+            "solve_on_panels": "hwdisplay.api",
             "synthesize": "hwdisplay.synthesis", "SynthesisOptions": "hwdisplay.synthesis",
             "SynthesisResult": "hwdisplay.synthesis", "write_result": "hwdisplay.io.results",
             "InputError": "hwdisplay.errors", "DeviceError": "hwdisplay.errors"}
