@@ -6,7 +6,9 @@ unless a caller hands in the context its panels already use. It is the numba ker
 (:func:`hwdisplay.displays.kernels.dual_layer_step`): one invocation per touched pixel of the layer being
 updated sums over that pixel's ray pairs (:class:`~hwdisplay.solvers.multiplicative.RayPairs`), a gather that
 needs no atomics, and writes the pixel's new value. Both layers' touched pixels stay in GPU buffers across
-the iterations of an update and are read back once at its end. The arithmetic is float32.
+the iterations of an update and are read back once at its end (:meth:`ComputeUpdate.run`), or stay there
+from one solve to the next (:meth:`ComputeUpdate.bind`, :meth:`ComputeUpdate.iterate`: the solve on the
+panels' own context, :mod:`hwdisplay.gl_show`). The arithmetic is float32.
 """
 
 from __future__ import annotations
