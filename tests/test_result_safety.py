@@ -271,9 +271,15 @@ def test_the_command_line_says_which_result_an_interrupt_left(tmp_path, capsys, 
     assert sorted(p.name for p in tmp_path.iterdir()) == ["res"]
 
 
-STOPPED = """import sys
+# SIGINT as a terminal's Ctrl-C reaches a foreground command: a process started with SIGINT ignored (a job that a
+# non-interactive shell put in the background, as a CI script may run this suite) passes that on to its children,
+# and Python, like hwdisplay, keeps an inherited SIG_IGN
+STOPPED = """import signal
+import sys
 from hwdisplay.cli import main
 from hwdisplay.io import outdir
+
+signal.signal(signal.SIGINT, signal.default_int_handler)
 
 def wait(step):
     if step == sys.argv[1]:
@@ -298,7 +304,7 @@ def test_a_real_signal_while_the_result_is_written(tmp_path, step, signum, outco
     assert f"{step}\n" in iter(run.stdout.readline, "")  # past what synth prints before it
     os.kill(run.pid, signum)
     _, err = run.communicate("go on\n", timeout=60)
-    assert run.returncode == 130
+    assert run.returncode == 130, err
     assert re.fullmatch(rf"hwdisplay synth: interrupted after \d+\.\d s; {re.escape(outcome.format(out))}\n", err)
     assert json.loads((out / "result.json").read_text())["method"] == method
     assert sorted(p.name for p in tmp_path.iterdir()) == ["res"]
