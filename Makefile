@@ -27,7 +27,7 @@ $(TEST_STAMP): $(STAMP)
 
 test: $(TEST_STAMP)
 	$(VENV)/bin/ruff check .
-	$(VENV)/bin/python -m pytest -n auto
+	$(VENV)/bin/python -m pytest -n auto --dist worksteal
 
 bench: $(STAMP)
 	$(VENV)/bin/python -m benchmarks
