@@ -16,6 +16,7 @@ from hwdisplay.geometry import Viewing, prototype_geometry, view_slope
 from hwdisplay.io.images import read_png_levels, write_exr
 from hwdisplay.scenes import open_scene
 from hwdisplay.scenes.fitted import fit_scene, fitted_spec
+from hwdisplay.scenes.lightfield import load_quilt
 
 ROOT = Path(__file__).resolve().parents[1]
 PANEL = """
@@ -165,6 +166,37 @@ def test_a_light_field_from_files_is_resampled_to_the_panels(tmp_path):
         assert main(["synth", "--scene", spec, "--out", str(out), "--prototype", str(prototype_file(tmp_path)),
                      *QUICK]) == 0
     assert json.loads((out / "result.json").read_text())["display_config"]["layer_shape"] == [30, 40]
+
+
+def test_a_resampled_light_field_reopens_at_the_prototype_resolution(tmp_path, capsys):
+    """result.json's scene names the resample (height, width), so that export and play --observe reopen the
+    target at the panels' resolution, not the files'."""
+    rng = np.random.default_rng(1)
+    views = rng.random((5, 5, 39, 54, 3)).astype(np.float32)  # 54x39: the 36x26 target's aspect ratio
+    (tmp_path / "lf").mkdir()
+    for y in range(5):
+        for x in range(5):
+            write_exr(tmp_path / "lf" / f"view_{y}_{x}.exr", views[y, x])
+    spec, proto, out = str(tmp_path / "lf" / "view_{y}_{x}.exr"), prototype_file(tmp_path), tmp_path / "files"
+    assert main(["synth", "--scene", spec, "--out", str(out), "--prototype", str(proto), *QUICK]) == 0
+    geometry = prototype_geometry(load_prototype(proto), (5, 5))
+    h, w = geometry.target
+    record = json.loads((out / "result.json").read_text())
+    assert record["scene"] == f"{spec}?height={h}&width={w}"
+    reopened = open_scene(record["scene"])
+    assert (reopened.lattice.height, reopened.lattice.width) == (h, w)
+    expected = cv2.resize(views[2, 4], (w, h), interpolation=cv2.INTER_AREA)
+    np.testing.assert_allclose(reopened.views[2, 4], expected, atol=1e-6)
+    quilt = tmp_path / "target.exr"
+    assert main(["export", str(out), "--quilt", "--source", "target", "--out", str(quilt)]) == 0
+    assert load_quilt(next(tmp_path.glob("target_qs*.exr"))).views.shape[2:4] == (h, w)
+    assert main(["play", str(out), "--prototype", str(proto), "--virtual", "--observe", "--frames", "1", "--clock",
+                 "simulated", "--timing", str(tmp_path / "t.json")]) == 0
+    assert np.shape(json.loads((out / "observer.json").read_text())["view_psnr_db"]) == (5, 5)
+    with pytest.raises(InputError, match="option height=20 and prototype"):  # a resample the prototype does not give
+        fit_scene(open_scene(f"{spec}?height=20&width={w}"), geometry)
+    with pytest.raises(InputError, match="both options height and width"):
+        open_scene(f"{spec}?height=20")
 
 
 def test_a_rendered_scene_is_framed_for_the_viewer(tmp_path):

@@ -120,7 +120,8 @@ def open_frames(args: argparse.Namespace) -> tuple[list, object]:
         return open_sequence(args.scene), geometry
     frames = open_sequence(args.scene)
     geometry = _geometry(args, prototype, (frames[0].lattice.views_y, frames[0].lattice.views_x))
-    return [FrameScene(fitted.fit_scene(f.base, geometry), 0, f.name) for f in frames], geometry
+    fits = [fitted.fit_scene(f.base, geometry) for f in frames]  # a resampled one is named so that it reopens so
+    return [FrameScene(b, 0, f.name if b is f.base else b.name) for f, b in zip(frames, fits, strict=True)], geometry
 
 
 def check_display(display, geometry) -> None:

@@ -2,7 +2,8 @@
 
 A specification is ``builtin:NAME[?key=value&…]`` for a procedural scene, ``builtin:cornell`` or a Mitsuba 3
 scene file ``PATH.xml`` for a physically based one (:mod:`hwdisplay.scenes.rendered`), or a path (with optional
-``?key=value`` options) for a light field on disk.
+``?key=value`` options) for a light field on disk (``height`` and ``width`` resample its views:
+:func:`hwdisplay.scenes.fitted.open_resampled`).
 """
 
 from __future__ import annotations
@@ -40,9 +41,9 @@ def open_scene(spec: str) -> Scene:
         return open_rendered(path, options, spec)
     if path.startswith("builtin:"):
         return open_builtin(path[len("builtin:"):], options, spec)
-    from hwdisplay.scenes.lightfield import open_lightfield
+    from hwdisplay.scenes.fitted import open_resampled
 
-    scene = open_lightfield(path, options)
+    scene = open_resampled(path, options, spec)  # height and width: resampled (synth --prototype names it so)
     if query:  # named with its options, so that result.json's scene reopens these views (export, play --observe)
         scene.name = spec
     return scene

@@ -9,7 +9,10 @@
   display plane framed as the viewer sees the target: ``fov = 2 atan(W_t p / 2 D)``.
 * A light field from files is taken to span the cone (its views are the geometry's views, whatever its
   camera spacing) and each view is resampled to the target resolution with OpenCV's area resampling
-  (``cv2.resize``, ``INTER_AREA``); the disparities its files give scale with the width.
+  (``cv2.resize``, ``INTER_AREA``); the disparities its files give scale with the width. The resampled scene is
+  named with the options ``height`` and ``width`` (``PATH?height=H&width=W``), which :func:`hwdisplay.scenes.
+  open_scene` takes for a light field from files (:func:`open_resampled`): ``result.json``'s ``scene`` then
+  reopens it at the resolution it was solved at (``play --observe``, ``export``, ``verify``).
 
 An option that fixes what the prototype fixes (``height``, ``width``, ``fov``, ``view_slope``, ``baseline``)
 and disagrees with it is refused, naming both.
@@ -120,27 +123,33 @@ def resample_views(views: np.ndarray, height: int, width: int) -> np.ndarray:
     return out
 
 
-def fit_scene(scene: Scene, geometry) -> Scene:
-    """``scene`` (a light field from files) at the resolution of ``geometry``: resampled where it differs.
+#: The options of a light field from files that resample its views (:func:`open_resampled`).
+RESAMPLE_OPTIONS = ("height", "width")
+
+
+def resampled(scene: Scene, height: int, width: int, name: str, warn: bool = False) -> Scene:
+    """``scene`` (a light field from files) resampled to ``height × width`` and named ``name``.
+
+    The disparities its files give scale with the width; the metadata records the resample. ``warn``: a
+    ``FieldWarning`` where the resample changes the aspect ratio (by over 1 %).
 
     Raises
     ------
     InputError
-        A scene of another resolution that is not held as views in memory (nothing to resample).
+        A scene that is not held as views in memory (nothing to resample), or one too large for the budget.
     """
     from hwdisplay.memory import check_allocation
     from hwdisplay.scenes.lightfield import LightFieldScene
 
     lat = scene.lattice
-    height, width = geometry.target
     if (lat.height, lat.width) == (height, width):
         return scene
     if not isinstance(scene, LightFieldScene):
         raise InputError(f"scene {scene.name}: {lat.width}x{lat.height} pixels, and {_WHAT} needs "
                          f"{width}x{height}: only light fields from files are resampled", field=("scene", "prototype"))
-    if not math.isclose(lat.width / lat.height, width / height, rel_tol=0.01):
+    if warn and not math.isclose(lat.width / lat.height, width / height, rel_tol=0.01):
         warnings.warn(FieldWarning(f"scene {scene.name}: {lat.width}x{lat.height} resampled to {width}x{height} for "
-                                   "the prototype's panels changes its aspect ratio", field="scene"), stacklevel=2)
+                                   "the prototype's panels changes its aspect ratio", field="scene"), stacklevel=3)
     check_allocation(f"scene {scene.name} resampled to {width}x{height}",
                      lat.views * height * width * lat.channels * 4, field="scene")
     factor = width / lat.width
@@ -148,4 +157,45 @@ def fit_scene(scene: Scene, geometry) -> Scene:
     disparity = None if found is None else (found[0] * factor, found[1] * factor)
     metadata = {**scene.metadata, "resampled": {"from": [lat.width, lat.height], "to": [width, height],
                                                 "interpolation": "cv2.INTER_AREA"}}
-    return LightFieldScene(resample_views(scene.views, height, width), scene.name, metadata, disparity)
+    return LightFieldScene(resample_views(scene.views, height, width), name, metadata, disparity)
+
+
+def open_resampled(path: str, options: dict[str, str], spec: str) -> Scene:
+    """The light field from files ``path`` opened with ``options``, resampled to the ``height`` and ``width``
+    among them where given (both, positive integers): what :func:`fit_scene` names its scene with.
+
+    Raises
+    ------
+    InputError
+        Only one of ``height`` and ``width``, or a value that is not a positive integer (and what
+        :func:`hwdisplay.scenes.lightfield.open_lightfield` raises).
+    """
+    from hwdisplay.scenes.lightfield import _positive_int, open_lightfield
+
+    size = {key: options.pop(key) for key in RESAMPLE_OPTIONS if key in options}
+    scene = open_lightfield(path, options)
+    if not size:
+        return scene
+    if len(size) < len(RESAMPLE_OPTIONS):
+        raise InputError(f"scene {spec}: a light field from files is resampled with both options height and width",
+                         field="scene")
+    height, width = (_positive_int(size[key], f"scene {spec}: option {key}") for key in RESAMPLE_OPTIONS)
+    return resampled(scene, height, width, scene.name)
+
+
+def fit_scene(scene: Scene, geometry) -> Scene:
+    """``scene`` (a light field from files) at the resolution of ``geometry``: resampled where it differs, and
+    named ``PATH?…&height=H&width=W`` so that its name reopens it so (:func:`open_resampled`).
+
+    Raises
+    ------
+    InputError
+        A scene of another resolution that is not held as views in memory (nothing to resample), or options
+        ``height``/``width`` in its specification that disagree with the prototype's.
+    """
+    height, width = geometry.target
+    path, options = _split(scene.name)
+    exact = lambda a, b: a == b  # noqa: E731
+    _fix(options, "height", height, scene.name, exact)
+    _fix(options, "width", width, scene.name, exact)
+    return resampled(scene, height, width, f"{path}?{urlencode(options)}", warn=True)
