@@ -604,34 +604,70 @@ def tampered_cases(c: Cases, lf: Path, hdr: Path) -> None:
 
 
 # -- the runner, in its own process ---------------------------------------------------------------------------
-def listing(root: str, found: dict | None = None) -> dict[str, tuple | None]:
-    """Every file under ``root`` with its size and modification time, and every folder (``None``: a lock file
-    made and removed beside ``--out`` changes its folder's time, not what it holds)."""
+def listing(root: str, found: dict | None = None, recursive: bool = True) -> dict[str, tuple | None]:
+    """Every file under ``root`` (directly in it where not ``recursive``) with its size and modification time,
+    and every folder (``None``: a lock file made and removed beside ``--out`` changes its folder's time, not
+    what it holds)."""
     found = {} if found is None else found
     with os.scandir(root) as entries:
         for entry in entries:
             if entry.is_dir(follow_symlinks=False):
                 found[entry.path] = None
-                listing(entry.path, found)
+                if recursive:
+                    listing(entry.path, found)
             else:
                 status = entry.stat(follow_symlinks=False)
                 found[entry.path] = (status.st_size, status.st_mtime_ns)
     return found
 
 
+def case_scope(argv: list[str], root: str) -> list[tuple[str, bool]]:
+    """The folders under ``root`` that a case's command line names, as (folder, recursive): a folder named
+    whole, and the folder holding each path named (a file, a pattern, an ``--out`` yet to be made) with what
+    lies directly in it (files written beside an input or a lock file beside ``--out``)."""
+    scope = set()
+    for token in argv:
+        for text in (token, token.partition("=")[2]):
+            path = text.partition("?")[0]
+            if not path.startswith(root + os.sep):
+                continue
+            if os.path.isdir(path) and not os.path.islink(path):
+                scope.add((path, True))
+            parent = os.path.dirname(path)
+            while not os.path.isdir(parent):
+                parent = os.path.dirname(parent)
+            scope.add((parent, False))
+    return sorted(scope)
+
+
+def scope_listing(scope: list[tuple[str, bool]]) -> dict[str, tuple | None]:
+    found: dict[str, tuple | None] = {}
+    for folder, recursive in scope:
+        listing(folder, found, recursive)
+    return found
+
+
 def run_cases(cases_file: str, results_file: str, root: str) -> None:
     """Run every case of ``cases_file`` through ``hwdisplay.cli.main`` in this process, under an address-space
-    limit; write per case the exit status, what reached file descriptors 1 and 2, and what changed under
-    ``root``."""
+    limit; write per case the exit status, what reached file descriptors 1 and 2, and what changed in the
+    folders its command line names (:func:`case_scope`), and, after all cases, what changed anywhere under
+    ``root`` that no case's folders showed.
+
+    The cases share one argument parser (``main`` builds the same one for every case; argparse keeps no state
+    between parses), and the tree under ``root`` is listed whole only before the first case and after the last.
+    """
     import resource
     import tempfile
 
     resource.setrlimit(resource.RLIMIT_AS, (ADDRESS_SPACE, ADDRESS_SPACE))
-    from hwdisplay.cli import main as hwdisplay
+    from hwdisplay import cli
 
-    results, after = [], listing(root)
+    parser = cli.build_parser()
+    cli.build_parser = lambda: parser
+    results, first, seen = [], listing(root), set()
     for case in json.loads(Path(cases_file).read_text()):
-        before = after
+        scope = case_scope(case["argv"], root)
+        before = scope_listing(scope)
         saved = [os.dup(1), os.dup(2)]
         with tempfile.TemporaryFile() as err, tempfile.TemporaryFile() as out:
             sys.stdout.flush()
@@ -639,7 +675,7 @@ def run_cases(cases_file: str, results_file: str, root: str) -> None:
             os.dup2(out.fileno(), 1)
             os.dup2(err.fileno(), 2)
             try:
-                code = hwdisplay(case["argv"])
+                code = cli.main(case["argv"])
             except SystemExit as exit_:
                 code = exit_.code
             except BaseException as error:  # noqa: BLE001 - reported per case (MemoryError among them)
@@ -653,11 +689,15 @@ def run_cases(cases_file: str, results_file: str, root: str) -> None:
             err.seek(0)
             out.seek(0)
             text, printed = err.read().decode(errors="replace"), out.read().decode(errors="replace")
-        after = listing(root)
-        changed = sorted(os.path.relpath(k, root) for k in before.keys() | after.keys()
-                         if before.get(k) != after.get(k))
-        results.append({**case, "code": code, "stderr": text, "stdout": printed, "changed": changed})
-    Path(results_file).write_text(json.dumps(results))
+        after = scope_listing(scope)
+        changed = sorted(k for k in before.keys() | after.keys() if before.get(k) != after.get(k))
+        seen.update(changed)
+        results.append({**case, "code": code, "stderr": text, "stdout": printed,
+                        "changed": [os.path.relpath(k, root) for k in changed]})
+    last = listing(root)
+    unseen = sorted(os.path.relpath(k, root) for k in first.keys() | last.keys()
+                    if first.get(k) != last.get(k) and k not in seen)
+    Path(results_file).write_text(json.dumps({"cases": results, "changed_elsewhere": unseen}))
 
 
 def test_generated_malformed_inputs_are_each_one_line(tmp_path_factory, lf_result, hdr_result):
@@ -678,8 +718,10 @@ def test_generated_malformed_inputs_are_each_one_line(tmp_path_factory, lf_resul
     done = subprocess.run([sys.executable, "-c", script, str(root / "cases.json"), str(root / "results.json"),
                            str(root / "inputs")], env=env, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-3000:]
+    results = json.loads((root / "results.json").read_text())
+    assert results["changed_elsewhere"] == [], "changed by some case, outside the folders it names"
     failures = []
-    for r in json.loads((root / "results.json").read_text()):
+    for r in results["cases"]:
         lines = r["stderr"].splitlines()
         if r["code"] != 2 or len(lines) != 1 or not re.match(ERROR_LINE, lines[0]) or r["stdout"] or r["changed"]:
             failures.append(f"{r['id']}: exit {r['code']}, stderr {r['stderr'][-400:]!r}, stdout "
