@@ -252,6 +252,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser = build_parser()  # loads the displays' modules (scipy): a Ctrl-C may come meanwhile
         args = parser.parse_args(join_negative_values(parser, sys.argv[1:] if argv is None else argv))
         args.command_line = ["hwdisplay", *(sys.argv[1:] if argv is None else argv)]  # recorded in result.json
+        sub = _subcommand(parser, args)
+        args.in_options = lambda error: in_options(error, sub)  # what a command prints naming fields, in options
     except KeyboardInterrupt:
         print("hwdisplay: interrupted while starting; nothing was written", file=sys.stderr)
         return 130

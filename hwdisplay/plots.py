@@ -95,7 +95,7 @@ def convergence_plot(path: str | Path | None, runs: Sequence[tuple[str, Sequence
     if ax_rays.lines:
         ax_rays.legend(fontsize=7, loc="lower right")
     else:  # neither evaluated nor estimated (no validation rays)
-        ax_rays.text(0.5, 0.5, "no PSNR recorded: run with --evaluate or validation rays", ha="center",
+        ax_rays.text(0.5, 0.5, "no PSNR recorded: run with evaluate or validation_rays", ha="center",
                      transform=ax_rays.transAxes)
     if title:
         fig.suptitle(title)

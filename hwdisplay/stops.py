@@ -24,10 +24,12 @@ FULL_TOLERANCE = 1.5e-3
 #: :data:`MIN_RISE_DB` (with the default batch, what rendering 3 % more of the rays still buys).
 PATIENCE = 3
 MIN_RISE_DB = 0.1
-#: Why a run stopped (``stop_reason``) that is not reaching ``--target-psnr``, in words for the summary line.
+#: Why a run stopped (``stop_reason``) that is not reaching ``target_psnr``, in words for the summary line.
 STOP_WORDS = {"ray-budget": "the ray budget was spent", "sample-budget": "the sample budget was reached",
-              "time-budget": "the time budget ran out", "max-iterations": "--max-iterations ran out",
+              "time-budget": "the time budget ran out", "max-iterations": "max_iterations ran out",
               "converged": "it stopped improving", "closed-form": "the method has no iterations to run"}
+#: The fields (:class:`~hwdisplay.errors.FieldsNamed`) that the words of :data:`STOP_WORDS` name, by reason.
+STOP_FIELDS = {"max-iterations": ("max_iterations",)}
 #: The methods that render every ray and so take no ray or sample budget.
 EVERY_RAY = ("full", "greedy")
 
@@ -58,7 +60,7 @@ def converged(options: SynthesisOptions, objective: list[float], errors: list[np
     ray: the set is fixed, so what the estimate gained is measured against the noise of the gain itself),
     or the estimate rose by less than :data:`MIN_RISE_DB`. A budget or a target is the user's own rule and
     replaces this one; a run with no validation rays (or measured exactly, on the whole target) has only
-    ``--max-iterations``.
+    ``max_iterations``.
     """
     if options.method == "full":
         return "converged" if len(objective) >= 2 and objective[-2] - objective[-1] < options.tolerance * abs(

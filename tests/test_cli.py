@@ -322,6 +322,11 @@ def test_the_library_names_fields_and_the_command_line_writes_their_options():
     assert written(DeviceError("no display (use virtual for the panel)", field="virtual"), "play") == \
         "no display (use --virtual for the panel)"
     assert written(InputError("seed must be >= 0", field="seed"), "monitors") == "seed must be >= 0"  # no --seed
+    from hwdisplay.errors import FieldsNamed
+    from hwdisplay.stops import STOP_FIELDS, STOP_WORDS
+
+    stopped = FieldsNamed(STOP_WORDS["max-iterations"], field=STOP_FIELDS["max-iterations"])  # synth's summary line
+    assert str(stopped) == "max_iterations ran out" and written(stopped, "synth") == "--max-iterations ran out"
     again = pickle.loads(pickle.dumps(InputError("layers must be 2-8", field="layers")))
     assert isinstance(again, InputError) and again.fields == ("layers",)
 
@@ -337,7 +342,8 @@ def _subparser(parser, names):
 def test_the_library_names_no_command_line_options_in_its_errors():
     """Outside the command line (hwdisplay/cli.py, hwdisplay/commands/) an error names fields, never an option:
     no InputError, DeviceError, FieldWarning or memory-budget check of hwdisplay/ or drivers/ says one of the
-    ``hwdisplay`` options (another program's, as in ``ray start --head``, aside)."""
+    ``hwdisplay`` options (another program's, as in ``ray start --head``, aside); nor do the stop reasons'
+    words (hwdisplay/stops.py) or a plot's labels (hwdisplay/plots.py, and what a ``*_plot`` call is given)."""
     import argparse
     import ast
     import re
@@ -360,14 +366,23 @@ def test_the_library_names_no_command_line_options_in_its_errors():
         relative = path.relative_to(root).as_posix()
         if relative == "hwdisplay/cli.py" or relative.startswith("hwdisplay/commands/"):
             continue
-        for node in ast.walk(ast.parse(path.read_text())):
+        words = relative in ("hwdisplay/stops.py", "hwdisplay/plots.py")  # every string but the docstrings
+        tree = ast.parse(path.read_text())
+        docstrings = {id(n.value) for n in ast.walk(tree) if isinstance(n, ast.Expr)}
+        for node in ast.walk(tree):
             name = getattr(node, "func", None)
             name = getattr(name, "id", getattr(name, "attr", None))
-            if not (isinstance(node, ast.Call) and node.args and name in ("InputError", "DeviceError", "FieldWarning",
-                                                                           "check_allocation")):
+            if words and isinstance(node, ast.Constant) and isinstance(node.value, str) and id(node) not in docstrings:
+                said = [node]
+            elif isinstance(node, ast.Call) and str(name).endswith("_plot"):
+                said = [*node.args, *(k.value for k in node.keywords)]
+            elif isinstance(node, ast.Call) and node.args and name in ("InputError", "DeviceError", "FieldWarning",
+                                                                        "check_allocation"):
+                said = node.args[:1]
+            else:
                 continue
-            text = "".join(n.value for n in ast.walk(node.args[0]) if isinstance(n, ast.Constant)
-                           and isinstance(n.value, str))
+            text = " ".join(n.value for arg in said for n in ast.walk(arg) if isinstance(n, ast.Constant)
+                            and isinstance(n.value, str))
             if ours.intersection(option.findall(text)):
                 found.append(f"{relative}:{node.lineno}")
     assert found == [], found

@@ -43,7 +43,7 @@ def test_convergence_has_the_standard_error_band_and_the_reference_lines(tmp_pat
 def test_convergence_without_any_psnr_says_so(tmp_path):
     history = [{"rays_rendered": 10, "elapsed_s": 0.1, "psnr_db": None, "psnr_estimate_db": None}]
     fig = convergence_plot(None, [("full", history)], 100)
-    assert [t.get_text() for t in fig.axes[0].texts] == ["no PSNR recorded: run with --evaluate or validation rays"]
+    assert [t.get_text() for t in fig.axes[0].texts] == ["no PSNR recorded: run with evaluate or validation_rays"]
 
 
 def test_density_counts_on_a_log_scale_over_the_grey_target(tmp_path):

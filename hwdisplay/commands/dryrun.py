@@ -65,7 +65,7 @@ def run(args: argparse.Namespace) -> int:
         report.timing.write(work / "timing.json")
     s = result.summary()
     print(f"{s['method']}: {100 * s['rays_rendered_fraction']:.2f}% of {s['rays_total']} rays rendered, "
-          f"{s['iterations']} iterations, {s['wall_s']:.1f} s ({result.stop_text()}) -> {args.out}")
+          f"{s['iterations']} iterations, {s['wall_s']:.1f} s ({runs.stop_text(args, result)}) -> {args.out}")
     runs.print_playback(report, quality, numpy_psnr)
     print(f"report: {args.out}/observer.json, {args.out}/view_psnr.png, {args.out}/timing.json")
     return 0

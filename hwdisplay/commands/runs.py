@@ -104,6 +104,18 @@ def open_still(args: argparse.Namespace, method: str):
     return scene
 
 
+def stop_text(args: argparse.Namespace, result) -> str:
+    """Why ``result`` (a :class:`~hwdisplay.synthesis.SynthesisResult`) stopped, for the summary line, each
+    field its words name (:data:`hwdisplay.stops.STOP_FIELDS`) written as the option that sets it
+    (``args.in_options``, set by :func:`hwdisplay.cli.main`; as fields without it)."""
+    from hwdisplay.errors import FieldsNamed
+    from hwdisplay.stops import STOP_FIELDS
+
+    text = result.stop_text()
+    fields = STOP_FIELDS.get(result.stop_reason, ()) if result.target_reached is False else ()
+    return getattr(args, "in_options", str)(FieldsNamed(text, field=fields))
+
+
 def print_playback(report, quality, numpy_psnr: float | None) -> None:
     """A virtual playback's lines: the timing record's summary, and the observer's PSNRs where it watched."""
     print(f"virtual panel ({report.backend}): {report.timing.text()}")

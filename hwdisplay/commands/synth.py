@@ -53,5 +53,5 @@ def run(args: argparse.Namespace) -> int:
     print(f"{s['method']}: PSNR {psnr} ({estimate}), "
           f"{100 * s['rays_rendered_fraction']:.2f}% of {s['rays_total']} rays rendered, "
           f"{s['rays_used']} used, {s['iterations']} iterations, {s['wall_s']:.1f} s "
-          f"({result.stop_text()}) -> {args.out}")
+          f"({runs.stop_text(args, result)}) -> {args.out}")
     return 0

@@ -159,7 +159,7 @@ def write_result(result: SynthesisResult, out: str | Path, print_dpi: float = 60
         summary = result.summary()
         convergence_plot(work / "convergence.png", [(result.options.method, summary["history"])],
                          lat.size, f"{display.name} on {result.scene.name}",
-                         {"target (--target-psnr)": result.options.target_psnr})
+                         {"target (target_psnr)": result.options.target_psnr})
         write_record(work, "light-field", summary, command_line)
     return out
 
