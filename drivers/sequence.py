@@ -9,6 +9,7 @@ import numpy as np
 
 from hwdisplay.errors import InputError
 from hwdisplay.io.images import read_png_levels
+from hwdisplay.io.numbered import numbered
 from hwdisplay.io.record import check_kind, read_record, record_kind
 from hwdisplay.io.schema import check_animation_record, check_layer_files, check_light_field_record
 
@@ -108,9 +109,8 @@ def read_result_layers(result_dir: str | Path, memory_limit: int = MEMORY_LIMIT)
 
 
 def _read_animation(result_dir: Path, memory_limit: int) -> SubframeSequence:
-    frames = sorted(p for p in (result_dir / "frames").iterdir() if p.is_dir())
-    if not frames:
-        raise InputError(f"{result_dir}/frames: no frame result directories")
+    frames = numbered((p for p in (result_dir / "frames").iterdir() if p.is_dir()), lambda p: p.name,
+                      f"{result_dir}/frames", "frame result directories")  # by number: 1000 after 999
     first = read_result_layers(frames[0])
     total = len(frames) * sum(a.nbytes for a in first.layers.values())
     storage = tempfile.TemporaryDirectory(prefix="hwdisplay-frames-") if total > memory_limit else None

@@ -1,4 +1,5 @@
-"""Numbered frames on disk: files or folders whose names end in their frame number, in order."""
+"""Numbered frames on disk: files or folders whose names end in their frame number, in order (by number, not
+as strings: ``frame_2`` before ``frame_10``)."""
 
 from __future__ import annotations
 
@@ -7,6 +8,11 @@ from collections.abc import Callable, Iterable
 from pathlib import Path
 
 from hwdisplay.errors import InputError
+
+
+def natural_key(name: str) -> tuple[tuple[int, int | str], ...]:
+    """A sort key of ``name`` that orders its runs of digits by number: ``frame_2`` before ``frame_10``."""
+    return tuple((0, int(part)) if part.isdigit() else (1, part) for part in re.split(r"(\d+)", name) if part)
 
 
 def numbered(entries: Iterable[Path], key: Callable[[Path], str], where: str, what: str) -> list[Path]:

@@ -27,6 +27,7 @@ from pathlib import Path
 
 from hwdisplay import registry
 from hwdisplay.errors import InputError
+from hwdisplay.io.numbered import natural_key
 
 _LATTICE_KEYS = ("frames", "views_y", "views_x", "height", "width", "channels")
 
@@ -202,7 +203,7 @@ def check_animation_record(record: dict, path: Path) -> int:
     held = {p.name for p in folder.iterdir() if p.is_dir()} if folder.is_dir() else set()
     if len(held) != frames:  # before a set of `frames` names is made: a tampered count may be huge
         raise InputError(f"{path}: frames is {frames}, but {folder} holds {len(held)} frame folder(s)")
-    stray = sorted(held - {f"{n:03d}" for n in range(frames)})
+    stray = sorted(held - {f"{n:03d}" for n in range(frames)}, key=natural_key)
     if stray:
         raise InputError(f"{path}: frames is {frames}, but {folder} holds {', '.join(stray[:3])}, not only the "
                          f"frame folders 000 to {frames - 1:03d}")
