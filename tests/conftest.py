@@ -11,3 +11,47 @@ import os
 
 for _name in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_name, "1")
+
+
+# -- the numba kernels compiled once, before any test, where xdist runs the suite ------------------------------
+import subprocess  # noqa: E402 - after the thread settings, which the warm-up processes inherit
+import sys  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import pytest  # noqa: E402
+
+_warming: list[subprocess.Popen] = []
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """In the xdist controller, start compiling the kernels into their cache (``tests/warm_kernels.py``, in
+    parallel with the workers' start and collection): otherwise, in a fresh clone, every worker compiles them."""
+    if hasattr(config, "workerinput") or config.getoption("dist", "no") == "no":
+        return
+    from warm_kernels import PARTS
+
+    script = str(Path(__file__).with_name("warm_kernels.py"))
+    _warming.extend(subprocess.Popen([sys.executable, script, str(part)], stdout=subprocess.DEVNULL,
+                                     stderr=subprocess.PIPE) for part in range(PARTS))
+
+
+def _warmed(config: pytest.Config) -> None:
+    """Wait for the warm-up processes (once); a part that failed is one line in the report, and its kernels
+    compile in the workers as before."""
+    while _warming:
+        process = _warming.pop()
+        _, err = process.communicate()
+        if process.returncode:
+            last = (err.decode(errors="replace").strip().splitlines() or ["?"])[-1]
+            config.get_terminal_writer().line(f"tests/warm_kernels.py {process.args[-1]} exited "
+                                              f"{process.returncode}: {last}", yellow=True)
+
+
+@pytest.hookimpl(optionalhook=True)
+def pytest_xdist_node_collection_finished(node, ids) -> None:
+    """No test is scheduled before the kernels are in their cache."""
+    _warmed(node.config)
+
+
+def pytest_unconfigure(config: pytest.Config) -> None:
+    _warmed(config)
