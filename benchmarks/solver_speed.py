@@ -13,15 +13,17 @@ RGB float64 otherwise), in the lattice's order; "gathers" is an update's time in
 the design's arrays (the sample set's geometry and back-projection structure) per ray, in bytes. The
 dual-layer kernels sum over the rays' distinct (front, back) pixel pairs ("rays/pair": how many rays share
 one); a 10 % random sample set (what adaptive solves on) shows the kernels where few rays share one. The
-GL path (dual-layer only) runs on whatever the headless context offers: llvmpipe on the CPU cores here, no
-GPU. Then a 5 × 5-view 840 × 525 frame re-solved from a warm start, frames per second (on the GL path also
-solved on the virtual panel's own context and shown from there: :mod:`hwdisplay.gl_show`).
+GL path (dual-layer only) runs on whatever the headless context offers, named in the tables (llvmpipe on the
+CPU cores: "no GPU available"). Then a 5 × 5-view 840 × 525 frame re-solved from a warm start, one update per
+new frame, frames per second (on the GL path also solved on the virtual panel's own context and shown from
+there: :mod:`hwdisplay.gl_show`).
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import sys
 import time
 
@@ -34,7 +36,7 @@ from hwdisplay.drivers.timing import VblankClock
 from benchmarks.common import description, machine, table
 from benchmarks.compare import DENSE, DUAL_FULL, DUAL_SAMPLED, STACK_FULL
 from hwdisplay.displays.dual_layer import DualLayerDisplay
-from hwdisplay.displays.gl_kernels import context
+from hwdisplay.displays.gl_kernels import device
 from hwdisplay.displays.multilayer import MultilayerDisplay
 from hwdisplay.displays.pixel_sharing import PixelSharingDisplay
 from hwdisplay.gl_show import PanelSolve
@@ -75,11 +77,12 @@ def seconds(call, repeat: int = 3) -> float:
 
 def per_update(solver) -> float:
     """Seconds per solver iteration: one warm-up call (compiles the kernels), then enough iterations in one
-    call for about 2 s (at least 1, at most 30)."""
+    call for about 2 s (at least 1, at most 30), the best of 3 such calls where one takes under 1 s (as the
+    floor is the best of 3: on cores shared with other jobs both see their quietest moment)."""
     solver.step()
     first = seconds(solver.step, repeat=1)
     iterations = int(np.clip(round(2.0 / max(first, 1e-6)), 1, 30))
-    return seconds(lambda: solver.run(iterations), repeat=1) / iterations
+    return seconds(lambda: solver.run(iterations), repeat=3 if iterations * first < 1.0 else 1) / iterations
 
 
 def floor(values: np.ndarray, of_ray: np.ndarray) -> float:
@@ -160,6 +163,13 @@ HEADER = ["display", "lattice", "rays", "numpy M/s", "numba M/s", "gl M/s", "bes
           "gathers", "B/ray numpy", "B/ray numba", "rays/pair"]
 
 
+def gl_device() -> str:
+    """What the GL path ran on, for the tables: the renderer, and ``no GPU available`` where it is a software
+    rasteriser (llvmpipe: the CPU cores; :func:`~hwdisplay.displays.gl_kernels.device`)."""
+    renderer, gpu = device()
+    return renderer if gpu else f"{renderer.split(' ')[0]}, no GPU available"
+
+
 def frame_rows() -> list[list[object]]:
     """A 5 × 5-view 840 × 525 rank-3 dual-layer frame re-solved from a warm start (its own solve's layers):
     one update of both layers on every ray per frame, on the numba and the GL path."""
@@ -171,10 +181,17 @@ def frame_rows() -> list[list[object]]:
         display = DualLayerDisplay.for_scene(scene, rank=3, kernels=kernels)
         solver = display.default_solver().set_samples(index, target)
         solver.run(5)
-        frame = seconds(solver.step)
-        rows.append([kernels, index.size, 1.0 / frame, 1e3 * frame])
+        frame = seconds(functools.partial(new_frame, solver, target))
+        rows.append([kernels if kernels == "numba" else f"gl ({gl_device()})", index.size, 1.0 / frame, 1e3 * frame])
     rows.append(panel_row(scene, index, target))
     return rows
+
+
+def new_frame(solver, target: np.ndarray) -> None:
+    """One update on ``target`` as a new frame's: a new array object (a view), so the solver sums the
+    target over its ray pairs again, as a live re-solve of new content must (its cache holds the last)."""
+    solver.target = target[:]
+    solver.step()
 
 
 def panel_row(scene, index: np.ndarray, target: np.ndarray) -> list[object]:
@@ -187,7 +204,7 @@ def panel_row(scene, index: np.ndarray, target: np.ndarray) -> list[object]:
     with VirtualOutput(prototype, 6, clock, readback=False) as output, PanelSolve(display, output) as solve:
         solve.show(target, 5)
         frame = seconds(lambda: solve.show(target))
-    return ["gl on the panels' context, + show", index.size, 1.0 / frame, 1e3 * frame]
+    return [f"gl on the panels' context, + show ({gl_device()})", index.size, 1.0 / frame, 1e3 * frame]
 
 
 def synthesis_rows(families) -> list[list[object]]:
@@ -229,13 +246,14 @@ def main() -> None:
     print(f"machine: {machine()}")
     rows = speed_rows(args.families, args.quick)
     print()
-    print(table(HEADER, rows))
+    header = HEADER
+    if "dual-layer" in args.families:
+        header = [f"gl M/s ({gl_device()})" if name == "gl M/s" else name for name in HEADER]
+    print(table(header, rows))
     if args.quick:
         return
     if "dual-layer" in args.families:
-        with context() as ctx:  # current only while used (hwdisplay.displays.gl_kernels.context)
-            renderer = ctx.info["GL_RENDERER"]
-        print(f"\nre-solving a 5 x 5-view 840 x 525 frame from a warm start (GL on {renderer}):")
+        print(f"\nre-solving a 5 x 5-view 840 x 525 frame from a warm start (GL on {device()[0]}):")
         print(table(["path", "rays", "frames/s", "ms/frame"], frame_rows()))
     print("\nplanes4d (41 x 41 views, 48 x 32 px), default path (rank-3 dual-layer; 4-layer stack):")
     print(table(["display", "method", "PSNR dB", "% rendered", "time s", "stop"], synthesis_rows(args.families)))

@@ -3,13 +3,14 @@
 both jumbles), the same forward model, and ``--kernels`` on the command line."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from hwdisplay.cli import main
 from hwdisplay.displays.dual_layer import DualLayerDisplay
-from hwdisplay.displays.gl_kernels import context
+from hwdisplay.displays.gl_kernels import context, device
 from hwdisplay.displays.multilayer import MultilayerDisplay
 from hwdisplay.displays.pixel_sharing import PixelSharingDisplay
 from hwdisplay.errors import DeviceError, InputError
@@ -49,9 +50,8 @@ def dual_layer(kernels, dtype, temporal, prior=True):
 
 @pytest.mark.parametrize("temporal", [False, True], ids=["still", "temporal+prior"])
 def test_dual_layer_kernels_match_the_numpy_updates_over_100_iterations(temporal):
-    """float64: the same layers to 1e-12. float32: the same emitted light field to 1e-5; the layers (which a
-    rank-3 factorisation leaves free to drift along directions the light field does not see) within 1e-5
-    of float64 arithmetic and no farther from it than the numpy float32 path's own rounding."""
+    """float64: the same layers to 1e-12. float32 (both paths store the layers in float32 and compute in
+    float64): the same layers and emitted light field to 1e-5 relative after 100 updates of both layers."""
     exact = dual_layer("numpy", np.float64, temporal)
     assert relative(exact.forward(ALL), dual_layer("numba", np.float64, temporal).forward(ALL)) < 1e-12
     kernel64 = dual_layer("numba", np.float64, temporal)
@@ -60,13 +60,46 @@ def test_dual_layer_kernels_match_the_numpy_updates_over_100_iterations(temporal
     for name in ("front", "back"):
         assert relative(getattr(exact, name), getattr(start, name)) > 0.1  # the solve moved the layers
         assert relative(getattr(exact, name), getattr(kernel64, name)) < 1e-12
-        rounding = relative(getattr(exact, name), getattr(reference, name))
-        assert relative(getattr(exact, name), getattr(kernel, name)) < min(1e-5, 1.5 * rounding)
+        assert getattr(reference, name).dtype == getattr(kernel, name).dtype == np.float32
+        assert relative(getattr(reference, name), getattr(kernel, name)) <= 1e-5
     emitted = reference.forward(ALL)
     assert emitted.dtype == kernel.forward(ALL).dtype == np.float32
-    assert relative(emitted, kernel.forward(ALL)) < 1e-5
+    assert relative(emitted, kernel.forward(ALL)) <= 1e-5
     assert kernel.default_solver().prepare(SAMPLES, WEIGHTS).pairs is not None
     assert reference.default_solver().prepare(SAMPLES, WEIGHTS).pairs is None
+
+
+def test_dual_layer_pair_targets_are_summed_again_for_a_new_target_or_sample_set():
+    """The numba path sums the target over the ray pairs once and keeps it for later runs: runs on the same
+    target give what one run gives, and a new target (another array) or sample set is summed afresh."""
+    first = np.random.default_rng(8).uniform(0, 1, (SAMPLES.size, 3)).astype(np.float32)
+    second = first[::-1].copy()
+
+    def solve(*targets, reset):
+        display = DualLayerDisplay(LATTICE, rank=3, depths=(1.0, -0.5), kernels="numba")
+        solver = display.default_solver()
+        for target in targets:
+            if reset or solver.design is None:
+                solver.set_samples(SAMPLES, target, WEIGHTS)
+            solver.target = target
+            solver.run(3)
+        return display.front
+
+    np.testing.assert_array_equal(solve(first, first, reset=False), solve(first, first, reset=True))
+    switched = solve(first, second, reset=False)
+    np.testing.assert_array_equal(switched, solve(first, second, reset=True))
+    assert relative(switched, solve(first, first, reset=True)) > 1e-3
+
+
+def test_gl_device_says_no_gpu_on_a_software_renderer(gl, monkeypatch):
+    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[1]))  # benchmarks/ is in the checkout only
+    from benchmarks.solver_speed import gl_device
+
+    renderer, gpu = device()
+    assert renderer == gl.info["GL_RENDERER"]
+    software = any(name in renderer.lower() for name in ("llvmpipe", "softpipe", "swrast"))
+    assert gpu is not software
+    assert gl_device().endswith(", no GPU available") is software
 
 
 @pytest.mark.parametrize("temporal", [False, True], ids=["still", "temporal+prior"])

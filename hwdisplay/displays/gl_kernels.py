@@ -110,6 +110,19 @@ def context():
     return _context
 
 
+#: Renderers that rasterise on the CPU cores (Mesa's software drivers), not on a GPU.
+SOFTWARE_RENDERERS = ("llvmpipe", "softpipe", "swrast", "lavapipe")
+
+
+def device() -> tuple[str, bool]:
+    """The renderer of :func:`context` (``GL_RENDERER``) and whether it is a GPU: ``False`` for Mesa's
+    software rasterisers (:data:`SOFTWARE_RENDERERS`, llvmpipe where no GPU is), which run the shaders on
+    the CPU cores."""
+    with context() as ctx:  # current only while used
+        renderer = str(ctx.info["GL_RENDERER"])
+    return renderer, not any(name in renderer.lower() for name in SOFTWARE_RENDERERS)
+
+
 class ComputeUpdate:
     """Runs :data:`_SOURCE` for one display configuration (rank, channels, still or temporal target).
 
