@@ -422,3 +422,29 @@ def test_the_target_is_one_scene_whose_frames_the_loop_renders_as_they_are():
     np.testing.assert_array_equal(frame.render(np.arange(frame.lattice.size)),
                                   frames[2].reshape(-1, frames.shape[-1]).astype(np.float32))
     assert frame.rays_rendered == frame.lattice.size and scene.rays_rendered == 0
+
+
+def test_l_bfgs_b_runs_on_one_blas_thread_and_gives_the_one_thread_result():
+    """The HDR solve's L-BFGS-B (small vectors of LED levels) runs on one BLAS thread, whatever the process
+    was given, and the pools are as given afterwards: the solution is the one-thread solution bit for bit."""
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    from hwdisplay.solvers.lbfgsb import minimize_bounded
+
+    rng = np.random.default_rng(3)
+    a, b = rng.random((200, 40)), rng.random(200)
+    seen = []
+
+    def least_squares(x):
+        seen.append({pool["num_threads"] for pool in threadpool_info() if pool["user_api"] == "blas"})
+        r = a @ x - b
+        return float(r @ r), 2 * a.T @ r
+
+    with threadpool_limits(1, user_api="blas"):
+        alone = minimize_bounded(least_squares, np.full(40, 0.5), 30, 1.0)
+    with threadpool_limits(2, user_api="blas"):
+        seen.clear()
+        given = minimize_bounded(least_squares, np.full(40, 0.5), 30, 1.0)
+        after = {pool["num_threads"] for pool in threadpool_info() if pool["user_api"] == "blas"}
+    assert seen and all(threads == {1} for threads in seen) and after == {2}
+    np.testing.assert_array_equal(given, alone)

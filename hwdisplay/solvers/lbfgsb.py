@@ -11,6 +11,8 @@ spatio-temporal PSF h(x, t).
 
 from __future__ import annotations
 
+import contextlib
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -33,9 +35,30 @@ def minimize_bounded(function: Callable[[np.ndarray], tuple[float, np.ndarray]],
         value, grad = function(x)
         return value * scale, grad * scale
 
-    solution = optimize.minimize(total, start, jac=True, method="L-BFGS-B", bounds=[(0.0, 1.0)] * start.size,
-                                 options={"maxiter": int(iterations), **options})
+    with _one_blas_thread():
+        solution = optimize.minimize(total, start, jac=True, method="L-BFGS-B", bounds=[(0.0, 1.0)] * start.size,
+                                     options={"maxiter": int(iterations), **options})
     return solution.x
+
+
+@functools.cache
+def _blas_pools():
+    """The BLAS thread pools loaded (NumPy's and SciPy's OpenBLAS), as a ``threadpoolctl`` controller; ``None``
+    without ``threadpoolctl``."""
+    try:
+        from threadpoolctl import ThreadpoolController
+    except ImportError:
+        return None
+    return ThreadpoolController().select(user_api="blas")
+
+
+def _one_blas_thread() -> contextlib.AbstractContextManager:
+    """One BLAS thread while L-BFGS-B runs: its vectors are of K LED levels and its products small, and BLAS's
+    threads only spin against each other (``hdr synth`` of three 36 x 64 frames on two cores: the solve 6.7 s
+    with OpenBLAS's default two threads, 0.9 s with one). The result is the one-thread result whatever the
+    machine's thread count (a threaded dot product sums in another order)."""
+    pools = _blas_pools()
+    return contextlib.nullcontext() if pools is None else pools.limit(limits=1)
 
 
 def _sparse_operator(rows: sparse.csr_matrix, rows_t: sparse.csr_matrix, name: str) -> operators.LinearOperator:
