@@ -1,6 +1,7 @@
 """The fused numba kernels against the numpy reference path: the same layers after 100 updates on every display
-(dual-layer still, weighted and temporal with a prior; multilayer SART weighted and not; pixel sharing with
-both jumbles), the same forward model, and ``--kernels`` on the command line."""
+(dual-layer still, weighted and temporal with a prior, float32 to 1e-5 relative and float64 to 1e-12; multilayer
+SART weighted and not, and pixel sharing with both jumbles, which compute in float64 only, to 1e-10 per value;
+the HDR display has no kernel path), the same forward model, and ``--kernels`` on the command line."""
 
 import json
 from pathlib import Path
