@@ -116,3 +116,25 @@ def test_binned_fit_recovers_a_wide_psf_in_full_resolution_pixels():
     assert abs(np.exp(params[0]) / sigma - 1) < 0.005
     assert np.max(np.abs(np.stack([params[1 + k : 1 + 2 * k], params[1 + 2 * k :]], axis=1) - true)) < 0.1
     assert np.sqrt(np.mean((amplitude / amplitude.mean() - gains / gains.mean()) ** 2)) < 0.002
+
+
+def test_the_default_steps_are_every_step_the_prototype_and_camera_support(tmp_path, capsys):
+    """``calibrate`` without ``--steps``: geometry; response with a camera that sets its exposure (the virtual
+    rig's, not a folder's); backlight with a prototype that has a [backlight] table. --help says so."""
+    import pytest
+    from hwdisplay.drivers.cameras import open_camera
+    from test_calibrate_geometry import PROTOTYPE as PANELS_ONLY
+
+    from hwdisplay.calibrate.profile import supported_steps
+
+    proto, rig_path = write(tmp_path)
+    (tmp_path / "plain.toml").write_text(PANELS_ONLY)
+    hdr, plain = load_prototype(proto), load_prototype(tmp_path / "plain.toml")
+    virtual, folder = open_camera(f"virtual:{rig_path}"), open_camera(f"folder:{tmp_path / 'cam'}")
+    assert supported_steps(hdr, virtual) == ("geometry", "response", "backlight")
+    assert supported_steps(hdr, folder) == ("geometry", "backlight")
+    assert supported_steps(plain, virtual) == ("geometry", "response")
+    assert supported_steps(plain, folder) == ("geometry",)
+    with pytest.raises(SystemExit):
+        main(["calibrate", "--help"])
+    assert "default every step the prototype and camera support" in " ".join(capsys.readouterr().out.split())

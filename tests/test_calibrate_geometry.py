@@ -109,7 +109,7 @@ def test_calibrate_command_writes_the_profile_play_reads(tmp_path, capsys):
     out = tmp_path / "lab" / "profile.toml"
     out.parent.mkdir()
     assert main(["calibrate", "--prototype", str(proto), "--camera", f"virtual:{rig}", "--out", str(out),
-                 "--keep-captures"]) == 0
+                 "--keep-captures", "--steps", "geometry"]) == 0
     assert "wrote" in capsys.readouterr().out
     report = json.loads(out.with_suffix(".report.json").read_text())
     assert report["geometry"]["reprojection_px"] < 0.5 and report["steps"] == ["geometry"]

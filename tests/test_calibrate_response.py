@@ -23,9 +23,10 @@ def test_inverse_response_within_a_hundredth_of_a_drive_level_through_a_gamma_ca
     proto, rig_path = write(tmp_path, rig)
     out = tmp_path / "profile.toml"
     assert main(["calibrate", "--prototype", str(proto), "--camera", f"virtual:{rig_path}", "--out", str(out),
-                 "--steps", "geometry,response", "--keep-captures"]) == 0
-    capsys.readouterr()
+                 "--keep-captures"]) == 0  # by default every step they support: no backlight, a camera's exposure
+    assert "calibrate: steps geometry, response\n" in capsys.readouterr().out
     report = json.loads(out.with_suffix(".report.json").read_text())
+    assert report["steps"] == ["geometry", "response"]
     kept = {p.stem for p in (tmp_path / "profile-captures").iterdir()}
     assert {"geometry-front", "geometry-back-negative", "response-flat-0", "response-back-3"} <= kept
     (tmp_path / "calibrated.toml").write_text(f'calibration = "profile.toml"\n{PROTOTYPE}')

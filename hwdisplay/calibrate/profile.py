@@ -68,6 +68,14 @@ def parse_steps(text: str) -> tuple[str, ...]:
     return steps
 
 
+def supported_steps(prototype: Prototype, camera: Camera) -> tuple[str, ...]:
+    """The steps ``prototype`` and ``camera`` support, the default of ``steps``: ``geometry``; ``response`` where
+    the camera sets its exposure (the step brackets exposures); ``backlight`` where the prototype has a
+    ``[backlight]`` table."""
+    return ("geometry", *(("response",) if hasattr(camera, "exposure") else ()),
+            *(("backlight",) if prototype.backlight is not None else ()))
+
+
 def uncalibrated(prototype: Prototype) -> Prototype:
     """The prototype with every panel's calibration the identity (what a calibration measures through)."""
     panels = [dataclasses.replace(p, calibration=PanelCalibration(bits=p.bit_depth)) for p in prototype.panels]
@@ -100,12 +108,13 @@ def _open_leds(bench: Bench, prototype: Prototype, camera: Camera) -> None:
         bench.driver = open_backlight(prototype.backlight)
 
 
-def calibrate(prototype: Prototype, camera: Camera, out: Path, steps: tuple[str, ...] = BUILT,
+def calibrate(prototype: Prototype, camera: Camera, out: Path, steps: tuple[str, ...] | None = None,
               virtual: bool = False, keep_captures: bool = False, square_px: int | None = None) -> GeometryResult:
-    """Run the calibration ``steps`` on ``prototype`` seen by ``camera``; write the profile ``out`` (and each
-    panel's ``lut`` CSV beside it), its report and (``keep_captures``) the captures. The camera is opened
-    before any pattern is shown; the response step places its patches by the geometry step's fit, which runs
-    in any case."""
+    """Run the calibration ``steps`` (default: every step they support, :func:`supported_steps`) on
+    ``prototype`` seen by ``camera``; write the profile ``out`` (and each panel's ``lut`` CSV beside it), its
+    report and (``keep_captures``) the captures. The camera is opened before any pattern is shown; the response
+    step places its patches by the geometry step's fit, which runs in any case."""
+    steps = supported_steps(prototype, camera) if steps is None else steps
     if not out.parent.is_dir():
         raise InputError(f"out {out}: its folder {out.parent} does not exist", field="out")
     if out.suffix != ".toml" or out.is_dir():

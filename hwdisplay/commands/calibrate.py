@@ -27,8 +27,10 @@ def add_parser(sub) -> None:
                         "from DIR/captures/ under the same names) or virtual:RIG.toml (the virtual rig, "
                         "calibration/rig-example.toml)")
     p.add_argument("--out", type=Path, required=True, metavar="PROFILE.toml", help="the profile to write")
-    p.add_argument("--steps", default="geometry", metavar="STEPS",
-                   help="comma-separated steps: geometry, response, backlight (default geometry)")
+    p.add_argument("--steps", default=None, metavar="STEPS",
+                   help="comma-separated steps: geometry, response, backlight (default every step the prototype "
+                        "and camera support: geometry; response with a camera that sets its exposure, uvc: or "
+                        "virtual:; backlight with a prototype that has a [backlight] table)")
     p.add_argument("--capture-command", default=None, metavar="CMD",
                    help="folder: cameras: run CMD for each capture, {path} replaced by the file it must write "
                         "(e.g. 'gphoto2 --capture-image-and-download --filename {path}')")
@@ -43,13 +45,15 @@ def add_parser(sub) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """``hwdisplay calibrate``."""
-    from hwdisplay.calibrate.profile import calibrate, parse_steps
+    from hwdisplay.calibrate.profile import calibrate, parse_steps, supported_steps
     from hwdisplay.drivers.cameras import open_camera
     from hwdisplay.drivers.prototype import load_prototype
 
-    steps = parse_steps(args.steps)
+    given = None if args.steps is None else parse_steps(args.steps)
     prototype = load_prototype(args.prototype)
     camera = open_camera(args.camera, capture_command=args.capture_command, timeout_s=args.capture_timeout)
+    steps = supported_steps(prototype, camera) if given is None else given
+    print(f"calibrate: steps {', '.join(steps)}")
     geometry = calibrate(prototype, camera, args.out, steps, virtual=args.virtual, keep_captures=args.keep_captures,
                          square_px=args.square_px)
     print(f"camera at {geometry.camera_position_mm.round(1).tolist()} mm, front board reprojection "
