@@ -145,6 +145,16 @@ def test_console_script_help_and_error_without_traceback(tmp_path):
     assert debug.returncode != 0 and "Traceback" in debug.stderr
 
 
+def test_the_parser_loads_no_solver():
+    """The argument parser (``--help``, ``--version``, a refused option) is built without SciPy, the numba
+    kernels or matplotlib: a command that stops at its options starts in about a third of the time."""
+    code = ("import sys; from hwdisplay.cli import build_parser; build_parser(); "
+            "print(sorted(m for m in ('numba', 'scipy.ndimage', 'matplotlib', 'hwdisplay.displays.kernels') "
+            "if m in sys.modules))")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert (done.returncode, done.stdout) == (0, "[]\n"), done.stderr
+
+
 @pytest.mark.parametrize("argv", [["--debug", "hdr", "synth", "NOPE.exr"], ["hdr", "--debug", "synth", "NOPE.exr"],
                                   ["hdr", "synth", "NOPE.exr", "--debug"], ["synth", "--scene", "NOPE", "--debug"]])
 def test_debug_shows_the_error_itself_wherever_it_stands(tmp_path, argv):

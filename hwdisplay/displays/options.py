@@ -129,7 +129,7 @@ class PixelSharingOptions(DisplayOptions):
     jumble: str = option("tile", "the jumbling function h that images the back panel over the front: tile (side by "
                                  "side K x K times) or mirror (every other tile flipped, as folding optics image it); "
                                  "diagrams in hwdisplay/displays/pixel_sharing.py (default tile)",
-                         choices="hwdisplay.displays.pixel_sharing:JUMBLES")
+                         choices="hwdisplay.displays.jumbles:JUMBLES")
     sparsity: float = option(0.0, "L1 weight per sampled pixel on the edge image's front panel (default 0)",
                              metavar="LAMBDA")
     kernels: str | None = _kernels()

@@ -60,14 +60,13 @@ pixels.
 
 from __future__ import annotations
 
-from collections.abc import Callable
-
 import numpy as np
 from scipy import ndimage
 
 from hwdisplay import operators
 from hwdisplay.displays import kernels as fused
 from hwdisplay.displays.base import DisplayModel
+from hwdisplay.displays.jumbles import JUMBLES
 from hwdisplay.errors import InputError
 from hwdisplay.footprint import PIXEL_SHARING_BYTES
 from hwdisplay.memory import check_allocation
@@ -75,26 +74,6 @@ from hwdisplay.metrics import psnr
 from hwdisplay.rays import RayLattice
 from hwdisplay.solvers.sharing import SharingUpdates
 
-
-def _tile(y: np.ndarray, x: np.ndarray, panel_shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
-    """``jumble="tile"``: the back panel repeated side by side."""
-    return y % panel_shape[0], x % panel_shape[1]
-
-
-def _fold(t: np.ndarray, size: int) -> np.ndarray:
-    """Position within the tile along one axis, reversed in every odd tile."""
-    tile, local = np.divmod(t, size)
-    return np.where(tile % 2 == 0, local, size - 1 - local)
-
-
-def _mirror(y: np.ndarray, x: np.ndarray, panel_shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
-    """``jumble="mirror"``: the back panel repeated, every odd tile (per axis) mirrored."""
-    return _fold(y, panel_shape[0]), _fold(x, panel_shape[1])
-
-
-#: The built-in jumbling functions h (Eq. 13): ``(y, x, panel_shape) -> (back row, back column)``.
-JUMBLES: dict[str, Callable[[np.ndarray, np.ndarray, tuple[int, int]], tuple[np.ndarray, np.ndarray]]] = {
-    "tile": _tile, "mirror": _mirror}
 #: How the low-resolution image of step 1 is made from each ``factor × factor`` block of the target.
 LOW_RESOLUTION = ("min", "mean")
 def check_jumble(jumble: str) -> None:
