@@ -135,7 +135,7 @@ def open_backlight(spec: BacklightSpec, url_override: str | None = None,
         return None
     check_pairing(protocol, url)
     try:
-        wire = make_protocol(protocol, spec.led_count)
+        wire = make_protocol(protocol, spec.led_count, url)
     except ValueError as error:  # before the port is opened: nothing to close
         raise InputError(f"backlight {url}: {error}") from None
     transport = open_transport(url, baudrate=spec.baudrate or default_baudrate(protocol))

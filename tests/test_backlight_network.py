@@ -252,6 +252,33 @@ def test_the_timeout_byte_is_the_keepalive_in_whole_seconds():
         assert wled.keepalive_interval_s == byte / 4
 
 
+@pytest.mark.parametrize(("protocol", "seconds"), [("drgb", 0), ("drgb", 7), ("dnrgb", 30), ("drgb", 255)])
+def test_the_timeout_byte_is_set_on_the_address(receiver, protocol, seconds):
+    """``udp://HOST:PORT?timeout=S`` sets WLED's timeout byte (0 … 255 seconds, "UDP Realtime"), as sent."""
+    send_one_frame(f"{receiver.url}?timeout={seconds}", protocol, 4)
+    packet = receiver.take(1)[0]
+    assert packet[:2] == bytes([2 if protocol == "drgb" else 4, seconds])
+    keepalive = make_protocol(protocol, 4, f"{receiver.url}?timeout={seconds}").keepalive_interval_s
+    assert keepalive == (seconds if 0 < seconds < 255 else 1) / 4  # 0 and 255: the keep-alive's own (1 s)
+
+
+@pytest.mark.parametrize(("url", "protocol", "message"), [
+    ("?timeout=256", "drgb", "?timeout=S, WLED's realtime timeout in whole seconds 0 … 255 (255: never), not "
+                             "?timeout=256"),
+    ("?timeout=-1", "drgb", "not ?timeout=-1"),
+    ("?timeout=1.5", "dnrgb", "not ?timeout=1.5"),
+    ("?retries=3", "drgb", "udp:// takes one option, ?timeout=S"),
+    ("?timeout=5", "ddp", "option timeout is WLED's realtime timeout byte (protocols drgb, dnrgb); protocol 'ddp'"),
+])
+def test_a_bad_timeout_on_the_address_names_the_option(receiver, url, protocol, message):
+    with pytest.raises(InputError) as error:
+        open_driver(receiver.url + url, protocol, 4)
+    assert message in str(error.value) and "timeout" in str(error.value)
+    with pytest.raises(InputError, match="timeout"):  # hdr play's check, before anything is solved
+        check_play_options(None, receiver.url + url, protocol)
+    assert receiver.rest(0.1) == []  # nothing was sent
+
+
 # ---- the UDP transport and the URL -------------------------------------------------------------------------------
 
 def test_udp_urls_are_parsed():
@@ -259,9 +286,12 @@ def test_udp_urls_are_parsed():
     assert (address.kind, address.host, address.udp_port) == ("udp", "127.0.0.1", 21324)
     assert parse_transport_url("udp://[::1]:4048").host == "::1"
     for bad in ("udp://127.0.0.1", "udp://127.0.0.1:0", "udp://127.0.0.1:70000", "udp://:4048",
-                "udp://127.0.0.1:4048?x=1"):
+                "udp://127.0.0.1?timeout=1"):
         with pytest.raises(InputError, match=r"udp://host:port with a port in 1…65535 \(WLED 21324"):
             parse_transport_url(bad)
+    with pytest.raises(InputError, match=r"udp:// takes one option, \?timeout=S, .* not \?x=1"):
+        parse_transport_url("udp://127.0.0.1:4048?x=1")
+    assert parse_transport_url("udp://[::1]:4048?timeout=9").timeout_s == 9
 
 
 def test_a_send_error_is_a_device_error_naming_the_address(receiver):

@@ -63,6 +63,10 @@ class TransportAddress:
         For ``udp``: where the datagrams go (an IPv6 address without its brackets).
     baudrate
         For a serial port: the rate its URL names (``?baudrate=N``), else ``None``.
+    timeout_s
+        For ``udp``: WLED's realtime timeout byte its URL names (``?timeout=S``, whole seconds 0 … 255: 0 leaves
+        realtime mode at once, 255 never; the ``drgb`` and ``dnrgb`` protocols), else ``None`` (from the
+        keep-alive).
     """
 
     url: str
@@ -73,6 +77,24 @@ class TransportAddress:
     host: str = ""
     udp_port: int = 0
     baudrate: int | None = None
+    timeout_s: int | None = None
+
+
+#: WLED's realtime timeout byte (kno.wled.ge/interfaces/udp-realtime): seconds, 255 "never".
+WLED_TIMEOUT_RANGE = (0, 255)
+
+
+def _udp_options(url: str, query: str) -> int | None:
+    """The ``timeout`` of a ``udp://`` URL's options (``?timeout=S``), else ``None``; any other option, or a
+    timeout that is not a whole number of seconds in :data:`WLED_TIMEOUT_RANGE`, is an ``InputError``."""
+    if not query:
+        return None
+    low, high = WLED_TIMEOUT_RANGE
+    match = re.fullmatch(r"timeout=(\d{1,3})", query)
+    if match is None or not low <= int(match[1]) <= high:
+        raise InputError(f"backlight URL {url!r}: udp:// takes one option, ?timeout=S, WLED's realtime timeout in "
+                         f"whole seconds {low} … {high} (255: never), not ?{query}")
+    return int(match[1])
 
 
 def _serial_port(url: str, path: str) -> TransportAddress:
@@ -136,10 +158,12 @@ def parse_transport_url(url: str, vid_pid: tuple[int, int] | str | None = None) 
             raise InputError(f"backlight URL {url!r}: expected {scheme}://host:port with a port in 1…65535")
         return TransportAddress(url, "serial", url)
     if scheme == "udp":
-        match = _HOST_PORT.match(rest)
-        if match is None or "?" in rest or not 0 < int(match["port"]) < 65536:
+        address, _, query = rest.partition("?")
+        match = _HOST_PORT.match(address)
+        if match is None or not 0 < int(match["port"]) < 65536:
             raise InputError(f"backlight URL {url!r}: expected udp://host:port with a port in 1…65535 (WLED 21324, "
                              "DDP 4048, TPM2.NET 65506)")
-        return TransportAddress(url, "udp", host=match["host"].strip("[]"), udp_port=int(match["port"]))
+        return TransportAddress(url, "udp", host=match["host"].strip("[]"), udp_port=int(match["port"]),
+                                timeout_s=_udp_options(url, query))
     raise InputError(f"backlight URL {url!r}: unknown scheme {scheme!r} (serial, loop, socket, rfc2217, udp, usb, "
                      "virtual)")

@@ -463,5 +463,5 @@ def open_driver(url: str, protocol: str, led_count: int, **kwargs: Any) -> Backl
     from hwdisplay.drivers.backlight.transport import open_transport
 
     transport_args = kwargs.pop("transport_args", {})
-    return BacklightDriver(open_transport(url, **transport_args), make_protocol(protocol, led_count), led_count,
-                           **kwargs)
+    wire = make_protocol(protocol, led_count, url)  # before the port is opened: nothing to close
+    return BacklightDriver(open_transport(url, **transport_args), wire, led_count, **kwargs)

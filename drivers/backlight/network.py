@@ -110,16 +110,24 @@ class DnrgbProtocol(_NetworkProtocol):
         The device's keep-alive, as for the native protocol: WLED returns to its own effects when no packet
         came for the timeout byte's seconds, which is this rounded up to whole seconds (at least 1, at most
         254: 255, "never", is not used). The host re-sends the last frame every quarter of it.
+    timeout_s
+        The timeout byte itself (``udp://HOST:PORT?timeout=S``): whole seconds 0 … 255 (WLED: 0 leaves realtime
+        mode at once, 255 never), in place of the one ``keepalive_ms`` gives; the host re-sends the last frame
+        every quarter of it (of ``keepalive_ms``'s, for 0 and 255).
     """
 
     name = "dnrgb"
 
-    def __init__(self, led_count: int, keepalive_ms: int = KEEPALIVE_MS):
+    def __init__(self, led_count: int, keepalive_ms: int = KEEPALIVE_MS, timeout_s: int | None = None):
         super().__init__(led_count)
         if isinstance(keepalive_ms, bool) or not isinstance(keepalive_ms, int | float) or not keepalive_ms > 0:
             raise ValueError(f"WLED keepalive_ms {keepalive_ms!r}: must be a positive number of milliseconds")
-        self.timeout_s = min(WLED_MAX_TIMEOUT_S, max(1, math.ceil(keepalive_ms / 1000)))
-        self.keepalive_interval_s = self.timeout_s / 4
+        if timeout_s is not None and (isinstance(timeout_s, bool) or not isinstance(timeout_s, int)
+                                      or not 0 <= timeout_s <= 255):
+            raise ValueError(f"WLED timeout_s {timeout_s!r}: must be whole seconds 0 … 255")
+        derived = min(WLED_MAX_TIMEOUT_S, max(1, math.ceil(keepalive_ms / 1000)))
+        self.timeout_s = derived if timeout_s is None else timeout_s
+        self.keepalive_interval_s = (self.timeout_s if 0 < self.timeout_s <= WLED_MAX_TIMEOUT_S else derived) / 4
 
     def _packets(self, rgb: bytes) -> list[bytes]:
         step = DNRGB_LEDS_PER_PACKET
@@ -214,9 +222,35 @@ CLASSES = {"drgb": DrgbProtocol, "dnrgb": DnrgbProtocol, "ddp": DdpProtocol, "tp
            "e131": E131Protocol}
 
 
+def make_network_protocol(name: str, led_count: int, url: str | None = None) -> _NetworkProtocol:
+    """The encoder of UDP protocol ``name`` for ``led_count`` LEDs, with the WLED timeout byte ``url`` names
+    (``udp://HOST:PORT?timeout=S``, :func:`~hwdisplay.drivers.backlight.address.parse_transport_url`).
+
+    Raises
+    ------
+    InputError
+        A ``timeout`` on the URL of a protocol without WLED's timeout byte (not ``drgb`` or ``dnrgb``).
+    """
+    timeout = _wled_timeout(name, url)
+    return CLASSES[name](led_count) if timeout is None else CLASSES[name](led_count, timeout_s=timeout)
+
+
+def _wled_timeout(protocol: str, url: str | None) -> int | None:
+    """The ``?timeout=S`` of a ``udp://`` ``url`` (``None`` without one, or for another URL), refused for a
+    ``protocol`` without WLED's timeout byte."""
+    address = None if url is None else parse_transport_url(url)
+    if address is None or address.timeout_s is None:
+        return None
+    if not issubclass(CLASSES[protocol], DnrgbProtocol):
+        raise InputError(f"backlight URL {url!r}: option timeout is WLED's realtime timeout byte (protocols drgb, "
+                         f"dnrgb); protocol {protocol!r} has none")
+    return address.timeout_s
+
+
 def check_pairing(protocol: str, url: str) -> None:
     """Refuse a protocol on a transport that cannot carry it: the UDP protocols (``NETWORK_PROTOCOLS``) need a
-    ``udp://`` URL, and a ``udp://`` URL carries only them (``virtual`` takes any).
+    ``udp://`` URL, and a ``udp://`` URL carries only them (``virtual`` takes any), its ``?timeout=S`` only
+    WLED's (``drgb``, ``dnrgb``).
 
     Raises
     ------
@@ -233,6 +267,8 @@ def check_pairing(protocol: str, url: str) -> None:
     if kind == "udp" and protocol not in NETWORK_PROTOCOLS:
         raise InputError(f"backlight URL {url!r} is UDP: the protocol must be one of {', '.join(NETWORK_PROTOCOLS)}, "
                          f"not {protocol!r}")
+    if kind == "udp":
+        _wled_timeout(protocol, url)
 
 
 class UdpTransport(Transport):

@@ -243,12 +243,13 @@ def check_protocol(name: str) -> None:
         raise InputError(f"protocol must be one of {', '.join(PROTOCOLS)}, got {name!r}", field="protocol")
 
 
-def make_protocol(name: str, led_count: int) -> Protocol:
-    """The encoder of protocol `name` (one of PROTOCOLS) for `led_count` LEDs (1 … 4096)."""
+def make_protocol(name: str, led_count: int, url: str | None = None) -> Protocol:
+    """The encoder of protocol `name` (one of PROTOCOLS) for `led_count` LEDs (1 … 4096); a UDP protocol's
+    WLED timeout byte is the `?timeout=S` of its `url` where given (`network.make_network_protocol`)."""
     if name in NETWORK_PROTOCOLS:
-        from hwdisplay.drivers.backlight.network import CLASSES  # it builds on this module
+        from hwdisplay.drivers.backlight.network import make_network_protocol  # it builds on this module
 
-        return CLASSES[name](led_count)
+        return make_network_protocol(name, led_count, url)
     if name not in _CLASSES:
         raise ValueError(f"unknown backlight protocol {name!r}: expected one of {', '.join(PROTOCOLS)}")
     return _CLASSES[name](led_count)

@@ -12,6 +12,7 @@ be parsed raises :class:`~hwdisplay.errors.InputError`.
 | ``socket://host:port``, ``rfc2217://host:port`` | a serial port behind a TCP server (ser2net, ESP bridges) |
 | ``usb:VID:PID`` (hex: ``usb:16c0:05dc``), ``usb`` | a USB bulk OUT endpoint (bulk IN for replies), through pyusb |
 | ``udp://host:port`` | UDP datagrams to a network LED controller (WLED, DDP, TPM2.NET: ``network.py``) |
+| ``udp://host:port?timeout=S`` | the same, WLED's realtime timeout byte S seconds (0 … 255; drgb, dnrgb) |
 | ``virtual`` | in memory: records the bytes written, answers nothing (dry runs without a device) |
 
 Every transport has the same small interface (:class:`Transport`, :mod:`.transport_base`): ``write`` raises
