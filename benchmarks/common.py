@@ -8,8 +8,8 @@ import platform
 from collections.abc import Sequence
 from pathlib import Path
 
-from hwdisplay.displays.dual_layer import DualLayerDisplay
-from hwdisplay.displays.multilayer import MultilayerDisplay
+from hwdisplay import registry
+from hwdisplay.displays.base import DisplayModel
 from hwdisplay.scenes import open_scene
 from hwdisplay.synthesis import SynthesisOptions, SynthesisResult, synthesize
 
@@ -50,15 +50,31 @@ def machine() -> str:
     return f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}"
 
 
+#: The layers of a benchmark's stack, for a display counted in layers (:class:`hwdisplay.registry.Count`).
+STACK_LAYERS = 4
+
+
+def make_display(scene, display: str, count: int, depths: tuple[float, ...] | None = None,
+                 seed: int = 0) -> DisplayModel:
+    """``display`` (a name of :mod:`hwdisplay.registry`) for ``scene``, its options the defaults but its count
+    (the rank, the layers: the entry's :class:`~hwdisplay.registry.Count`) ``count`` and its layers at ``depths``
+    (``None``: at the scene's depth range), as ``hwdisplay synth --display`` makes it."""
+    entry = registry.get(display)
+    overrides = {} if entry.count is None else {entry.count.field: count}
+    if depths is not None:
+        overrides["layer_depths"] = tuple(depths)
+    return entry.make(scene, entry.get("options")(), seed, **overrides)
+
+
 def run(spec: str, rank: int = 3, display: str = "dual-layer", depths: tuple[float, ...] | None = None,
         **options) -> SynthesisResult:
-    """One synthesis of ``spec`` (rank-``rank`` dual-layer, or a 4-layer ``multilayer`` stack, with layers
-    at ``depths`` or at the scene's depth range) with the given :class:`SynthesisOptions` fields."""
+    """One synthesis of ``spec`` on ``display`` (rank ``rank``; a display counted in layers, ``multilayer``, a
+    stack of :data:`STACK_LAYERS`), with layers at ``depths`` or at the scene's depth range, with the given
+    :class:`SynthesisOptions` fields."""
     scene = open_scene(spec)
-    if display == "multilayer":
-        model = MultilayerDisplay.for_scene(scene, 4, depths)
-    else:
-        model = DualLayerDisplay.for_scene(scene, depths, rank=rank, seed=options.get("seed", 0))
+    counted = registry.get(display).count
+    count = STACK_LAYERS if counted is not None and counted.layers else rank
+    model = make_display(scene, display, count, depths, options.get("seed", 0))
     return synthesize(scene, model, SynthesisOptions(**options))
 
 

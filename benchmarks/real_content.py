@@ -34,10 +34,9 @@ from pathlib import Path
 import numpy as np
 import OpenEXR
 
-from benchmarks.common import OUT, description, machine, table
+from benchmarks.common import OUT, STACK_LAYERS, description, machine, make_display, table
 from benchmarks.rendered import checkers_xml
-from hwdisplay.displays.dual_layer import DualLayerDisplay
-from hwdisplay.displays.multilayer import MultilayerDisplay
+from hwdisplay import registry
 from hwdisplay.hdr import make_backlight, open_hdr_target, run_hdr
 from hwdisplay.io.images import write_exr
 from hwdisplay.metrics import chunked_psnr
@@ -127,13 +126,9 @@ def solve(views: LightFieldScene, header: dict, display: str, seed: int, **optio
     and its PSNR against all of the light field."""
     scene = CachedRender(views.views, views.name, header)
     synthesis = SynthesisOptions(evaluate="none", seed=seed, **options)
-    if display == "multilayer":
-        chosen = choose_display(scene, lambda depths, _: MultilayerDisplay(scene.lattice, tuple(depths)), 4, None, 4,
-                                synthesis.solver_iterations, seed)
-    else:
-        chosen = choose_display(scene, lambda depths, rank: DualLayerDisplay(scene.lattice, rank, tuple(depths),
-                                                                             seed=seed),
-                                None, None, 3, synthesis.solver_iterations, seed)
+    stacked = STACK_LAYERS if registry.get(display).count.layers else None  # a stack of layers, or of two
+    chosen = choose_display(scene, lambda depths, count: make_display(scene, display, count, depths, seed), stacked,
+                            None, stacked or 3, synthesis.solver_iterations, seed)
     result = synthesize(scene, chosen.display, synthesis)
     d = result.display
     psnr = chunked_psnr(scene.lattice.chunks(), d.forward, lambda i: scene.reference(i) * result.scale, d.psnr_peak,

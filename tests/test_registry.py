@@ -141,6 +141,24 @@ def test_no_module_compares_display_names():
     pattern = re.compile(r'''(==|!=|\bin)\s*\(?\s*"(dual-layer|multilayer|pixel-sharing)"|'''
                          r'''"(dual-layer|multilayer|pixel-sharing)"\s*(==|!=)|"factor" in display''')
     sources = [path for folder in ("hwdisplay", "drivers") for path in sorted((ROOT / folder).rglob("*.py"))]
+    sources += [ROOT / "benchmarks" / name for name in ("common.py", "real_content.py")]  # they make displays
     found = [f"{path.relative_to(ROOT)}:{n}" for path in sources if path.name != "registry.py"
              for n, line in enumerate(path.read_text().splitlines(), 1) if pattern.search(line)]
     assert not found
+
+
+def test_the_benchmarks_make_each_counted_display_through_the_registry(monkeypatch):
+    """``benchmarks.common.make_display``: the registry's model of each display with a count (rank, layers), the
+    count and layer depths applied as ``synth --display`` applies them."""
+    monkeypatch.syspath_prepend(str(ROOT))  # benchmarks/ is in the checkout only
+    from benchmarks.common import make_display
+    from hwdisplay.scenes import open_scene
+
+    scene = open_scene("builtin:planes?views_y=3&views_x=3&height=24&width=32")
+    counted = [entry for entry in registry.entries() if entry.count is not None]
+    assert {entry.name for entry in counted} >= {"dual-layer", "multilayer"}
+    for entry in counted:
+        depths = (0.4, 0.1, -0.2) if entry.count.layers else (0.4, -0.2)
+        display = make_display(scene, entry.name, len(depths) if entry.count.layers else 2, depths)
+        assert isinstance(display, entry.get("model")) and display.stack.depths == depths
+        assert getattr(display, "layer_count" if entry.count.layers else "rank") == (3 if entry.count.layers else 2)
