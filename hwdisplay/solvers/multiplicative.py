@@ -136,6 +136,8 @@ class MultiplicativeUpdates(Solver):
         super().__init__(display)
         #: The GL compute update per target width (:class:`~hwdisplay.displays.gl_kernels.ComputeUpdate`).
         self._compute: dict[int, object] = {}
+        #: :meth:`_pair_aims`' last result and what it was made from.
+        self._aims: tuple | None = None
 
     def prepare(self, index: np.ndarray, weights: np.ndarray | None) -> DualLayerDesign:
         """Layer pixels touched by the sample set and the gathers onto them; ``weights`` (one per ray, ≥ 0)
@@ -149,9 +151,10 @@ class MultiplicativeUpdates(Solver):
         chunks = []
         for start in range(0, index.size, CHUNK_RAYS):
             f, b = of_ray_f[start : start + CHUNK_RAYS], of_ray_b[start : start + CHUNK_RAYS]
-            weight = None if weights is None else weights[start : start + CHUNK_RAYS].astype(d.dtype)
-            chunks.append(DesignChunk(f, b, operators.gather(f, touched_f.size, k, d.dtype),
-                                      operators.gather(b, touched_b.size, k, d.dtype), weight))
+            weight = None if weights is None else weights[start : start + CHUNK_RAYS].astype(np.float64)
+            # float64 gathers: the reference's arithmetic is float64 whatever the layers' dtype (see _step)
+            chunks.append(DesignChunk(f, b, operators.gather(f, touched_f.size, k, np.float64),
+                                      operators.gather(b, touched_b.size, k, np.float64), weight))
         carry = None if d.carry is None else np.asarray(d.carry(index), dtype=d.dtype)
         numba = d.kernels != "numpy"
         pairs = _pairs(of_ray_f, of_ray_b, touched_f.size, touched_b.size, weights) if numba else None
@@ -192,21 +195,20 @@ class MultiplicativeUpdates(Solver):
                    prior_front: np.ndarray | None, prior_back: np.ndarray | None) -> None:
         """:meth:`run`'s iterations on the numba path, in place on the touched pixels ``front`` and ``back``:
         each layer step is one pass of :func:`~hwdisplay.displays.kernels.dual_layer_step` over the ray pairs
-        (:class:`RayPairs`); what each subframe aims at, summed per pair with the rays' weights, is computed
-        once per call (it does not change during the solve) and laid out in each layer's pair order."""
+        (:class:`RayPairs`); what each subframe aims at, summed per pair with the rays' weights and laid out in
+        each layer's pair order, is made once per sample set and target (:meth:`_pair_aims`)."""
         d, design = self.display, self.design
         channels = d.lattice.channels
         still = ws.still and design.carry is None
-        aim = target if still else ws.target(target, design.carry, np.empty((target.shape[0], front.shape[1]),
-                                                                            dtype=d.dtype))
         pairs = design.pairs
-        columns = aim.shape[1]
-        summed = _pair_targets(pairs, aim)
+        summed, in_order = self._pair_aims(target, ws, still)
+        columns = summed.shape[1]
         tikhonov = (d.regularization * ws.inverse_weight).astype(d.dtype)
         none = np.zeros(front.shape[1], dtype=d.dtype)
-        steps = [(layer, other, grouped, summed[grouped.order], prior)
-                 for layer, other, grouped, prior in ((front, back, pairs.by_front, prior_front),
-                                                      (back, front, pairs.by_back, prior_back))]
+        steps = [(layer, other, grouped, aim_in_order, prior)
+                 for (layer, other, grouped, prior), aim_in_order in zip(((front, back, pairs.by_front, prior_front),
+                                                                          (back, front, pairs.by_back, prior_back)),
+                                                                         in_order, strict=True)]
         if d.kernels == "gl":
             if columns not in self._compute:
                 from hwdisplay.displays.gl_kernels import ComputeUpdate
@@ -217,10 +219,32 @@ class MultiplicativeUpdates(Solver):
             return
         for _ in range(iterations):
             for layer, other, grouped, aim_in_order, prior in steps:
-                mu = none if prior is None else (d.prior[2] * np.mean(other * other, axis=0)
-                                                 * ws.prior_scale).astype(d.dtype)
+                mu = none if prior is None else self._prior_weight(other, ws).astype(d.dtype)
                 fused.dual_layer_step(layer, other, grouped.start, grouped.theirs, aim_in_order, grouped.weight,
                                       ws.mixing, channels, still, tikhonov, mu, layer if prior is None else prior)
+
+    def _pair_aims(self, target: np.ndarray, ws: _Workspace, still: bool) -> tuple[np.ndarray, list[np.ndarray]]:
+        """What each subframe aims at (``target``, or each subframe's target of :meth:`_Workspace.target`)
+        summed per ray pair with the rays' weights, ``(pairs, columns)``, and the same in the front and the back
+        layer's pair order: loop-invariant, so made once per sample set, target and time weights and kept for
+        the solve's later runs (``full`` runs many on one sample set)."""
+        d, design = self.display, self.design
+        key = (still, ws.to_subframes.tobytes())
+        cached = self._aims
+        if cached is None or cached[0] is not design or cached[1] is not self.target or cached[2] != key:
+            aim = target if still else ws.target(target, design.carry,
+                                                 np.empty((target.shape[0], ws.mixing.shape[0] * d.lattice.channels),
+                                                          dtype=d.dtype))
+            summed = _pair_targets(design.pairs, aim)
+            in_order = [summed[g.order] for g in (design.pairs.by_front, design.pairs.by_back)]
+            self._aims = design, self.target, key, summed, in_order
+        return self._aims[3], self._aims[4]
+
+    def set_samples(self, index: np.ndarray, target: np.ndarray | None,
+                    weights: np.ndarray | None = None) -> MultiplicativeUpdates:
+        """:meth:`Solver.set_samples`, and the last sample set's pair targets (:meth:`_pair_aims`) let go."""
+        self._aims = None
+        return super().set_samples(index, target, weights)
 
     def gl_problem(self, target: np.ndarray) -> tuple[list, np.ndarray, np.ndarray, int]:
         """What :class:`~hwdisplay.displays.gl_kernels.ComputeUpdate` solves for the design and ``target``
@@ -238,10 +262,13 @@ class MultiplicativeUpdates(Solver):
               prior: np.ndarray | None = None) -> np.ndarray:
         """One multiplicative update of one layer (first or second line of Eq. 9), chunk by chunk, composed
         from the gathers ``A`` of the design (``Aᵀ`` their scatters); with a ``prior`` (its touched pixels), the
-        proximal term of ``set_prior`` joins both sides."""
+        proximal term of ``set_prior`` joins both sides. The arithmetic is float64 (the gathers, the products,
+        the sums over rays and subframes, the ratio) whatever the layers' dtype, as the kernel's sums and ratio
+        are, and only the returned layer is rounded to that dtype: the reference the float32 kernels are held
+        to (the weights of the workspace ``ws`` are in the layers' dtype, the kernel's values of them)."""
         d, design = self.display, self.design
-        numerator = np.zeros_like(layer)
-        denominator = np.zeros_like(layer)
+        numerator = np.zeros(layer.shape)
+        denominator = np.zeros(layer.shape)
         offset = 0
         for chunk in design.chunks:
             mine, theirs = (chunk.front, chunk.back) if front_layer else (chunk.back, chunk.front)
@@ -259,11 +286,16 @@ class MultiplicativeUpdates(Solver):
             offset += n
         denominator += d.regularization * layer * ws.inverse_weight
         if prior is not None:
-            mu = d.prior[2] * np.mean(other * other, axis=0) * ws.prior_scale
+            mu = self._prior_weight(other, ws)
             numerator += mu * prior
             denominator += mu * layer
         ratio = multiplicative_ratio(numerator, denominator)
-        return np.clip(layer * ratio, 0.0, 1.0, out=ratio)
+        return np.clip(layer * ratio, 0.0, 1.0, out=ratio).astype(layer.dtype, copy=False)
+
+    def _prior_weight(self, other: np.ndarray, ws: _Workspace) -> np.ndarray:
+        """The proximal prior's weight ``μ`` per subframe and channel for the layer stepped against ``other``:
+        ``set_prior``'s strength times the mean of ``G²`` and the rays' relative weight."""
+        return self.display.prior[2] * np.mean(other * other, axis=0) * ws.prior_scale
 
     def objective(self) -> float:
         """Sampled objective of Eq. 5 in float64: ``Σ_S w Σ_i r_i ‖l - P_i‖² + λ M (‖F_S‖² + ‖G_S‖²)`` (one
@@ -312,8 +344,8 @@ def _pairs(of_ray_f: np.ndarray, of_ray_b: np.ndarray, front: int, back: int, we
 
 
 class _Workspace:
-    """The update's weights, and a preallocated per-chunk buffer of each subframe's target (``rays`` 0 on the
-    numba path, which needs none).
+    """The update's weights, and a preallocated per-chunk float64 buffer of each subframe's target for the numpy
+    reference (``rays`` 0 on the numba path, which needs none).
 
     With ``W`` the ``(T, M)`` time weights (``1/M`` for a still frame) and ``r`` the row weights, the update
     of subframe m compares ``Σ_i r_i W_im a_i`` with ``Σ_i r_i W_im (W I)_i``, where ``a_i = l - C_i``;
@@ -322,7 +354,7 @@ class _Workspace:
 
     def __init__(self, rays: int, weights: np.ndarray, rows: np.ndarray, channels: int, dtype: np.dtype) -> None:
         rank = weights.shape[1]
-        self.estimate = np.empty((rays, rank * channels), dtype=dtype)
+        self.estimate = np.empty((rays, rank * channels))  # float64: the reference's arithmetic (_step)
         #: ``(M, M)``: ``M Σ_i r_i W_im W_im'`` (all ``1/M`` for a still frame).
         self.mixing = (rank * weights.T @ (rows[:, None] * weights)).astype(dtype)
         #: ``(k, k)``: :attr:`mixing` per channel (the mean over subframes, repeated, for a still frame).
