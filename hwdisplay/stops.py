@@ -15,10 +15,17 @@ import numpy as np
 if TYPE_CHECKING:
     from hwdisplay.synthesis import SynthesisOptions
 
+#: Solver iterations (multiplicative updates, SART sweeps) per iteration of the loop: ``adaptive`` and
+#: ``uniform`` (Algorithm 2, line 8) and ``full``, whose iterations are only the checks of its convergence stop
+#: (a check costs an objective on every ray: about a third of 20 updates on builtin:planes, more than 20 on
+#: builtin:slice2d), so it checks every 40.
+SOLVER_ITERATIONS = 20
+FULL_SOLVER_ITERATIONS = 40
 #: ``full`` stops when an iteration lowers the objective of Eq. 5 by less than this fraction of it (the
-#: default of ``tolerance``). Measured (30 iterations of 20 updates, dual-layer rank 3): on builtin:planes it
-#: stops at iteration 15, 0.038 dB under the 30th, on builtin:slice2d at 17, 0.034 dB under.
-FULL_TOLERANCE = 1.5e-3
+#: default of ``tolerance``). Its dual-layer updates are over-relaxed (:mod:`hwdisplay.solvers.relaxation`).
+#: Measured (30 iterations of 40 updates, dual-layer rank 3, seed 0): on builtin:planes it stops at iteration
+#: 6, 0.038 dB under the 30th, on builtin:slice2d at 7, 0.028 dB under (1.5e-3: 8 and 8, 0.026 and 0.023 dB).
+FULL_TOLERANCE = 2.5e-3
 #: ``adaptive`` and ``uniform`` with no budget and no target stop when over the last :data:`PATIENCE`
 #: iterations the validation estimate rose by less than the standard error of that rise, or by less than
 #: :data:`MIN_RISE_DB` (with the default batch, what rendering 3 % more of the rays still buys).

@@ -29,7 +29,14 @@ from hwdisplay.displays.base import DisplayModel
 from hwdisplay.errors import InputError
 from hwdisplay.sampling import MetropolisSampler, Sampler, StratifiedSampler, UniformSampler
 from hwdisplay.scenes.base import Scene
-from hwdisplay.stops import FULL_TOLERANCE, MIN_RISE_DB, PATIENCE, STOP_WORDS  # noqa: F401 (the loop's rules)
+from hwdisplay.stops import (  # noqa: F401 (the loop's rules)
+    FULL_SOLVER_ITERATIONS,
+    FULL_TOLERANCE,
+    MIN_RISE_DB,
+    PATIENCE,
+    SOLVER_ITERATIONS,
+    STOP_WORDS,
+)
 
 #: ``greedy`` keeps a display's closed-form start (:class:`~hwdisplay.synthesis_loop.GreedyStart`: the HDR
 #: display's LED levels of Seetzen et al. 2004).
@@ -68,7 +75,9 @@ class SynthesisOptions:
     chain_length
         ``I`` of Algorithm 3: proposals per chain per iteration.
     solver_iterations
-        Multiplicative-update (or other solver) iterations per iteration of Algorithm 2 (line 8).
+        Multiplicative-update (or other solver) iterations per iteration of Algorithm 2 (line 8); ``None``:
+        :data:`SOLVER_ITERATIONS`, or :data:`FULL_SOLVER_ITERATIONS` for ``full`` (whose iterations are the
+        checks of its convergence stop).
     max_iterations
         ``K`` of Algorithm 2: an upper bound (``full`` stops when the objective of Eq. 5 falls by less than
         ``tolerance`` of itself in an iteration; ``adaptive`` and ``uniform`` with no budget and no target
@@ -116,7 +125,7 @@ class SynthesisOptions:
     sampler: str | None = None
     samples_per_iteration: int | None = None
     chain_length: int = 5
-    solver_iterations: int = 20
+    solver_iterations: int | None = None
     max_iterations: int = 30
     tolerance: float = FULL_TOLERANCE
     target_psnr: float | None = None
@@ -133,6 +142,10 @@ class SynthesisOptions:
     validation_rays: int | None = None
     evaluate: str = "none"
     seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.solver_iterations is None:
+            self.solver_iterations = FULL_SOLVER_ITERATIONS if self.method == "full" else SOLVER_ITERATIONS
 
     def check(self) -> None:
         """Raise ``InputError`` naming the field (and its value) that makes no sense."""

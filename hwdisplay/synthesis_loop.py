@@ -22,6 +22,7 @@ from hwdisplay.progress import Progress
 from hwdisplay.rays import RayStore
 from hwdisplay.sampling import UniformSampler
 from hwdisplay.scenes.base import Scene
+from hwdisplay.solvers.relaxation import FULL_RELAXATION
 from hwdisplay.stops import PATIENCE
 from hwdisplay.synthesis import Iteration, SynthesisOptions, SynthesisResult, make_sampler, resolve, validation_size
 
@@ -193,6 +194,9 @@ class SampledLoop(SynthesisLoop):
         """Line 4: the sampler's batch (and, first, the rays the display knows matter), validation rays left
         out unless the display solves whole groups of rays."""
         scene, display, samples = self.scene, self.display, self.samples
+        if k == 1:  # the early rays a choice rendered and solved on (Sampler.observe)
+            early = display.initial_samples()
+            self.sampler.observe(early[scene.cache.contains(early) & ~np.isin(early, self.validation)])
         batch = self.sampler.sample(self._residual, self.budget - scene.rays_rendered)
         proposed = batch.index
         if k == 1:
@@ -213,7 +217,9 @@ class SampledLoop(SynthesisLoop):
 
 
 class FullLoop(SynthesisLoop):
-    """Algorithm 1: every ray rendered first, then solved on until the objective of Eq. 5 stops falling."""
+    """Algorithm 1: every ray rendered first, then solved on until the objective of Eq. 5 stops falling
+    (:data:`~hwdisplay.stops.FULL_SOLVER_ITERATIONS` updates per iteration; a solver with a ``relaxation``,
+    the dual-layer's, over-relaxed by :data:`~hwdisplay.solvers.relaxation.FULL_RELAXATION`)."""
 
     def _begin(self) -> None:
         lattice = self.lattice  # the render cache and the sample set hold every ray
@@ -233,6 +239,8 @@ class FullLoop(SynthesisLoop):
         objective (:func:`hwdisplay.stops.converged` stops on it)."""
         if self.solver.design is None:
             self.solver.set_samples(self.samples.keys, self.samples.values, self.sampler.weights(self.samples.keys))
+            if hasattr(self.solver, "relaxation"):  # over-relaxed multiplicative updates, safeguarded
+                self.solver.relaxation = FULL_RELAXATION
         self.solver.run(self.options.solver_iterations)
         self.objective.append(self.solver.objective())
 

@@ -12,6 +12,7 @@ import pytest
 from hwdisplay.cli import main
 from hwdisplay.displays.dual_layer import DualLayerDisplay
 from hwdisplay.scenes import open_scene
+from hwdisplay.stops import FULL_SOLVER_ITERATIONS, FULL_TOLERANCE
 from hwdisplay.synthesis import SynthesisOptions, default_batch, default_strata, synthesize
 
 TINY = "builtin:planes?views_y=3&views_x=3&height=12&width=16"
@@ -74,11 +75,13 @@ def test_full_stops_when_the_objective_stops_falling():
     assert fixed_record["stop_reason"] == "max-iterations" and len(objective) == 24
     assert np.all(np.diff(objective) <= 0)
     k = record["iterations"]
-    assert record["stop_reason"] == "converged" and k < 24  # measured: 17
-    # the stopped run is the fixed run's first k iterations, and stopped where the fall dropped under 1.5e-3
+    assert record["stop_reason"] == "converged" and k < 24  # measured: 9 (of 40 over-relaxed updates each)
+    assert record["options"]["solver_iterations"] == FULL_SOLVER_ITERATIONS
+    # the stopped run is the fixed run's first k iterations, and stopped where the fall dropped under the tolerance
     assert [h["objective"] for h in record["history"]] == pytest.approx(objective[:k], rel=1e-6)
-    assert (objective[k - 2] - objective[k - 1]) < 1.5e-3 * objective[k - 2]
-    assert stopped.psnr_db > fixed.psnr_db - 0.05
+    assert (objective[k - 2] - objective[k - 1]) < FULL_TOLERANCE * objective[k - 2]
+    assert (objective[k - 3] - objective[k - 2]) >= FULL_TOLERANCE * objective[k - 3]
+    assert stopped.psnr_db > fixed.psnr_db - 0.05  # measured: 0.03 dB under
 
 
 @pytest.mark.parametrize("extra, reason, words", [

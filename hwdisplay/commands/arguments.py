@@ -34,6 +34,7 @@ def add_synthesis_options(p: argparse.ArgumentParser, evaluate: bool = True) -> 
     """The synthesis loop's options (Algorithms 1-3, :class:`hwdisplay.synthesis.SynthesisOptions`), with
     ``--evaluate`` where ``evaluate``."""
     from hwdisplay import synthesis as loop
+    from hwdisplay.solvers.relaxation import FULL_RELAXATION
 
     d = loop.SynthesisOptions()
     g = p.add_argument_group("synthesis loop (Algorithms 1–3)")
@@ -59,9 +60,11 @@ def add_synthesis_options(p: argparse.ArgumentParser, evaluate: bool = True) -> 
     g.add_argument("--chain-length", type=int, default=d.chain_length, metavar="I",
                    help=f"proposals per Markov chain per iteration, I of Algorithm 3 (default {d.chain_length}); "
                         "chains = samples-per-iteration / I")
-    g.add_argument("--solver-iterations", type=int, default=d.solver_iterations, metavar="N",
+    g.add_argument("--solver-iterations", type=int, default=None, metavar="N",
                    help="solver iterations per step of Algorithm 2 (line 8): multiplicative updates (dual-layer, "
-                        f"pixel sharing) or SART sweeps over all subsets (multilayer) (default {d.solver_iterations})")
+                        "pixel sharing) or SART sweeps over all subsets (multilayer) (default "
+                        f"{loop.SOLVER_ITERATIONS}; {loop.FULL_SOLVER_ITERATIONS} for --method full, whose iterations "
+                        "are the checks of its convergence stop)")
     g.add_argument("--max-iterations", type=int, default=d.max_iterations, metavar="K",
                    help=f"iterations K of Algorithm 2, an upper bound (default {d.max_iterations}): full stops "
                         "when an iteration lowers the objective of Eq. 5 by less than --tolerance of itself; "
@@ -69,8 +72,11 @@ def add_synthesis_options(p: argparse.ArgumentParser, evaluate: bool = True) -> 
                         "--target-psnr when the PSNR estimate rose by less than its standard error or "
                         f"{loop.MIN_RISE_DB:g} dB over {loop.PATIENCE} iterations (stop: converged)")
     g.add_argument("--tolerance", type=float, default=d.tolerance, metavar="REL",
-                   help="--method full: stop when an iteration lowers the objective of Eq. 5 by less than this "
-                        f"fraction of it; 0 runs every --max-iterations (default {d.tolerance:g})")
+                   help="--method full: stop when an iteration (--solver-iterations updates, "
+                        f"{loop.FULL_SOLVER_ITERATIONS} by default; the dual-layer's over-relaxed, w = "
+                        f"{FULL_RELAXATION:g}, each one that raised the objective redone as Eq. 9) lowers the "
+                        "objective of Eq. 5 by less than this fraction of it; 0 runs every --max-iterations "
+                        f"(default {d.tolerance:g})")
     g.add_argument("--target-psnr", type=float, default=None, metavar="DB",
                    help="stop when the PSNR estimated on the validation rays reaches DB")
     g.add_argument("--ray-budget", type=float, default=None, metavar="FRACTION",

@@ -19,6 +19,7 @@ from hwdisplay import operators
 from hwdisplay.displays import kernels as fused
 from hwdisplay.errors import InputError
 from hwdisplay.solvers.base import Solver
+from hwdisplay.solvers.relaxation import PairObjective, over_relax, safeguarded
 
 _TINY = 1e-12
 #: Rays per chunk of a design: bounds the solver's workspace (about 150 MB at rank 3, RGB).
@@ -134,6 +135,12 @@ class MultiplicativeUpdates(Solver):
 
     def __init__(self, display) -> None:
         super().__init__(display)
+        #: The exponent ``w`` of the update's factor, ``F ← clip(F · ratio^w, 0, 1)``
+        #: (:mod:`hwdisplay.solvers.relaxation`): 1 is Eq. 9 exactly (what ``adaptive`` and ``uniform`` solve with);
+        #: ``full`` over-relaxes a still frame on the numba path (w > 1).
+        self.relaxation = 1.0
+        #: Over-relaxed updates the safeguard took back (:func:`~hwdisplay.solvers.relaxation.safeguarded`).
+        self.rejected = 0
         #: The GL compute update per target width (:class:`~hwdisplay.displays.gl_kernels.ComputeUpdate`).
         self._compute: dict[int, object] = {}
         #: :meth:`_pair_aims`' last result and what it was made from.
@@ -196,7 +203,9 @@ class MultiplicativeUpdates(Solver):
         """:meth:`run`'s iterations on the numba path, in place on the touched pixels ``front`` and ``back``:
         each layer step is one pass of :func:`~hwdisplay.displays.kernels.dual_layer_step` over the ray pairs
         (:class:`RayPairs`); what each subframe aims at, summed per pair with the rays' weights and laid out in
-        each layer's pair order, is made once per sample set and target (:meth:`_pair_aims`)."""
+        each layer's pair order, is made once per sample set and target (:meth:`_pair_aims`). With
+        :attr:`relaxation` above 1 (``full``), a still frame's updates are over-relaxed and safeguarded
+        (:func:`~hwdisplay.solvers.relaxation.safeguarded`); the GL path runs Eq. 9 as it is."""
         d, design = self.display, self.design
         channels = d.lattice.channels
         still = ws.still and design.carry is None
@@ -217,11 +226,22 @@ class MultiplicativeUpdates(Solver):
             self._compute[columns].run(front, back, [(g.start, g.theirs, aim, g.weight) for _, _, g, aim, _ in steps],
                                        ws.mixing, ws.inverse_weight, d.regularization, iterations)
             return
-        for _ in range(iterations):
+
+        def update(relaxation: float) -> None:  # one update of Eq. 9, each layer's factor to the power relaxation
             for layer, other, grouped, aim_in_order, prior in steps:
                 mu = none if prior is None else self._prior_weight(other, ws).astype(d.dtype)
+                before = None if relaxation == 1.0 else layer.copy()
                 fused.dual_layer_step(layer, other, grouped.start, grouped.theirs, aim_in_order, grouped.weight,
                                       ws.mixing, channels, still, tikhonov, mu, layer if prior is None else prior)
+                if before is not None:
+                    over_relax(layer, before, relaxation)
+
+        if self.relaxation == 1.0 or not still or prior_front is not None:
+            for _ in range(iterations):
+                update(1.0)
+        else:
+            objective = PairObjective(pairs.by_front, in_order[0], d.rank * d.regularization)
+            self.rejected += safeguarded(update, objective, front, back, iterations, self.relaxation)
 
     def _pair_aims(self, target: np.ndarray, ws: _Workspace, still: bool) -> tuple[np.ndarray, list[np.ndarray]]:
         """What each subframe aims at (``target``, or each subframe's target of :meth:`_Workspace.target`)
