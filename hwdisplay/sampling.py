@@ -65,6 +65,11 @@ class Sampler(ABC):
         1), or ``None``: every sampled ray counts once (the paper's mask)."""
         return None
 
+    def observe(self, index: np.ndarray) -> None:
+        """Rays in the sample set before the first call that this sampler did not draw (the early uniform
+        rays a layer placement rendered, :func:`hwdisplay.selection.seed_samples`); ignored by default."""
+        return None
+
 
 class UniformSampler(Sampler):
     """Uniformly random rays not rendered before (the ablation of Algorithm 2, and Algorithm 1, line 2).
@@ -327,6 +332,8 @@ class StratifiedSampler(Sampler):
         #: ``n_s``: rays taken from each stratum so far.
         self.taken = np.zeros(count, dtype=np.int64)
         self._drawn: list[np.ndarray] = []
+        #: Uniform rays in the sample set before the first call (:meth:`observe`).
+        self._observed = 0
 
     def stratum(self, index: np.ndarray) -> np.ndarray:
         """The stratum of each ray."""
@@ -343,6 +350,15 @@ class StratifiedSampler(Sampler):
             local, offset = np.divmod(local, self.extents[dim][cells[dim]])
             coords[dim] = cells[dim] * self.block[dim] + offset
         return self.lattice.index(*coords)
+
+    def observe(self, index: np.ndarray) -> None:
+        """Take the uniform rays ``index`` already in the sample set into account (before the first call):
+        their residual sets the first call's allocation (the display was solved on them), and they count as
+        the proportional share of the run: see :meth:`sample`."""
+        if self._observed or not index.size:
+            return
+        self._drawn.append(np.asarray(index, dtype=np.int64))
+        self._observed = int(index.size)
 
     def allocation(self, residual: ResidualFn) -> np.ndarray:
         """Expected new rays per stratum for the next call (before capping and rounding)."""
@@ -376,7 +392,16 @@ class StratifiedSampler(Sampler):
         A ray rendered before (a validation ray) is passed over, and the rays so missing are allocated
         again, in the same proportions over the strata with rays left, so that every ray returned is
         rendered now and a call renders as many rays as a uniform one.
+
+        With ``K`` uniform rays observed before the first call (:meth:`observe`) and ``R = max_proposals``
+        left to the budget then, α becomes ``max(0, (α (K + R) - K) / R)`` for the run: the observed rays are
+        the proportional share of the whole sample set already, and the rays left follow the residual the
+        more (a placement's 4 % of early rays in a 10 % budget: α 0.6 → 0.32).
         """
+        if self._observed and len(self._drawn) == 1:  # the first call after observe
+            left = max(int(max_proposals), 1)
+            alpha = self.uniform_share
+            self.uniform_share = min(alpha, max(0.0, (alpha * (self._observed + left) - self._observed) / left))
         wanted = self.allocation(residual)
         parts, missing = [], min(self.per_iteration, max(max_proposals, 0))
         for _ in range(16):

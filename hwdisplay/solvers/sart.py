@@ -19,6 +19,15 @@ from hwdisplay.displays import kernels as fused
 from hwdisplay.solvers.base import Solver
 
 
+def sampled_subsets(subsets: int, rays: int, total: int) -> int:
+    """SART's ordered subsets on a sample set of ``rays`` of the lattice's ``total``: ``subsets`` scaled by the
+    sample density, ``max(1, round(subsets · rays / total))``, so that a subset holds as many rays per layer
+    pixel as on the whole target. A sparse set dealt into all the subsets leaves most pixels one ray a subset,
+    which the pixel's normalised step then fits exactly (a Kaczmarz step per ray: the solve follows each ray's
+    noise and generalises badly); ``full`` (every ray) keeps them all."""
+    return max(1, min(subsets, int(round(subsets * rays / max(total, 1)))))
+
+
 @dataclass
 class TomographyDesign:
     """A sample set on the layer stack, ordered by SART subset.
@@ -98,13 +107,15 @@ class SART(Solver):
     weighted = True
 
     def prepare(self, index: np.ndarray, weights: np.ndarray | None) -> TomographyDesign:
-        """Group the samples into SART subsets (views round-robin) and find the layer pixels they touch;
-        ``weights`` (one per ray, ≥ 0) weight the rays' squared errors (``None``: 1 each)."""
+        """Group the samples into SART subsets (views round-robin, :func:`sampled_subsets` of them) and find
+        the layer pixels they touch; ``weights`` (one per ray, ≥ 0) weight the rays' squared errors (``None``:
+        1 each)."""
         d = self.display
         _, vy, vx, _, _ = d.lattice.coords(index)
-        subset = (vy * d.lattice.views_x + vx) % d.subsets
+        count = sampled_subsets(d.subsets, index.size, d.lattice.size)
+        subset = (vy * d.lattice.views_x + vx) % count
         order = np.argsort(subset, kind="stable")
-        bounds = np.searchsorted(subset[order], np.arange(d.subsets + 1))
+        bounds = np.searchsorted(subset[order], np.arange(count + 1))
         touched, local = [], []
         for pixels in d.stack.crossings(index[order]):
             unique, inverse = np.unique(pixels, return_inverse=True)
@@ -112,7 +123,7 @@ class SART(Solver):
             local.append(inverse.ravel())
         local = np.stack(local, axis=1).astype(np.intp)
         weight = None if weights is None else weights[order]
-        groups = None if d.kernels == "numpy" else _back_projection(touched, local, bounds, weight, d.subsets)
+        groups = None if d.kernels == "numpy" else _back_projection(touched, local, bounds, weight, count)
         return TomographyDesign(touched, local, order, bounds, weight, groups)
 
     def run(self, iterations: int) -> None:
@@ -138,7 +149,7 @@ class SART(Solver):
                        g.inverse_hits, d.relaxation / count, d.max_attenuation, iterations, np.empty_like(summed))
             values = np.split(stacked, g.offsets[1:-1])
         else:
-            subsets = [self._subset(s, values) for s in range(d.subsets)]
+            subsets = [self._subset(s, values) for s in range(design.bounds.size - 1)]
             for _ in range(iterations):
                 for rays, gathers, hits in filter(None, subsets):
                     weight = None if design.weight is None else design.weight[rays]
