@@ -283,9 +283,10 @@ def test_a_mitsuba_render_as_a_folder_and_its_centre_view_as_a_photograph(tmp_pa
 
 
 def test_animate_on_a_sequence_of_folders_and_play_it(tmp_path):
-    """The Animations section's commands on a sequence of HCI folders (``builtin:moving``'s frames, disparity
-    ±0.3): ``animate`` does not choose the layers (the ±0.5 default without ``--layer-depths``) and misses
-    ``--target-psnr 25`` on this content, which each frame's result says; ``--layer-depths=0.3,-0.3`` is
+    """The Animations section's commands on a sequence of HCI folders without a range (``builtin:moving``'s
+    frames, ±0.3): without ``--layer-depths`` the layers sit at the range estimated from the first frame (as a
+    built-in's sit at its known range), and every frame reaches ``--target-psnr 25`` (measured 25.15 and 25.04
+    dB estimates; at the ±0.5 default 18.5 and 18.7 dB after 30 iterations); ``--layer-depths=0.3,-0.3`` is
     recorded as given; the animation plays on the virtual panel, 16 frames recorded."""
     scene = open_scene(SEQUENCE)
     for n in range(scene.lattice.frames):
@@ -293,9 +294,9 @@ def test_animate_on_a_sequence_of_folders_and_play_it(tmp_path):
     sequence = str(tmp_path / "sequence")
     run(as_run(readme_command("animate", "--target-psnr", "25"), tmp_path, sequence))
     frames = [record(tmp_path / f"results/anim/frames/{n:03d}") for n in range(scene.lattice.frames)]
-    assert all(f["display_config"]["layer_depths"] == [0.5, -0.5] for f in frames)
-    assert all(f["target_reached"] is (f["psnr_estimate_db"] >= 25) for f in frames)
-    assert not any(f["target_reached"] for f in frames)  # measured 18.5-19.4 dB estimates, 30 iterations each
+    assert all(f["depth_range_source"] == "estimated" for f in frames)
+    assert all(f["display_config"]["layer_depths"] == f["depth_range"] == frames[0]["depth_range"] for f in frames)
+    assert all(f["target_reached"] is True and f["psnr_estimate_db"] >= 25 for f in frames)
     run(as_run(readme_command("animate", "path/to/sequence"), tmp_path, sequence))
     given = record(tmp_path / "results/ind")
     assert given["display_config"]["layer_depths"] == [0.3, -0.3] and given["temporal"] == "independent"

@@ -3,11 +3,16 @@
 from __future__ import annotations
 
 import argparse
+from typing import TYPE_CHECKING
 
 from hwdisplay.commands import arguments, displays, for_prototype, runs
 from hwdisplay.errors import InputError
 from hwdisplay.io.outdir import holding_out
 from hwdisplay.temporal import DEFAULT_SUBFRAME_HZ
+
+if TYPE_CHECKING:
+    from hwdisplay.scenes.base import Scene
+    from hwdisplay.scenes.depth import DepthRange
 
 
 def add_parser(sub) -> None:
@@ -39,6 +44,19 @@ def add_parser(sub) -> None:
     for_prototype.add_option(p)
 
 
+def first_frame_range(frame: Scene) -> DepthRange:
+    """The layers' depths of an animation without ``--layer-depths``: the content's depth range (what the scene
+    or its ``parameters.cfg`` knows, else estimated from the first frame's views, else the default with a
+    warning; :func:`hwdisplay.scenes.depth.content_range`), the layers at its nearest and farthest disparity as a
+    built-in scene's are (the placement ``synth`` chooses is not searched frame by frame)."""
+    from hwdisplay.scenes.depth import DepthRange, content_range
+
+    found = content_range(frame)
+    if found.source == "scene" and getattr(frame, "base", None) is not None:  # a frame of a folder: its source
+        found = DepthRange(found.near, found.far, getattr(frame.base, "depth_range_source", "scene"))
+    return found
+
+
 @holding_out
 def run(args: argparse.Namespace) -> int:
     """``hwdisplay animate``: an animation solved frame by frame, one result per frame."""
@@ -54,10 +72,14 @@ def run(args: argparse.Namespace) -> int:
     filt = TemporalFilter.parse(args.filter, args.rank)
     frames, geometry = for_prototype.open_frames(args)
     runs.check_footprint(args, options.method, frames[0].lattice, len(frames), choosing=False)
-    animation = animate(frames, options, args.temporal, filt, lambda scene: displays.make_display(args, scene),
+    found = None if args.layer_depths is not None or geometry is not None else first_frame_range(frames[0])
+    given = {} if found is None else {"layer_depths": (found.near, found.far)}
+    animation = animate(frames, options, args.temporal, filt,
+                        lambda scene: displays.make_display(args, scene, **given),
                         still_weight=args.still_weight, warm_prior=args.warm_prior, progress=not args.quiet)
     for record in animation.frames:  # each frame's result.json, and the animation's frame_results
         record.result.choices.update(for_prototype.record(geometry))
+        record.result.choices.update({} if found is None else found.record())
     write_animation(animation, args.out, args.scene, command_line=getattr(args, "command_line", None))
     m = animation.metrics
     print(f"{args.temporal} ({filt.spec}), {len(frames)} frames -> {args.out}")
