@@ -23,37 +23,9 @@ from pathlib import Path
 
 from benchmarks.common import machine, table
 from hwdisplay.cli import main
+from tests.rigs import VIEWING, camera, panels  # the camera tests' rig (tests/test_verify.py)
 
-PROTOTYPE = """name = "camera loop benchmark"
-[viewing]
-viewer_distance_mm = 500.0
-fov_x_deg = 24.0
-fov_y_deg = 24.0
-[[panels]]
-name = "front"
-resolution = [320, 240]
-pixel_pitch_mm = 0.2715
-position_mm = 0.0
-[[panels]]
-name = "back"
-resolution = [320, 240]
-pixel_pitch_mm = 0.2715
-position_mm = 6.0
-"""
-CAMERA = """[camera]
-resolution = [512, 384]
-focal_px = 1900.0
-distortion = [-0.05, 0.01, 0.0, 0.0, 0.0]
-position_mm = {position}
-response_gamma = 2.2
-read_noise = 0.002
-shot_noise = 0.004
-bit_depth = 12
-supersample = 2
-blur_px = 0.5
-[panels.front]
-gamma = 2.2
-"""
+PROTOTYPE = panels("camera loop benchmark", VIEWING)  # two 320 x 240 panels 6 mm apart
 BACK = {"ideal": "[panels.back]\ngamma = 2.2\n",
         "misregistered": "[panels.back]\noffset_px = [2.5, -1.5]\nrotation_deg = 0.3\ngamma = 2.5\n",
         "defects": "[panels.back]\ngamma = 2.2\n[defects]\nscatter_sigma_px = 0.8\nleakage = 0.01\n"}
@@ -63,7 +35,7 @@ HELD_OUT = [0.0, -12.0, -400.0]
 
 def _rig(folder: Path, kind: str, position: list[float]) -> Path:
     path = folder / f"{kind}-{'_'.join(f'{v:g}' for v in position)}.toml"
-    path.write_text(CAMERA.format(position=position) + BACK[kind])
+    path.write_text(camera(position_mm=position) + "[panels.front]\ngamma = 2.2\n" + BACK[kind])
     return path
 
 

@@ -10,45 +10,19 @@ from pathlib import Path
 import numpy as np
 from hwdisplay.drivers.cameras.rig_backlight import RigBacklight
 from hwdisplay.drivers.prototype import load_prototype
+from rigs import camera, panels, table
 
 from hwdisplay.cli import main
 from hwdisplay.rig import load_rig
 
 # A small HDR prototype: a 160x120 LCD (0.5 mm pixels) over 8x6 LEDs (20 px pitch), modelled with sigma 1.0.
-PROTOTYPE = """
-name = "backlight test"
-[[panels]]
-name = "lcd"
-resolution = [160, 120]
-pixel_pitch_mm = 0.5
-position_mm = 0.0
-[backlight]
-url = "virtual"
-leds = [8, 6]
-psf_sigma = 1.0
-leakage = 0.001
-"""
+PROTOTYPE = panels("backlight test", resolution=(160, 120), pitch_mm=0.5, positions_mm=(0.0,), names=("lcd",)) \
+    + table("backlight", {"url": "virtual", "leds": [8, 6], "psf_sigma": 1.0, "leakage": 0.001})
 
 # A distorted, noisy, gamma-encoding camera 20 mm off axis; the true PSF wider than modelled, gains and centres off.
-RIG = """
-[camera]
-resolution = [480, 360]
-focal_px = 1500.0
-distortion = [-0.08, 0.015, 0.0, 0.0, 0.0]
-position_mm = [20.0, 0.0, -300.0]
-response_gamma = 2.2
-black_level = 0.01
-read_noise = 0.002
-shot_noise = 0.004
-bit_depth = 12
-exposure = 0.8
-supersample = 2
-seed = 3
-[backlight]
-psf_sigma = 1.3
-gain_spread = 0.05
-position_spread_px = 1.0
-"""
+RIG = camera(resolution=[480, 360], focal_px=1500.0, distortion=[-0.08, 0.015, 0.0, 0.0, 0.0],
+             position_mm=[20.0, 0.0, -300.0], black_level=0.01, blur_px=None, seed=3) \
+    + table("backlight", {"psf_sigma": 1.3, "gain_spread": 0.05, "position_spread_px": 1.0})
 
 
 def write(tmp_path: Path, rig: str = RIG, prototype: str = PROTOTYPE) -> tuple[Path, Path]:

@@ -11,45 +11,18 @@ import pytest
 from hwdisplay.drivers.cameras.bench import Bench
 from hwdisplay.drivers.cameras.virtual import VirtualCamera
 from hwdisplay.drivers.prototype import load_prototype
+from rigs import camera, panels, table
 
 from hwdisplay.calibrate.geometry import calibrate_geometry, corner_distance, trace_to_panel
 from hwdisplay.errors import InputError
 
-PROTOTYPE = """
-name = "geometry test"
-[[panels]]
-name = "front"
-resolution = [320, 240]
-pixel_pitch_mm = 0.2715
-position_mm = 0.0
-[[panels]]
-name = "back"
-resolution = [320, 240]
-pixel_pitch_mm = 0.2715
-position_mm = 6.0
-"""
+PROTOTYPE = panels("geometry test")  # two 320 x 240 panels 6 mm apart
 
 # A distorted, noisy, gamma-encoding camera 20 mm off axis, 300 mm in front; the back panel misplaced.
-RIG = """
-[camera]
-resolution = [640, 480]
-focal_px = 1400.0
-distortion = [-0.1, 0.02, 0.0, 0.0, 0.0]
-position_mm = [20.0, 0.0, -300.0]
-look_at_mm = [0.0, 0.0, 0.0]
-response_gamma = 2.2
-black_level = 0.02
-read_noise = 0.003
-shot_noise = 0.005
-bit_depth = 10
-exposure = 0.8
-supersample = 4
-blur_px = 0.8
-seed = 0
-[panels.back]
-offset_px = [2.5, -1.5]
-rotation_deg = 0.3
-"""
+RIG = camera(resolution=[640, 480], focal_px=1400.0, distortion=[-0.1, 0.02, 0.0, 0.0, 0.0],
+             position_mm=[20.0, 0.0, -300.0], look_at_mm=[0.0, 0.0, 0.0], black_level=0.02, read_noise=0.003,
+             shot_noise=0.005, bit_depth=10, supersample=4, blur_px=0.8) \
+    + table("panels.back", {"offset_px": [2.5, -1.5], "rotation_deg": 0.3})
 
 
 def write(tmp_path: Path, rig: str = RIG) -> tuple[Path, Path]:

@@ -8,45 +8,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from rigs import VIEWING, camera, panels
 
 from hwdisplay.cli import main
 
-PROTOTYPE = """
-name = "verify test"
-[viewing]
-viewer_distance_mm = 500.0
-fov_x_deg = 24.0
-fov_y_deg = 24.0
-[[panels]]
-name = "front"
-resolution = [320, 240]
-pixel_pitch_mm = 0.2715
-position_mm = 0.0
-[[panels]]
-name = "back"
-resolution = [320, 240]
-pixel_pitch_mm = 0.2715
-position_mm = 6.0
-"""
-
+PROTOTYPE = panels("verify test", VIEWING)  # two 320 x 240 panels 6 mm apart
 # a distorted, noisy, gamma-encoding camera 20 mm off axis, 400 mm in front (about 1.3 camera px per panel px)
-CAMERA = """
-[camera]
-resolution = [512, 384]
-focal_px = 1900.0
-distortion = [-0.05, 0.01, 0.0, 0.0, 0.0]
-position_mm = [20.0, 0.0, -400.0]
-response_gamma = 2.2
-read_noise = 0.002
-shot_noise = 0.004
-bit_depth = 12
-exposure = 0.8
-supersample = 2
-blur_px = 0.5
-seed = 0
-[panels.front]
-gamma = 2.2
-"""
+CAMERA = camera() + "[panels.front]\ngamma = 2.2\n"
 IDEAL = CAMERA + "[panels.back]\ngamma = 2.2\n"
 MISREGISTERED = CAMERA + "[panels.back]\noffset_px = [2.5, -1.5]\nrotation_deg = 0.3\ngamma = 2.5\n"
 ASSUMED = "[front]\ngamma = 2.2\n[back]\ngamma = 2.2\n"  # what a lab would type in: 2.2 and no warp
