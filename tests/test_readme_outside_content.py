@@ -46,8 +46,8 @@ SEQUENCE = "builtin:moving?frames=2&views_y=5&views_x=5&height=24&width=32&speed
 #: README commands not run here, and why (each is run on built-in content by the test named).
 NOT_RUN = {
     "--ray-address": "needs a Ray cluster (tests/test_render_workers.py runs it on a local one)",
-    "--prototype": "makes or plays 1920 x 1080 layers for the example prototype, or needs live panels "
-                   "(tests/test_prototype_synthesis.py, tests/test_play.py)",
+    "--prototype": "makes or plays 1920 x 1080 layers for the example prototype (tests/test_prototype_synthesis.py), "
+                   "or needs live panels (tests/test_live_window.py)",
     "udp://wled.local:21324": "needs a WLED controller on the network (tests/test_backlight_network.py)",
     "builtin:comet": "an HDR animation the program makes (tests/test_hdr.py)",
 }
