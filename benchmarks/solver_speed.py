@@ -207,31 +207,34 @@ def panel_row(scene, index: np.ndarray, target: np.ndarray) -> list[object]:
     return [f"gl on the panels' context, + show ({gl_device()})", index.size, 1.0 / frame, 1e3 * frame]
 
 
+def timed(scene, display, **options) -> list[object]:
+    """``synthesize`` on ``scene`` and ``display`` (seed 0, evaluated at the end): its row's PSNR, % rendered,
+    wall seconds, CPU seconds of the process (all threads: what the cores gave it, on cores other jobs
+    share) and stop."""
+    wall, cpu = time.perf_counter(), time.process_time()
+    result = synthesize(scene, display, SynthesisOptions(evaluate="final", seed=0, **options))
+    return [result.psnr_db, 100 * scene.rays_rendered / scene.lattice.size, time.perf_counter() - wall,
+            time.process_time() - cpu, result.stop_reason]
+
+
 def synthesis_rows(families) -> list[list[object]]:
     """On planes4d on the default path: the dual-layer display's ``full``, then ``adaptive`` stopping at full's
     PSNR (estimated on the validation rays; at most 60 s); the 4-layer stack's ``full``."""
     rows = []
     if "multilayer" in families:
         scene = open_scene(DENSE)
-        start = time.perf_counter()
         options = {k: v for k, v in STACK_FULL.items() if k != "display"}
-        stack = synthesize(scene, MultilayerDisplay.for_scene(scene, 4),
-                           SynthesisOptions(method="full", evaluate="final", seed=0, **options))
-        rows.append(["multilayer", "full", stack.psnr_db, 100.0, time.perf_counter() - start, stack.stop_reason])
+        rows.append(["multilayer", "full", *timed(scene, MultilayerDisplay.for_scene(scene, 4), method="full",
+                                                  **options)])
     if "dual-layer" not in families:
         return rows
     scene = open_scene(DENSE)
-    start = time.perf_counter()
-    full = synthesize(scene, DualLayerDisplay.for_scene(scene, rank=3, seed=0),
-                      SynthesisOptions(method="full", evaluate="final", seed=0, **DUAL_FULL))
-    rows.append(["dual-layer", "full", full.psnr_db, 100.0, time.perf_counter() - start, full.stop_reason])
+    full = timed(scene, DualLayerDisplay.for_scene(scene, rank=3, seed=0), method="full", **DUAL_FULL)
+    rows.append(["dual-layer", "full", *full])
     scene = open_scene(DENSE)
-    start = time.perf_counter()
-    adaptive = synthesize(scene, DualLayerDisplay.for_scene(scene, rank=3, seed=0),
-                          SynthesisOptions(method="adaptive", evaluate="final", seed=0, target_psnr=full.psnr_db,
-                                           time_budget=60.0, **DUAL_SAMPLED))
-    rows.append(["dual-layer", "adaptive", adaptive.psnr_db, 100 * scene.rays_rendered / scene.lattice.size,
-                 time.perf_counter() - start, adaptive.stop_reason])
+    rows.append(["dual-layer", "adaptive", *timed(scene, DualLayerDisplay.for_scene(scene, rank=3, seed=0),
+                                                  method="adaptive", target_psnr=full[0], time_budget=60.0,
+                                                  **DUAL_SAMPLED)])
     return rows
 
 
@@ -256,7 +259,8 @@ def main() -> None:
         print(f"\nre-solving a 5 x 5-view 840 x 525 frame from a warm start (GL on {device()[0]}):")
         print(table(["path", "rays", "frames/s", "ms/frame"], frame_rows()))
     print("\nplanes4d (41 x 41 views, 48 x 32 px), default path (rank-3 dual-layer; 4-layer stack):")
-    print(table(["display", "method", "PSNR dB", "% rendered", "time s", "stop"], synthesis_rows(args.families)))
+    print(table(["display", "method", "PSNR dB", "% rendered", "time s", "CPU s", "stop"],
+                synthesis_rows(args.families)))
 
 
 if __name__ == "__main__":
