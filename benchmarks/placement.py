@@ -11,7 +11,7 @@ of 64 × 48, 16 samples per ray). Per scene it prints the estimated range agains
 placement of the sweep (:func:`sweep`: 12 pairs, the chooser's nine candidates among them, finer gaps added)
 run with ``--layer-depths`` at ``--ray-budget 0.25``, and the run without ``--layer-depths`` at the same
 budget, with the time its choice took. Last, ``--rank auto`` on ``builtin:planes`` and on the ±0.8 folder
-against ``--method full`` at ranks 1-6.
+against ``--method full`` at ranks 1-6 (``--rank-only``: that table alone).
 """
 
 from __future__ import annotations
@@ -19,6 +19,7 @@ from __future__ import annotations
 import contextlib
 import io
 import json
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -110,8 +111,42 @@ def scenes(work: Path) -> list[tuple[str, str, tuple[float, float]]]:
     return out
 
 
+def rank_auto(folder: Path, record: dict[str, object]) -> None:
+    """``--rank auto`` at ``--ray-budget`` :data:`BUDGET` against ``--method full`` at ranks 1-6, on
+    ``builtin:planes`` and on the ±0.8 HCI ``folder``: printed, and into ``record["rank"]``."""
+    for name, spec in (("builtin:planes", "builtin:planes"), ("HCI ±0.8 (cfg)", str(folder))):
+        full = {m: synth(spec, folder.parent / "run", "--method", "full", "--rank", str(m))["psnr_db"]
+                for m in range(1, 7)}
+        auto = synth(spec, folder.parent / "run", "--rank", "auto", "--ray-budget", str(BUDGET))
+        chosen = auto["display_config"]["rank"]
+        record["rank"][name] = {"full": full, "chosen": chosen, "auto_psnr_db": auto["psnr_db"],
+                                "candidates": auto["rank_choice"]["candidates"],
+                                "choice_s": auto["rank_choice"]["seconds"]}
+        print(f"\n--rank auto on {name} (--ray-budget {BUDGET}): rank {chosen} chosen in "
+              f"{auto['rank_choice']['seconds']:.1f} s, {auto['psnr_db']:.2f} dB")
+        print(table(("rank", "full PSNR dB", "early estimate dB", ""), [
+            (m, full[m], next(c["estimates_db"][-1] for c in auto["rank_choice"]["candidates"] if c["rank"] == m),
+             "chosen" if m == chosen else "") for m in range(1, 7)]))
+
+
+def rank_only() -> None:
+    """``python -m benchmarks.placement --rank-only``: :func:`rank_auto` alone (the ±0.8 folder written), its
+    record replacing ``rank`` in ``benchmarks/out/placement.json``."""
+    path = OUT / "placement.json"
+    record = json.loads(path.read_text()) if path.exists() else {"budget": BUDGET, "scenes": {}}
+    record["rank"] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        source = open_scene(FOLDER_SCENE.format(depth=0.8))
+        rank_auto(write_hci(source, Path(tmp) / "planes-0.8", source.depth_range()), record)
+    OUT.mkdir(exist_ok=True)
+    path.write_text(json.dumps(record, indent=1, default=float) + "\n")
+
+
 def main() -> None:
-    """Print the tables and write ``benchmarks/out/placement.json``."""
+    """Print the tables and write ``benchmarks/out/placement.json`` (``--rank-only``: :func:`rank_only`)."""
+    if "--rank-only" in sys.argv[1:]:
+        rank_only()
+        return
     print(f"\n== placement: depth range, layer placement and rank chosen on the early samples ({machine()})")
     record: dict[str, object] = {"budget": BUDGET, "scenes": {}, "rank": {}}
     with tempfile.TemporaryDirectory() as tmp:
@@ -148,19 +183,7 @@ def main() -> None:
         print("\nestimated depth range (px per view step) against the truth")
         print(table(("scene", "truth", "estimate", "error %", "confidence", "% rays", "s"), rows))
         record["estimates"] = rows
-        folder = str(work / "planes-0.8")
-        for name, spec in (("builtin:planes", "builtin:planes"), ("HCI ±0.8 (cfg)", folder)):
-            full = {m: synth(spec, work / "run", "--method", "full", "--rank", str(m))["psnr_db"] for m in range(1, 7)}
-            auto = synth(spec, work / "run", "--rank", "auto", "--ray-budget", str(BUDGET))
-            chosen = auto["display_config"]["rank"]
-            record["rank"][name] = {"full": full, "chosen": chosen, "auto_psnr_db": auto["psnr_db"],
-                                    "candidates": auto["rank_choice"]["candidates"],
-                                    "choice_s": auto["rank_choice"]["seconds"]}
-            print(f"\n--rank auto on {name} (--ray-budget {BUDGET}): rank {chosen} chosen in "
-                  f"{auto['rank_choice']['seconds']:.1f} s, {auto['psnr_db']:.2f} dB")
-            print(table(("rank", "full PSNR dB", "early estimate dB", ""), [
-                (m, full[m], next(c["estimates_db"][-1] for c in auto["rank_choice"]["candidates"] if c["rank"] == m),
-                 "chosen" if m == chosen else "") for m in range(1, 7)]))
+        rank_auto(work / "planes-0.8", record)
     OUT.mkdir(exist_ok=True)
     (OUT / "placement.json").write_text(json.dumps(record, indent=1, default=float) + "\n")
 

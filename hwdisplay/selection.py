@@ -19,9 +19,9 @@ Round ``r`` solves the candidates still in the running on the first ``n_0 · 2^r
 * **Rank or layer count** (:func:`choose_count`), on dense tiles (:func:`tiles`: every view through a few
   pixel tiles covering :data:`TILE_SHARE` of the image, ``n_0`` :data:`TILE_DENSITY` of their rays), where
   the content is sampled as densely as a run samples it (on sparse uniform rays every count fits alike):
-  every candidate is solved each round; the choice is the smallest count whose estimate is within
-  :data:`MARGIN_DB` of the next larger candidate's; the rounds end when the choice holds twice in a row or
-  after :data:`COUNT_ROUNDS` rounds.
+  every candidate is solved each round (dual-layer: over-relaxed updates, :data:`COUNT_RELAXATION`); the
+  choice is the smallest count whose estimate is within :data:`MARGIN_DB` of the next larger candidate's; the
+  rounds end when the choice holds twice in a row or after :data:`COUNT_ROUNDS` rounds.
 
 The winner is returned solved on its early set (a warm start for the synthesis).
 """
@@ -41,9 +41,14 @@ from hwdisplay.rays import RayLattice, RayStore
 from hwdisplay.sampling import UniformSampler
 from hwdisplay.scenes.base import Scene
 from hwdisplay.scenes.depth import DepthRange
+from hwdisplay.solvers.relaxation import FULL_RELAXATION
 
 #: A smaller count is chosen when the next larger one gains less than this on the held-out estimate, dB.
 MARGIN_DB = 0.25
+#: The count's solves are over-relaxed (dual-layer): with Eq. 9's plain updates a higher rank is further from
+#: its fit after a round (its subframes start alike), so the estimates understate its gain (builtin:planes,
+#: rank 2 -> 3: 0.07 dB early, 0.52 dB solved in full; over-relaxed 0.48 dB, and 3 -> 4 0.18 dB against 0.13).
+COUNT_RELAXATION = FULL_RELAXATION
 #: The candidate ranks of ``--rank auto`` and layer counts of ``--layers auto``.
 AUTO_RANKS = (1, 2, 3, 4, 5, 6)
 AUTO_LAYERS = (2, 3, 4, 5, 6)
@@ -177,10 +182,14 @@ class EarlySamples:
         error = display.squared_error(display.forward(held), target)
         return psnr_from_mse(float(np.mean(error)), display.psnr_peak), psnr_standard_error(error)
 
-    def solve(self, display: DisplayModel, r: int, iterations: int) -> float:
-        """Solve ``display`` on round ``r``'s rays (Eq. 5, Algorithm 2 line 8); its held-out estimate."""
+    def solve(self, display: DisplayModel, r: int, iterations: int, relaxation: float = 1.0) -> float:
+        """Solve ``display`` on round ``r``'s rays (Eq. 5, Algorithm 2 line 8), its updates over-relaxed by
+        ``relaxation`` where its solver has one (:mod:`hwdisplay.solvers.relaxation`); its held-out estimate."""
         keys, values = self.round(r)
-        display.default_solver().set_samples(keys, values * display.target_scale(self.peak)).run(iterations)
+        solver = display.default_solver().set_samples(keys, values * display.target_scale(self.peak))
+        if hasattr(solver, "relaxation"):
+            solver.relaxation = relaxation
+        solver.run(iterations)
         return self.estimate(display)[0]
 
 
@@ -270,7 +279,7 @@ def choose_count(early: EarlySamples, make: Callable[[int], DisplayModel], count
     first = max(early.last, 0)  # on from the largest set drawn so far (a placement chosen before)
     for r in range(first, first + COUNT_ROUNDS):
         for count, display in alive.items():
-            estimates[count].append(early.solve(display, r, iterations))
+            estimates[count].append(early.solve(display, r, iterations, COUNT_RELAXATION))
         rounds.append(int(early.train.keys.size))
         order = list(counts)
         chosen = next((m for m, bigger in zip(order, order[1:], strict=False)
