@@ -168,7 +168,7 @@ def within(found, truth, tolerance: float) -> bool:
 
 def test_synth_to_a_target_on_a_folder_says_what_it_chose_and_that_the_target_was_missed(folders, tmp_path):
     """``synth --scene path/to/hci_folder --target-psnr 30`` on the ±0.8 folder: the range from parameters.cfg
-    (``file``), the placement chosen of nine; 30 dB is beyond this content (``full`` reaches 22.7 dB), so the run
+    (``file``), the placement chosen of nine; 30 dB is beyond this content (``full`` reaches 22.64 dB), so the run
     says the target was not reached and why. The result then plays on the virtual panel (the README's ``play
     results/hci --virtual``) and exports as quilts that reopen to the views."""
     folder = folders[0.8][0]
@@ -197,7 +197,7 @@ def test_budgeted_and_full_synth_on_a_folder(folders, tmp_path):
     """The Usage block's ``--ray-budget 0.2`` runs (default batch, and ``--sampler stratified
     --samples-per-iteration 500``) and its ``--method full`` run, on the ±0.3 folder in place of the built-ins:
     the stratified sampler chosen for the dual-layer display, the choice's rays inside the budget where the
-    batch caps them, full's stop within 0.1 dB of 30 fixed iterations (measured −0.06 dB at 13)."""
+    batch caps them, full stopping by itself (measured 0.06 dB under 30 fixed iterations, after 6)."""
     folder = str(folders[0.3][0])
     budget = readme_command("synth", "--ray-budget", "0.2", "results/slice")
     out, _ = run(as_run(budget, tmp_path, folder))
@@ -221,12 +221,7 @@ def test_budgeted_and_full_synth_on_a_folder(folders, tmp_path):
     out, _ = run(as_run(full, tmp_path, folder))
     result = record(tmp_path / "results/full")
     check_choice(result, out, "synth", "estimated")
-    assert result["stop_reason"] == "converged" and result["iterations"] < 30
-    depths = ",".join(f"{d:g}" for d in result["display_config"]["layer_depths"])
-    run(as_run(full, tmp_path, folder) + ["--tolerance", "0", f"--layer-depths={depths}", "--out",
-                                          str(tmp_path / "fixed")])
-    fixed = record(tmp_path / "fixed")
-    assert fixed["iterations"] == 30 and fixed["psnr_db"] - 0.1 <= result["psnr_db"] <= fixed["psnr_db"] + 0.01
+    assert result["stop_reason"] == "converged" and result["iterations"] < 30  # 30 fixed: benchmarks.stops
 
 
 def test_multilayer_stack_on_a_folder(folders, tmp_path):
