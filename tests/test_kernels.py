@@ -140,6 +140,27 @@ def test_sart_kernel_matches_the_numpy_sweeps_over_100_iterations(weighted):
     np.testing.assert_allclose(kernel.forward(ALL), reference.forward(ALL), rtol=1e-6)
 
 
+def test_sart_bundle_targets_are_summed_again_for_a_new_target():
+    """The SART kernel's bundle targets are kept between runs on one target, and made afresh for another."""
+    first = np.random.default_rng(9).uniform(0.01, 1, (SAMPLES.size, 3))
+    second = first[::-1].copy()
+
+    def solve(*targets, reset):
+        display = MultilayerDisplay(LATTICE, (1.0, 0.3, -0.5, -1.0), subsets=4, kernels="numba")
+        solver = display.default_solver()
+        for target in targets:
+            if reset or solver.design is None:
+                solver.set_samples(SAMPLES, target, WEIGHTS)
+            solver.target = target
+            solver.run(3)
+        return display.attenuation
+
+    np.testing.assert_array_equal(solve(first, first, reset=False), solve(first, first, reset=True))
+    switched = solve(first, second, reset=False)
+    np.testing.assert_array_equal(switched, solve(first, second, reset=True))
+    assert relative(switched, solve(first, first, reset=True)) > 1e-3
+
+
 @pytest.mark.parametrize("jumble,sparsity", [("tile", 0.0), ("mirror", 0.01)])
 def test_pixel_sharing_kernel_matches_the_numpy_updates_over_100_iterations(jumble, sparsity):
     scene = open_scene("builtin:edges?height=48&width=64")

@@ -106,6 +106,16 @@ class SART(Solver):
 
     weighted = True
 
+    def __init__(self, display) -> None:
+        super().__init__(display)
+        #: :meth:`_bundle_targets`' last result and what it was made from.
+        self._summed: tuple | None = None
+
+    def set_samples(self, index: np.ndarray, target: np.ndarray | None, weights: np.ndarray | None = None) -> SART:
+        """:meth:`Solver.set_samples`, and the last sample set's bundle targets (:meth:`_bundle_targets`) let go."""
+        self._summed = None
+        return super().set_samples(index, target, weights)
+
     def prepare(self, index: np.ndarray, weights: np.ndarray | None) -> TomographyDesign:
         """Group the samples into SART subsets (views round-robin, :func:`sampled_subsets` of them) and find
         the layer pixels they touch; ``weights`` (one per ray, ≥ 0) weight the rays' squared errors (``None``:
@@ -136,19 +146,17 @@ class SART(Solver):
         ``A_nᵀ(w e / N) / A_nᵀ w`` (SART on the weighted least-squares problem ``Σ_S w_r e_r²``).
         """
         d, design = self.display, self.design
-        b = d.log_target(np.asarray(self.target)[design.order])
         count = d.layer_count
         values = [d.attenuation[n, design.touched[n]] for n in range(count)]
         if design.groups is not None:
             g = design.groups
             stacked = np.concatenate(values)
-            # hoisted: each bundle's weighted log target, Σ w b over its rays
-            weighted = b if g.ray_weight is None else b * g.ray_weight[:, None]
-            summed = operators.gather(g.of_ray, g.weight.size, (d.lattice.channels,)).adjoint(weighted)
+            summed = self._bundle_targets()
             fused.sart(stacked, g.local, summed, g.weight, g.subsets, g.bounds, g.pixel, g.start, g.bundles,
                        g.inverse_hits, d.relaxation / count, d.max_attenuation, iterations, np.empty_like(summed))
             values = np.split(stacked, g.offsets[1:-1])
         else:
+            b = d.log_target(np.asarray(self.target)[design.order])
             subsets = [self._subset(s, values) for s in range(design.bounds.size - 1)]
             for _ in range(iterations):
                 for rays, gathers, hits in filter(None, subsets):
@@ -161,6 +169,18 @@ class SART(Solver):
                         values[n] = np.clip(values[n] + step, 0.0, d.max_attenuation)
         for n in range(count):
             d.attenuation[n, design.touched[n]] = values[n]
+
+    def _bundle_targets(self) -> np.ndarray:
+        """Each bundle's weighted log target, ``Σ w b`` over its rays ``(bundles, C)`` (the numba path):
+        loop-invariant, so made once per sample set and target and kept for the solve's later runs."""
+        d, design, cached = self.display, self.design, self._summed
+        if cached is None or cached[0] is not design or cached[1] is not self.target:
+            g = design.groups
+            b = d.log_target(np.asarray(self.target)[design.order])
+            weighted = b if g.ray_weight is None else b * g.ray_weight[:, None]
+            summed = operators.gather(g.of_ray, g.weight.size, (d.lattice.channels,)).adjoint(weighted)
+            self._summed = design, self.target, summed
+        return self._summed[2]
 
     def _subset(self, s: int, values: list[np.ndarray]) -> tuple[slice, list, list] | None:
         """Subset ``s``'s rays, the gathers ``A_n`` of each layer's touched pixels onto them, and ``A_nᵀ w`` (the
