@@ -18,6 +18,7 @@ from hwdisplay.displays.base import DisplayModel
 from hwdisplay.errors import InputError
 from hwdisplay.memory import check_allocation
 from hwdisplay.metrics import chunked_psnr, psnr_from_mse, psnr_standard_error
+from hwdisplay.priors import default_smoothness
 from hwdisplay.progress import Progress
 from hwdisplay.rays import RayStore
 from hwdisplay.sampling import UniformSampler
@@ -211,7 +212,11 @@ class SampledLoop(SynthesisLoop):
         return batch.acceptance, batch.restarts, batch.proposals == 0
 
     def _solve(self, k: int) -> None:
-        """Lines 6 and 8: the design of the grown sample set, then the solver's iterations on it."""
+        """Lines 6 and 8: the design of the grown sample set, then the solver's iterations on it (the default
+        ``adaptive``, on the stratified sampler, with the layers' smoothness prior where the solver takes one:
+        :mod:`hwdisplay.priors`; ``uniform`` and Algorithm 3's chains solve as the paper does)."""
+        if hasattr(self.solver, "smoothness"):
+            self.solver.smoothness = default_smoothness(self.options, self.display)
         self.solver.set_samples(self.samples.keys, self.samples.values, self.sampler.weights(self.samples.keys))
         self.solver.run(self.options.solver_iterations)
 

@@ -143,6 +143,9 @@ class MultiplicativeUpdates(Solver):
         self.rejected = 0
         #: The GL compute update per target width (:class:`~hwdisplay.displays.gl_kernels.ComputeUpdate`).
         self._compute: dict[int, object] = {}
+        #: The layers' smoothness prior on a sparse sample set (:class:`~hwdisplay.priors.LayerSmoothness`, which
+        #: the default ``adaptive`` run sets), or ``None``; not on kernels gl.
+        self.smoothness = None
         #: :meth:`_pair_aims`' last result and what it was made from.
         self._aims: tuple | None = None
 
@@ -230,6 +233,9 @@ class MultiplicativeUpdates(Solver):
         def update(relaxation: float) -> None:  # one update of Eq. 9, each layer's factor to the power relaxation
             for layer, other, grouped, aim_in_order, prior in steps:
                 mu = none if prior is None else self._prior_weight(other, ws).astype(d.dtype)
+                if self.smoothness is not None:  # hwdisplay.priors: joined to the proximal prior
+                    mu, prior = self.smoothness.join(self, layer, other, grouped is pairs.by_front, ws.prior_scale,
+                                                     mu, prior)
                 before = None if relaxation == 1.0 else layer.copy()
                 fused.dual_layer_step(layer, other, grouped.start, grouped.theirs, aim_in_order, grouped.weight,
                                       ws.mixing, channels, still, tikhonov, mu, layer if prior is None else prior)
@@ -305,8 +311,10 @@ class MultiplicativeUpdates(Solver):
             denominator += mine.adjoint(below)
             offset += n
         denominator += d.regularization * layer * ws.inverse_weight
+        mu = None if prior is None else self._prior_weight(other, ws)
+        if self.smoothness is not None:  # hwdisplay.priors: joined to the proximal prior
+            mu, prior = self.smoothness.join(self, layer, other, front_layer, ws.prior_scale, mu, prior)
         if prior is not None:
-            mu = self._prior_weight(other, ws)
             numerator += mu * prior
             denominator += mu * layer
         ratio = multiplicative_ratio(numerator, denominator)

@@ -1,0 +1,112 @@
+"""A prior that makes the dual-layer solve on a sparse sample set better posed and vanishes as the set fills the
+lattice (issue 23): the layers' graph smoothness of GNMF (Cai et al. 2011), in the multiplicative update of Eq. 9.
+
+At 10 % of a 9 × 9-view light field each layer pixel sees about 8 sampled rays for its 2 · M unknowns (M
+subframes, two layers): the sampled problem of Eq. 5 is nearly under-determined, and its solution fits the
+samples better than it generalises to the rays left out. GNMF adds ``λ Tr(Fᵀ L F)`` to the objective,
+``L = D - A`` the Laplacian of the layer's 4-neighbour pixel graph (adjacency ``A``, degree ``D``), which the
+multiplicative update takes as ``numerator += λ A F`` and ``denominator += λ D F``. Here ``λ`` is per pixel
+``μ / D_p`` (the random-walk form: the prior pulls a pixel towards the mean of its neighbours, whatever its
+degree at the layer's border), and the strength ``μ = β (1 - n / N) mean(G²)`` is counted in rays, as the
+animations' proximal prior (:meth:`~hwdisplay.displays.dual_layer.DualLayerDisplay.set_prior`) is: ``β`` rays
+through the pixel would weigh what the prior weighs, scaled by the share ``1 - n / N`` of the lattice's ``N``
+rays the ``n`` samples leave out. Every ray sampled (``full``): no prior, the update exactly Eq. 9.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+#: β: the prior's strength in rays through a layer pixel. Measured on the rendered Cornell box (9 × 9 views, 10 %)
+#: against no prior: β = 1 +0.11 dB and 2 +0.09 dB (seeds 0-2), 4 +0.06 dB (seeds 0-1); on the demo's planes4d
+#: (seed 0) β = 1 +0.03 dB, 2 -0.07 dB (its sharp texture smoothed).
+STRENGTH = 1.0
+
+
+def neighbour_mean(image: np.ndarray) -> np.ndarray:
+    """The mean of each pixel's 4-neighbours ``(A x)_p / D_p`` of an ``(H, W, …)`` image, in float64 (a border
+    pixel's mean is over its 2 or 3 neighbours)."""
+    image = np.asarray(image, dtype=np.float64)
+    total = np.zeros_like(image)
+    degree = np.zeros(image.shape[:2] + (1,) * (image.ndim - 2))
+    for axis in (0, 1):
+        ahead = [slice(None)] * image.ndim
+        behind = [slice(None)] * image.ndim
+        ahead[axis], behind[axis] = slice(1, None), slice(None, -1)
+        total[tuple(ahead)] += image[tuple(behind)]
+        total[tuple(behind)] += image[tuple(ahead)]
+        degree[tuple(ahead[:2])] += 1
+        degree[tuple(behind[:2])] += 1
+    return total / np.maximum(degree, 1)
+
+
+def sample_deficit(rays: int, total: int) -> float:
+    """``1 - n / N``: the share of the lattice's ``total`` rays that a sample set of ``rays`` leaves out."""
+    return max(0.0, 1.0 - rays / max(total, 1))
+
+
+@dataclass
+class LayerSmoothness:
+    """GNMF's graph smoothness on the layers of a dual-layer solve, joined to its proximal prior (if any).
+
+    Attributes
+    ----------
+    strength : float
+        ``β``, in rays through a layer pixel (:data:`STRENGTH`).
+    """
+
+    strength: float = STRENGTH
+
+    def join(self, solver, layer: np.ndarray, other: np.ndarray, front_layer: bool, scale: np.ndarray,
+             mu: np.ndarray | None, prior: np.ndarray | None) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """The weight and target of the update's prior terms (``numerator += μ · prior``, ``denominator += μ ·
+        F``) with the smoothness joined: ``μ + μ_s`` and ``(μ · prior + μ_s · mean of neighbours) / (μ + μ_s)``.
+
+        Parameters
+        ----------
+        solver : MultiplicativeUpdates
+            The solver, with its display and design (the touched pixels, the sample set's size).
+        layer, other : ndarray ``(touched, M · C)``
+            The touched pixels of the layer updated and of the other layer.
+        front_layer : bool
+            Whether ``layer`` is the front layer.
+        scale : ndarray ``(M · C,)``
+            A ray's weight in the data term relative to a still frame's (the workspace's ``prior_scale``).
+        mu, prior
+            The proximal prior's weight ``(M · C,)`` and touched pixel values, or ``None`` (no prior).
+
+        Returns
+        -------
+        tuple
+            ``(mu, prior)`` as given where every ray is sampled, else with the smoothness joined (``prior`` in
+            the layer's dtype, ``mu`` in ``mu``'s or float64).
+        """
+        d, design = solver.display, solver.design
+        deficit = sample_deficit(design.rays, d.lattice.size)
+        if deficit == 0.0 or self.strength == 0.0:
+            return mu, prior
+        weight = self.strength * deficit * np.mean(np.square(other, dtype=np.float64), axis=0) * scale
+        touched = design.front if front_layer else design.back
+        height, width = d.layer_shape
+        image = (d.front if front_layer else d.back).reshape(height * width, -1).astype(np.float64)
+        image[touched] = layer
+        smooth = neighbour_mean(image.reshape(height, width, -1)).reshape(height * width, -1)[touched]
+        if prior is None:
+            return weight.astype(np.float64 if mu is None else mu.dtype), smooth.astype(layer.dtype)
+        total = mu + weight
+        joined = (mu * prior + weight * smooth) / np.where(total > 0, total, 1.0)
+        return total.astype(mu.dtype), joined.astype(layer.dtype)
+
+
+def default_smoothness(options, display) -> LayerSmoothness | None:
+    """The prior of a sampled solve with ``options`` (resolved) on ``display``: :class:`LayerSmoothness` for the
+    default ``adaptive`` run (the stratified sampler) on a still frame off kernels gl; ``None`` for
+    ``uniform`` (the ablation), Algorithm 3's chains (the paper's, by name: ``sampler metropolis``), an
+    animation's frames (their own proximal prior and earlier frames' carry) and the GL path."""
+    still = getattr(display, "carry", None) is None and getattr(display, "prior", None) is None
+    if options.method == "adaptive" and options.sampler == "stratified" and still \
+            and getattr(display, "kernels", None) != "gl":
+        return LayerSmoothness()
+    return None
