@@ -78,9 +78,10 @@ def test_the_sampled_loop_observes_the_placement_rays(monkeypatch):
 
 
 def test_sart_subsets_follow_the_sample_density_and_full_keeps_them_all():
-    assert sart.sampled_subsets(16, 1000, 1000) == 16
-    assert sart.sampled_subsets(16, 150, 1000) == 2
-    assert sart.sampled_subsets(16, 10, 1000) == 1
+    assert sart.sampled_subsets(16, 1000, 1000, 81) == 16  # full
+    assert sart.sampled_subsets(16, 150, 1000, 81) == 2  # 15 % of 9 x 9 views: 12 rays a pixel
+    assert sart.sampled_subsets(16, 10, 1000, 81) == 1
+    assert sart.sampled_subsets(16, 60, 1000, 1681) == 16  # 6 % of 41 x 41 views: 100 rays a pixel
     scene = open_scene(SCENE)
     total = scene.lattice.size
     display = MultilayerDisplay.for_scene(scene, 4)
@@ -100,7 +101,7 @@ def test_sparse_sart_on_density_subsets_generalises_at_least_as_well(monkeypatch
     held_psnr = {}
     for rule in ("density", "every view group"):
         if rule != "density":
-            monkeypatch.setattr(sart, "sampled_subsets", lambda subsets, rays, total: subsets)
+            monkeypatch.setattr(sart, "sampled_subsets", lambda subsets, rays, total, views: subsets)
         display = MultilayerDisplay.for_scene(scene, 4, kernels=kernels)
         display.default_solver().set_samples(sparse, scene.reference(sparse)).run(30)
         held_psnr[rule] = psnr(display.forward(held), scene.reference(held))

@@ -18,14 +18,19 @@ from hwdisplay import operators
 from hwdisplay.displays import kernels as fused
 from hwdisplay.solvers.base import Solver
 
+#: Sampled rays per layer pixel that a SART subset keeps at least, where the sample set is sparse (about what a
+#: subset of a 9 × 9-view lattice's full target holds in 16 subsets).
+RAYS_PER_SUBSET = 5
 
-def sampled_subsets(subsets: int, rays: int, total: int) -> int:
-    """SART's ordered subsets on a sample set of ``rays`` of the lattice's ``total``: ``subsets`` scaled by the
-    sample density, ``max(1, round(subsets · rays / total))``, so that a subset holds as many rays per layer
-    pixel as on the whole target. A sparse set dealt into all the subsets leaves most pixels one ray a subset,
-    which the pixel's normalised step then fits exactly (a Kaczmarz step per ray: the solve follows each ray's
-    noise and generalises badly); ``full`` (every ray) keeps them all."""
-    return max(1, min(subsets, int(round(subsets * rays / max(total, 1)))))
+
+def sampled_subsets(subsets: int, rays: int, total: int, views: int) -> int:
+    """SART's ordered subsets on a sample set of ``rays`` of the lattice's ``total`` (``views`` views): at most
+    ``subsets``, and few enough that a subset holds :data:`RAYS_PER_SUBSET` sampled rays per layer pixel
+    (``views · rays / total`` of them in all), at least 1. A sparse set dealt into all the subsets leaves most
+    pixels one ray a subset, which the pixel's normalised step then fits exactly (a Kaczmarz step per ray: the
+    solve follows each ray's noise and generalises badly); ``full`` keeps them all, as does a dense lattice."""
+    per_pixel = views * rays / max(total, 1)
+    return max(1, min(subsets, int(round(per_pixel / RAYS_PER_SUBSET))))
 
 
 @dataclass
@@ -122,7 +127,7 @@ class SART(Solver):
         1 each)."""
         d = self.display
         _, vy, vx, _, _ = d.lattice.coords(index)
-        count = sampled_subsets(d.subsets, index.size, d.lattice.size)
+        count = sampled_subsets(d.subsets, index.size, d.lattice.size, d.lattice.views)
         subset = (vy * d.lattice.views_x + vx) % count
         order = np.argsort(subset, kind="stable")
         bounds = np.searchsorted(subset[order], np.arange(count + 1))
