@@ -5,18 +5,22 @@ convergence stop, against full run for a fixed 30 iterations.
 the sampler the display calls for): ``--method adaptive`` (it stops when the validation estimate stops
 rising), ``--method full`` (it stops when an iteration lowers the objective of Eq. 5 by less than
 ``--tolerance``) and ``--method full --tolerance 0 --max-iterations 30``. The PSNR is measured against the
-whole target at the end. It prints each run's PSNR, rays rendered, iterations, stop and wall time, then
-adaptive − full (the claim: at most 25 % of the rays, within 0.5 dB) and full's stop against 30 iterations
+whole target at the end. It prints each run's PSNR, rays rendered, iterations, stop, wall time and CPU
+seconds, then adaptive − full (the claim: at most 25 % of the rays, within 0.5 dB) and full's stop against 30 iterations
 (within 0.05 dB, in at most a third of the time).
 
 The cases: the dual-layer display (rank 3) on the built-in 2D slice and 4D scene, the 4-layer stack on the
 4D scene, and the dual-layer display on a 7 × 7-view HCI folder of 8-bit sRGB PNGs written from the 4D
-scene (its layers at the scene's depths, which the folder does not carry).
+scene (its layers at the scene's depths, which the folder does not carry). ``hci-0.3``, ``hci-0.8`` and
+``hci-1.6`` are :mod:`benchmarks.placement`'s folders (9 × 9 views of 64 × 48 px at ±0.3, ±0.8 with its
+range in ``parameters.cfg``, ±1.6 px per view step), their displays made as ``hwdisplay synth`` makes them
+without ``--layer-depths`` (:func:`chosen`: the range and the placement are the program's choice).
 """
 
 from __future__ import annotations
 
 import tempfile
+import time
 from pathlib import Path
 
 from benchmarks.common import machine, parse_cases, run, table
@@ -31,7 +35,47 @@ CASES = {
     "planes4d": (PLANES, "dual-layer", None),
     "multilayer4d": (PLANES, "multilayer", None),
     "hci-folder": ("FOLDER", "dual-layer", "SMALL"),
+    "hci-0.3": ("PLACEMENT", "dual-layer", (0.3, False)),
+    "hci-0.8": ("PLACEMENT", "dual-layer", (0.8, True)),
+    "hci-1.6": ("PLACEMENT", "dual-layer", (1.6, False)),
 }
+HEADER = ["case", "run", "PSNR dB", "% rendered", "iterations", "stop", "s", "CPU s"]
+#: The runs of each case: label -> options.
+RUNS = (("adaptive", {"method": "adaptive"}), ("full", {"method": "full"}),
+        ("full, 30 fixed", {"method": "full", "tolerance": 0.0, "max_iterations": 30}))
+
+
+def chosen(folder: str, options: dict) -> tuple:
+    """``folder``'s scene and its display as ``hwdisplay synth`` makes them without ``--layer-depths``: rank 3,
+    the range and the placement chosen on early samples (:func:`~hwdisplay.selection.choose_display`, whose
+    rays count as the run's)."""
+    from hwdisplay.displays.dual_layer import DualLayerDisplay
+    from hwdisplay.selection import choose_display
+    from hwdisplay.synthesis import SynthesisOptions
+
+    scene = open_scene(folder)
+    iterations = SynthesisOptions(**options).solver_iterations
+    made = choose_display(scene, lambda depths, rank: DualLayerDisplay(scene.lattice, rank, tuple(depths), seed=0),
+                          None, None, 3, iterations, 0)
+    return scene, made.display
+
+
+def in_process(spec: str, display: str, depths, options: dict) -> dict:
+    """One run (:func:`benchmarks.common.run`, or on a :func:`chosen` display where ``display`` is ``chosen``),
+    its figures: ``s`` its wall time, ``cpu`` the process's CPU seconds over the synthesis (all threads; on a
+    machine others load, the steadier measure of the work)."""
+    from hwdisplay.synthesis import SynthesisOptions, synthesize
+
+    made = chosen(spec, options) if display == "chosen" else None
+    tick = time.process_time()
+    if made is None:
+        result = run(spec, display=display, depths=depths, evaluate="final", **options)
+    else:
+        result = synthesize(made[0], made[1], SynthesisOptions(evaluate="final", **options))
+    cpu = time.process_time() - tick
+    s = result.summary()
+    return {"psnr_db": result.psnr_db, "fraction": s["rays_rendered_fraction"], "iterations": s["iterations"],
+            "stop": s["stop_reason"], "s": result.wall_s, "cpu": cpu}
 
 
 def write_folder(folder: Path, spec: str) -> str:
@@ -55,25 +99,28 @@ def main() -> None:
             spec, display, depths = CASES[name]
             if spec == "FOLDER":
                 spec, depths = write_folder(Path(tmp) / "hci", SMALL), open_scene(SMALL).depth_range()
+            elif spec == "PLACEMENT":
+                from benchmarks.placement import FOLDER_SCENE, write_hci
+
+                source = open_scene(FOLDER_SCENE.format(depth=depths[0]))
+                folder = write_hci(source, Path(tmp) / name, source.depth_range() if depths[1] else None)
+            if spec == "PLACEMENT":
+                spec, display = str(folder), "chosen"
             runs = {}
-            for label, options in (("adaptive", {"method": "adaptive"}), ("full", {"method": "full"}),
-                                   ("full, 30 fixed", {"method": "full", "tolerance": 0.0, "max_iterations": 30})):
-                result = run(spec, display=display, depths=depths, evaluate="final", **options)
-                s = result.summary()
-                runs[label] = result
-                rows.append([name if label == "adaptive" else "", label,
-                             result.psnr_db, 100 * s["rays_rendered_fraction"], s["iterations"], s["stop_reason"],
-                             result.wall_s])
-                print(table(["case", "run", "PSNR dB", "% rendered", "iterations", "stop", "s"], rows[-1:]),
-                      flush=True)
+            for label, options in RUNS:
+                runs[label] = r = in_process(spec, display, depths, options)
+                rows.append([name if label == "adaptive" else "", label, r["psnr_db"], 100 * r["fraction"],
+                             r["iterations"], r["stop"], r["s"], r["cpu"]])
+                print(table(HEADER, rows[-1:]), flush=True)
             adaptive, full, fixed = runs["adaptive"], runs["full"], runs["full, 30 fixed"]
-            claims.append([name, 100 * adaptive.summary()["rays_rendered_fraction"], adaptive.psnr_db - full.psnr_db,
-                           full.psnr_db - fixed.psnr_db, f"{full.wall_s / fixed.wall_s:.2f}"])
+            claims.append([name, 100 * adaptive["fraction"], adaptive["psnr_db"] - full["psnr_db"],
+                           full["psnr_db"] - fixed["psnr_db"], f"{full['s'] / fixed['s']:.2f}",
+                           f"{full['cpu'] / fixed['cpu']:.2f}"])
     print()
-    print(table(["case", "run", "PSNR dB", "% rendered", "iterations", "stop", "s"], rows))
+    print(table(HEADER, rows))
     print()
     print(table(["case", "adaptive % rendered", "adaptive - full dB", "full stop - 30 fixed dB",
-                 "full stop time / 30 fixed"], claims))
+                 "full stop time / 30 fixed", "CPU s / 30 fixed"], claims))
 
 
 if __name__ == "__main__":
