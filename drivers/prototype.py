@@ -452,7 +452,7 @@ def _backlight(table: Any, path: Path, panels: list[PanelSpec]) -> BacklightSpec
 def load_prototype(path: str | Path) -> Prototype:
     """Read and check a prototype file (see the module docstring); every problem is an ``InputError``."""
     path = Path(path)
-    data = read_toml(path, f"--prototype {path}: file not found")
+    data = read_toml(path, f"prototype {path}: file not found", field="prototype")
     unknown = set(data) - _TOP_KEYS
     if unknown:
         raise InputError(f"{path}: unknown key(s) {', '.join(sorted(unknown))}")

@@ -96,6 +96,7 @@ def test_2d_slice_writes_epipolar_images(tmp_path):
     (["--scene", "/no/such/folder"], "no such file or folder"),
     (["--sampler", "stratified", "--method", "uniform"], "adaptive's sampler"),
     (["--sampler", "stratified", "--uniform-share", "2"], "--uniform-share"),
+    (["--prototype", "/no/such/proto.toml"], "error: --prototype /no/such/proto.toml: file not found"),
 ])
 def test_bad_input_is_one_line_exit_2_and_nothing_written(tmp_path, capsys, args, message):
     out = tmp_path / "out"
@@ -252,6 +253,15 @@ def test_bad_animate_options(tmp_path, capsys, args, message):
     assert message in err and len(err.splitlines()) == 1 and not out.exists()
 
 
+def test_a_folder_without_numbered_frames_is_refused_naming_the_option(tmp_path, capsys):
+    """open_sequence's error names the field scene, which animate writes as --scene."""
+    (tmp_path / "empty").mkdir()
+    assert main(["animate", "--scene", str(tmp_path / "empty"), "--out", str(tmp_path / "anim"), "--quiet"]) == 2
+    assert capsys.readouterr().err == (f"hwdisplay animate: error: --scene {tmp_path / 'empty'}: no numbered frame "
+                                       "folders (frame_00/, frame_01/, …)\n")
+    assert not (tmp_path / "anim").exists()
+
+
 def test_missing_parent_folders_of_out_are_made_when_the_result_is_written(tmp_path):
     out = tmp_path / "results" / "run1"
     code = main(["synth", "--scene", SCENE, "--out", str(out), "--quiet", "--max-iterations", "1"])
@@ -351,9 +361,10 @@ def _subparser(parser, names):
 
 def test_the_library_names_no_command_line_options_in_its_errors():
     """Outside the command line (hwdisplay/cli.py, hwdisplay/commands/) an error names fields, never an option:
-    no InputError, DeviceError, FieldWarning or memory-budget check of hwdisplay/ or drivers/ says one of the
-    ``hwdisplay`` options (another program's, as in ``ray start --head``, aside); nor do the stop reasons'
-    words (hwdisplay/stops.py) or a plot's labels (hwdisplay/plots.py, and what a ``*_plot`` call is given)."""
+    no InputError, DeviceError, FieldWarning, memory-budget check or text given to an error-raising helper
+    (``read_toml``, ``numbered``) of hwdisplay/ or drivers/ says one of the ``hwdisplay`` options (another
+    program's, as in ``ray start --head``, aside); nor do the stop reasons' words (hwdisplay/stops.py) or a plot's
+    labels (hwdisplay/plots.py, and what a ``*_plot`` call is given)."""
     import argparse
     import ast
     import re
@@ -387,8 +398,8 @@ def test_the_library_names_no_command_line_options_in_its_errors():
             elif isinstance(node, ast.Call) and str(name).endswith("_plot"):
                 said = [*node.args, *(k.value for k in node.keywords)]
             elif isinstance(node, ast.Call) and node.args and name in ("InputError", "DeviceError", "FieldWarning",
-                                                                        "check_allocation"):
-                said = node.args[:1]
+                                                                        "check_allocation", "read_toml", "numbered"):
+                said = node.args  # read_toml's missing, numbered's where: the texts of the errors they raise
             else:
                 continue
             text = " ".join(n.value for arg in said for n in ast.walk(arg) if isinstance(n, ast.Constant)

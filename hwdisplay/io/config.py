@@ -12,11 +12,11 @@ import numpy as np
 from hwdisplay.errors import InputError
 
 
-def read_toml(path: Path, missing: str) -> dict[str, Any]:
-    """The contents of the TOML file ``path``; ``InputError`` with ``missing`` if it is absent, or naming the
-    parse error."""
+def read_toml(path: Path, missing: str, field: str | None = None) -> dict[str, Any]:
+    """The contents of the TOML file ``path``; ``InputError`` with ``missing`` (naming ``field``, where given) if
+    it is absent, or naming the parse error."""
     if not path.is_file():
-        raise InputError(missing)
+        raise InputError(missing, field=field)
     try:
         with path.open("rb") as f:
             return tomllib.load(f)

@@ -15,7 +15,8 @@ def natural_key(name: str) -> tuple[tuple[int, int | str], ...]:
     return tuple((0, int(part)) if part.isdigit() else (1, part) for part in re.split(r"(\d+)", name) if part)
 
 
-def numbered(entries: Iterable[Path], key: Callable[[Path], str], where: str, what: str) -> list[Path]:
+def numbered(entries: Iterable[Path], key: Callable[[Path], str], where: str, what: str,
+             field: str | None = None) -> list[Path]:
     """``entries`` ordered by the number that ends ``key(entry)`` (``frame_000``, ``shot7``, …); entries
     whose key ends in no number are skipped.
 
@@ -26,9 +27,11 @@ def numbered(entries: Iterable[Path], key: Callable[[Path], str], where: str, wh
     key
         The part of an entry's name that ends in its number (a file's stem, a folder's name).
     where
-        What the error messages name first (the folder, or the option that gave it).
+        What the error messages name first (the folder, or the field that gave it: ``scene PATH``).
     what
         What was looked for, for the message when nothing is numbered (``"numbered EXR frames (…)"``).
+    field
+        The field that ``where`` names first (``"scene"`` for ``scene PATH``), for the errors' ``field``.
 
     Raises
     ------
@@ -41,13 +44,14 @@ def numbered(entries: Iterable[Path], key: Callable[[Path], str], where: str, wh
         if match:
             number = int(match.group(1))
             if number in found:
-                raise InputError(f"{where}: two frames numbered {number}: {found[number].name}, {entry.name}")
+                raise InputError(f"{where}: two frames numbered {number}: {found[number].name}, {entry.name}",
+                                 field=field)
             found[number] = entry
     if not found:
-        raise InputError(f"{where}: no {what}")
+        raise InputError(f"{where}: no {what}", field=field)
     order = sorted(found)
     gaps = [a for a, b in zip(order, order[1:], strict=False) if b != a + 1]  # not a range: a stray 20240612
     if gaps:
         raise InputError(f"{where}: frame numbering has a gap: no frame {gaps[0] + 1} between "
-                         f"{found[order[0]].name} and {found[order[-1]].name}")
+                         f"{found[order[0]].name} and {found[order[-1]].name}", field=field)
     return [found[n] for n in order]

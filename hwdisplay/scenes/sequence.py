@@ -43,8 +43,8 @@ def open_sequence(spec: str) -> list[Scene]:
     broken = next((c for c in folder.iterdir() if c.is_symlink() and not c.exists()), None)
     if broken is not None:  # else skipped as not a folder: the animation would silently be shorter
         raise InputError(f"scene {spec}: {broken.name} is a broken link", field="scene")
-    folders = numbered((c for c in folder.iterdir() if c.is_dir()), lambda c: c.name, f"--scene {spec}",
-                       "numbered frame folders (frame_00/, frame_01/, …)")
+    folders = numbered((c for c in folder.iterdir() if c.is_dir()), lambda c: c.name, f"scene {spec}",
+                       "numbered frame folders (frame_00/, frame_01/, …)", field="scene")
     query = spec.partition("?")[2]
     frames = [FrameScene(open_scene(str(f) + (f"?{query}" if query else "")), 0, str(f)) for f in folders]
     reference = frames[0].lattice
