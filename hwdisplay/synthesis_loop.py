@@ -217,6 +217,8 @@ class SampledLoop(SynthesisLoop):
         :mod:`hwdisplay.priors`; ``uniform`` and Algorithm 3's chains solve as the paper does)."""
         if hasattr(self.solver, "smoothness"):
             self.solver.smoothness = default_smoothness(self.options, self.display)
+        if hasattr(self.solver, "sparse_subsets"):  # SART: subsets at the sample density (sampled_subsets)
+            self.solver.sparse_subsets = True
         self.solver.set_samples(self.samples.keys, self.samples.values, self.sampler.weights(self.samples.keys))
         self.solver.run(self.options.solver_iterations)
 

@@ -89,7 +89,24 @@ def test_sart_subsets_follow_the_sample_density_and_full_keeps_them_all():
     assert full.design.bounds.size - 1 == display.subsets == 16
     sparse = np.sort(np.random.default_rng(0).choice(total, total // 10, replace=False))
     solver = display.default_solver().set_samples(sparse, scene.reference(sparse))
-    assert solver.design.bounds.size - 1 == 2
+    assert solver.design.bounds.size - 1 == 16  # a placement's early solve: the display's subsets
+    solver.sparse_subsets = True  # what the synthesis loop's sampled methods set
+    assert solver.set_samples(sparse, scene.reference(sparse)).design.bounds.size - 1 == 2
+
+
+def test_the_sampled_loop_deals_sart_into_density_subsets_and_full_into_all(monkeypatch):
+    scene = open_scene(SCENE)
+    rule = sart.sampled_subsets
+    for method, budget in (("adaptive", 0.1), ("uniform", 0.1), ("full", None)):
+        counts = []
+        monkeypatch.setattr(sart, "sampled_subsets", lambda *a, seen=counts: seen.append(rule(*a)) or seen[-1])
+        display = MultilayerDisplay.for_scene(scene, 4)
+        synthesize(scene, display, SynthesisOptions(method=method, ray_budget=budget, seed=0, evaluate="none",
+                                                    max_iterations=3))
+        if method == "full":
+            assert counts == []  # every ray: the display's 16 subsets
+        else:
+            assert counts and max(counts) <= 2
 
 
 @pytest.mark.parametrize("kernels", ["numpy", "numba"])
@@ -103,6 +120,8 @@ def test_sparse_sart_on_density_subsets_generalises_at_least_as_well(monkeypatch
         if rule != "density":
             monkeypatch.setattr(sart, "sampled_subsets", lambda subsets, rays, total, views: subsets)
         display = MultilayerDisplay.for_scene(scene, 4, kernels=kernels)
-        display.default_solver().set_samples(sparse, scene.reference(sparse)).run(30)
+        solver = display.default_solver()
+        solver.sparse_subsets = True
+        solver.set_samples(sparse, scene.reference(sparse)).run(30)
         held_psnr[rule] = psnr(display.forward(held), scene.reference(held))
     assert held_psnr["density"] >= held_psnr["every view group"]

@@ -115,6 +115,9 @@ class SART(Solver):
         super().__init__(display)
         #: :meth:`_bundle_targets`' last result and what it was made from.
         self._summed: tuple | None = None
+        #: Whether a sparse sample set is dealt into :func:`sampled_subsets` (the synthesis loop's sampled
+        #: methods set it) or always into the display's ``subsets`` (a layer placement's early solves, ``full``).
+        self.sparse_subsets = False
 
     def set_samples(self, index: np.ndarray, target: np.ndarray | None, weights: np.ndarray | None = None) -> SART:
         """:meth:`Solver.set_samples`, and the last sample set's bundle targets (:meth:`_bundle_targets`) let go."""
@@ -127,7 +130,8 @@ class SART(Solver):
         1 each)."""
         d = self.display
         _, vy, vx, _, _ = d.lattice.coords(index)
-        count = sampled_subsets(d.subsets, index.size, d.lattice.size, d.lattice.views)
+        count = sampled_subsets(d.subsets, index.size, d.lattice.size, d.lattice.views) if self.sparse_subsets \
+            else d.subsets
         subset = (vy * d.lattice.views_x + vx) % count
         order = np.argsort(subset, kind="stable")
         bounds = np.searchsorted(subset[order], np.arange(count + 1))
