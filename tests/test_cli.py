@@ -150,7 +150,7 @@ def test_the_parser_loads_no_solver():
     """The argument parser (``--help``, ``--version``, a refused option) is built without SciPy, the numba
     kernels or matplotlib: a command that stops at its options starts in about a third of the time."""
     code = ("import sys; from hwdisplay.cli import build_parser; build_parser(); "
-            "print(sorted(m for m in ('numba', 'scipy.ndimage', 'matplotlib', 'hwdisplay.displays.kernels') "
+            "print(sorted(m for m in ('numba', 'scipy', 'matplotlib', 'hwdisplay.displays.kernels') "
             "if m in sys.modules))")
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert (done.returncode, done.stdout) == (0, "[]\n"), done.stderr
