@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy import optimize, sparse
+from threadpoolctl import ThreadpoolController
 
 from hwdisplay import operators
 from hwdisplay.solvers.base import Solver
@@ -42,13 +43,8 @@ def minimize_bounded(function: Callable[[np.ndarray], tuple[float, np.ndarray]],
 
 
 @functools.cache
-def _blas_pools():
-    """The BLAS thread pools loaded (NumPy's and SciPy's OpenBLAS), as a ``threadpoolctl`` controller; ``None``
-    without ``threadpoolctl``."""
-    try:
-        from threadpoolctl import ThreadpoolController
-    except ImportError:
-        return None
+def _blas_pools() -> ThreadpoolController:
+    """The BLAS thread pools loaded (NumPy's and SciPy's OpenBLAS), as a ``threadpoolctl`` controller."""
     return ThreadpoolController().select(user_api="blas")
 
 
@@ -57,8 +53,7 @@ def _one_blas_thread() -> contextlib.AbstractContextManager:
     threads only spin against each other (``hdr synth`` of three 36 x 64 frames on two cores: the solve 6.7 s
     with OpenBLAS's default two threads, 0.9 s with one). The result is the one-thread result whatever the
     machine's thread count (a threaded dot product sums in another order)."""
-    pools = _blas_pools()
-    return contextlib.nullcontext() if pools is None else pools.limit(limits=1)
+    return _blas_pools().limit(limits=1)
 
 
 def _sparse_operator(rows: sparse.csr_matrix, rows_t: sparse.csr_matrix, name: str) -> operators.LinearOperator:
