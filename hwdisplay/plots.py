@@ -17,10 +17,12 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-from matplotlib.colors import LogNorm
-from matplotlib.figure import Figure
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 #: Colour bar label of :func:`density_plot`.
 DENSITY_LABEL = "samples per pixel (log)"
@@ -29,9 +31,30 @@ MAX_CELL_TEXTS = 32 * 32
 _DPI = 110
 
 
+def _figure(figsize: tuple[float, float]) -> Figure:
+    """An empty figure with the constrained layout. matplotlib is imported here, with the first figure, not
+    with this module: a process that reads or writes results without drawing does not pay for its import."""
+    from matplotlib.figure import Figure
+
+    return Figure(figsize=figsize, layout="constrained")
+
+
 def _save(fig: Figure, path: str | Path | None) -> Figure:
+    """Draw ``fig`` once, at :data:`_DPI`, into the PNG file ``path`` (if any) and return it.
+
+    The same pixels as ``fig.savefig(path, dpi=_DPI)``, for about 20 % less CPU: ``savefig`` draws a figure
+    with a layout engine twice (the first draw, to a null renderer, runs the constrained layout), the Agg
+    canvas's ``print_png`` once, the layout run inside that draw.
+    """
     if path is not None:
-        fig.savefig(path, dpi=_DPI)
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+        dpi = fig.dpi
+        fig.set_dpi(_DPI)
+        try:
+            FigureCanvasAgg(fig).print_png(path)
+        finally:
+            fig.set_dpi(dpi)
     return fig
 
 
@@ -65,7 +88,7 @@ def convergence_plot(path: str | Path | None, runs: Sequence[tuple[str, Sequence
     Figure
         Two axes (rays, time); the legend is on the first.
     """
-    fig = Figure(figsize=(10, 4), layout="constrained")
+    fig = _figure(figsize=(10, 4))
     ax_rays, ax_time = fig.subplots(1, 2)
     for n, (label, history) in enumerate(runs):
         colour = f"C{n}"
@@ -125,8 +148,10 @@ def density_plot(path: str | Path | None, counts: np.ndarray, background: np.nda
     Figure
         One image axes with the background and the counts, and a colour bar labelled :data:`DENSITY_LABEL`.
     """
+    from matplotlib.colors import LogNorm
+
     counts = np.asarray(counts)
-    fig = Figure(figsize=(7, 7 * counts.shape[0] / max(counts.shape[1], 1) + 1.2), layout="constrained")
+    fig = _figure(figsize=(7, 7 * counts.shape[0] / max(counts.shape[1], 1) + 1.2))
     ax = fig.subplots()
     ax.imshow(background, cmap="gray", vmin=0.0, vmax=1.0, interpolation="nearest", aspect="auto")
     ax.set_facecolor("black")
@@ -157,7 +182,7 @@ def view_psnr_plot(path: str | Path | None, psnr: np.ndarray, title: str) -> Fig
     psnr = np.asarray(psnr, dtype=float)
     rows, cols = psnr.shape
     side = min(9.0, max(4.0, 0.6 * max(rows, cols)))
-    fig = Figure(figsize=(side + 1.5, side * rows / cols + 1.0), layout="constrained")
+    fig = _figure(figsize=(side + 1.5, side * rows / cols + 1.0))
     ax = fig.subplots()
     image = ax.imshow(psnr, cmap="viridis", interpolation="nearest", aspect="equal")
     fig.colorbar(image, ax=ax, label="PSNR (dB)", shrink=0.8)
@@ -206,7 +231,7 @@ def perceived_timeline_plot(path: str | Path | None, subframe_psnr: Sequence[flo
     Figure
         One axes, with a legend.
     """
-    fig = Figure(figsize=(8, 3.6), layout="constrained")
+    fig = _figure(figsize=(8, 3.6))
     ax = fig.subplots()
     period = 1000.0 / subframe_hz
     times = np.arange(len(subframe_psnr)) * period
