@@ -199,6 +199,24 @@ def test_a_resampled_light_field_reopens_at_the_prototype_resolution(tmp_path, c
         open_scene(f"{spec}?height=20")
 
 
+def test_a_resampled_light_fields_bad_options_are_named(tmp_path, capsys):
+    """An unknown option lists height and width among those accepted; a bad height= is written as --scene's."""
+    (tmp_path / "lf").mkdir()
+    for y in range(2):
+        for x in range(2):
+            write_exr(tmp_path / "lf" / f"view_{y}_{x}.exr", np.full((6, 8, 3), 0.5, np.float32))
+    spec = str(tmp_path / "lf" / "view_{y}_{x}.exr")
+    accepted = "accepted: aspect, columns, height, layer, rows, views_x, views_y, width"
+    with pytest.raises(InputError, match=f"unknown light-field option\\(s\\) frames; {accepted}$"):
+        open_scene(f"{spec}?frames=2&height=3&width=4")
+    with pytest.raises(InputError, match="option height must be a positive integer, got 'tall'") as bad:
+        open_scene(f"{spec}?height=tall&width=4")
+    assert bad.value.fields == ("scene",)
+    assert main(["synth", "--scene", f"{spec}?height=0&width=4", "--out", str(tmp_path / "out"), *QUICK]) == 2
+    assert f"--scene {spec}?height=0&width=4: option height must be a positive integer, got '0'" in \
+        capsys.readouterr().err
+
+
 def test_a_rendered_scene_is_framed_for_the_viewer(tmp_path):
     geometry = prototype_geometry(load_prototype(prototype_file(tmp_path)), (5, 5))
     spec = fitted_spec("builtin:cornell?spp=4", geometry)

@@ -95,3 +95,15 @@ class Scene(ABC):
 def scene_error(spec: str, problem: str) -> InputError:
     """The error of the scene ``spec``, naming its field ``scene`` (the command line's ``--scene``): ``problem``."""
     return InputError(f"scene {spec}: {problem}", field="scene")
+
+
+def positive_int(value: object, what: str, field: str | None = None) -> int:
+    """``value`` (an int or a string of one) as a positive int, else ``InputError`` naming ``what`` (and
+    ``field``, the field the message names)."""
+    try:
+        number = int(str(value).strip())
+    except ValueError:
+        number = 0
+    if number < 1:
+        raise InputError(f"{what} must be a positive integer, got {value!r}", field=field)
+    return number

@@ -170,8 +170,10 @@ def open_resampled(path: str, options: dict[str, str], spec: str) -> Scene:
         Only one of ``height`` and ``width``, or a value that is not a positive integer (and what
         :func:`hwdisplay.scenes.lightfield.open_lightfield` raises).
     """
-    from hwdisplay.scenes.lightfield import _positive_int, open_lightfield
+    from hwdisplay.scenes.base import positive_int
+    from hwdisplay.scenes.lightfield import OPTIONS, open_lightfield, refuse_unknown
 
+    refuse_unknown(path, options, (*OPTIONS, *RESAMPLE_OPTIONS))
     size = {key: options.pop(key) for key in RESAMPLE_OPTIONS if key in options}
     scene = open_lightfield(path, options)
     if not size:
@@ -179,7 +181,8 @@ def open_resampled(path: str, options: dict[str, str], spec: str) -> Scene:
     if len(size) < len(RESAMPLE_OPTIONS):
         raise InputError(f"scene {spec}: a light field from files is resampled with both options height and width",
                          field="scene")
-    height, width = (_positive_int(size[key], f"scene {spec}: option {key}") for key in RESAMPLE_OPTIONS)
+    height, width = (positive_int(size[key], f"scene {spec}: option {key}", field="scene")
+                     for key in RESAMPLE_OPTIONS)
     return resampled(scene, height, width, scene.name)
 
 

@@ -34,13 +34,14 @@ from hwdisplay.io.images import check_finite_nonnegative, read_exr, read_exr_wit
 from hwdisplay.io.quilt import QuiltLayout, parse_quilt_name, read_quilt
 from hwdisplay.memory import check_allocation
 from hwdisplay.rays import RayLattice
-from hwdisplay.scenes.base import Scene
+from hwdisplay.scenes.base import Scene, positive_int
 from hwdisplay.scenes.patterns import STANFORD_NAME, STANFORD_PATTERN, is_match_pattern, match_grid
 
 _HCI_VIEW = re.compile(r"input_Cam(\d+)\.png", re.IGNORECASE)
 _GRID_OPTIONS = ("views_y", "views_x")
 _QUILT_OPTIONS = ("columns", "rows", "aspect")
-_OPTIONS = (*_GRID_OPTIONS, *_QUILT_OPTIONS, "layer")
+#: The options of a light field from files (of their layouts: :func:`open_lightfield`).
+OPTIONS = (*_GRID_OPTIONS, *_QUILT_OPTIONS, "layer")
 #: The most views of a light field given as a grid of files (a list of that many paths is built first).
 MAX_VIEWS = 1 << 20
 #: The longest file name (a path component) of the common file systems, in bytes.
@@ -130,17 +131,6 @@ def _size(image: np.ndarray) -> str:
     return f"{width}×{height} pixels × {channels} channels"
 
 
-def _positive_int(value: object, what: str) -> int:
-    """``value`` (an int or a string of one) as a positive int, else ``InputError`` naming ``what``."""
-    try:
-        number = int(str(value).strip())
-    except ValueError:
-        number = 0
-    if number < 1:
-        raise InputError(f"{what} must be a positive integer, got {value!r}")
-    return number
-
-
 def _hci_grid(config_path: Path) -> tuple[int, int, tuple[float, float] | None]:
     """``(num_cams_y, num_cams_x, disparity)`` from an HCI ``parameters.cfg``, from whichever section has
     them; ``disparity`` is ``(disp_max, disp_min)`` of its ``[meta]`` section where both are given (the
@@ -165,7 +155,7 @@ def _hci_grid(config_path: Path) -> tuple[int, int, tuple[float, float] | None]:
         section = next((s for s in parser.sections() if parser.has_option(s, key)), None)
         if section is None:
             raise InputError(f"{config_path}: no {key} entry")
-        found[key] = _positive_int(parser.get(section, key), f"{config_path}: {key}")
+        found[key] = positive_int(parser.get(section, key), f"{config_path}: {key}")
     disparity = None
     if parser.has_option("meta", "disp_min") and parser.has_option("meta", "disp_max"):
         values = {key: parser.get("meta", key) for key in ("disp_min", "disp_max")}
@@ -291,8 +281,8 @@ def load_grid(pattern: str, views_y: int | None = None, views_x: int | None = No
         views_y = next(y for y in count(1) if not _grid_path(pattern, y, 0).is_file())
     if views_x is None:
         views_x = next(x for x in count(1) if not _grid_path(pattern, 0, x).is_file())
-    views_y = _positive_int(views_y, f"{pattern}: views_y")
-    views_x = _positive_int(views_x, f"{pattern}: views_x")
+    views_y = positive_int(views_y, f"{pattern}: views_y")
+    views_x = positive_int(views_x, f"{pattern}: views_x")
     if views_y * views_x > MAX_VIEWS:
         raise InputError(f"{pattern}: a grid of {views_y} × {views_x} views is more than {MAX_VIEWS}")
     files = [_grid_path(pattern, y, x) for y in range(views_y) for x in range(views_x)]
@@ -339,7 +329,7 @@ def load_exr_tiled(
             if key not in attributes:
                 raise InputError(f"{path}: {key} not given and no {key!r} header attribute")
             given = attributes[key]
-        grid[key] = _positive_int(given, f"{path}: {key}")
+        grid[key] = positive_int(given, f"{path}: {key}")
     views_y, views_x = grid["views_y"], grid["views_x"]
     rows, cols, channels = image.shape
     if rows % views_y or cols % views_x:
@@ -399,7 +389,7 @@ def _quilt_layout(path: str, options: dict[str, str]) -> QuiltLayout | None:
         return None
     if named is None and not {"columns", "rows"} <= given.keys():
         raise InputError(f"{path}: a quilt not named NAME_qsCxRaA needs both options columns and rows")
-    columns, rows = (_positive_int(given[key], f"{path}: option {key}") if key in given else getattr(named, key)
+    columns, rows = (positive_int(given[key], f"{path}: option {key}") if key in given else getattr(named, key)
                      for key in ("columns", "rows"))
     aspect = _positive_float(given["aspect"], f"{path}: option aspect") if "aspect" in given else \
         (named.aspect if named is not None else None)
@@ -411,6 +401,15 @@ def _refuse(path: str, options: dict[str, str], keys: Sequence[str], why: str) -
     given = sorted(set(keys) & options.keys())
     if given:
         raise InputError(f"{path}: options {', '.join(given)} do not apply to {why}")
+
+
+def refuse_unknown(path: str, options: dict[str, str], accepted: Sequence[str] = OPTIONS) -> None:
+    """Raise ``InputError`` for any of ``options`` not among ``accepted``, listing those accepted."""
+    unknown = sorted(set(options) - set(accepted))
+    if unknown:
+        raise InputError(
+            f"{path}: unknown light-field option(s) {', '.join(unknown)}; accepted: {', '.join(sorted(accepted))}"
+        )
 
 
 def open_lightfield(path: str, options: dict[str, str]) -> LightFieldScene:
@@ -440,12 +439,8 @@ def open_lightfield(path: str, options: dict[str, str]) -> LightFieldScene:
         For an unknown option, a bad option value, an option of another layout, a path of none of the
         layouts, or a bad file.
     """
-    unknown = sorted(set(options) - set(_OPTIONS))
-    if unknown:
-        raise InputError(
-            f"{path}: unknown light-field option(s) {', '.join(unknown)}; accepted: {', '.join(sorted(_OPTIONS))}"
-        )
-    grid = {key: _positive_int(options[key], f"{path}: option {key}") for key in _GRID_OPTIONS if key in options}
+    refuse_unknown(path, options)
+    grid = {key: positive_int(options[key], f"{path}: option {key}") for key in _GRID_OPTIONS if key in options}
     layer = options.get("layer")
     folder = Path(path)
     is_exr = folder.suffix.lower() == ".exr"
@@ -456,7 +451,7 @@ def open_lightfield(path: str, options: dict[str, str]) -> LightFieldScene:
         return load_grid(path, **grid, layer=layer)
     if folder.is_dir() and ((folder / "parameters.cfg").exists()
                             or any(_HCI_VIEW.fullmatch(p.name) for p in folder.iterdir())):
-        _refuse(path, options, _OPTIONS, "an HCI folder (its parameters.cfg gives the grid)")
+        _refuse(path, options, OPTIONS, "an HCI folder (its parameters.cfg gives the grid)")
         return load_hci(folder)
     if folder.is_dir() and any(STANFORD_NAME.fullmatch(p.name) for p in folder.iterdir()):
         _refuse(path, options, (*_QUILT_OPTIONS, "layer"), "a Stanford archive folder (PNG views)")
