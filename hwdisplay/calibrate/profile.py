@@ -108,13 +108,12 @@ def _open_leds(bench: Bench, prototype: Prototype, camera: Camera) -> None:
         bench.driver = open_backlight(prototype.backlight)
 
 
-def calibrate(prototype: Prototype, camera: Camera, out: Path, steps: tuple[str, ...] | None = None,
+def calibrate(prototype: Prototype, camera: Camera, out: Path, steps: tuple[str, ...],
               virtual: bool = False, keep_captures: bool = False, square_px: int | None = None) -> GeometryResult:
-    """Run the calibration ``steps`` (default: every step they support, :func:`supported_steps`) on
+    """Run the calibration ``steps`` (``hwdisplay calibrate``'s default: :func:`supported_steps`) on
     ``prototype`` seen by ``camera``; write the profile ``out`` (and each panel's ``lut`` CSV beside it), its
     report and (``keep_captures``) the captures. The camera is opened before any pattern is shown; the response
     step places its patches by the geometry step's fit, which runs in any case."""
-    steps = supported_steps(prototype, camera) if steps is None else steps
     if not out.parent.is_dir():
         raise InputError(f"out {out}: its folder {out.parent} does not exist", field="out")
     if out.suffix != ".toml" or out.is_dir():
