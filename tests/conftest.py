@@ -55,3 +55,12 @@ def pytest_xdist_node_collection_finished(node, ids) -> None:
 
 def pytest_unconfigure(config: pytest.Config) -> None:
     _warmed(config)
+
+
+@pytest.fixture(scope="session")
+def bench(tmp_path_factory) -> Path:
+    """The camera-loop folder (prototype, assumed profile, a dual-layer result for the prototype) that
+    tests/test_verify.py and tests/test_refine.py share: one synth where both run in one process."""
+    from test_verify import make_bench
+
+    return make_bench(tmp_path_factory.mktemp("camera-loop"))

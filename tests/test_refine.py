@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import json
 
-from test_verify import IDEAL, bench, verify  # noqa: F401  (bench: the shared module fixture)
+from test_verify import IDEAL, verify  # bench: the session fixture (tests/conftest.py)
 
 from hwdisplay.cli import main
 from hwdisplay.io.record import read_record
@@ -15,7 +15,7 @@ CAPTURED = [(20.0, 0.0, -400.0), (-20.0, 0.0, -400.0)]
 HELD_OUT = DEFECTS.replace("position_mm = [20.0, 0.0, -400.0]", "position_mm = [0.0, -12.0, -400.0]")
 
 
-def test_refine_gains_a_db_where_it_looked_and_loses_nothing_held_out(bench, capsys):  # noqa: F811
+def test_refine_gains_a_db_where_it_looked_and_loses_nothing_held_out(bench, capsys):
     (bench / "defects.toml").write_text(DEFECTS)
     positions = [arg for p in CAPTURED for arg in ("--position", ",".join(f"{v:g}" for v in p))]
     assert main(["refine", str(bench / "result"), "--prototype", str(bench / "proto.toml"), "--camera",
@@ -41,7 +41,7 @@ def test_refine_gains_a_db_where_it_looked_and_loses_nothing_held_out(bench, cap
     json.dumps(refined)
 
 
-def test_a_camera_that_cannot_move_is_refused_for_several_positions(bench, capsys):  # noqa: F811
+def test_a_camera_that_cannot_move_is_refused_for_several_positions(bench, capsys):
     (bench / "shots").mkdir(exist_ok=True)
     assert main(["refine", str(bench / "result"), "--prototype", str(bench / "proto.toml"), "--camera",
                  f"folder:{bench / 'shots'}", "--virtual", "--out", str(bench / "never"), "--position", "0,0,-400",

@@ -4,13 +4,15 @@ the wrong assumed gamma, on the same rig calibrated, and on an ideal rig; the ca
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
-import pytest
-from rigs import VIEWING, camera, panels
 
 from hwdisplay.cli import main
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository: the rigs of benchmarks.rigs
+from benchmarks.rigs import VIEWING, camera, panels  # noqa: E402
 
 PROTOTYPE = panels("verify test", VIEWING)  # two 320 x 240 panels 6 mm apart
 # a distorted, noisy, gamma-encoding camera 20 mm off axis, 400 mm in front (about 1.3 camera px per panel px)
@@ -20,10 +22,10 @@ MISREGISTERED = CAMERA + "[panels.back]\noffset_px = [2.5, -1.5]\nrotation_deg =
 ASSUMED = "[front]\ngamma = 2.2\n[back]\ngamma = 2.2\n"  # what a lab would type in: 2.2 and no warp
 
 
-@pytest.fixture(scope="module")
-def bench(tmp_path_factory) -> Path:
-    """A folder with the prototype, the assumed profile and a dual-layer result made for the prototype."""
-    folder = tmp_path_factory.mktemp("camera-loop")
+def make_bench(folder: Path) -> Path:
+    """``folder`` with the prototype, the assumed profile and a dual-layer result made for the prototype: the
+    session fixture ``bench`` (tests/conftest.py) that this module and test_refine.py share (each test writes
+    files of its own names beside them)."""
     (folder / "proto.toml").write_text(PROTOTYPE)
     (folder / "assumed.toml").write_text(ASSUMED)
     assert main(["synth", "--scene", "builtin:planes?views_y=5&views_x=5", "--prototype", str(folder / "proto.toml"),
