@@ -19,10 +19,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-#: β: the prior's strength in rays through a layer pixel. Measured on the rendered Cornell box (9 × 9 views, 10 %)
-#: against no prior: β = 1 +0.11 dB and 2 +0.09 dB (seeds 0-2), 4 +0.06 dB (seeds 0-1); on the demo's planes4d
-#: (seed 0) β = 1 +0.03 dB, 2 -0.07 dB (its sharp texture smoothed).
-STRENGTH = 1.0
+#: Measured β (``SynthesisOptions.smoothness``) against no prior: on the rendered Cornell box (9 × 9 views, 10 %)
+#: β = 1 +0.11 dB and 2 +0.09 dB (seeds 0-2), 4 +0.06 dB (seeds 0-1); on the demo's planes4d (seed 0) β = 1
+#: +0.03 dB, 2 -0.07 dB (its sharp texture smoothed); on a rendered 5 × 5-view 32² Cornell box at 25 % β = 1
+#: 37.23 dB against 41.44 dB without it, and on slice2d 28.12 against 28.48 dB. So the prior is opt-in, off by default.
 
 
 def neighbour_mean(image: np.ndarray) -> np.ndarray:
@@ -54,10 +54,10 @@ class LayerSmoothness:
     Attributes
     ----------
     strength : float
-        ``β``, in rays through a layer pixel (:data:`STRENGTH`).
+        ``β``, in rays through a layer pixel (``SynthesisOptions.smoothness``).
     """
 
-    strength: float = STRENGTH
+    strength: float
 
     def join(self, solver, layer: np.ndarray, other: np.ndarray, front_layer: bool, scale: np.ndarray,
              mu: np.ndarray | None, prior: np.ndarray | None) -> tuple[np.ndarray | None, np.ndarray | None]:
@@ -101,12 +101,12 @@ class LayerSmoothness:
 
 
 def default_smoothness(options, display) -> LayerSmoothness | None:
-    """The prior of a sampled solve with ``options`` (resolved) on ``display``: :class:`LayerSmoothness` for the
-    default ``adaptive`` run (the stratified sampler) on a still frame off kernels gl; ``None`` for
-    ``uniform`` (the ablation), Algorithm 3's chains (the paper's, by name: ``sampler metropolis``), an
-    animation's frames (their own proximal prior and earlier frames' carry) and the GL path."""
+    """The prior of a sampled solve with ``options`` (resolved) on ``display``: :class:`LayerSmoothness` of
+    strength ``options.smoothness`` for an ``adaptive`` run on the stratified sampler on a still frame off kernels
+    gl when that strength is above 0; ``None`` otherwise (the default, and always for ``uniform``, Algorithm 3's
+    chains, an animation's frames, with their own proximal prior and earlier frames' carry, and the GL path)."""
     still = getattr(display, "carry", None) is None and getattr(display, "prior", None) is None
-    if options.method == "adaptive" and options.sampler == "stratified" and still \
+    if options.smoothness > 0 and options.method == "adaptive" and options.sampler == "stratified" and still \
             and getattr(display, "kernels", None) != "gl":
-        return LayerSmoothness()
+        return LayerSmoothness(options.smoothness)
     return None

@@ -109,6 +109,9 @@ class SynthesisOptions:
         :func:`default_strata` of the lattice.
     uniform_share
         ``stratified``: α, the share of each iteration's rays allocated to the strata by size alone.
+    smoothness
+        β of the layers' graph-smoothness prior in a dual-layer ``adaptive`` solve on a sparse sample set
+        (:mod:`hwdisplay.priors`), in rays through a layer pixel; 0 (the default) solves Eq. 9 as the paper does.
     record_rejected
         Solve on every rendered ray, rejected proposals included (``False``: accepted moves only, as in
         Algorithm 3, line 10); ``None``: the display's solver's choice (``Solver.records_rejected``).
@@ -138,6 +141,7 @@ class SynthesisOptions:
     temper: float = 0.5
     strata: tuple[int, int, int, int] | None = None
     uniform_share: float = 0.6
+    smoothness: float = 0.0
     record_rejected: bool | None = None
     validation_rays: int | None = None
     evaluate: str = "none"
@@ -163,6 +167,8 @@ class SynthesisOptions:
         MetropolisSampler.check(self.epsilon, self.sigma, self.restart_below, self.temper)  # whichever sampler runs
         if not 0 <= self.uniform_share <= 1:
             raise InputError(f"uniform_share must be in [0, 1], got {self.uniform_share}", field="uniform_share")
+        if not (np.isfinite(self.smoothness) and self.smoothness >= 0):
+            raise InputError(f"smoothness must be a finite number >= 0, got {self.smoothness}", field="smoothness")
         if self.evaluate not in EVALUATE:
             raise InputError(f"evaluate must be one of {', '.join(EVALUATE)}, got {self.evaluate!r}", field="evaluate")
         for name in ("samples_per_iteration", "chain_length", "solver_iterations", "max_iterations"):

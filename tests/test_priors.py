@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from hwdisplay.displays.dual_layer import DualLayerDisplay
+from hwdisplay.errors import InputError
 from hwdisplay.priors import LayerSmoothness, default_smoothness, neighbour_mean, sample_deficit
 from hwdisplay.scenes import open_scene
 from hwdisplay.synthesis import SynthesisOptions, resolve
@@ -42,7 +43,7 @@ def test_every_ray_sampled_leaves_the_update_exactly_eq9(kernels):
     total = open_scene(SCENE).lattice.size
     every = np.arange(total)
     plain, _ = solve(every, None, kernels, 5)
-    smoothed, _ = solve(every, LayerSmoothness(), kernels, 5)
+    smoothed, _ = solve(every, LayerSmoothness(1.0), kernels, 5)
     np.testing.assert_array_equal(plain.front, smoothed.front)
     np.testing.assert_array_equal(plain.back, smoothed.back)
 
@@ -65,18 +66,28 @@ def test_on_a_sparse_set_the_prior_smooths_the_layers_and_generalises(kernels):
 def test_the_numba_and_numpy_paths_take_the_prior_alike():
     total = open_scene(SCENE).lattice.size
     sparse = np.sort(np.random.default_rng(1).choice(total, total // 10, replace=False))
-    numba, _ = solve(sparse, LayerSmoothness(), "numba", 10)
-    numpy, _ = solve(sparse, LayerSmoothness(), "numpy", 10)
+    numba, _ = solve(sparse, LayerSmoothness(1.0), "numba", 10)
+    numpy, _ = solve(sparse, LayerSmoothness(1.0), "numpy", 10)
     np.testing.assert_allclose(numba.front, numpy.front, rtol=1e-4, atol=1e-5)
     np.testing.assert_allclose(numba.back, numpy.back, rtol=1e-4, atol=1e-5)
 
 
-@pytest.mark.parametrize("method, sampler, expected", [("adaptive", None, True), ("adaptive", "metropolis", False),
-                                                       ("uniform", None, False)])
-def test_the_default_adaptive_run_takes_the_prior_and_the_paper_s_methods_do_not(method, sampler, expected):
+@pytest.mark.parametrize("method, sampler, smoothness, expected", [
+    ("adaptive", None, 1.0, True), ("adaptive", None, 0.0, False), ("adaptive", "metropolis", 1.0, False),
+    ("uniform", None, 1.0, False)])
+def test_the_prior_is_taken_only_when_asked_and_never_by_the_paper_s_methods(method, sampler, smoothness, expected):
     scene = open_scene(SCENE)
     display = DualLayerDisplay(scene.lattice, 3, (0.5, -0.5))
-    options = resolve(SynthesisOptions(method=method, sampler=sampler, ray_budget=0.1), display, scene.lattice.size)
-    assert isinstance(default_smoothness(options, display), LayerSmoothness) is expected
+    options = resolve(SynthesisOptions(method=method, sampler=sampler, ray_budget=0.1, smoothness=smoothness),
+                      display, scene.lattice.size)
+    prior = default_smoothness(options, display)
+    assert isinstance(prior, LayerSmoothness) is expected
+    assert not expected or prior.strength == smoothness
     display.set_prior(display.front, display.back, 1.0)  # an animation frame's: its own prior, no smoothness
     assert default_smoothness(options, display) is None
+
+
+def test_the_default_run_solves_eq9_and_a_negative_strength_is_refused():
+    assert SynthesisOptions().smoothness == 0.0
+    with pytest.raises(InputError, match="smoothness must be a finite number >= 0, got -1"):
+        SynthesisOptions(smoothness=-1.0).check()

@@ -57,6 +57,11 @@ def add_synthesis_options(p: argparse.ArgumentParser, evaluate: bool = True) -> 
     g.add_argument("--uniform-share", type=float, default=d.uniform_share, metavar="ALPHA",
                    help="--sampler stratified: share of each iteration's rays given to the strata by size alone, "
                         f"the rest by their RMS residual (default {d.uniform_share})")
+    g.add_argument("--smoothness", type=float, default=d.smoothness, metavar="BETA",
+                   help="adaptive, dual-layer: the layers' graph-smoothness prior on a sparse sample set, BETA rays "
+                        "through a layer pixel, fading to nothing as the samples fill the lattice (GNMF; measured "
+                        "+0.11 dB on a rendered 9 x 9-view Cornell box at 10 %%, -4 dB on a 5 x 5-view one at 25 %%; "
+                        f"default {d.smoothness:g}: off, Eq. 9 as the paper has it)")
     g.add_argument("--chain-length", type=int, default=d.chain_length, metavar="I",
                    help=f"proposals per Markov chain per iteration, I of Algorithm 3 (default {d.chain_length}); "
                         "chains = samples-per-iteration / I")
