@@ -15,6 +15,8 @@ after it is dropped), writes it to ``path`` when one is given, and returns it.
 
 from __future__ import annotations
 
+import functools
+import threading
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -29,6 +31,10 @@ DENSITY_LABEL = "samples per pixel (log)"
 #: The most views whose PSNR :func:`view_psnr_plot` prints in their cells (beyond, the text would not fit).
 MAX_CELL_TEXTS = 32 * 32
 _DPI = 110
+#: Agg renderers kept between figures, by (width px, height px, dpi); :func:`_save` draws on them one at a time.
+_RENDERERS: dict[tuple[int, int, float], object] = {}
+_MAX_RENDERERS = 8
+_DRAWING = threading.Lock()
 
 
 def _figure(figsize: tuple[float, float]) -> Figure:
@@ -39,22 +45,48 @@ def _figure(figsize: tuple[float, float]) -> Figure:
     return Figure(figsize=figsize, layout="constrained")
 
 
+@functools.cache
+def _canvas_class() -> type:
+    """The Agg canvas that :func:`_save` draws on (made on first use, as matplotlib is imported then)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg, RendererAgg
+
+    class SharedRendererCanvas(FigureCanvasAgg):
+        """An Agg canvas whose renderer is the one earlier figures of its pixel size and dpi drew on (each draw
+        clears it first), so matplotlib's text metrics, cached per renderer, are measured once a process."""
+
+        def get_renderer(self) -> RendererAgg:
+            width, height = self.get_width_height(physical=True)
+            key = (width, height, self.figure.dpi)
+            if key not in _RENDERERS:
+                if len(_RENDERERS) >= _MAX_RENDERERS:
+                    _RENDERERS.clear()
+                _RENDERERS[key] = RendererAgg(width, height, self.figure.dpi)
+            self.renderer = _RENDERERS[key]
+            return self.renderer
+
+    return SharedRendererCanvas
+
+
 def _save(fig: Figure, path: str | Path | None) -> Figure:
     """Draw ``fig`` once, at :data:`_DPI`, into the PNG file ``path`` (if any) and return it.
 
-    The same pixels as ``fig.savefig(path, dpi=_DPI)``, for about 20 % less CPU: ``savefig`` draws a figure
-    with a layout engine twice (the first draw, to a null renderer, runs the constrained layout), the Agg
-    canvas's ``print_png`` once, the layout run inside that draw.
+    The same pixels as ``fig.savefig(path, dpi=_DPI)`` for about a quarter less CPU: ``savefig`` draws a figure
+    with a layout engine twice (the first draw, to a null renderer, runs the constrained layout) and measures
+    every text again on a new renderer; here the figure is drawn once (the layout run inside that draw) on a
+    renderer kept between figures. Figures are drawn one at a time; the figure is left on a plain canvas, as
+    ``savefig`` leaves it.
     """
     if path is not None:
-        from matplotlib.backends.backend_agg import FigureCanvasAgg
+        from matplotlib.backend_bases import FigureCanvasBase
 
         dpi = fig.dpi
-        fig.set_dpi(_DPI)
-        try:
-            FigureCanvasAgg(fig).print_png(path)
-        finally:
-            fig.set_dpi(dpi)
+        with _DRAWING:
+            fig.set_dpi(_DPI)
+            try:
+                _canvas_class()(fig).print_png(path)
+            finally:
+                fig.set_dpi(dpi)
+                FigureCanvasBase(fig)
     return fig
 
 
