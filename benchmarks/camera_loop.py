@@ -22,8 +22,8 @@ import tempfile
 from pathlib import Path
 
 from benchmarks.common import machine, table
+from benchmarks.rigs import VIEWING, camera, panels  # the camera tests' rig too (tests/test_verify.py)
 from hwdisplay.cli import main
-from tests.rigs import VIEWING, camera, panels  # the camera tests' rig (tests/test_verify.py)
 
 PROTOTYPE = panels("camera loop benchmark", VIEWING)  # two 320 x 240 panels 6 mm apart
 BACK = {"ideal": "[panels.back]\ngamma = 2.2\n",

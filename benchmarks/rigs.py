@@ -1,4 +1,4 @@
-"""The virtual rigs that the camera tests and ``benchmarks.camera_loop`` share, written as TOML: a prototype of
+"""The virtual rigs that ``benchmarks.camera_loop`` and the camera tests share, written as TOML: a prototype of
 panels (:func:`panels`), and a ``[camera]`` table (:func:`camera`) made from one camera, :data:`CAMERA`, with what
 a test changes. The tables are those of :mod:`hwdisplay.rig` and :mod:`hwdisplay.drivers.prototype`."""
 
