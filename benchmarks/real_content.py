@@ -43,6 +43,7 @@ from hwdisplay.metrics import chunked_psnr
 from hwdisplay.scenes import open_scene
 from hwdisplay.scenes.lightfield import LightFieldScene, load_exr_tiled
 from hwdisplay.selection import choose_display
+from hwdisplay.stops import placement_iterations
 from hwdisplay.synthesis import SynthesisOptions, SynthesisResult, synthesize
 
 CACHE = OUT / "real_content"
@@ -128,7 +129,7 @@ def solve(views: LightFieldScene, header: dict, display: str, seed: int, **optio
     synthesis = SynthesisOptions(evaluate="none", seed=seed, **options)
     stacked = STACK_LAYERS if registry.get(display).count.layers else None  # a stack of layers, or of two
     chosen = choose_display(scene, lambda depths, count: make_display(scene, display, count, depths, seed), stacked,
-                            None, stacked or 3, synthesis.solver_iterations, seed)
+                            None, stacked or 3, placement_iterations(synthesis), seed)
     result = synthesize(scene, chosen.display, synthesis)
     d = result.display
     psnr = chunked_psnr(scene.lattice.chunks(), d.forward, lambda i: scene.reference(i) * result.scale, d.psnr_peak,

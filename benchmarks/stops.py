@@ -51,10 +51,11 @@ def chosen(folder: str, options: dict) -> tuple:
     rays count as the run's)."""
     from hwdisplay.displays.dual_layer import DualLayerDisplay
     from hwdisplay.selection import choose_display
+    from hwdisplay.stops import placement_iterations
     from hwdisplay.synthesis import SynthesisOptions
 
     scene = open_scene(folder)
-    iterations = SynthesisOptions(**options).solver_iterations
+    iterations = placement_iterations(SynthesisOptions(**options))
     made = choose_display(scene, lambda depths, rank: DualLayerDisplay(scene.lattice, rank, tuple(depths), seed=0),
                           None, None, 3, iterations, 0)
     return scene, made.display

@@ -21,6 +21,16 @@ if TYPE_CHECKING:
 #: builtin:slice2d), so it checks every 40.
 SOLVER_ITERATIONS = 20
 FULL_SOLVER_ITERATIONS = 40
+
+
+def placement_iterations(options: SynthesisOptions) -> int:
+    """Solver iterations per round of the early solves that choose the layers
+    (:func:`~hwdisplay.selection.choose_display`): ``options.solver_iterations`` for the sampled methods; for
+    ``full``, whose ``solver_iterations`` are the updates between checks of its stop, not a solve's length,
+    :data:`SOLVER_ITERATIONS` (40 early updates a round chose another placement on the rendered Cornell box of
+    ``benchmarks.real_content``, seed 0: 33.9 dB, where 20 give 43.4)."""
+    return SOLVER_ITERATIONS if options.method == "full" else int(options.solver_iterations)
+
 #: ``full`` stops when an iteration lowers the objective of Eq. 5 by less than this fraction of it (the
 #: default of ``tolerance``). Its dual-layer updates are over-relaxed (:mod:`hwdisplay.solvers.relaxation`).
 #: Measured (30 iterations of 40 updates, dual-layer rank 3, seed 0): on builtin:planes it stops at iteration

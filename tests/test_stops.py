@@ -12,7 +12,7 @@ import pytest
 from hwdisplay.cli import main
 from hwdisplay.displays.dual_layer import DualLayerDisplay
 from hwdisplay.scenes import open_scene
-from hwdisplay.stops import FULL_SOLVER_ITERATIONS, FULL_TOLERANCE
+from hwdisplay.stops import FULL_SOLVER_ITERATIONS, FULL_TOLERANCE, SOLVER_ITERATIONS, placement_iterations
 from hwdisplay.synthesis import SynthesisOptions, default_batch, default_strata, synthesize
 
 TINY = "builtin:planes?views_y=3&views_x=3&height=12&width=16"
@@ -82,6 +82,16 @@ def test_full_stops_when_the_objective_stops_falling():
     assert (objective[k - 2] - objective[k - 1]) < FULL_TOLERANCE * objective[k - 2]
     assert (objective[k - 3] - objective[k - 2]) >= FULL_TOLERANCE * objective[k - 3]
     assert stopped.psnr_db > fixed.psnr_db - 0.05  # measured: 0.03 dB under
+
+
+def test_full_places_its_layers_with_the_sampled_loops_solves_not_its_checks():
+    # full's solver_iterations are the updates between checks of its stop (40); the early solves that choose the
+    # layers keep 20 a round (40 chose a placement 9.5 dB worse on the rendered Cornell box of real_content)
+    full = SynthesisOptions(method="full")
+    assert full.solver_iterations == FULL_SOLVER_ITERATIONS and placement_iterations(full) == SOLVER_ITERATIONS
+    assert placement_iterations(SynthesisOptions(method="full", solver_iterations=7)) == SOLVER_ITERATIONS
+    assert placement_iterations(SynthesisOptions(method="adaptive", solver_iterations=7)) == 7
+    assert placement_iterations(SynthesisOptions(method="adaptive")) == SOLVER_ITERATIONS
 
 
 @pytest.mark.parametrize("extra, reason, words", [

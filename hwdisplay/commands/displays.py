@@ -53,6 +53,7 @@ def choose_display(args: argparse.Namespace, scene, options):
     entry counts nothing is made as given); prints what was chosen. Returns the display and the ``result.json``
     fields of the choice."""
     from hwdisplay import selection
+    from hwdisplay.stops import placement_iterations
 
     entry = registry.get(getattr(args, "display", "dual-layer"))
     counted = entry.count
@@ -69,7 +70,7 @@ def choose_display(args: argparse.Namespace, scene, options):
     def make(depths, n):
         return make_display(args, scene, layer_depths=tuple(depths), **{counted.field: n})
 
-    chosen = selection.choose_display(scene, make, stacked, args.layer_depths, count, options.solver_iterations,
+    chosen = selection.choose_display(scene, make, stacked, args.layer_depths, count, placement_iterations(options),
                                       options.seed, options.samples_per_iteration)
     print(f"hwdisplay {args.command}: {chosen.text}")
     return chosen.display, chosen.record
