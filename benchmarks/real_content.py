@@ -123,14 +123,19 @@ def mean_se(values: list[float]) -> tuple[float, float]:
 
 def solve(views: LightFieldScene, header: dict, display: str, seed: int, **options) -> tuple[float, SynthesisResult]:
     """One synthesis on a fresh scene of the cached light field, its layers placed as ``hwdisplay synth`` places
-    them by default (:func:`~hwdisplay.selection.choose_display` on early samples that count as the run's rays),
-    and its PSNR against all of the light field."""
+    them by default (:func:`~hwdisplay.selection.choose_display` on early samples that count as the run's rays; a
+    display whose registry entry counts nothing, pixel sharing, made as given, as ``synth`` makes it), and its
+    PSNR against all of the light field."""
     scene = CachedRender(views.views, views.name, header)
     synthesis = SynthesisOptions(evaluate="none", seed=seed, **options)
-    stacked = STACK_LAYERS if registry.get(display).count.layers else None  # a stack of layers, or of two
-    chosen = choose_display(scene, lambda depths, count: make_display(scene, display, count, depths, seed), stacked,
-                            None, stacked or 3, placement_iterations(synthesis), seed)
-    result = synthesize(scene, chosen.display, synthesis)
+    counted = registry.get(display).count
+    if counted is None:
+        model = make_display(scene, display, 0, None, seed)  # no count, no placement: the count is not applied
+    else:
+        stacked = STACK_LAYERS if counted.layers else None  # a stack of layers, or of two
+        model = choose_display(scene, lambda depths, count: make_display(scene, display, count, depths, seed),
+                               stacked, None, stacked or 3, placement_iterations(synthesis), seed).display
+    result = synthesize(scene, model, synthesis)
     d = result.display
     psnr = chunked_psnr(scene.lattice.chunks(), d.forward, lambda i: scene.reference(i) * result.scale, d.psnr_peak,
                         d.squared_error)

@@ -4,6 +4,8 @@ by the OpenEXR library with lossy DWAA compression (its small negatives clamped 
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import OpenEXR
 import pytest
@@ -66,3 +68,24 @@ def test_lossy_exr_photograph_adaptive_within_0_3_db_of_full(tmp_path) -> None:
         assert frame["pixels_used_fraction"] <= (0.25 if method == "adaptive" else 1.0)
         psnr[method] = frame["psnr_db"]
     assert psnr["adaptive"] > psnr["full"] - 0.3
+
+
+def test_the_benchmark_solves_a_display_that_counts_nothing(monkeypatch) -> None:
+    """``benchmarks.real_content.solve`` on pixel sharing (its registry entry has no count, so nothing is placed
+    or counted): the display made as given, the same PSNR as a solve of it made so directly."""
+    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[1]))  # benchmarks/ is in the checkout only
+    from benchmarks.common import make_display
+    from benchmarks.real_content import CachedRender, solve
+
+    views = np.random.default_rng(0).random((1, 1, 24, 32, 3)).astype(np.float32)
+    header = {"near": 0.0, "far": 0.0, "peak": 1.0}
+    psnr, result = solve(CachedRender(views, "noise", header), header, "pixel-sharing", 0, method="adaptive",
+                         ray_budget=0.5)
+    scene = CachedRender(views, "noise", header)
+    direct = synthesize(scene, make_display(scene, "pixel-sharing", 1, None, 0),
+                        SynthesisOptions(method="adaptive", ray_budget=0.5, evaluate="none", seed=0))
+    d = direct.display
+    expected = chunked_psnr(scene.lattice.chunks(), d.forward, lambda i: scene.reference(i) * direct.scale,
+                            d.psnr_peak, d.squared_error)
+    assert type(result.display).__name__ == "PixelSharingDisplay"
+    assert np.isfinite(psnr) and psnr == expected
