@@ -288,10 +288,11 @@ def test_synth_with_the_stratified_sampler_records_it(tmp_path):
 
 @pytest.mark.parametrize("args", [["--layers", "4"], ["--factor", "2"], ["--jumble", "mirror"], ["--sart-subsets", "4"],
                                   ["--print-dpi", "300"], ["--evaluate"], ["--evaluate", "final"],
-                                  ["--display", "multilayer"]])
+                                  ["--display", "multilayer"], ["--smoothness", "1"]])
 def test_animate_refuses_the_options_it_would_ignore(tmp_path, capsys, args):
-    """animate solves dual-layer frames and always measures them: the multilayer and pixel-sharing options and
-    ``--evaluate`` are parser errors (one line, exit 2), not silently ignored."""
+    """animate solves dual-layer frames and always measures them: the multilayer and pixel-sharing options,
+    ``--evaluate`` and ``--smoothness`` (the frames solve with their own proximal prior) are parser errors (one
+    line, exit 2), not silently ignored."""
     out = tmp_path / "anim"
     with pytest.raises(SystemExit) as exit_:
         main(["animate", "--scene", "builtin:moving?frames=2&views_y=3&views_x=3&height=8&width=8", "--out",

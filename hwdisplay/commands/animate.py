@@ -40,7 +40,7 @@ def add_parser(sub) -> None:
                    help="frames after the first start from the previous frame's layers and stay near them until "
                         "about K rays through a layer pixel say otherwise (0: a plain warm start; default 2)")
     displays.add_display_options(p, ("dual-layer",))  # the frames' temporal model is the dual-layer one's
-    arguments.add_synthesis_options(p, evaluate=False)  # the frames' PSNRs are always measured
+    arguments.add_synthesis_options(p, still=False)  # the frames' PSNRs are always measured; their own prior
     for_prototype.add_option(p)
 
 
@@ -64,7 +64,7 @@ def run(args: argparse.Namespace) -> int:
     from hwdisplay.io.results import write_animation
     from hwdisplay.temporal import TemporalFilter
 
-    options = runs.synthesis_options(args, evaluate="none")
+    options = runs.synthesis_options(args, evaluate="none", smoothness=0.0)
     if args.rank == "auto":
         raise InputError("--rank auto and --layers auto apply to synth and dryrun; animate takes --rank M")
     if args.rank < 1:

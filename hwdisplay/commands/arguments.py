@@ -30,9 +30,10 @@ def strata(text: str) -> tuple[int, ...]:
     return values
 
 
-def add_synthesis_options(p: argparse.ArgumentParser, evaluate: bool = True) -> None:
+def add_synthesis_options(p: argparse.ArgumentParser, still: bool = True) -> None:
     """The synthesis loop's options (Algorithms 1-3, :class:`hwdisplay.synthesis.SynthesisOptions`), with
-    ``--evaluate`` where ``evaluate``."""
+    ``--evaluate`` and ``--smoothness`` where ``still`` (a still frame's: an animation's frames always measure
+    their PSNRs and solve with their own proximal prior)."""
     from hwdisplay import synthesis as loop
     from hwdisplay.solvers.relaxation import FULL_RELAXATION
 
@@ -57,11 +58,12 @@ def add_synthesis_options(p: argparse.ArgumentParser, evaluate: bool = True) -> 
     g.add_argument("--uniform-share", type=float, default=d.uniform_share, metavar="ALPHA",
                    help="--sampler stratified: share of each iteration's rays given to the strata by size alone, "
                         f"the rest by their RMS residual (default {d.uniform_share})")
-    g.add_argument("--smoothness", type=float, default=d.smoothness, metavar="BETA",
-                   help="adaptive, dual-layer: the layers' graph-smoothness prior on a sparse sample set, BETA rays "
-                        "through a layer pixel, fading to nothing as the samples fill the lattice (GNMF; measured "
-                        "+0.11 dB on a rendered 9 x 9-view Cornell box at 10 %%, -4 dB on a 5 x 5-view one at 25 %%; "
-                        f"default {d.smoothness:g}: off, Eq. 9 as the paper has it)")
+    if still:
+        g.add_argument("--smoothness", type=float, default=d.smoothness, metavar="BETA",
+                       help="adaptive, dual-layer: the layers' graph-smoothness prior on a sparse sample set, "
+                            "BETA rays through a layer pixel, fading to nothing as the samples fill the lattice "
+                            "(GNMF; measured +0.11 dB on a rendered 9 x 9-view Cornell box at 10 %%, -4 dB on a "
+                            f"5 x 5-view one at 25 %%; default {d.smoothness:g}: off, Eq. 9 as the paper has it)")
     g.add_argument("--chain-length", type=int, default=d.chain_length, metavar="I",
                    help=f"proposals per Markov chain per iteration, I of Algorithm 3 (default {d.chain_length}); "
                         "chains = samples-per-iteration / I")
@@ -112,7 +114,7 @@ def add_synthesis_options(p: argparse.ArgumentParser, evaluate: bool = True) -> 
                    help="uniform rays held out to estimate PSNR (default 1%% of the rays, 256–16384, at most a "
                         "quarter of them)")
     g.add_argument("--seed", type=int, default=0, help="seed of every random process (default 0)")
-    if evaluate:
+    if still:
         g.add_argument("--evaluate", nargs="?", const="every", default="none", choices=("none", "final", "every"),
                        help="also measure PSNR against the whole target (rendered in chunks, not counted): at "
                             "every iteration (the flag alone) or only at the end (--evaluate final)")
