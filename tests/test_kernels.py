@@ -70,26 +70,33 @@ def test_dual_layer_kernels_match_the_numpy_updates_over_100_iterations(temporal
     assert reference.default_solver().prepare(SAMPLES, WEIGHTS).pairs is None
 
 
-def test_dual_layer_pair_targets_are_summed_again_for_a_new_target_or_sample_set():
-    """The numba path sums the target over the ray pairs once and keeps it for later runs: runs on the same
-    target give what one run gives, and a new target (another array) or sample set is summed afresh."""
-    first = np.random.default_rng(8).uniform(0, 1, (SAMPLES.size, 3)).astype(np.float32)
+def assert_sums_kept_for_one_target_and_made_afresh_for_another(make_display, layers, first: np.ndarray) -> None:
+    """Runs on one target with the kernel's kept sums give what runs with the sums made afresh give; a new
+    target (another array) gives another result, the same as a solve set up on it from the start."""
     second = first[::-1].copy()
 
     def solve(*targets, reset):
-        display = DualLayerDisplay(LATTICE, rank=3, depths=(1.0, -0.5), kernels="numba")
+        display = make_display()
         solver = display.default_solver()
         for target in targets:
             if reset or solver.design is None:
                 solver.set_samples(SAMPLES, target, WEIGHTS)
             solver.target = target
             solver.run(3)
-        return display.front
+        return layers(display)
 
     np.testing.assert_array_equal(solve(first, first, reset=False), solve(first, first, reset=True))
     switched = solve(first, second, reset=False)
     np.testing.assert_array_equal(switched, solve(first, second, reset=True))
     assert relative(switched, solve(first, first, reset=True)) > 1e-3
+
+
+def test_dual_layer_pair_targets_are_summed_again_for_a_new_target_or_sample_set():
+    """The numba path sums the target over the ray pairs once and keeps it for later runs: runs on the same
+    target give what one run gives, and a new target (another array) or sample set is summed afresh."""
+    assert_sums_kept_for_one_target_and_made_afresh_for_another(
+        lambda: DualLayerDisplay(LATTICE, rank=3, depths=(1.0, -0.5), kernels="numba"), lambda d: d.front,
+        np.random.default_rng(8).uniform(0, 1, (SAMPLES.size, 3)).astype(np.float32))
 
 
 def test_gl_device_says_no_gpu_on_a_software_renderer(gl, monkeypatch):
@@ -142,23 +149,9 @@ def test_sart_kernel_matches_the_numpy_sweeps_over_100_iterations(weighted):
 
 def test_sart_bundle_targets_are_summed_again_for_a_new_target():
     """The SART kernel's bundle targets are kept between runs on one target, and made afresh for another."""
-    first = np.random.default_rng(9).uniform(0.01, 1, (SAMPLES.size, 3))
-    second = first[::-1].copy()
-
-    def solve(*targets, reset):
-        display = MultilayerDisplay(LATTICE, (1.0, 0.3, -0.5, -1.0), subsets=4, kernels="numba")
-        solver = display.default_solver()
-        for target in targets:
-            if reset or solver.design is None:
-                solver.set_samples(SAMPLES, target, WEIGHTS)
-            solver.target = target
-            solver.run(3)
-        return display.attenuation
-
-    np.testing.assert_array_equal(solve(first, first, reset=False), solve(first, first, reset=True))
-    switched = solve(first, second, reset=False)
-    np.testing.assert_array_equal(switched, solve(first, second, reset=True))
-    assert relative(switched, solve(first, first, reset=True)) > 1e-3
+    assert_sums_kept_for_one_target_and_made_afresh_for_another(
+        lambda: MultilayerDisplay(LATTICE, (1.0, 0.3, -0.5, -1.0), subsets=4, kernels="numba"),
+        lambda d: d.attenuation, np.random.default_rng(9).uniform(0.01, 1, (SAMPLES.size, 3)))
 
 
 @pytest.mark.parametrize("jumble,sparsity", [("tile", 0.0), ("mirror", 0.01)])
