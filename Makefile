@@ -15,7 +15,7 @@ $(STAMP): pyproject.toml scripts/system-packages.sh
 	./scripts/system-packages.sh
 	test -x $(VENV)/bin/python || $(PYTHON) -m venv $(VENV)
 	$(VENV)/bin/python -m pip install -q --upgrade pip
-	$(VENV)/bin/python -m pip install -q -e '.[test]'
+	$(VENV)/bin/python -m pip install -q --no-compile -e '.[test]'
 	touch $(STAMP)
 
 demo: $(STAMP)
