@@ -10,9 +10,8 @@ import numpy as np
 import pytest
 
 from hwdisplay.cli import main
-from hwdisplay.errors import DeviceError
-from hwdisplay.scenes import open_scene, rendered
-from hwdisplay.scenes.rendered import find_libllvm, load_backend
+from hwdisplay.scenes import open_scene
+from hwdisplay.scenes.mitsuba_backend import load_backend
 
 #: The Cornell box of ``mi.cornell_box()``: the camera at z = 3.9 looking down -z, its horizontal field of view,
 #: the back wall at z = -1, the side walls' front edges at z = +1.
@@ -84,28 +83,6 @@ def test_the_depth_range_is_the_cornell_boxs_from_its_back_wall_to_its_nearest_w
     assert disparity(CAMERA_Z - 0.5) < near <= disparity(CAMERA_Z - FRONT_Z)
     assert scene.metadata["depth_range"] == [near, far] and scene.depth_range_source == "scene"
     assert scene.rays_rendered == 0 and scene.peak() is None  # found by intersection alone
-
-
-def test_find_libllvm_takes_the_newest_llvm_16_or_later(tmp_path):
-    for name in ("libLLVM-15.so.1", "libLLVM.so.18.1", "libLLVM-17.so", "libLLVM.so.19.1", "libLLVMSupport.a"):
-        (tmp_path / name).write_bytes(b"")
-    assert find_libllvm((str(tmp_path),)) == str(tmp_path / "libLLVM.so.19.1")
-    for name in ("libLLVM.so.18.1", "libLLVM-17.so", "libLLVM.so.19.1"):
-        (tmp_path / name).unlink()
-    assert find_libllvm((str(tmp_path),)) is None  # 15 lacks an instruction Dr.Jit emits
-
-
-def test_no_llvm_and_no_cuda_is_one_line_naming_what_to_install(monkeypatch):
-    monkeypatch.setattr(rendered, "_backend", None)
-    monkeypatch.setattr(rendered, "find_libllvm", lambda: None)
-    monkeypatch.setattr(rendered.ctypes.util, "find_library", lambda name: None)
-    monkeypatch.delenv("DRJIT_LIBLLVM_PATH", raising=False)
-    with pytest.raises(DeviceError, match="apt-get install libllvm19") as error:
-        load_backend()
-    assert "\n" not in str(error.value)
-    monkeypatch.setenv("DRJIT_LIBLLVM_PATH", "/usr/lib/x86_64-linux-gnu/libLLVM-15.so.1")
-    with pytest.raises(DeviceError, match=r"^DRJIT_LIBLLVM_PATH=\S+ is LLVM 15, on which Mitsuba's CPU backend aborts"):
-        load_backend()
 
 
 BAD_XML = '<scene version="3.0.0">\n  <shape type="sphere"\n</scene>\n'

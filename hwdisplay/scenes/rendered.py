@@ -24,10 +24,8 @@ bijection of 64-bit words, ``φ`` the golden-ratio constant), handed to the inte
 :class:`_StreamSampler`, a Mitsuba ``Sampler`` that draws from these per-lane streams (Mitsuba's own samplers
 seed lanes by their position in the wavefront, which would tie a ray's noise to its batch).
 
-Set-up: Dr.Jit's LLVM backend needs ``libLLVM`` 16 or newer (Debian 12's default 15 aborts on a missing
-instruction); :func:`find_libllvm` looks in the usual library folders and sets ``DRJIT_LIBLLVM_PATH`` before
-Mitsuba is imported, unless it is set already. The CUDA variant is used where a CUDA device works
-(``HWDISPLAY_MITSUBA_VARIANT`` names another). A backend that cannot load is a one-line
+Set-up (:mod:`hwdisplay.scenes.mitsuba_backend`): the CUDA variant where a CUDA device works, else the LLVM one
+on a ``libLLVM`` 16 or newer found in the usual library folders; a backend that cannot load is a one-line
 :class:`~hwdisplay.errors.DeviceError` naming what to install.
 
 A scene is rebuilt in another process from its specification alone (``open_scene(scene.name)``; a relative
@@ -36,20 +34,15 @@ path resolves against that process's working directory) and renders the same rad
 
 from __future__ import annotations
 
-import ctypes.util
-import logging
-import os
 import re
-from collections.abc import Sequence
-from glob import glob
 from pathlib import Path
 from types import ModuleType
 
 import numpy as np
 
-from hwdisplay.errors import DeviceError
 from hwdisplay.rays import RayLattice
 from hwdisplay.scenes.base import Scene, scene_error
+from hwdisplay.scenes.mitsuba_backend import load_backend
 
 #: Options of a Mitsuba scene: name -> (type, default, meaning). ``None`` defaults come from the scene.
 OPTIONS = {
@@ -81,110 +74,7 @@ LENGTHS = (1e-6, 1e6)
 #: The largest disparity magnitude, pixels per view step, the geometry may give the layers (as for the
 #: built-in scenes' depths: beyond it spreading layers over the range overflows).
 MAX_DISPARITY = 1e6
-#: The oldest LLVM whose ``libLLVM`` Dr.Jit's LLVM backend runs on (15 lacks ``fminimum`` on x86).
-MIN_LLVM = 16
-#: Where distributions put ``libLLVM`` (the versioned ``/usr/lib/llvm-N/lib`` folders are searched too).
-LIBRARY_DIRS = ("/usr/lib/x86_64-linux-gnu", "/usr/lib/aarch64-linux-gnu", "/usr/lib64", "/usr/lib",
-                "/usr/local/lib", "/opt/homebrew/opt/llvm/lib", "/usr/local/opt/llvm/lib")
-LLVM_INSTALL = ("install libLLVM 16 or newer (Debian 12: apt-get install libllvm19; elsewhere the distribution's "
-                "libllvm16-or-newer package), or point DRJIT_LIBLLVM_PATH at one")
-MITSUBA_INSTALL = "pip install 'mitsuba>=3.7,<4'"
-VARIANT_ENV = "HWDISPLAY_MITSUBA_VARIANT"
-#: The Mitsuba variants a scene renders with (vectorised, RGB), preferred first where both work.
-VARIANTS = ("cuda_ad_rgb", "llvm_ad_rgb")
-
-_LIBLLVM = re.compile(r"libLLVM(?:-(\d+)[^/]*\.so[.\d]*|\.so\.(\d+)[.\d]*|\.(\d+)[.\d]*\.dylib)$")
 _GOLDEN = np.uint64(0x9E3779B97F4A7C15)
-_log = logging.getLogger(__name__)
-_backend: tuple[ModuleType, ModuleType, str] | None = None
-
-
-def find_libllvm(dirs: Sequence[str] | None = None) -> str | None:
-    """The newest ``libLLVM`` of version :data:`MIN_LLVM` or later (``libLLVM.so.N[.M]``, ``libLLVM-N.so``,
-    ``libLLVM.N.dylib``) in ``dirs``, by default :data:`LIBRARY_DIRS` and ``/usr/lib/llvm-N/lib``; else ``None``."""
-    found = []
-    for folder in dirs if dirs is not None else (*LIBRARY_DIRS, *sorted(glob("/usr/lib/llvm-*/lib"))):
-        for path in glob(os.path.join(folder, "libLLVM*")):
-            version = _llvm_version(path)
-            if version is not None and version >= MIN_LLVM and os.path.isfile(path):
-                found.append((version, path))
-    return max(found)[1] if found else None
-
-
-def _llvm_version(path: str) -> int | None:
-    """The major version in a ``libLLVM`` file name, ``None`` for another name."""
-    match = _LIBLLVM.search(path)
-    return int(next(g for g in match.groups() if g)) if match else None
-
-
-def load_backend() -> tuple[ModuleType, ModuleType, str]:
-    """Import Mitsuba 3 and Dr.Jit with a working variant, once per process: ``(mitsuba, drjit, variant)``.
-
-    ``cuda_ad_rgb`` where a CUDA device works, else ``llvm_ad_rgb`` on the ``libLLVM`` :func:`find_libllvm`
-    finds (set as ``DRJIT_LIBLLVM_PATH`` unless that is set); ``HWDISPLAY_MITSUBA_VARIANT`` overrides.
-
-    Raises
-    ------
-    DeviceError
-        Mitsuba is not installed, or no variant's backend loads: naming what to install.
-    """
-    global _backend
-    if _backend is not None:
-        return _backend
-    llvm = os.environ.get("DRJIT_LIBLLVM_PATH") or find_libllvm()
-    if (_llvm_version(llvm or "") or MIN_LLVM) < MIN_LLVM:  # the user's, by its name
-        raise DeviceError(f"DRJIT_LIBLLVM_PATH={llvm} is LLVM {_llvm_version(llvm)}, on which Mitsuba's CPU backend "
-                          f"aborts: {LLVM_INSTALL}")
-    if llvm is None and ctypes.util.find_library("cuda") is None:  # Dr.Jit would load an LLVM 15 and abort
-        raise DeviceError(f"Mitsuba's CPU backend needs libLLVM >= {MIN_LLVM} and none was found: {LLVM_INSTALL}")
-    if llvm is not None:
-        os.environ.setdefault("DRJIT_LIBLLVM_PATH", llvm)
-    try:
-        import drjit as dr
-        import mitsuba as mi
-    except ImportError as error:
-        raise DeviceError(f"Mitsuba 3 is not installed ({error}): {MITSUBA_INSTALL}") from None
-    wanted = os.environ.get(VARIANT_ENV)
-    if wanted and wanted not in VARIANTS:
-        raise DeviceError(f"{VARIANT_ENV}={wanted}: hwdisplay renders with {' or '.join(VARIANTS)}")
-    if wanted:
-        candidates = [wanted]
-    else:
-        candidates = ["cuda_ad_rgb"] if "cuda_ad_rgb" in mi.variants() and dr.has_backend(dr.JitBackend.CUDA) else []
-        candidates += ["llvm_ad_rgb"] if llvm is not None else []
-    for variant in candidates:
-        try:
-            mi.set_variant(variant)
-            dr.eval(mi.Float(1.0) + 1.0)  # the backend compiles and runs a kernel
-        except (ImportError, RuntimeError, AttributeError) as error:
-            _log.debug("Mitsuba variant %s failed: %s", variant, error)
-            continue
-        _route_log(mi)
-        _backend = (mi, dr, variant)
-        return _backend
-    if wanted:
-        raise DeviceError(f"{VARIANT_ENV}={wanted}: that Mitsuba variant does not load here (known: "
-                          f"{', '.join(mi.variants())})")
-    raise DeviceError(f"no Mitsuba backend loads here (CUDA: no working device; LLVM: {llvm or 'none found'}): "
-                      f"{LLVM_INSTALL}")
-
-
-def _route_log(mi: ModuleType) -> None:
-    """Mitsuba's warnings as this package's one-line log records (the command line prints them as warnings)."""
-
-    class Appender(mi.Appender):
-        def append(self, level, text):
-            if level >= mi.LogLevel.Warn:
-                _log.warning("Mitsuba: %s", " ".join(text.split()))
-
-        def log_progress(self, *args):
-            pass
-
-    logger = mi.logger()
-    for setting in ("set_has_date", "set_has_thread", "set_has_class"):
-        getattr(logger.formatter(), setting)(False)
-    logger.clear_appenders()
-    logger.add_appender(Appender())
 
 
 def _mix(z: np.ndarray) -> np.ndarray:

@@ -68,12 +68,17 @@ class SceneSource:
         The bytes of the file the spec's path names (``None`` for a built-in or a folder): a worker on
         another machine renders from them. Files that a scene file refers to (meshes, textures) are not
         shipped; they must be at the same path on every node.
+    variant
+        The Mitsuba variant the parent renders with (``None`` for a scene Mitsuba does not render): a worker
+        renders with it too, so that a node with a GPU gives the same radiance as the parent's CPU (or fails
+        in one line where the variant does not load there).
     """
 
     spec: str
     display: str
     lattice: RayLattice
     data: bytes | None = field(default=None, repr=False)
+    variant: str | None = None
 
     @classmethod
     def of(cls, scene: Scene, display: str = "dual-layer", ship: bool = True) -> SceneSource:
@@ -81,13 +86,21 @@ class SceneSource:
         of the file it names where ``ship`` (for workers on other machines; local ones read the file)."""
         path = Path(scene.name.partition("?")[0])
         data = path.read_bytes() if ship and not scene.name.startswith("builtin:") and path.is_file() else None
-        return cls(scene.name, display, scene.lattice, data)
+        variant = scene.metadata.get("variant")
+        return cls(scene.name, display, scene.lattice, data, variant if isinstance(variant, str) else None)
 
     def open(self) -> Scene:
         """Rebuild the scene: from the spec's own path where it holds the shipped bytes, else from a copy of
         the bytes in a temporary folder (the scene is loaded before this returns, so the copy may go)."""
         from hwdisplay.scenes import open_target
 
+        if self.variant is not None:  # before the scene loads the backend its own way
+            from hwdisplay.scenes.mitsuba_backend import load_backend
+
+            try:
+                load_backend(self.variant)
+            except DeviceError as error:
+                raise DeviceError(f"a render worker cannot render {self.spec} as the parent does: {error}") from None
         spec = self.spec
         with tempfile.TemporaryDirectory(prefix="hwdisplay-scene-") as folder:
             if self.data is not None:
