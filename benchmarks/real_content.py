@@ -8,8 +8,11 @@ light source in view and an HDR photograph with a lossy file's small negatives, 
   :mod:`benchmarks.rendered` (three textured planes at three depths) at 17 × 17 views of 64², 16 spp. On the
   rank-3 dual-layer display ``full``, then ``uniform`` and ``adaptive`` at
   5, 10 and 25 % of the rays; on the 4-layer multilayer stack at 5, 10 and 15 %. PSNR against the rendered
-  target, rays rendered, wall seconds; every method averaged over the seeds (mean ± standard error; ``vs full``
-  against full's mean).
+  target, rays rendered, wall seconds; every method averaged over the seeds (mean ± standard error). ``vs full``
+  and ``adaptive − uniform`` are paired by seed (:func:`paired`: the mean of the per-seed differences ± their
+  standard error): at one seed every method draws the same early rays and so, at the same placement
+  iterations, chooses the same layer placement as ``full`` (at a budget whose early rays are capped,
+  :data:`~hwdisplay.selection.EARLY_BUDGET_SHARE`, from fewer of them, which may choose another).
 - HDR frames (Sec. 5.4) on 16 × 16 LEDs, 8-bit LCD: the Cornell box rendered as one 256² view with its ceiling
   light in view (lossless EXR), and a "photograph": the same box at 384², 64 spp, written as a half-float EXR
   with OpenEXR's lossy DWAA compression, so it carries the small negative values real files carry (clamped on
@@ -121,6 +124,19 @@ def mean_se(values: list[float]) -> tuple[float, float]:
     return float(a.mean()), float(a.std(ddof=1) / np.sqrt(a.size)) if a.size > 1 else 0.0
 
 
+def paired(values: list[float], against: list[float]) -> str:
+    """``values − against`` seed by seed: the mean of the per-seed differences ± their standard error, signed.
+
+    Two methods at the same seed are paired: they share the seed's layer placement (chosen on the same early
+    rays, :func:`~hwdisplay.selection.choose_display`) and its validation rays, so most of what moves one seed's
+    PSNR moves the other's too. The standard error of the differences measures the methods' gap against the
+    noise of that gap; combining the two means' errors as if independent (``hypot``) counts the seeds' common
+    spread (the placement's, mostly) twice over and hides a lead the seeds all agree on.
+    """
+    mean, se = mean_se(list(np.subtract(values, against)))
+    return f"{mean:+.2f} ± {se:.2f}"
+
+
 def solve(views: LightFieldScene, header: dict, display: str, seed: int, **options) -> tuple[float, SynthesisResult]:
     """One synthesis on a fresh scene of the cached light field, its layers placed as ``hwdisplay synth`` places
     them by default (:func:`~hwdisplay.selection.choose_display` on early samples that count as the run's rays; a
@@ -134,7 +150,8 @@ def solve(views: LightFieldScene, header: dict, display: str, seed: int, **optio
     else:
         stacked = STACK_LAYERS if counted.layers else None  # a stack of layers, or of two
         model = choose_display(scene, lambda depths, count: make_display(scene, display, count, depths, seed),
-                               stacked, None, stacked or 3, placement_iterations(synthesis), seed).display
+                               stacked, None, stacked or 3, placement_iterations(synthesis), seed,
+                               ray_budget=synthesis.ray_budget).display
     result = synthesize(scene, model, synthesis)
     d = result.display
     psnr = chunked_psnr(scene.lattice.chunks(), d.forward, lambda i: scene.reference(i) * result.scale, d.psnr_peak,
@@ -159,7 +176,7 @@ def field_rows(name: str, path: Path, seeds: int) -> list[list[object]]:
         rows.append([name, shape, display, "full", "100", f"{full_psnr:.2f} ± {full_se:.2f}", "0", "", lat.size,
                      float(np.mean(seconds))])
         for budget in budgets:
-            measured = {}
+            measured: dict[str, list[float]] = {}
             for method in ("uniform", "adaptive"):
                 psnrs, rays, seconds = [], [], []
                 for seed in range(seeds):
@@ -169,11 +186,10 @@ def field_rows(name: str, path: Path, seeds: int) -> list[list[object]]:
                     rays.append(result.scene.rays_rendered)
                     seconds.append(time.perf_counter() - start)
                 mean, se = mean_se(psnrs)
-                measured[method] = (mean, se)
-                lead = "" if method == "uniform" else (f"{mean - measured['uniform'][0]:+.2f} "
-                                                       f"(se {np.hypot(se, measured['uniform'][1]):.2f})")
+                measured[method] = psnrs
+                lead = "" if method == "uniform" else paired(psnrs, measured["uniform"])
                 rows.append([name, shape, display, method, f"{100 * budget:g}", f"{mean:.2f} ± {se:.2f}",
-                             f"{mean - full_psnr:+.2f}", lead, int(np.mean(rays)), float(np.mean(seconds))])
+                             paired(psnrs, fulls), lead, int(np.mean(rays)), float(np.mean(seconds))])
     return rows
 
 
@@ -208,13 +224,12 @@ def frame_rows(name: str, path: Path, seeds: int) -> list[list[object]]:
                  greedy_wall])
     rows.append([name, size, "full", "100", f"{full_psnr:.2f}", "0", "", used, wall])
     for budget in HDR_BUDGETS:
-        measured = {}
+        measured: dict[str, list[float]] = {}
         for method in ("uniform", "adaptive"):
             runs = np.array([one(method, budget, seed) for seed in range(seeds)])
             mean, se = mean_se(list(runs[:, 0]))
-            measured[method] = (mean, se)
-            lead = "" if method == "uniform" else (f"{mean - measured['uniform'][0]:+.2f} "
-                                                   f"(se {np.hypot(se, measured['uniform'][1]):.2f})")
+            measured[method] = list(runs[:, 0])
+            lead = "" if method == "uniform" else paired(measured[method], measured["uniform"])
             rows.append([name, size, method, f"{100 * budget:g}", f"{mean:.2f} ± {se:.2f}",
                          f"{mean - full_psnr:+.2f}", lead, float(runs[:, 1].mean()), float(runs[:, 2].mean())])
     return rows
@@ -238,11 +253,11 @@ def main() -> None:
     for name, settings in frames.items():
         hdr_frames += frame_rows(name, render_frame(name, *settings), args.seeds)
     print(f"machine: {machine()}; {args.seeds} seeds; the whole run {time.perf_counter() - started:.0f} s")
-    print(table(["scene", "views", "display", "method", "% budget", "PSNR dB", "vs full", "vs uniform",
-                 "rays rendered", "wall s"], light_fields))
+    print(table(["scene", "views", "display", "method", "% budget", "PSNR dB", "vs full (paired)",
+                 "adaptive − uniform (paired)", "rays rendered", "wall s"], light_fields))
     print(f"\nHDR, {LEDS[0]}x{LEDS[1]} LEDs, 8-bit LCD, log-luminance PSNR:")
-    print(table(["frame", "size", "method", "% budget", "PSNR dB", "vs full", "vs uniform", "% pixels", "wall s"],
-                hdr_frames))
+    print(table(["frame", "size", "method", "% budget", "PSNR dB", "vs full (seed 0)", "adaptive − uniform (paired)",
+                 "% pixels", "wall s"], hdr_frames))
 
 
 if __name__ == "__main__":
