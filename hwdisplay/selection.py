@@ -10,7 +10,9 @@ Round ``r`` solves the candidates still in the running on the first ``n_0 · 2^r
 ``--solver-iterations`` updates, warm from the round before.
 
 * **Placement** (:func:`choose_placement`), on uniform rays (``n_0``: :data:`EARLY_SHARE` of the lattice,
-  at least :data:`MIN_EARLY_RAYS`, at most one batch of the synthesis and a sixteenth of the lattice): the
+  at least :data:`MIN_EARLY_RAYS`, at most one batch of the synthesis and a sixteenth of the lattice, and with
+  a ray budget few enough that the placement's rays, its last round's and the held-out ones, are at most
+  :data:`EARLY_BUDGET_SHARE` of the budget: :func:`capped_rounds`): the
   candidates are layer pairs around the content's disparity range ``[far, near]`` of span ``s`` (at least
   :data:`MIN_SPAN`): centres ``mid + s·{-¼, 0, ¼}`` times half gaps ``s·{½, ¼, ⅛}`` (nine placements; the
   content's extremes are one of them, and often not the best). Successive halving: each round keeps the
@@ -57,6 +59,11 @@ EARLY_SHARE = 0.02
 MIN_EARLY_RAYS = 2000
 #: Rays held out of the early set to estimate each candidate's PSNR on.
 HOLDOUT_RAYS = 2048
+#: With a ray budget, the placement's early rays (training and held out; they count as the run's) take at most
+#: this share of it, so the residual-driven sampler has the rest to place: uncapped, the 4.15 % of the lattice
+#: they take (two rounds of 2 % and the held-out rays) were the whole of a 5 % budget on the rendered Cornell
+#: box of ``benchmarks.real_content`` once its 1 % of validation rays is counted, and adaptive was uniform there.
+EARLY_BUDGET_SHARE = 0.5
 #: The least number of held-out rays on touched layer pixels for the estimate to use only those.
 MIN_COVERED = 256
 #: The count is chosen on dense tiles (:func:`tiles`) covering this share of the image, their rays drawn
@@ -109,6 +116,12 @@ class Choice:
                 "seconds": self.seconds}
 
 
+def holdout_size(size: int) -> int:
+    """Rays held out of an early set drawn from ``size`` rays: :data:`HOLDOUT_RAYS`, at most a sixteenth (the
+    default of :class:`EarlySamples`)."""
+    return min(HOLDOUT_RAYS, size // 16)
+
+
 class EarlySamples:
     """The early sample set: rays drawn in a seeded random order (uniform over the lattice, or out of a
     ``pool`` such as :func:`tiles`) and rendered as the rounds need them, and a held-out set drawn first.
@@ -123,16 +136,19 @@ class EarlySamples:
         Seed of the draws.
     pool
         The rays to draw from (``None``: every ray of the lattice).
+    holdout
+        Rays held out (``None``: :func:`holdout_size`).
     """
 
-    def __init__(self, scene: Scene, first: int, seed: int, pool: np.ndarray | None = None) -> None:
+    def __init__(self, scene: Scene, first: int, seed: int, pool: np.ndarray | None = None,
+                 holdout: int | None = None) -> None:
         self.scene = scene
         self.first = first
         self._uniform = UniformSampler(scene.lattice, 1, scene.cache.contains, seed=seed + 2)
         self._order = None if pool is None else pool[np.random.default_rng(seed + 2).permutation(pool.size)]
         self._drawn = 0
         self.size = scene.lattice.size if pool is None else pool.size
-        self.holdout = self._draw(min(HOLDOUT_RAYS, self.size // 16))
+        self.holdout = self._draw(holdout_size(self.size) if holdout is None else holdout)
         self.holdout_values = scene.render(self.holdout)
         self.train = RayStore(scene.lattice.channels)
         #: The largest round drawn so far (-1: none).
@@ -210,6 +226,27 @@ def first_round_rays(scene: Scene, batch: int | None = None) -> int:
     of the synthesis and a sixteenth of the lattice."""
     first = min(max(EARLY_SHARE * scene.lattice.size, MIN_EARLY_RAYS), scene.lattice.size // 16)
     return int(max(1, first if batch is None else min(first, batch)))
+
+
+def placement_rounds(candidates: int) -> int:
+    """Rounds of :func:`choose_placement` over ``candidates`` placements: each keeps the best third (at least
+    one) until one is left."""
+    rounds, alive = 1, max(1, candidates // 3)
+    while alive > 1:
+        alive, rounds = max(1, alive // 3), rounds + 1
+    return rounds
+
+
+def capped_rounds(first: int, holdout: int, budget: int | None, rounds: int) -> tuple[int, int]:
+    """``n_0`` and the held-out rays of the placement within a ray ``budget``: the last of ``rounds`` rounds
+    trains on ``n_0 · 2^(rounds - 1)`` rays, which with the held-out ones take at most
+    :data:`EARLY_BUDGET_SHARE` of the budget; the held-out rays at most half of that share (``None``: no
+    budget, ``first`` and ``holdout`` as they are; at least 1 ray each)."""
+    if budget is None:
+        return first, holdout
+    room = int(EARLY_BUDGET_SHARE * budget)
+    holdout = max(1, min(holdout, room // 2))
+    return int(max(1, min(first, (room - holdout) // 2 ** (rounds - 1)))), int(holdout)
 
 
 def placements(depth_range: DepthRange) -> list[tuple[float, float]]:
@@ -347,7 +384,7 @@ def _depth_range(scene: Scene, depths: tuple[float, ...] | None) -> DepthRange:
 
 def choose_display(scene: Scene, make: Callable[[tuple[float, ...], int], DisplayModel], stacked: int | None,
                    depths: tuple[float, ...] | None, count: int | str, iterations: int, seed: int,
-                   batch: int | None = None) -> Chosen:
+                   batch: int | None = None, ray_budget: float | None = None) -> Chosen:
     """Make the display for ``scene``, choosing what the options leave open.
 
     Parameters
@@ -370,6 +407,9 @@ def choose_display(scene: Scene, make: Callable[[tuple[float, ...], int], Displa
         Seed of the early samples.
     batch
         Rays per iteration of the synthesis (the first round takes at most that many); ``None``: no cap.
+    ray_budget
+        The run's ray budget as a share of the lattice (``SynthesisOptions.ray_budget``): the placement's early
+        rays take at most :data:`EARLY_BUDGET_SHARE` of it (:func:`capped_rounds`); ``None``: no budget.
 
     Returns
     -------
@@ -388,7 +428,10 @@ def choose_display(scene: Scene, make: Callable[[tuple[float, ...], int], Displa
 
     rendered = [found.index]
     if depths is None:
-        early = EarlySamples(scene, first_round_rays(scene, batch), seed)
+        budget = None if ray_budget is None else int(np.floor(ray_budget * scene.lattice.size))  # as the loop's
+        first, holdout = capped_rounds(first_round_rays(scene, batch), holdout_size(scene.lattice.size), budget,
+                                       placement_rounds(len(placements(found))))
+        early = EarlySamples(scene, first, seed, holdout=holdout)
         placement = choose_placement(early, lambda d: make(spread(d, default_count), default_count), found,
                                      iterations)
         extent = tuple(placement.value)

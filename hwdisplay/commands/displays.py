@@ -71,6 +71,6 @@ def choose_display(args: argparse.Namespace, scene, options):
         return make_display(args, scene, layer_depths=tuple(depths), **{counted.field: n})
 
     chosen = selection.choose_display(scene, make, stacked, args.layer_depths, count, placement_iterations(options),
-                                      options.seed, options.samples_per_iteration)
+                                      options.seed, options.samples_per_iteration, options.ray_budget)
     print(f"hwdisplay {args.command}: {chosen.text}")
     return chosen.display, chosen.record
