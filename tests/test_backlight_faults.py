@@ -255,48 +255,79 @@ def test_native_latched_frames_never_count_a_frame_shown_that_was_not():
     assert s.lost - (600 - len(shown)) <= 0.1 * 600
 
 
-HOST = textwrap.dedent("""
-    import sys, time
+HOSTS = textwrap.dedent("""
+    import os, signal, sys, time
     import numpy as np
     from hwdisplay.drivers.backlight.driver import open_driver
-    driver = open_driver(sys.argv[1], "native", int(sys.argv[2]))
-    interval, k = float(sys.argv[3]), 0
-    while True:
-        k += 1
-        driver.submit(np.full(driver.led_count, (k % 50 + 1) / 64))
-        time.sleep(interval)
+
+    def host(path, leds, interval):
+        driver, k = open_driver(path, "native", leds), 0
+        while True:
+            k += 1
+            driver.submit(np.full(driver.led_count, (k % 50 + 1) / 64))
+            time.sleep(interval)
+
+    signal.signal(signal.SIGCHLD, signal.SIG_IGN)  # a killed host is reaped at once
+    leds, interval = int(sys.argv[1]), float(sys.argv[2])
+    for line in sys.stdin:  # one line of device paths: one host process forked for each, their pids printed
+        pids = []
+        for path in line.split():
+            pid = os.fork()
+            if pid == 0:
+                try:
+                    host(path, leds, interval)
+                finally:
+                    os._exit(1)
+            pids.append(str(pid))
+        print(" ".join(pids), flush=True)
 """)
 
 
-def _killed_hosts(count: int, keepalive_ms: int, interval: float) -> list[float]:
-    """``count`` emulated devices, each driven by its own host process, each host killed in turn (staggered):
-    per device the seconds from the last byte it received to its keep-alive blank, on the device's clock."""
-    env = {**os.environ, "PYTHONPATH": str(REPO)}
+def _gone(pid: int, timeout: float = 5.0) -> bool:
+    """Whether process ``pid`` (a host the launcher forked and reaps) is gone within ``timeout`` seconds."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return True
+        time.sleep(0.005)
+    return False
+
+
+def _killed_hosts(launcher: subprocess.Popen, count: int, keepalive_ms: int) -> list[float]:
+    """``count`` emulated devices, each driven by its own host process (forked by ``launcher``, which has the
+    driver imported), each host killed in turn (staggered): per device the seconds from the last byte it received
+    to its keep-alive blank, on the device's clock."""
     devices = [DeviceEmulator(K, keepalive_ms).start() for _ in range(count)]
-    hosts = [subprocess.Popen([sys.executable, "-c", HOST, d.path, str(K), str(interval)], env=env,
-                              stderr=subprocess.PIPE) for d in devices]
+    pids: list[int] = []
     try:
-        for d, h in zip(devices, hosts, strict=True):
-            assert d.wait_frames(2, 30.0), h.stderr.read() if h.poll() is not None else "no frames"
+        launcher.stdin.write(" ".join(d.path for d in devices) + "\n")
+        launcher.stdin.flush()
+        pids = [int(p) for p in launcher.stdout.readline().split()]
+        assert len(pids) == count, launcher.stderr.read() if launcher.poll() is not None else "no hosts"
+        for d in devices:
+            assert d.wait_frames(2, 30.0), launcher.stderr.read() if launcher.poll() is not None else "no frames"
         killed = []
-        for d, h in zip(devices, hosts, strict=True):  # staggered: each kill is its own trial
+        for d, pid in zip(devices, pids, strict=True):  # staggered: each kill is its own trial
             assert not d.blanked and not d.blanks  # alive: never blanked while its host ran
             killed.append(time.monotonic())
-            os.kill(h.pid, signal.SIGKILL)
+            os.kill(pid, signal.SIGKILL)
             time.sleep(0.013)
         waits = []
-        for d, h, t in zip(devices, hosts, killed, strict=True):
-            h.wait()
+        for d, pid, t in zip(devices, pids, killed, strict=True):
+            assert _gone(pid)
             assert d.wait_for(lambda d=d: d.blanked, 2.0)
             assert d.blanks[-1].time > t and d.last_byte_at is not None
             waits.append(d.blanks[-1].time - d.last_byte_at)
             assert [b.reason for b in d.blanks] == ["timeout"] and not d.levels.any()
         return waits
     finally:
-        for h in hosts:
-            if h.poll() is None:
-                h.kill()
-                h.wait()
+        for pid in pids:
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
         for d in devices:
             d.close()
 
@@ -307,9 +338,17 @@ def test_a_killed_host_blanks_the_leds_within_the_keepalive_and_a_frame():
     the host sends one every interval, and the LEDs never blanked while it ran) to its keep-alive blank; the
     test process's wall time from the kill would add the scheduling delay of the emulator threads and of the
     other tests on the same cores. Four hosts at a time: 20 Python hosts at once starve each other on 2 cores
-    (a host late by the keep-alive is, to its device, a dead one)."""
+    (a host late by the keep-alive is, to its device, a dead one). Each host is its own process, forked by one
+    launcher that imported the driver once (20 interpreters importing NumPy cost the suite 7 CPU-seconds)."""
     keepalive_ms, interval = 500, 0.05
-    waits = [w for _ in range(5) for w in _killed_hosts(4, keepalive_ms, interval)]
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    launcher = subprocess.Popen([sys.executable, "-c", HOSTS, str(K), str(interval)], env=env, text=True,
+                                stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        waits = [w for _ in range(5) for w in _killed_hosts(launcher, 4, keepalive_ms)]
+    finally:
+        launcher.kill()
+        launcher.communicate()
     assert len(waits) == 20
     # not before the keep-alive (1 ms: the device's millisecond clock), and within it and a frame interval
     assert all(keepalive_ms / 1000 - 0.001 <= w <= keepalive_ms / 1000 + interval for w in waits), waits
