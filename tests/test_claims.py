@@ -6,7 +6,7 @@ import pytest
 from hwdisplay.displays.dual_layer import DualLayerDisplay
 from hwdisplay.displays.multilayer import MultilayerDisplay
 from hwdisplay.scenes import open_scene
-from hwdisplay.synthesis import SynthesisOptions, synthesize
+from hwdisplay.synthesis import SynthesisOptions, resolve, synthesize
 
 
 def run(spec, **options):
@@ -26,22 +26,41 @@ SLICE = {"samples_per_iteration": 500, "solver_iterations": 30, "sigma": 8.0, "m
          "evaluate": "final"}
 
 
-def test_2d_slice_adaptive_within_half_a_db_of_full_with_a_fifth_of_the_rays_at_seed_0():
-    """Fig. 3/4: 256 views × 256 pixels; full solve 20 × 30 multiplicative updates. Measured at seed 0:
-    28.66 against 28.87 dB. This holds for seed 0, not in expectation: over seeds 0–5 adaptive averages
-    0.57 dB below full at 20 % (per seed 28.08–28.66 dB), and 0.39 dB below at 25 % (next test)."""
-    full = run("builtin:slice2d", method="full", solver_iterations=30, max_iterations=20, evaluate="final")
-    adaptive = run("builtin:slice2d", method="adaptive", ray_budget=0.2, **SLICE)
-    assert adaptive.scene.rays_rendered <= 0.2 * adaptive.rays_total
-    assert adaptive.psnr_db >= full.psnr_db - 0.5
-    assert np.isin(adaptive.validation_index, adaptive.sample_index).sum() == 0
+@pytest.fixture(scope="module")
+def full_slice():
+    """Full on the 2D slice, seeds 0–2 (display seeded alike): 20 × 30 multiplicative updates."""
+    return [seeded("builtin:slice2d", seed, method="full", solver_iterations=30, max_iterations=20,
+                   evaluate="final") for seed in range(3)]
 
 
 @pytest.fixture(scope="module")
-def full_slice_psnr():
-    """Full's PSNR on the 2D slice, seeds 0–2 (display seeded alike)."""
-    return [seeded("builtin:slice2d", seed, method="full", solver_iterations=30, max_iterations=20,
-                   evaluate="final").psnr_db for seed in range(3)]
+def full_slice_psnr(full_slice):
+    """Full's PSNR on the 2D slice, seeds 0–2."""
+    return [r.psnr_db for r in full_slice]
+
+
+@pytest.fixture(scope="module")
+def stratified_slice_20():
+    """Adaptive on the 2D slice from 20 % of the rays with the stratified sampler, seeds 0–2."""
+    return [seeded("builtin:slice2d", seed, **STRATIFIED, **SLICE, ray_budget=0.2) for seed in range(3)]
+
+
+def test_2d_slice_adaptive_within_half_a_db_of_full_with_a_fifth_of_the_rays_at_seed_0(full_slice,
+                                                                                       stratified_slice_20):
+    """Fig. 3/4: 256 views × 256 pixels; full solve 20 × 30 multiplicative updates. Measured at seed 0:
+    28.79 against 28.82 dB (28.66 against 28.87 dB when first written). This holds for seed 0, not in expectation: over seeds 0–5 adaptive averages
+    0.57 dB below full at 20 % (per seed 28.08–28.66 dB), and 0.39 dB below at 25 % (next test).
+
+    ``adaptive`` on the dual-layer display samples with the stratified sampler by default
+    (:func:`hwdisplay.synthesis.resolve`), so its run is seed 0 of :func:`stratified_slice_20`, and full's is
+    seed 0 of :func:`full_slice` (the display and the sampler seeded with 0 by default): one solve each."""
+    full, adaptive = full_slice[0], stratified_slice_20[0]
+    scene = open_scene("builtin:slice2d")
+    default = resolve(SynthesisOptions(method="adaptive"), DualLayerDisplay.for_scene(scene), scene.lattice.size)
+    assert default.sampler == adaptive.options.sampler == "stratified" and adaptive.options.seed == 0
+    assert adaptive.scene.rays_rendered <= 0.2 * adaptive.rays_total
+    assert adaptive.psnr_db >= full.psnr_db - 0.5
+    assert np.isin(adaptive.validation_index, adaptive.sample_index).sum() == 0
 
 
 def test_2d_slice_adaptive_within_half_a_db_of_full_on_average_from_a_quarter_of_the_rays(full_slice_psnr):
@@ -102,10 +121,11 @@ def test_2d_slice_stratified_adaptive_beats_uniform_at_the_same_budget():
     assert_ahead("builtin:slice2d", range(3), 0.2, **SLICE, ray_budget=0.1)
 
 
-def test_2d_slice_stratified_adaptive_within_half_a_db_of_full_on_average_with_a_fifth_of_the_rays(full_slice_psnr):
+def test_2d_slice_stratified_adaptive_within_half_a_db_of_full_on_average_with_a_fifth_of_the_rays(
+        full_slice_psnr, stratified_slice_20):
     """The issue's 2D claim in expectation (the Metropolis sampler meets it at seed 0 only): measured at
     20 %, seeds 0–2, 28.71 dB against full's 28.92 dB."""
-    runs = [seeded("builtin:slice2d", seed, **STRATIFIED, **SLICE, ray_budget=0.2) for seed in range(3)]
+    runs = stratified_slice_20
     assert all(r.scene.rays_rendered <= 0.2 * r.rays_total for r in runs)
     assert np.mean([r.psnr_db for r in runs]) >= np.mean(full_slice_psnr) - 0.5
 
