@@ -5,10 +5,12 @@ time writes an ``--out`` (issue 17, items 1, 3 and 10)."""
 import json
 import os
 import re
+import shutil
 import signal
 import stat
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -23,6 +25,25 @@ QUICK = ["--quiet", "--samples-per-iteration", "300", "--max-iterations", "1"]
 
 def synth(out: Path, method: str = "adaptive") -> int:
     return main(["synth", "--scene", SCENE, "--out", str(out), "--method", method, *QUICK])
+
+
+@pytest.fixture(scope="module")
+def made(tmp_path_factory) -> Path:
+    """One result ``synth`` wrote (adaptive), for the tests that need an earlier result in their ``--out``."""
+    out = tmp_path_factory.mktemp("made") / "res"
+    assert synth(out) == 0
+    return out
+
+
+@pytest.fixture
+def earlier(made) -> Callable[[Path], Path]:
+    """Put a copy of :func:`made`'s result at a path: the same files, manifest and all (it lists paths relative
+    to the result), as if ``synth`` had written it there; one synth run instead of one per test."""
+    def put(out: Path) -> Path:
+        shutil.copytree(made, out, symlinks=True)
+        return out
+
+    return put
 
 
 def tree(path: Path) -> dict[str, bytes]:
@@ -63,9 +84,9 @@ def test_a_manifest_that_lists_what_lies_outside_is_no_manifest(tmp_path, capsys
     assert (data / "precious.txt").read_text() == "keep"
 
 
-def test_a_result_with_a_file_added_is_refused_naming_it(tmp_path, capsys):
+def test_a_result_with_a_file_added_is_refused_naming_it(earlier, tmp_path, capsys):
     out = tmp_path / "res"
-    assert synth(out) == 0
+    earlier(out)
     (out / "layers" / "notes.txt").write_text("mine")
     before = tree(out)
     capsys.readouterr()
@@ -75,9 +96,9 @@ def test_a_result_with_a_file_added_is_refused_naming_it(tmp_path, capsys):
     assert tree(out) == before
 
 
-def test_what_play_adds_to_a_result_is_listed_and_replaced_with_it(tmp_path, capsys):
+def test_what_play_adds_to_a_result_is_listed_and_replaced_with_it(earlier, tmp_path, capsys):
     out = tmp_path / "res"
-    assert synth(out) == 0
+    earlier(out)
     assert main(["play", str(out), "--virtual", "--frames", "2", "--observe"]) == 0
     listed = json.loads((out / ".hwdisplay-manifest.json").read_text())["files"]
     assert {"timing.json", "observer.json", "view_psnr.png"} <= set(listed)
@@ -86,9 +107,9 @@ def test_what_play_adds_to_a_result_is_listed_and_replaced_with_it(tmp_path, cap
     assert not (out / "timing.json").exists() and sorted(p.name for p in tmp_path.iterdir()) == ["res"]
 
 
-def test_play_observe_writes_over_no_file_someone_else_put_in_the_result(tmp_path, capsys):
+def test_play_observe_writes_over_no_file_someone_else_put_in_the_result(earlier, tmp_path, capsys):
     out = tmp_path / "res"
-    assert synth(out) == 0
+    earlier(out)
     (out / "view_psnr.png").write_text("theirs")
     capsys.readouterr()
     assert main(["play", str(out), "--virtual", "--frames", "1", "--observe"]) == 2
@@ -126,8 +147,8 @@ def test_something_put_into_out_during_the_run_is_seen_at_the_commit(tmp_path, m
     assert tree(out) == {**old, "theirs.txt": b"theirs"} and sorted(p.name for p in tmp_path.iterdir()) == ["res"]
 
 
-def test_leftovers_of_a_killed_run_are_removed_only_where_hwdisplay_made_them(tmp_path, capsys):
-    assert synth(tmp_path / "res") == 0
+def test_leftovers_of_a_killed_run_are_removed_only_where_hwdisplay_made_them(earlier, tmp_path, capsys):
+    earlier(tmp_path / "res")
 
     def leftover(name: str, manifest: dict | None, files: dict[str, str]) -> Path:
         path = tmp_path / name
@@ -162,14 +183,12 @@ def test_a_result_a_killed_fallback_left_aside_is_put_back(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["res"]
 
 
-def test_an_earlier_result_that_cannot_be_removed_is_refused_before_any_work(tmp_path):
+def test_an_earlier_result_that_cannot_be_removed_is_refused_before_any_work(earlier, tmp_path):
     """A result folder made read-only: the new result would be swapped in with the old one stuck beside it (and
     an OSError naming no option), so the run is refused at its start (as root, without the capability that
     overrides file modes)."""
-    import shutil
-
     out = tmp_path / "res"
-    assert synth(out) == 0
+    earlier(out)
     before = tree(out)
     (out / "layers").chmod(0o555)
     command = [sys.executable, "-c", "import sys; from hwdisplay.cli import main; sys.exit(main(sys.argv[1:]))",
@@ -253,9 +272,10 @@ def test_an_interrupt_at_every_step_leaves_the_old_or_the_new_result_and_says_wh
 
 @pytest.mark.parametrize("step, outcome, method", [("manifest", "the earlier result at {} is unchanged", "adaptive"),
                                                    ("removing", "the new result is complete at {}", "uniform")])
-def test_the_command_line_says_which_result_an_interrupt_left(tmp_path, capsys, monkeypatch, step, outcome, method):
+def test_the_command_line_says_which_result_an_interrupt_left(earlier, tmp_path, capsys, monkeypatch, step, outcome,
+                                                              method):
     out = tmp_path / "res"
-    assert synth(out) == 0
+    earlier(out)
     capsys.readouterr()
 
     def interrupt(name, fired=[]):  # noqa: B006 (once, as a signal)
@@ -295,9 +315,9 @@ sys.exit(main(sys.argv[2:]))
     ("written", signal.SIGINT, "the earlier result at {} is unchanged", "adaptive"),
     ("commit", signal.SIGTERM, "the new result is complete at {}", "uniform"),  # held back, taken after the commit
 ])
-def test_a_real_signal_while_the_result_is_written(tmp_path, step, signum, outcome, method):
+def test_a_real_signal_while_the_result_is_written(earlier, tmp_path, step, signum, outcome, method):
     out = tmp_path / "res"
-    assert synth(out) == 0
+    earlier(out)
     run = subprocess.Popen([sys.executable, "-c", STOPPED, step, "synth", "--scene", SCENE, "--out", str(out),
                             "--method", "uniform", *QUICK], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                            stderr=subprocess.PIPE, text=True)
@@ -337,9 +357,9 @@ with claim_output(sys.argv[1]):
 """
 
 
-def test_a_second_run_into_a_held_out_refuses_naming_the_holder(tmp_path, capsys):
+def test_a_second_run_into_a_held_out_refuses_naming_the_holder(earlier, tmp_path, capsys):
     out = tmp_path / "res"
-    assert synth(out) == 0
+    earlier(out)
     before = tree(out)
     holder = subprocess.Popen([sys.executable, "-c", HOLD, str(out)], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                               text=True)
