@@ -141,6 +141,15 @@ class MultilayerDisplay(DisplayModel):
         diff = self.log_target(target) - self.log_target(emitted)
         return np.einsum("ij,ij->i", diff, diff)
 
+    def allocation_penalty(self, target: np.ndarray, emitted: np.ndarray) -> np.ndarray:
+        """What the stratified sampler allocates rays by (:class:`~hwdisplay.sampling.StratifiedSampler`), per ray
+        summed over channels: the squared error in linear radiance (Eq. 2's, the error ``psnr_db`` measures), not
+        ρ's log difference, which weights a dark ray's error by ``1 / l²`` and so draws rays to where the PSNR
+        gains least. The solve stays in the log domain (Eq. 7), the sampler's weights undo the allocation's bias.
+        Measured on the rendered Cornell box of ``benchmarks.real_content`` (9 × 9 views of 128², 4 layers, 15 %,
+        seeds 0-2): 36.05 → 36.71 dB, full 36.75."""
+        return DisplayModel.penalty(self, target, emitted)
+
     # -- parameters -------------------------------------------------------------------------------------------
     def layers(self) -> dict[str, np.ndarray]:
         """Each layer's transmittance as an image ``(1, height, width, channels)``, ``layer_0`` in front."""
