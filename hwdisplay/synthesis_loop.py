@@ -188,8 +188,12 @@ class SampledLoop(SynthesisLoop):
                              field=("ray_budget", "validation_rays"))
 
     def _residual(self, index: np.ndarray) -> np.ndarray:
-        """ρ of rays at the current ξ (what the adaptive sampler follows, Eq. 4)."""
-        return self.display.penalty(self.scene.render(index) * self.scale, self.display.forward(index))
+        """What the adaptive sampler follows at the current ξ: ρ of rays (Eq. 4), or for the stratified sampler
+        the display's ``allocation_penalty`` where it has one (the multilayer stack's linear-radiance error)."""
+        follow = self.display.penalty
+        if self.options.sampler == "stratified":
+            follow = getattr(self.display, "allocation_penalty", follow)
+        return follow(self.scene.render(index) * self.scale, self.display.forward(index))
 
     def _sample(self, k: int) -> tuple[float, int, bool]:
         """Line 4: the sampler's batch (and, first, the rays the display knows matter), validation rays left
