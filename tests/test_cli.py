@@ -228,16 +228,17 @@ def test_huge_hci_grid_is_refused_before_allocating(tmp_path, capsys):
     assert "input_Cam002.png: missing" in capsys.readouterr().err
 
 
-def test_a_hot_pixel_that_would_darken_the_target_is_warned_about(tmp_path):
+def test_a_hot_pixel_that_would_darken_the_target_is_warned_about(tmp_path, capsys):
+    """In-process: :func:`main` prints its warnings as the console script does (the console script's own
+    one-line output is :func:`test_console_script_help_and_error_without_traceback`'s), then hands them on."""
     views = np.full((3 * 16, 3 * 20, 3), 0.5, dtype=np.float32)
     views[5, 7] = 1e4
     path = tmp_path / "hot.exr"
     write_exr(path, views, {"views_y": 3, "views_x": 3})
-    exe = Path(sys.executable).with_name("hwdisplay")
-    run = subprocess.run([exe, "synth", "--scene", str(path), "--out", str(tmp_path / "o"), "--quiet",
-                          "--max-iterations", "1"], capture_output=True, text=True)
-    err = run.stderr.strip().splitlines()
-    assert run.returncode == 0 and len(err) == 1 and err[0].startswith("hwdisplay: warning:")
+    with pytest.warns(UserWarning, match="99.9th percentile"):
+        code = main(["synth", "--scene", str(path), "--out", str(tmp_path / "o"), "--quiet", "--max-iterations", "1"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 0 and len(err) == 1 and err[0].startswith("hwdisplay: warning:")
     assert "99.9th percentile" in err[0]
     assert json.loads((tmp_path / "o" / "result.json").read_text())["target_scale"] == pytest.approx(1e-4)
 
