@@ -167,8 +167,8 @@ def test_shaders_ship_in_a_non_editable_install(tmp_path):
     assert {"hwdisplay/shaders/panel.vert", "hwdisplay/shaders/panel.frag",
             "hwdisplay/shaders/observer.frag"} <= set(names)
     assert not any(n.startswith(("shaders/", "drivers/")) for n in names)  # no global import names
-    subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--target", str(target), str(wheel)],
-                   check=True, capture_output=True)
+    subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--no-compile", "--target", str(target),
+                    str(wheel)], check=True, capture_output=True)  # as make install: modules compile on import
     code = "from hwdisplay import shaders; import sys; assert shaders.__file__.startswith(sys.argv[1]); " \
            "print(sum(len(shaders.source(n)) for n in shaders.SOURCES))"
     done = subprocess.run([sys.executable, "-c", code, str(target)], cwd=tmp_path, capture_output=True, text=True,
