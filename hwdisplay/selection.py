@@ -61,8 +61,13 @@ MIN_EARLY_RAYS = 2000
 HOLDOUT_RAYS = 2048
 #: With a ray budget, the placement's early rays (training and held out; they count as the run's) take at most
 #: this share of it, so the residual-driven sampler has the rest to place: uncapped, the 4.15 % of the lattice
-#: they take (two rounds of 2 % and the held-out rays) were the whole of a 5 % budget on the rendered Cornell
-#: box of ``benchmarks.real_content`` once its 1 % of validation rays is counted, and adaptive was uniform there.
+#: they take (two rounds of 2 % and the held-out rays) were more than a 5 % budget on the rendered Cornell box of
+#: ``benchmarks.real_content`` once its 1 % of validation rays is counted (5.15 % rendered), and adaptive was
+#: uniform there. Measured at 5 %, seeds 0-2 (uncapped → capped, adaptive; adaptive − uniform paired, capped):
+#: Cornell dual-layer 31.09 → 32.32 dB, +1.50 ± 0.87; checkers dual-layer 18.30 → 18.31, +0.27 ± 0.02; checkers
+#: stack 17.31 → 17.19, +0.04 ± 0.01; Cornell stack 31.59 → 30.14, +0.75 ± 0.25: on fewer rays the stack's
+#: placement moves (wider on the Cornell box, narrower on checkers; with a share of 0.7 or 0.75 too). At 10 % and
+#: above the cap does not bind on these lattices.
 EARLY_BUDGET_SHARE = 0.5
 #: The least number of held-out rays on touched layer pixels for the estimate to use only those.
 MIN_COVERED = 256
