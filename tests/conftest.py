@@ -14,6 +14,7 @@ for _name in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 
 
 # -- the numba kernels compiled once, before any test, where xdist runs the suite ------------------------------
+import shutil  # noqa: E402
 import subprocess  # noqa: E402 - after the thread settings, which the warm-up processes inherit
 import sys  # noqa: E402
 from pathlib import Path  # noqa: E402
@@ -60,7 +61,22 @@ def pytest_unconfigure(config: pytest.Config) -> None:
 @pytest.fixture(scope="session")
 def bench(tmp_path_factory) -> Path:
     """The camera-loop folder (prototype, assumed profile, a dual-layer result for the prototype) that
-    tests/test_verify.py and tests/test_refine.py share: one synth where both run in one process."""
+    tests/test_verify.py and tests/test_refine.py share: one synth per run. Under xdist the first worker to
+    ask makes it in the run's shared temporary folder, under a lock, and the others wait for it and read it
+    (each test writes files of its own names beside it)."""
+    import fcntl
+
     from test_verify import make_bench
 
-    return make_bench(tmp_path_factory.mktemp("camera-loop"))
+    if "PYTEST_XDIST_WORKER" not in os.environ:
+        return make_bench(tmp_path_factory.mktemp("camera-loop"))
+    root = tmp_path_factory.getbasetemp().parent  # pytest-N/, shared by this run's workers (popen-gwK/ below it)
+    folder, done = root / "camera-loop", root / "camera-loop.done"
+    with open(root / "camera-loop.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file is closed
+        if not done.is_file():
+            shutil.rmtree(folder, ignore_errors=True)  # a worker that failed making it left a part
+            folder.mkdir()
+            make_bench(folder)
+            done.touch()
+    return folder
