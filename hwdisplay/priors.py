@@ -11,18 +11,35 @@ degree at the layer's border), and the strength ``μ = β (1 - n / N) mean(G²)`
 animations' proximal prior (:meth:`~hwdisplay.displays.dual_layer.DualLayerDisplay.set_prior`) is: ``β`` rays
 through the pixel would weigh what the prior weighs, scaled by the share ``1 - n / N`` of the lattice's ``N``
 rays the ``n`` samples leave out. Every ray sampled (``full``): no prior, the update exactly Eq. 9.
+
+A fixed strength helps one content and costs another (below), so the default ``adaptive`` solve chooses it on
+held-out rays, round by round (:func:`held_out_round`): each round of Algorithm 2 (line 8) is solved twice
+from the same layers, with no prior and with :data:`HELD_OUT_STRENGTH`, each for as many blocks of the round's
+updates (at most :data:`HELD_OUT_BLOCKS`) as keep lowering the squared error on the loop's validation rays
+(uniform, never solved on), and the prior is kept where it lowers that error beyond its standard error: early
+stopping (Prechelt 1998) for the number of updates and hold-out validation of ``β ∈ {0, 1}``, on the held-out
+set the loop already has. A fixed ``β > 0`` (``--smoothness``) is solved with as given.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 #: Measured β (``SynthesisOptions.smoothness``) against no prior: on the rendered Cornell box (9 × 9 views, 10 %)
 #: β = 1 +0.11 dB and 2 +0.09 dB (seeds 0-2), 4 +0.06 dB (seeds 0-1); on the demo's planes4d (seed 0) β = 1
 #: +0.03 dB, 2 -0.07 dB (its sharp texture smoothed); on a rendered 5 × 5-view 32² Cornell box at 25 % β = 1
-#: 37.23 dB against 41.44 dB without it, and on slice2d 28.12 against 28.48 dB. So the prior is opt-in, off by default.
+#: 37.23 dB against 41.44 dB without it, and on slice2d 28.12 against 28.48 dB. So no fixed β is the default.
+#: ``β`` that the default ``adaptive`` solve weighs against none on held-out rays, each round
+#: (:func:`held_out_round`; ``SynthesisOptions.smoothness`` 0). Measured at 10 %, dual-layer, against plain
+#: Eq. 9: rendered Cornell box 9 × 9 × 128², seeds 0-2, 41.21 dB against 41.11 (full 41.65); checkers 17 × 17 ×
+#: 64², seed 0, 19.10 against 19.03 (full 19.61); β = 2 there 19.09.
+HELD_OUT_STRENGTH = 1.0
+#: At most this many blocks of a round's updates per candidate of :func:`held_out_round`, each kept only while it
+#: lowers the held-out error. Measured with the β choice, at 10 %: 2 blocks (up to 40 updates) Cornell 41.31 dB
+#: (seeds 0-2), checkers 19.13 (seed 0); 1 block (20) 41.21 and 19.10.
+HELD_OUT_BLOCKS = 2
 
 
 def neighbour_mean(image: np.ndarray) -> np.ndarray:
@@ -110,3 +127,71 @@ def default_smoothness(options, display) -> LayerSmoothness | None:
             and getattr(display, "kernels", None) != "gl":
         return LayerSmoothness(options.smoothness)
     return None
+
+
+def held_out_strength(options, display) -> float | None:
+    """The strength :func:`held_out_round` weighs against none for a sampled solve with ``options`` (resolved) on
+    ``display``: :data:`HELD_OUT_STRENGTH` where :func:`default_smoothness` would take a prior but ``options``
+    gives none (``smoothness`` 0, the default); ``None`` otherwise (a fixed β given, ``uniform``, the chains,
+    animation frames, kernels gl)."""
+    if options.smoothness > 0:
+        return None
+    chosen = default_smoothness(replace(options, smoothness=HELD_OUT_STRENGTH), display)
+    return None if chosen is None else chosen.strength
+
+
+def held_out_round(solver, iterations: int, validation: np.ndarray, target: np.ndarray, strength: float) -> bool:
+    """One round of the sampled solve (Algorithm 2, line 8) with the smoothness and the number of updates
+    chosen on held-out rays (early stopping, Prechelt 1998, as the rule for both): from the same layers, with no
+    prior and with :class:`LayerSmoothness` of ``strength``, ``iterations`` updates of Eq. 9 and then up to
+    :data:`HELD_OUT_BLOCKS` - 1 further blocks of as many, each kept only while it lowers the mean squared
+    error on the ``validation`` rays; the prior's layers are kept only where it lowers that error by more than
+    the standard error of the fall (paired, ray by ray, as :func:`~hwdisplay.stops.converged` measures a
+    rise), else the plain solve's. Returns whether the prior was kept (``solver.smoothness`` is left so).
+
+    Parameters
+    ----------
+    solver : MultiplicativeUpdates
+        The solver, its sample set designed (``set_samples``); its display's layers are updated in place.
+    iterations : int
+        Updates per block.
+    validation, target : ndarray
+        The held-out rays (never solved on) and their scaled radiance ``(n, channels)``.
+    strength : float
+        ``β`` of the prior tried.
+    """
+    display = solver.display
+    start = display.front.copy(), display.back.copy()
+    solved = []
+    for prior in (None, LayerSmoothness(strength)):
+        display.front[:], display.back[:] = start
+        solver.smoothness = prior
+        solved.append(_stopped_early(solver, iterations, validation, target))
+    fall = solved[0][0] - solved[1][0]  # per held-out ray, paired: what the prior gained on each
+    kept = bool(fall.size > 1 and fall.mean() > fall.std(ddof=1) / np.sqrt(fall.size))
+    display.front[:], display.back[:] = solved[kept][1]
+    solver.smoothness = LayerSmoothness(strength) if kept else None
+    return kept
+
+
+def _stopped_early(solver, iterations: int, validation: np.ndarray,
+                   target: np.ndarray) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray]]:
+    """Blocks of ``iterations`` updates, at most :data:`HELD_OUT_BLOCKS`, until one does not lower the mean
+    held-out error; the per-ray errors and the layers before the block that did not (the display is left after
+    the last block)."""
+    display = solver.display
+    solver.run(iterations)
+    error, layers = _held_out_error(display, validation, target), (display.front.copy(), display.back.copy())
+    for _ in range(HELD_OUT_BLOCKS - 1):
+        solver.run(iterations)
+        now = _held_out_error(display, validation, target)
+        if now.mean() >= error.mean():
+            break
+        error, layers = now, (display.front.copy(), display.back.copy())
+    return error, layers
+
+
+def _held_out_error(display, validation: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """The squared error of ``display`` on each held-out ray (its mean over the channels)."""
+    error = display.squared_error(display.forward(validation), target)
+    return error.reshape(error.shape[0], -1).mean(axis=1).astype(np.float64)

@@ -111,7 +111,8 @@ class SynthesisOptions:
         ``stratified``: α, the share of each iteration's rays allocated to the strata by size alone.
     smoothness
         β of the layers' graph-smoothness prior in a dual-layer ``adaptive`` solve on a sparse sample set
-        (:mod:`hwdisplay.priors`), in rays through a layer pixel; 0 (the default) solves Eq. 9 as the paper does.
+        (:mod:`hwdisplay.priors`), in rays through a layer pixel; 0 (the default): each round solved with no prior
+        and with β = 1, the one kept chosen on the validation rays (:func:`~hwdisplay.priors.held_out_round`).
     record_rejected
         Solve on every rendered ray, rejected proposals included (``False``: accepted moves only, as in
         Algorithm 3, line 10); ``None``: the display's solver's choice (``Solver.records_rejected``).

@@ -18,7 +18,7 @@ from hwdisplay.displays.base import DisplayModel
 from hwdisplay.errors import InputError
 from hwdisplay.memory import check_allocation
 from hwdisplay.metrics import chunked_psnr, psnr_from_mse, psnr_standard_error
-from hwdisplay.priors import default_smoothness
+from hwdisplay.priors import default_smoothness, held_out_round, held_out_strength
 from hwdisplay.progress import Progress
 from hwdisplay.rays import RayStore
 from hwdisplay.sampling import UniformSampler
@@ -217,14 +217,20 @@ class SampledLoop(SynthesisLoop):
 
     def _solve(self, k: int) -> None:
         """Lines 6 and 8: the design of the grown sample set, then the solver's iterations on it (the default
-        ``adaptive``, on the stratified sampler, with the layers' smoothness prior where the solver takes one:
-        :mod:`hwdisplay.priors`; ``uniform`` and Algorithm 3's chains solve as the paper does)."""
+        ``adaptive``, on the stratified sampler, with the layers' smoothness prior where the solver takes one,
+        fixed or chosen on the validation rays each round: :mod:`hwdisplay.priors`; ``uniform`` and Algorithm 3's
+        chains solve as the paper does)."""
         if hasattr(self.solver, "smoothness"):
             self.solver.smoothness = default_smoothness(self.options, self.display)
         if hasattr(self.solver, "sparse_subsets"):  # SART: subsets at the sample density (sampled_subsets)
             self.solver.sparse_subsets = True
         self.solver.set_samples(self.samples.keys, self.samples.values, self.sampler.weights(self.samples.keys))
-        self.solver.run(self.options.solver_iterations)
+        strength = held_out_strength(self.options, self.display) if hasattr(self.solver, "smoothness") else None
+        if strength is None or self.exact or not self.validation.size:
+            self.solver.run(self.options.solver_iterations)
+        else:  # the default adaptive dual-layer solve: the prior or none, chosen on held-out rays each round
+            held_out_round(self.solver, self.options.solver_iterations, self.validation, self.validation_target,
+                           strength)
 
 
 class FullLoop(SynthesisLoop):
