@@ -67,7 +67,7 @@ def test_without_a_budget_or_with_room_the_placement_is_unchanged() -> None:
 def test_the_capped_placement_leaves_the_sampler_rays_and_gains_at_10_percent(monkeypatch) -> None:
     """The stack at 10 % of the rays of builtin:planes (7 × 7 views), seed 0: uncapped, the placement's 8 % and the
     validation's 1 % leave the sampler one batch; capped, it places about half the budget by the residual, and the
-    run gains (measured: 16.39 → 16.80 dB)."""
+    run gains (measured: 16.40 → 16.79 dB)."""
 
     def run(share: float) -> tuple[float, int, int]:
         monkeypatch.setattr(selection, "EARLY_BUDGET_SHARE", share)
