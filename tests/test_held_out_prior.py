@@ -1,0 +1,94 @@
+"""The default adaptive dual-layer solve's held-out choice (hwdisplay.priors.held_out_round, issue 23): each round
+solved with no prior and with the layers' smoothness, for as many blocks of updates as lower the error on the
+validation rays, the prior kept only where it lowers that error beyond its standard error. Pinned on a light
+field path-traced by Mitsuba (the checkers scene of benchmarks.rendered), which no code of the solve made."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hwdisplay import priors, synthesis_loop
+from hwdisplay.displays.dual_layer import DualLayerDisplay
+from hwdisplay.metrics import chunked_psnr
+from hwdisplay.priors import HELD_OUT_STRENGTH, held_out_round, held_out_strength
+from hwdisplay.scenes import open_scene
+from hwdisplay.scenes.lightfield import LightFieldScene
+from hwdisplay.synthesis import SynthesisOptions, resolve, synthesize
+
+VIEWS, SIZE = 9, 32
+
+
+@pytest.fixture(scope="module")
+def checkers(tmp_path_factory) -> LightFieldScene:
+    """9 × 9 views of 32² of three checkerboard planes, rendered by Mitsuba at 4 spp, as a light field."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/ is in the checkout only
+    try:
+        from benchmarks.rendered import checkers_xml
+    finally:
+        sys.path.pop(0)
+    xml = Path(tmp_path_factory.mktemp("checkers")) / "checkers.xml"
+    xml.write_text(checkers_xml(SIZE, SIZE))
+    rendered = open_scene(f"{xml}?views_y={VIEWS}&views_x={VIEWS}&height={SIZE}&width={SIZE}&spp=4&baseline=0.01")
+    values = np.concatenate([rendered.render(i) for i in rendered.lattice.chunks()])
+    return LightFieldScene(values.reshape(VIEWS, VIEWS, SIZE, SIZE, 3), "checkers",
+                           disparity=rendered.depth_range())
+
+
+def _psnr(views: LightFieldScene, seed: int) -> float:
+    """The default adaptive run at 10 % of the rays, layers at the content's range, against the whole target."""
+    scene = LightFieldScene(views.views, views.name, disparity=views.depth_range())
+    display = DualLayerDisplay.for_scene(scene, rank=3, seed=seed)
+    result = synthesize(scene, display, SynthesisOptions(ray_budget=0.10, seed=seed))
+    d = result.display
+    return chunked_psnr(scene.lattice.chunks(), d.forward, lambda i: scene.reference(i) * result.scale, d.psnr_peak,
+                        d.squared_error)
+
+
+def test_the_held_out_choice_beats_plain_eq9_on_a_rendered_light_field(checkers, monkeypatch) -> None:
+    """Each seed ahead of the paper's plain solve of Eq. 9 (measured: 17.01 against 16.98 dB at seed 0, 16.94
+    against 16.89 at seed 1; on benchmarks.real_content's quick render, layers placed: +0.04 to +0.05 dB at seeds
+    0-2)."""
+    chosen = [_psnr(checkers, seed) for seed in (0, 1)]
+    monkeypatch.setattr(synthesis_loop, "held_out_strength", lambda options, display: None)
+    plain = [_psnr(checkers, seed) for seed in (0, 1)]
+    assert all(c > p + 0.01 for c, p in zip(chosen, plain, strict=True)), (chosen, plain)
+
+
+def test_a_prior_that_changes_nothing_is_not_kept_and_the_plain_solve_stays(checkers, monkeypatch) -> None:
+    """With every ray sampled the prior vanishes (its weight is the sampled share's deficit): the two candidates
+    tie, the tie keeps no prior, and the layers are the plain solve's (one block of updates here; the rays
+    measured on are a seventh of the set, which suffices for the rule)."""
+    monkeypatch.setattr(priors, "HELD_OUT_BLOCKS", 1)
+    scene = LightFieldScene(checkers.views, checkers.name, disparity=checkers.depth_range())
+    index = np.arange(scene.lattice.size)
+    target = scene.reference(index)
+    layers = []
+    for held_out in (True, False):
+        display = DualLayerDisplay(scene.lattice, 3, (0.5, -0.5), seed=0)
+        solver = display.default_solver()
+        solver.set_samples(index, target)
+        if held_out:
+            assert held_out_round(solver, 5, index[::7], target[::7], HELD_OUT_STRENGTH) is False
+            assert solver.smoothness is None
+        else:
+            solver.run(5)
+        layers.append((display.front.copy(), display.back.copy()))
+    np.testing.assert_array_equal(layers[0][0], layers[1][0])
+    np.testing.assert_array_equal(layers[0][1], layers[1][1])
+
+
+@pytest.mark.parametrize("method, sampler, smoothness, expected", [
+    ("adaptive", None, 0.0, HELD_OUT_STRENGTH), ("adaptive", None, 2.0, None), ("adaptive", "metropolis", 0.0, None),
+    ("uniform", None, 0.0, None)])
+def test_only_the_default_adaptive_run_chooses_on_held_out_rays(checkers, method, sampler, smoothness,
+                                                                expected) -> None:
+    display = DualLayerDisplay(checkers.lattice, 3, (0.5, -0.5))
+    options = resolve(SynthesisOptions(method=method, sampler=sampler, ray_budget=0.1, smoothness=smoothness),
+                      display, checkers.lattice.size)
+    assert held_out_strength(options, display) == expected
+    display.set_prior(display.front, display.back, 1.0)  # an animation frame: its own prior, no choice
+    assert held_out_strength(options, display) is None
