@@ -85,12 +85,15 @@ def test_geometry_is_refused_where_the_model_cannot_hold_it(tmp_path):
 
 @pytest.mark.slow
 def test_the_example_prototype_gives_layers_of_exactly_its_panels(tmp_path):
+    """The shipped 1920 x 1080 prototype, its layers and record only (--no-previews: the previews of 6.2 M
+    rays, which this test does not read, took longer to write than the solve)."""
     out = tmp_path / "example"
     assert main(["synth", "--scene", "builtin:planes?views_y=1&views_x=3", "--out", str(out), "--prototype",
                  str(ROOT / "calibration" / "example-prototype.toml"), "--quiet", "--max-iterations", "1",
-                 "--samples-per-iteration", "2000", "--rank", "1", "--validation-rays", "256"]) == 0
+                 "--samples-per-iteration", "2000", "--rank", "1", "--validation-rays", "256", "--no-previews"]) == 0
     for name in ("front", "back"):
         assert read_png_levels(out / "layers" / f"{name}_00.png").shape[:2] == (1080, 1920)
+    assert not any((out / name).exists() for name in ("views", "density.png", "convergence.png"))
     record = json.loads((out / "result.json").read_text())
     assert record["display_config"]["layer_shape"] == [1080, 1920]
     assert record["geometry"]["layer_depths"] == record["display_config"]["layer_depths"]

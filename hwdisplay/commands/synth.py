@@ -27,6 +27,9 @@ def add_parser(sub) -> None:
     arguments.add_synthesis_options(p)
     arguments.add_render_options(p)
     for_prototype.add_option(p)
+    p.add_argument("--no-previews", dest="previews", action="store_false",
+                   help="write the layers and result.json only: no views/, density.png or convergence.png (at a "
+                        "full-HD prototype's resolution they take longer to write than a short solve)")
 
 
 @holding_out
@@ -43,7 +46,8 @@ def run(args: argparse.Namespace) -> int:
     result = synthesize(scene, display, options, progress=not args.quiet)
     for_prototype.check_display(display, geometry)
     result.choices = {**choices, **for_prototype.record(geometry)}
-    write_result(result, args.out, args.print_dpi, args.print_dots, command_line=getattr(args, "command_line", None))
+    write_result(result, args.out, args.print_dpi, args.print_dots, command_line=getattr(args, "command_line", None),
+                 previews=args.previews)
     s = result.summary()
     psnr = "not evaluated" if result.psnr_db is None else f"{result.psnr_db:.2f} dB"
     se = result.history[-1].psnr_estimate_se_db if result.history else float("nan")

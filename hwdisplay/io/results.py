@@ -101,67 +101,74 @@ def _grey(image: np.ndarray) -> np.ndarray:
 
 
 def write_result(result: SynthesisResult, out: str | Path, print_dpi: float = 600.0, print_dots: int = 4, *,
-                 command_line: Sequence[str] | None = None) -> Path:
+                 command_line: Sequence[str] | None = None, previews: bool = True) -> Path:
     """Write the result directory of a synthesis run (see the module docstring); return its path.
 
     Multilayer results also get ``transparencies/LAYER.png``: print-ready sheets at ``print_dpi`` with
     ``print_dots`` printer dots per layer pixel (:mod:`hwdisplay.io.transparencies`). ``command_line`` is
-    recorded in ``result.json`` as the command that made it (``None``: none).
-    """
-    out = Path(out)
+    recorded in ``result.json`` as the command that made it (``None``: none). ``previews=False`` leaves out
+    ``views/``, ``density.png`` and ``convergence.png`` (:func:`write_previews`): the layers, the sheets and
+    ``result.json`` alone, all that ``play``, ``verify`` and ``refine`` read (``export`` then computes the
+    perceived views from the layers)."""
+    with atomic_directory(Path(out)) as work:
+        write_layers(work, result.display)
+        own_files = registry.get(result.display.name).get("files")  # multilayer: print-ready sheets, marks
+        if own_files is not None:
+            own_files(result.display, work, print_dpi=print_dpi, print_dots=print_dots)
+        if previews:
+            write_previews(work, result)
+        write_record(work, "light-field", result.summary(), command_line)
+    return Path(out)
+
+
+def write_previews(work: Path, result: SynthesisResult) -> None:
+    """Write a result's previews into its folder ``work``: ``views/`` (the perceived light field and the
+    perceived and target preview views), ``density.png`` and ``convergence.png`` (see the module docstring)."""
     lat = result.scene.lattice
     display = result.display
 
     def target(index: np.ndarray) -> np.ndarray:
         return result.scene.reference(index) * result.scale
 
-    with atomic_directory(out) as work:
-        write_layers(work, display)
-        (work / "views").mkdir()
-        perceived_bytes = 4 * lat.size * lat.channels
-        if perceived_bytes <= MAX_PERCEIVED_BYTES:
-            write_exr(work / "views" / "perceived.exr", perceived_lightfield(result),
-                      {"views_y": lat.views_y, "views_x": lat.views_x})
-        else:
-            warnings.warn(f"views/perceived.exr not written: the perceived light field is "
-                          f"{perceived_bytes / 2**30:.1f} GiB of float32, more than {MAX_PERCEIVED_BYTES >> 20} MiB "
-                          "(the previews are written)", stacklevel=2)
-        own_files = registry.get(display.name).get("files")  # multilayer: print-ready sheets, registration marks
-        if own_files is not None:
-            own_files(display, work, print_dpi=print_dpi, print_dots=print_dots)
-        if lat.height == 1:  # a 2D slice: show the epipolar image, views × pixels
-            vx, x = np.mgrid[0 : lat.views_x, 0 : lat.width]
-            index = lat.index(0, 0, vx.ravel(), 0, x.ravel())
+    (work / "views").mkdir()
+    perceived_bytes = 4 * lat.size * lat.channels
+    if perceived_bytes <= MAX_PERCEIVED_BYTES:
+        write_exr(work / "views" / "perceived.exr", perceived_lightfield(result),
+                  {"views_y": lat.views_y, "views_x": lat.views_x})
+    else:
+        warnings.warn(f"views/perceived.exr not written: the perceived light field is "
+                      f"{perceived_bytes / 2**30:.1f} GiB of float32, more than {MAX_PERCEIVED_BYTES >> 20} MiB "
+                      "(the previews are written)", stacklevel=3)
+    if lat.height == 1:  # a 2D slice: show the epipolar image, views × pixels
+        vx, x = np.mgrid[0 : lat.views_x, 0 : lat.width]
+        index = lat.index(0, 0, vx.ravel(), 0, x.ravel())
+        for label, fn in (("perceived", display.forward), ("target", target)):
+            write_png(work / "views" / f"{label}_epi.png", _image((lat.views_x, lat.width), index, fn),
+                      bits=8, srgb=True)
+    else:
+        for vy, vx in preview_views(result):
+            index = lat.view_indices(0, vy, vx)
             for label, fn in (("perceived", display.forward), ("target", target)):
-                write_png(work / "views" / f"{label}_epi.png", _image((lat.views_x, lat.width), index, fn),
-                          bits=8, srgb=True)
-        else:
-            for vy, vx in preview_views(result):
-                index = lat.view_indices(0, vy, vx)
-                for label, fn in (("perceived", display.forward), ("target", target)):
-                    write_png(work / "views" / f"{label}_{vy:02d}_{vx:02d}.png",
-                              _image((lat.height, lat.width), index, fn), bits=8, srgb=True)
-        _, _, svx, sy, sx = lat.coords(result.sample_index)
-        every_ray = result.options.method == "full"
-        if lat.height == 1:  # the epipolar image, views × pixels, under the samples per (view, x)
-            density = np.bincount(svx * lat.width + sx, minlength=lat.views_x * lat.width)
-            vx, x = np.mgrid[0 : lat.views_x, 0 : lat.width]
-            background = _image((lat.views_x, lat.width), lat.index(0, 0, vx.ravel(), 0, x.ravel()), target)
-            density_plot(work / "density.png", density.reshape(lat.views_x, lat.width), _grey(background),
-                         "x (pixel)", "view", f"samples used by the solver ({result.sample_index.size} rays)",
-                         every_ray)
-        else:  # the centre view under the samples per pixel, all views pooled
-            density = np.bincount(sy * lat.width + sx, minlength=lat.height * lat.width)
-            centre = lat.view_indices(0, (lat.views_y - 1) // 2, (lat.views_x - 1) // 2)
-            density_plot(work / "density.png", density.reshape(lat.height, lat.width),
-                         _grey(_image((lat.height, lat.width), centre, target)), "x (pixel)", "y (pixel)",
-                         f"samples per pixel, all views ({result.sample_index.size} rays)", every_ray)
-        summary = result.summary()
-        convergence_plot(work / "convergence.png", [(result.options.method, summary["history"])],
-                         lat.size, f"{display.name} on {result.scene.name}",
-                         {"target (target_psnr)": result.options.target_psnr})
-        write_record(work, "light-field", summary, command_line)
-    return out
+                write_png(work / "views" / f"{label}_{vy:02d}_{vx:02d}.png",
+                          _image((lat.height, lat.width), index, fn), bits=8, srgb=True)
+    _, _, svx, sy, sx = lat.coords(result.sample_index)
+    every_ray = result.options.method == "full"
+    if lat.height == 1:  # the epipolar image, views × pixels, under the samples per (view, x)
+        density = np.bincount(svx * lat.width + sx, minlength=lat.views_x * lat.width)
+        vx, x = np.mgrid[0 : lat.views_x, 0 : lat.width]
+        background = _image((lat.views_x, lat.width), lat.index(0, 0, vx.ravel(), 0, x.ravel()), target)
+        density_plot(work / "density.png", density.reshape(lat.views_x, lat.width), _grey(background),
+                     "x (pixel)", "view", f"samples used by the solver ({result.sample_index.size} rays)",
+                     every_ray)
+    else:  # the centre view under the samples per pixel, all views pooled
+        density = np.bincount(sy * lat.width + sx, minlength=lat.height * lat.width)
+        centre = lat.view_indices(0, (lat.views_y - 1) // 2, (lat.views_x - 1) // 2)
+        density_plot(work / "density.png", density.reshape(lat.height, lat.width),
+                     _grey(_image((lat.height, lat.width), centre, target)), "x (pixel)", "y (pixel)",
+                     f"samples per pixel, all views ({result.sample_index.size} rays)", every_ray)
+    convergence_plot(work / "convergence.png", [(result.options.method, result.summary()["history"])],
+                     lat.size, f"{display.name} on {result.scene.name}",
+                     {"target (target_psnr)": result.options.target_psnr})
 
 
 def write_animation(animation: Animation, out: str | Path, scene: str, *,
