@@ -59,6 +59,26 @@ def neighbour_mean(image: np.ndarray) -> np.ndarray:
     return total / np.maximum(degree, 1)
 
 
+def touched_neighbour_mean(stored: np.ndarray, touched: np.ndarray, values: np.ndarray,
+                           shape: tuple[int, int]) -> np.ndarray:
+    """:func:`neighbour_mean` of a layer at its ``touched`` pixels only, in float64: the layer is ``stored``
+    ``(pixels, k)`` but for the sorted flat pixels ``touched``, whose values are ``values`` ``(touched, k)``
+    (a solve's current ones). Work and memory scale with the touched pixels, not the layer."""
+    height, width = shape
+    row, col = np.divmod(touched, width)
+    total = np.zeros(values.shape, dtype=np.float64)
+    degree = np.zeros(touched.size)
+    for dy, dx in ((-1, 0), (1, 0), (0, -1), (0, 1)):
+        inside = (row + dy >= 0) & (row + dy < height) & (col + dx >= 0) & (col + dx < width)
+        neighbour = (row + dy) * width + col + dx
+        at = np.minimum(np.searchsorted(touched, neighbour), max(touched.size - 1, 0))
+        mine = touched[at] == neighbour
+        seen = np.where(mine[:, None], values[at], stored[np.where(inside, neighbour, 0)]).astype(np.float64)
+        total += np.where(inside[:, None], seen, 0.0)
+        degree += inside
+    return total / np.maximum(degree, 1)[:, None]
+
+
 def sample_deficit(rays: int, total: int) -> float:
     """``1 - n / N``: the share of the lattice's ``total`` rays that a sample set of ``rays`` leaves out."""
     return max(0.0, 1.0 - rays / max(total, 1))
@@ -106,10 +126,8 @@ class LayerSmoothness:
             return mu, prior
         weight = self.strength * deficit * np.mean(np.square(other, dtype=np.float64), axis=0) * scale
         touched = design.front if front_layer else design.back
-        height, width = d.layer_shape
-        image = (d.front if front_layer else d.back).reshape(height * width, -1).astype(np.float64)
-        image[touched] = layer
-        smooth = neighbour_mean(image.reshape(height, width, -1)).reshape(height * width, -1)[touched]
+        stored = (d.front if front_layer else d.back).reshape(-1, layer.shape[1])
+        smooth = touched_neighbour_mean(stored, touched, layer, d.layer_shape)
         if prior is None:
             return weight.astype(np.float64 if mu is None else mu.dtype), smooth.astype(layer.dtype)
         total = mu + weight
@@ -160,16 +178,15 @@ def held_out_round(solver, iterations: int, validation: np.ndarray, target: np.n
     strength : float
         ``β`` of the prior tried.
     """
-    display = solver.display
-    start = display.front.copy(), display.back.copy()
+    start = _touched(solver)
     solved = []
     for prior in (None, LayerSmoothness(strength)):
-        display.front[:], display.back[:] = start
+        _restore(solver, start)
         solver.smoothness = prior
         solved.append(_stopped_early(solver, iterations, validation, target))
     fall = solved[0][0] - solved[1][0]  # per held-out ray, paired: what the prior gained on each
     kept = bool(fall.size > 1 and fall.mean() > fall.std(ddof=1) / np.sqrt(fall.size))
-    display.front[:], display.back[:] = solved[kept][1]
+    _restore(solver, solved[kept][1])
     solver.smoothness = LayerSmoothness(strength) if kept else None
     return kept
 
@@ -181,14 +198,26 @@ def _stopped_early(solver, iterations: int, validation: np.ndarray,
     the last block)."""
     display = solver.display
     solver.run(iterations)
-    error, layers = _held_out_error(display, validation, target), (display.front.copy(), display.back.copy())
+    error, layers = _held_out_error(display, validation, target), _touched(solver)
     for _ in range(HELD_OUT_BLOCKS - 1):
         solver.run(iterations)
         now = _held_out_error(display, validation, target)
         if now.mean() >= error.mean():
             break
-        error, layers = now, (display.front.copy(), display.back.copy())
+        error, layers = now, _touched(solver)
     return error, layers
+
+
+def _touched(solver) -> tuple[np.ndarray, np.ndarray]:
+    """Copies of the layer pixels the solver's sample set touches (the only ones a solve changes)."""
+    d, design = solver.display, solver.design
+    return d.front[design.front], d.back[design.back]
+
+
+def _restore(solver, layers: tuple[np.ndarray, np.ndarray]) -> None:
+    """The touched layer pixels set back to ``layers`` (:func:`_touched`)."""
+    d, design = solver.display, solver.design
+    d.front[design.front], d.back[design.back] = layers
 
 
 def _held_out_error(display, validation: np.ndarray, target: np.ndarray) -> np.ndarray:

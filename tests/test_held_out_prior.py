@@ -14,7 +14,13 @@ import pytest
 from hwdisplay import priors, synthesis_loop
 from hwdisplay.displays.dual_layer import DualLayerDisplay
 from hwdisplay.metrics import chunked_psnr
-from hwdisplay.priors import HELD_OUT_STRENGTH, held_out_round, held_out_strength
+from hwdisplay.priors import (
+    HELD_OUT_STRENGTH,
+    held_out_round,
+    held_out_strength,
+    neighbour_mean,
+    touched_neighbour_mean,
+)
 from hwdisplay.scenes import open_scene
 from hwdisplay.scenes.lightfield import LightFieldScene
 from hwdisplay.synthesis import SynthesisOptions, resolve, synthesize
@@ -92,3 +98,18 @@ def test_only_the_default_adaptive_run_chooses_on_held_out_rays(checkers, method
     assert held_out_strength(options, display) == expected
     display.set_prior(display.front, display.back, 1.0)  # an animation frame: its own prior, no choice
     assert held_out_strength(options, display) is None
+
+
+def test_the_neighbour_mean_at_touched_pixels_is_the_whole_layer_s() -> None:
+    """:func:`touched_neighbour_mean` (what the solve uses, work on the touched pixels only) against
+    :func:`neighbour_mean` of the whole layer with the touched pixels' values written in."""
+    rng = np.random.default_rng(3)
+    height, width, k = 7, 9, 6
+    stored = rng.random((height * width, k)).astype(np.float32)
+    touched = np.sort(rng.choice(height * width, 25, replace=False))
+    values = rng.random((touched.size, k)).astype(np.float32)
+    image = stored.astype(np.float64)
+    image[touched] = values
+    expected = neighbour_mean(image.reshape(height, width, k)).reshape(-1, k)[touched]
+    np.testing.assert_allclose(touched_neighbour_mean(stored, touched, values, (height, width)), expected,
+                               rtol=1e-12)
