@@ -23,8 +23,8 @@ ROOT = Path(__file__).resolve().parents[1]
 @pytest.fixture(scope="module")
 def result(tmp_path_factory):
     out = tmp_path_factory.mktemp("play") / "result"
-    assert main(["synth", "--scene", SCENE, "--out", str(out), "--quiet", "--rank", "3",
-                 "--samples-per-iteration", "600", "--max-iterations", "4", "--evaluate", "final"]) == 0
+    assert main(["synth", "--scene", SCENE, "--out", str(out), "--quiet", "--rank", "3", "--samples-per-iteration",
+                 "600", "--max-iterations", "4", "--evaluate", "final", "--no-previews"]) == 0  # play reads none
     return out
 
 

@@ -107,7 +107,7 @@ def small_result(tmp_path_factory):
     proto = prototype_file(tmp)
     out = tmp / "result"
     assert main(["synth", "--scene", "builtin:planes?views_y=5&views_x=5", "--out", str(out), "--prototype",
-                 str(proto), *QUICK]) == 0
+                 str(proto), *QUICK, "--no-previews"]) == 0  # its tests read result.json and play it
     return proto, out
 
 
