@@ -209,7 +209,8 @@ def test_cli_kernels_numpy_and_numba_give_the_same_result(tmp_path):
     for kernels in ("numpy", "numba"):
         out = tmp_path / kernels
         assert main(["synth", "--scene", SCENE, "--out", str(out), "--quiet", "--method", "full",
-                     "--max-iterations", "3", "--layer-depths=0.15,-0.15", "--evaluate", "--kernels", kernels]) == 0
+                     "--max-iterations", "3", "--layer-depths=0.15,-0.15", "--evaluate", "--kernels", kernels,
+                     "--no-previews"]) == 0  # the PSNR in result.json is what is compared
         psnr[kernels] = json.loads((out / "result.json").read_text())["psnr_db"]
     assert psnr["numpy"] > 15 and abs(psnr["numpy"] - psnr["numba"]) < 1e-3
 

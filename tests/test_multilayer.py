@@ -124,7 +124,7 @@ def test_a_light_field_file(tmp_path):
     write_exr(tmp_path / "lf.exr", tiled, {"views_y": 5, "views_x": 5})
     out = tmp_path / "stack"
     common = ["synth", "--display", "multilayer", "--scene", str(tmp_path / "lf.exr"), "--layer-depths=0.15,0,-0.15",
-              "--layers", "3", "--evaluate", "final", "--quiet"]
+              "--layers", "3", "--evaluate", "final", "--quiet", "--no-previews"]  # result.json is what is read
     assert main([*common, "--method", "full", "--max-iterations", "2", "--out", str(out)]) == 0
     full = json.loads((out / "result.json").read_text())
     assert full["psnr_db"] > 22 and full["display_config"]["layer_depths"] == [0.15, 0.0, -0.15]

@@ -20,10 +20,11 @@ SCENE = "builtin:planes?views_y=7&views_x=7&height=32&width=48&depth=0.8"
 
 
 def synth(tmp_path, capsys, *args: str, scene: str = SCENE) -> tuple[dict, list[str]]:
-    """``hwdisplay synth`` on ``scene`` at a quarter of the rays; its record and standard output lines."""
+    """``hwdisplay synth`` on ``scene`` at a quarter of the rays; its record and standard output lines (the
+    record is all that is read: no previews written)."""
     out = tmp_path / "out"
     assert main(["synth", "--scene", scene, "--out", str(out), "--quiet", "--ray-budget", "0.25", "--evaluate",
-                 "final", *args]) == 0
+                 "final", "--no-previews", *args]) == 0
     return json.loads((out / "result.json").read_text()), capsys.readouterr().out.splitlines()
 
 
