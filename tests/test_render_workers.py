@@ -4,6 +4,7 @@ one line."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import socket
@@ -51,21 +52,39 @@ def fault_file(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def ray_cluster(fault_file):
-    """A local Ray cluster of 2 CPUs for this module (its workers inherit the fault variable)."""
+    """A local Ray cluster for this module (its workers inherit the fault variable): 4 logical CPUs, so that a
+    pool of two actors (one CPU each) has room beside :func:`planes_on_ray`'s."""
     ray = pytest.importorskip("ray")
-    ray.init(num_cpus=2, include_dashboard=False, logging_level=logging.ERROR, log_to_driver=False)
+    ray.init(num_cpus=4, include_dashboard=False, logging_level=logging.ERROR, log_to_driver=False)
     yield ray
     ray.shutdown()
 
 
+@pytest.fixture(scope="module")
+def planes_on_ray(ray_cluster):
+    """Two Ray actors holding ``SCENE``, shared by the tests that render it on Ray (each actor is a Ray worker
+    process started, about 1.5 CPU-seconds); a test reads the pool's counters as differences."""
+    with RayPool(SceneSource.of(open_scene(SCENE)), workers=2, batch_rays=500) as pool:
+        yield pool
+
+
+@contextlib.contextmanager
+def counted(pool):
+    """``pool`` as it is (not closed on leaving), its ``tasks`` and ``failures`` counted from zero: this test's."""
+    pool.tasks = pool.failures = 0
+    yield pool
+
+
 @pytest.mark.parametrize("spec", SPECS)
-def test_radiance_is_identical_in_process_in_workers_and_on_ray(spec, fault_file, ray_cluster):
+def test_radiance_is_identical_in_process_in_workers_and_on_ray(spec, fault_file, ray_cluster, request):
     reference = open_scene(spec)
     index = rays(reference)
     expected = reference.render(index)
     again = reference.reference(index[::-1])  # rendered a second time, in another order and uncached
     np.testing.assert_array_equal(again, expected[::-1])
-    for make in (lambda s: ProcessPool(s, 2, batch_rays=1000), lambda s: RayPool(s, workers=2, batch_rays=1000)):
+    on_ray = ((lambda s: counted(request.getfixturevalue("planes_on_ray"))) if spec == SCENE  # the same scene
+              else (lambda s: RayPool(s, workers=2, batch_rays=1000)))
+    for make in (lambda s: ProcessPool(s, 2, batch_rays=1000), on_ray):
         scene = open_scene(spec)
         with make(SceneSource.of(scene)) as pool:
             scene.pool = pool
@@ -110,15 +129,15 @@ def test_a_scene_file_is_shipped_to_the_actors(tmp_path, ray_cluster):
 
 @pytest.mark.parametrize("backend", ["processes", "ray"])
 @pytest.mark.parametrize("mode", ["raise", "exit"])
-def test_a_failed_batch_is_retried_with_the_same_result(backend, mode, fault_file, ray_cluster):
+def test_a_failed_batch_is_retried_with_the_same_result(backend, mode, fault_file, request):
     """One batch fails (its task raises, or its worker process dies): it is rendered again, by a new worker
     where the old one died, and the radiance is the same as in-process."""
     expected = open_scene(SCENE).reference(np.arange(5000))
     scene = open_scene(SCENE)
     source = SceneSource.of(scene)
-    pool = ProcessPool(source, 2, batch_rays=500) if backend == "processes" else RayPool(source, workers=2,
-                                                                                         batch_rays=500)
-    with pool:
+    pool = ProcessPool(source, 2, batch_rays=500) if backend == "processes" else counted(
+        request.getfixturevalue("planes_on_ray"))
+    with pool as pool:
         scene.pool = pool
         scene.render(np.arange(100))  # the workers are up before the fault is armed
         fault_file.write_text(mode)
