@@ -167,7 +167,7 @@ def test_a_light_field_from_files_is_resampled_to_the_panels(tmp_path):
     out = tmp_path / "files"
     with pytest.warns(UserWarning, match="changes its aspect ratio"):
         assert main(["synth", "--scene", spec, "--out", str(out), "--prototype", str(prototype_file(tmp_path)),
-                     *QUICK]) == 0
+                     *QUICK, "--no-previews"]) == 0  # result.json is what is read
     assert json.loads((out / "result.json").read_text())["display_config"]["layer_shape"] == [30, 40]
 
 
@@ -233,7 +233,7 @@ def test_a_rendered_scene_is_framed_for_the_viewer(tmp_path):
     assert error.value.fields == ("scene", "prototype")  # synth writes them as --scene and --prototype
     out = tmp_path / "cornell"  # rendered by Mitsuba for that cone and resolution
     assert main(["synth", "--scene", "builtin:cornell?spp=1&views_y=5&views_x=5", "--out", str(out), "--prototype",
-                 str(prototype_file(tmp_path)), *QUICK]) == 0
+                 str(prototype_file(tmp_path)), *QUICK, "--no-previews"]) == 0  # result.json is what is read
     record = json.loads((out / "result.json").read_text())
     meta = record["scene_metadata"]
     assert meta["baseline"] == pytest.approx(meta["focus"] * geometry.slope)
@@ -246,7 +246,7 @@ def test_multilayer_takes_one_layer_per_panel(tmp_path):
     out = tmp_path / "multi"
     assert main(["synth", "--display", "multilayer", "--scene", "builtin:planes?views_y=5&views_x=5", "--out",
                  str(out), "--prototype", str(proto), "--quiet", "--max-iterations", "2",
-                 "--samples-per-iteration", "500"]) == 0
+                 "--samples-per-iteration", "500", "--no-previews"]) == 0  # result.json is what is read
     config = json.loads((out / "result.json").read_text())["display_config"]
     assert config["layer_shape"] == [30, 40] and len(config["layer_depths"]) == 3
     assert config["layer_depths"][1] == pytest.approx(0.0)  # the middle panel on the display plane
