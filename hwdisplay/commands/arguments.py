@@ -63,7 +63,8 @@ def add_synthesis_options(p: argparse.ArgumentParser, still: bool = True) -> Non
                        help="adaptive, dual-layer: the layers' graph-smoothness prior on a sparse sample set, "
                             "BETA rays through a layer pixel, fading to nothing as the samples fill the lattice "
                             "(GNMF; measured +0.11 dB on a rendered 9 x 9-view Cornell box at 10 %%, -4 dB on a "
-                            f"5 x 5-view one at 25 %%; default {d.smoothness:g}: off, Eq. 9 as the paper has it)")
+                            f"5 x 5-view one at 25 %%; default {d.smoothness:g}: each round solved with none and "
+                            "with BETA 1, the one kept chosen on the validation rays)")
     g.add_argument("--chain-length", type=int, default=d.chain_length, metavar="I",
                    help=f"proposals per Markov chain per iteration, I of Algorithm 3 (default {d.chain_length}); "
                         "chains = samples-per-iteration / I")
