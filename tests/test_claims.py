@@ -48,8 +48,9 @@ def stratified_slice_20():
 def test_2d_slice_adaptive_within_half_a_db_of_full_with_a_fifth_of_the_rays_at_seed_0(full_slice,
                                                                                        stratified_slice_20):
     """Fig. 3/4: 256 views × 256 pixels; full solve 20 × 30 multiplicative updates. Measured at seed 0:
-    28.79 against 28.82 dB (28.66 against 28.87 dB when first written). This holds for seed 0, not in expectation: over seeds 0–5 adaptive averages
-    0.57 dB below full at 20 % (per seed 28.08–28.66 dB), and 0.39 dB below at 25 % (next test).
+    28.79 against 28.82 dB at cb82665 (28.66 against 28.87 dB when first written). This holds for seed 0, not
+    in expectation: over seeds 0–5 adaptive averages 0.57 dB below full at 20 % (per seed 28.08–28.66 dB), and
+    0.39 dB below at 25 % (next test).
 
     ``adaptive`` on the dual-layer display samples with the stratified sampler by default
     (:func:`hwdisplay.synthesis.resolve`), so its run is seed 0 of :func:`stratified_slice_20`, and full's is
