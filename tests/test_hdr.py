@@ -286,7 +286,7 @@ def test_hdr_play_solves_numbered_exr_frames_first(tmp_path, capsys, monkeypatch
     them: the emulated backlight receives synth's LED levels, frame by frame, in order."""
     from hwdisplay.drivers.backlight.emulator import DeviceEmulator
 
-    frames = comet(frames=3, height=36, width=64)
+    frames = comet(frames=3, height=24, width=48)  # the same solve path on fewer pixels: equality is the claim
     folder = tmp_path / "frames"
     folder.mkdir()
     for n, frame in enumerate(frames):
@@ -309,7 +309,7 @@ def test_hdr_play_solves_numbered_exr_frames_first(tmp_path, capsys, monkeypatch
     for name in ("DISPLAY", "WAYLAND_DISPLAY"):
         monkeypatch.delenv(name, raising=False)
     proto = tmp_path / "live.toml"
-    proto.write_text('[[panels]]\nname = "lcd"\nresolution = [64, 36]\n\n[backlight]\nleds = [8, 4]\n')
+    proto.write_text('[[panels]]\nname = "lcd"\nresolution = [48, 24]\n\n[backlight]\nleds = [8, 4]\n')
     assert main(["hdr", "play", str(folder), "--prototype", str(proto)]) == 1
     captured = capsys.readouterr()
     assert "no display" in captured.err and "log-luminance" not in captured.out
