@@ -47,7 +47,7 @@ from hwdisplay.scenes import open_scene
 from hwdisplay.scenes.lightfield import LightFieldScene, load_exr_tiled
 from hwdisplay.selection import choose_display
 from hwdisplay.stops import placement_iterations
-from hwdisplay.synthesis import SynthesisOptions, SynthesisResult, synthesize
+from hwdisplay.synthesis import SynthesisOptions, SynthesisResult, synthesize, validation_size
 
 CACHE = OUT / "real_content"
 #: Light fields: name → (scene, views_y, views_x, height, width, spp), full and quick.
@@ -149,9 +149,10 @@ def solve(views: LightFieldScene, header: dict, display: str, seed: int, **optio
         model = make_display(scene, display, 0, None, seed)  # no count, no placement: the count is not applied
     else:
         stacked = STACK_LAYERS if counted.layers else None  # a stack of layers, or of two
+        reserved = 0 if synthesis.ray_budget is None else validation_size(synthesis, scene.lattice.size)
         model = choose_display(scene, lambda depths, count: make_display(scene, display, count, depths, seed),
                                stacked, None, stacked or 3, placement_iterations(synthesis), seed,
-                               ray_budget=synthesis.ray_budget).display
+                               ray_budget=synthesis.ray_budget, reserved=reserved).display
     result = synthesize(scene, model, synthesis)
     d = result.display
     psnr = chunked_psnr(scene.lattice.chunks(), d.forward, lambda i: scene.reference(i) * result.scale, d.psnr_peak,

@@ -12,7 +12,8 @@ Round ``r`` solves the candidates still in the running on the first ``n_0 · 2^r
 * **Placement** (:func:`choose_placement`), on uniform rays (``n_0``: :data:`EARLY_SHARE` of the lattice,
   at least :data:`MIN_EARLY_RAYS`, at most one batch of the synthesis and a sixteenth of the lattice, and with
   a ray budget few enough that the placement's rays, its last round's and the held-out ones, are at most
-  :data:`EARLY_BUDGET_SHARE` of the budget: :func:`capped_rounds`): the
+  :data:`EARLY_BUDGET_SHARE` of the budget and leave room in it for the run's validation rays:
+  :func:`capped_rounds`): the
   candidates are layer pairs around the content's disparity range ``[far, near]`` of span ``s`` (at least
   :data:`MIN_SPAN`): centres ``mid + s·{-¼, 0, ¼}`` times half gaps ``s·{½, ¼, ⅛}`` (nine placements; the
   content's extremes are one of them, and often not the best). Successive halving: each round keeps the
@@ -242,14 +243,16 @@ def placement_rounds(candidates: int) -> int:
     return rounds
 
 
-def capped_rounds(first: int, holdout: int, budget: int | None, rounds: int) -> tuple[int, int]:
+def capped_rounds(first: int, holdout: int, budget: int | None, rounds: int,
+                  reserved: int = 0) -> tuple[int, int]:
     """``n_0`` and the held-out rays of the placement within a ray ``budget``: the last of ``rounds`` rounds
     trains on ``n_0 · 2^(rounds - 1)`` rays, which with the held-out ones take at most
-    :data:`EARLY_BUDGET_SHARE` of the budget; the held-out rays at most half of that share (``None``: no
-    budget, ``first`` and ``holdout`` as they are; at least 1 ray each)."""
+    :data:`EARLY_BUDGET_SHARE` of the budget, and no more than the ``reserved`` rays the run renders besides
+    (its validation rays) leave of it, so that the run stays within its budget; the held-out rays at most half
+    of that room (``None``: no budget, ``first`` and ``holdout`` as they are; at least 1 ray each)."""
     if budget is None:
         return first, holdout
-    room = int(EARLY_BUDGET_SHARE * budget)
+    room = min(int(EARLY_BUDGET_SHARE * budget), budget - reserved)
     holdout = max(1, min(holdout, room // 2))
     return int(max(1, min(first, (room - holdout) // 2 ** (rounds - 1)))), int(holdout)
 
@@ -389,7 +392,7 @@ def _depth_range(scene: Scene, depths: tuple[float, ...] | None) -> DepthRange:
 
 def choose_display(scene: Scene, make: Callable[[tuple[float, ...], int], DisplayModel], stacked: int | None,
                    depths: tuple[float, ...] | None, count: int | str, iterations: int, seed: int,
-                   batch: int | None = None, ray_budget: float | None = None) -> Chosen:
+                   batch: int | None = None, ray_budget: float | None = None, reserved: int = 0) -> Chosen:
     """Make the display for ``scene``, choosing what the options leave open.
 
     Parameters
@@ -415,6 +418,9 @@ def choose_display(scene: Scene, make: Callable[[tuple[float, ...], int], Displa
     ray_budget
         The run's ray budget as a share of the lattice (``SynthesisOptions.ray_budget``): the placement's early
         rays take at most :data:`EARLY_BUDGET_SHARE` of it (:func:`capped_rounds`); ``None``: no budget.
+    reserved
+        Rays of that budget the run renders besides (its validation rays, ``synthesis.validation_size``): the
+        placement's early rays leave them room.
 
     Returns
     -------
@@ -435,7 +441,7 @@ def choose_display(scene: Scene, make: Callable[[tuple[float, ...], int], Displa
     if depths is None:
         budget = None if ray_budget is None else int(np.floor(ray_budget * scene.lattice.size))  # as the loop's
         first, holdout = capped_rounds(first_round_rays(scene, batch), holdout_size(scene.lattice.size), budget,
-                                       placement_rounds(len(placements(found))))
+                                       placement_rounds(len(placements(found))), reserved)
         early = EarlySamples(scene, first, seed, holdout=holdout)
         placement = choose_placement(early, lambda d: make(spread(d, default_count), default_count), found,
                                      iterations)

@@ -4,10 +4,13 @@ where the cap does not bind, the placement is what it was."""
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
 from hwdisplay import selection
+from hwdisplay.cli import main
 from hwdisplay.displays.multilayer import MultilayerDisplay
 from hwdisplay.scenes import open_scene
 from hwdisplay.selection import (
@@ -40,6 +43,21 @@ def test_rounds_and_cap_follow_the_documented_rule() -> None:
     room = int(EARLY_BUDGET_SHARE * 3763)  # the held-out rays take at most half the share
     assert capped_rounds(2000, 2048, 3763, 2) == ((room - room // 2) // 2, room // 2)
     assert capped_rounds(2000, 2048, 3, 2) == (1, 1)
+    assert capped_rounds(2000, 2048, 10_000, 2, reserved=5000) == ((5000 - 2048) // 2, 2048)  # share room: kept
+    assert capped_rounds(2000, 2048, 1128, 2, reserved=752) == ((376 - 188) // 2, 188)  # the validation's room
+
+
+def test_a_run_whose_validation_rays_take_most_of_its_budget_stays_within_it(tmp_path) -> None:
+    """At 1.5 % of the rays the 1 % of validation rays leave the placement 0.5 %, not half the budget (which
+    with them rendered 1316 of a budget of 1128 rays): ``hwdisplay synth``, the stack's placement chosen."""
+    out = tmp_path / "out"
+    assert main(["synth", "--scene", SCENE, "--out", str(out), "--quiet", "--display", "multilayer", "--layers", "4",
+                 "--ray-budget", "0.015", "--max-iterations", "2", "--evaluate", "none", "--no-previews"]) == 0
+    record = json.loads((out / "result.json").read_text())
+    budget = int(0.015 * open_scene(SCENE).lattice.size)
+    assert record["layer_depths_source"] == "chosen" and record["validation_rays"] == 752
+    assert record["layer_placement"]["rays_per_round"][-1] + record["validation_rays"] < record["rays_rendered"]
+    assert record["rays_rendered"] <= budget
 
 
 @pytest.mark.parametrize("budget", [0.1, 0.05])

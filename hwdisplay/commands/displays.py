@@ -54,6 +54,7 @@ def choose_display(args: argparse.Namespace, scene, options):
     fields of the choice."""
     from hwdisplay import selection
     from hwdisplay.stops import placement_iterations
+    from hwdisplay.synthesis import validation_size
 
     entry = registry.get(getattr(args, "display", "dual-layer"))
     counted = entry.count
@@ -70,7 +71,8 @@ def choose_display(args: argparse.Namespace, scene, options):
     def make(depths, n):
         return make_display(args, scene, layer_depths=tuple(depths), **{counted.field: n})
 
+    reserved = 0 if options.ray_budget is None else validation_size(options, scene.lattice.size)
     chosen = selection.choose_display(scene, make, stacked, args.layer_depths, count, placement_iterations(options),
-                                      options.seed, options.samples_per_iteration, options.ray_budget)
+                                      options.seed, options.samples_per_iteration, options.ray_budget, reserved)
     print(f"hwdisplay {args.command}: {chosen.text}")
     return chosen.display, chosen.record
