@@ -11,8 +11,9 @@ Round ``r`` solves the candidates still in the running on the first ``n_0 · 2^r
 
 * **Placement** (:func:`choose_placement`), on uniform rays (``n_0``: :data:`EARLY_SHARE` of the lattice,
   at least :data:`MIN_EARLY_RAYS`, at most one batch of the synthesis and a sixteenth of the lattice, and with
-  a ray budget few enough that the placement's rays, its last round's and the held-out ones, are at most
-  :data:`EARLY_BUDGET_SHARE` of the budget and leave room in it for the run's validation rays:
+  a ray budget few enough that the placement's rays, its last round's, the held-out ones and the depth range
+  estimate's, are at most :data:`EARLY_BUDGET_SHARE` of the budget and leave room in it for the run's
+  validation rays:
   :func:`capped_rounds`): the
   candidates are layer pairs around the content's disparity range ``[far, near]`` of span ``s`` (at least
   :data:`MIN_SPAN`): centres ``mid + s·{-¼, 0, ¼}`` times half gaps ``s·{½, ¼, ⅛}`` (nine placements; the
@@ -243,16 +244,17 @@ def placement_rounds(candidates: int) -> int:
     return rounds
 
 
-def capped_rounds(first: int, holdout: int, budget: int | None, rounds: int,
-                  reserved: int = 0) -> tuple[int, int]:
+def capped_rounds(first: int, holdout: int, budget: int | None, rounds: int, reserved: int = 0,
+                  spent: int = 0) -> tuple[int, int]:
     """``n_0`` and the held-out rays of the placement within a ray ``budget``: the last of ``rounds`` rounds
-    trains on ``n_0 · 2^(rounds - 1)`` rays, which with the held-out ones take at most
-    :data:`EARLY_BUDGET_SHARE` of the budget, and no more than the ``reserved`` rays the run renders besides
-    (its validation rays) leave of it, so that the run stays within its budget; the held-out rays at most half
-    of that room (``None``: no budget, ``first`` and ``holdout`` as they are; at least 1 ray each)."""
+    trains on ``n_0 · 2^(rounds - 1)`` rays, which with the held-out ones and the ``spent`` rays rendered before
+    (the depth range's estimate) take at most :data:`EARLY_BUDGET_SHARE` of the budget, and no more than the
+    ``reserved`` rays the run renders besides (its validation rays) leave of it, so that the run stays within
+    its budget; the held-out rays at most half of that room (``None``: no budget, ``first`` and ``holdout`` as
+    they are; at least 1 ray each)."""
     if budget is None:
         return first, holdout
-    room = min(int(EARLY_BUDGET_SHARE * budget), budget - reserved)
+    room = min(int(EARLY_BUDGET_SHARE * budget), budget - reserved) - spent
     holdout = max(1, min(holdout, room // 2))
     return int(max(1, min(first, (room - holdout) // 2 ** (rounds - 1)))), int(holdout)
 
@@ -417,7 +419,8 @@ def choose_display(scene: Scene, make: Callable[[tuple[float, ...], int], Displa
         Rays per iteration of the synthesis (the first round takes at most that many); ``None``: no cap.
     ray_budget
         The run's ray budget as a share of the lattice (``SynthesisOptions.ray_budget``): the placement's early
-        rays take at most :data:`EARLY_BUDGET_SHARE` of it (:func:`capped_rounds`); ``None``: no budget.
+        rays, with the depth range estimate's, take at most :data:`EARLY_BUDGET_SHARE` of it
+        (:func:`capped_rounds`); ``None``: no budget.
     reserved
         Rays of that budget the run renders besides (its validation rays, ``synthesis.validation_size``): the
         placement's early rays leave them room.
@@ -441,7 +444,7 @@ def choose_display(scene: Scene, make: Callable[[tuple[float, ...], int], Displa
     if depths is None:
         budget = None if ray_budget is None else int(np.floor(ray_budget * scene.lattice.size))  # as the loop's
         first, holdout = capped_rounds(first_round_rays(scene, batch), holdout_size(scene.lattice.size), budget,
-                                       placement_rounds(len(placements(found))), reserved)
+                                       placement_rounds(len(placements(found))), reserved, found.index.size)
         early = EarlySamples(scene, first, seed, holdout=holdout)
         placement = choose_placement(early, lambda d: make(spread(d, default_count), default_count), found,
                                      iterations)

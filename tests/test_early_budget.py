@@ -9,8 +9,10 @@ import json
 import numpy as np
 import pytest
 
+from benchmarks.placement import write_hci
 from hwdisplay import selection
 from hwdisplay.cli import main
+from hwdisplay.displays.dual_layer import DualLayerDisplay
 from hwdisplay.displays.multilayer import MultilayerDisplay
 from hwdisplay.scenes import open_scene
 from hwdisplay.selection import (
@@ -45,6 +47,21 @@ def test_rounds_and_cap_follow_the_documented_rule() -> None:
     assert capped_rounds(2000, 2048, 3, 2) == (1, 1)
     assert capped_rounds(2000, 2048, 10_000, 2, reserved=5000) == ((5000 - 2048) // 2, 2048)  # share room: kept
     assert capped_rounds(2000, 2048, 1128, 2, reserved=752) == ((376 - 188) // 2, 188)  # the validation's room
+    assert capped_rounds(2000, 2048, 7526, 2, reserved=376, spent=1716) == ((2047 - 1023) // 2, 1023)  # a range's
+
+
+def test_the_rays_of_an_estimated_depth_range_count_in_the_placements_share(tmp_path) -> None:
+    """A folder of 7 × 7 views of 32 × 24 px (its range estimated from its views) at 20 % of the rays: the range
+    estimate's rays, the placement's last round and its held-out rays together take at most half the budget
+    (uncapped by the estimate's, 14.6 % of the rays of a 20 % budget)."""
+    folder = write_hci(open_scene("builtin:planes?views_y=7&views_x=7&height=24&width=32&depth=0.3"),
+                       tmp_path / "hci")
+    scene = open_scene(str(folder))
+    chosen = choose_display(scene, lambda depths, rank: DualLayerDisplay(scene.lattice, rank, tuple(depths)), None,
+                            None, 3, 20, 0, ray_budget=0.2, reserved=376)
+    assert chosen.record["depth_range_source"] == "estimated" and scene.rays_rendered > 0
+    assert scene.rays_rendered <= EARLY_BUDGET_SHARE * int(0.2 * scene.lattice.size)
+    assert len(chosen.record["layer_placement"]["rays_per_round"]) == 2
 
 
 def test_a_run_whose_validation_rays_take_most_of_its_budget_stays_within_it(tmp_path) -> None:
