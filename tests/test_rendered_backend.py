@@ -1,7 +1,8 @@
 """Mitsuba 3's backend (hwdisplay.scenes.mitsuba_backend, issue 19 item 3): the CUDA variant chosen where a CUDA
 device works, else the LLVM one on a libLLVM >= 16; a device that fails falls back; a render worker renders with
 its parent's variant; a backend that cannot load is one line naming what to install. No GPU here: the CUDA
-choice is checked on Mitsuba's real variant list and on injected ones, and Dr.Jit's CUDA report is injected."""
+choice is checked on Mitsuba's real variant list and on injected ones, and Dr.Jit's CUDA report is injected (on a
+machine whose CUDA device works, the fallback test makes its variant fail)."""
 
 from __future__ import annotations
 
@@ -18,12 +19,14 @@ SMALL = "builtin:cornell?views_y=3&views_x=3&height=8&width=8&spp=1"
 
 @pytest.fixture
 def fresh(monkeypatch):
-    """The real backend loaded once, then forgotten for this test (restored after it), so that
-    :func:`load_backend` chooses again; Mitsuba and Dr.Jit stay imported."""
-    mi, dr, _ = load_backend()
+    """The real backend loaded once, then forgotten for this test (restored after it, with Mitsuba's variant),
+    so that :func:`load_backend` chooses again; Mitsuba and Dr.Jit stay imported."""
+    mi, dr, variant = load_backend()
+    set_variant = mi.set_variant  # the real one: a test may replace it (undone after this fixture's end)
     monkeypatch.setattr(mitsuba_backend, "_backend", None)
     monkeypatch.delenv(mitsuba_backend.VARIANT_ENV, raising=False)
-    return mi, dr
+    yield mi, dr
+    set_variant(variant)  # a test's choice (llvm_ad_rgb) is not left under a process that renders with CUDA
 
 
 def test_the_variant_is_cuda_where_a_device_works_on_mitsubas_real_variant_list():
@@ -50,7 +53,7 @@ def test_the_variant_choice_on_injected_variant_lists(available, cuda, llvm, exp
     assert variant_candidates(available, cuda, llvm) == expected
 
 
-def test_this_machine_renders_with_llvm_for_want_of_a_cuda_device():
+def test_this_machine_renders_with_cuda_where_a_device_works_else_llvm():
     _, dr, variant = load_backend()
     assert variant == ("cuda_ad_rgb" if dr.has_backend(dr.JitBackend.CUDA) else "llvm_ad_rgb")
     assert open_scene(SMALL).metadata["variant"] == variant
@@ -58,7 +61,16 @@ def test_this_machine_renders_with_llvm_for_want_of_a_cuda_device():
 
 def test_a_cuda_device_that_fails_its_first_kernel_falls_back_to_llvm(fresh, monkeypatch, caplog):
     mi, dr = fresh
-    monkeypatch.setattr(dr, "has_backend", lambda backend: True)  # Dr.Jit claims a CUDA device; there is none
+    if dr.has_backend(dr.JitBackend.CUDA):  # a machine whose CUDA device works: its variant made to fail
+        set_variant = mi.set_variant
+
+        def failing(variant: str) -> None:
+            if variant == "cuda_ad_rgb":
+                raise RuntimeError("cuda_ad_rgb: injected failure")
+            set_variant(variant)
+
+        monkeypatch.setattr(mi, "set_variant", failing)
+    monkeypatch.setattr(dr, "has_backend", lambda backend: True)  # Dr.Jit claims a CUDA device; here none works
     with caplog.at_level("DEBUG", logger="hwdisplay.scenes.mitsuba_backend"):
         assert load_backend()[2] == "llvm_ad_rgb"
     assert "Mitsuba variant cuda_ad_rgb failed" in caplog.text  # tried first
