@@ -259,6 +259,17 @@ def capped_rounds(first: int, holdout: int, budget: int | None, rounds: int, res
     return int(max(1, min(first, (room - holdout) // 2 ** (rounds - 1)))), int(holdout)
 
 
+def placement_samples(scene: Scene, found: DepthRange, seed: int, batch: int | None, ray_budget: float | None,
+                      reserved: int) -> EarlySamples:
+    """The early sample set of :func:`choose_placement` (:func:`choose_display`'s arguments): ``n_0`` and the
+    held-out rays of :func:`first_round_rays` and :func:`holdout_size`, within the run's budget
+    (:func:`capped_rounds`, the range estimate's ``found.index`` spent already)."""
+    budget = None if ray_budget is None else int(np.floor(ray_budget * scene.lattice.size))  # as the loop's
+    first, holdout = capped_rounds(first_round_rays(scene, batch), holdout_size(scene.lattice.size), budget,
+                                   placement_rounds(len(placements(found))), reserved, found.index.size)
+    return EarlySamples(scene, first, seed, holdout=holdout)
+
+
 def placements(depth_range: DepthRange) -> list[tuple[float, float]]:
     """The candidate ``(front, back)`` layer depths around a range (the module docstring's nine)."""
     span = max(depth_range.span, MIN_SPAN)
@@ -442,10 +453,7 @@ def choose_display(scene: Scene, make: Callable[[tuple[float, ...], int], Displa
 
     rendered = [found.index]
     if depths is None:
-        budget = None if ray_budget is None else int(np.floor(ray_budget * scene.lattice.size))  # as the loop's
-        first, holdout = capped_rounds(first_round_rays(scene, batch), holdout_size(scene.lattice.size), budget,
-                                       placement_rounds(len(placements(found))), reserved, found.index.size)
-        early = EarlySamples(scene, first, seed, holdout=holdout)
+        early = placement_samples(scene, found, seed, batch, ray_budget, reserved)
         placement = choose_placement(early, lambda d: make(spread(d, default_count), default_count), found,
                                      iterations)
         extent = tuple(placement.value)
