@@ -89,3 +89,16 @@ def test_the_benchmark_solves_a_display_that_counts_nothing(monkeypatch) -> None
                             d.psnr_peak, d.squared_error)
     assert type(result.display).__name__ == "PixelSharingDisplay"
     assert np.isfinite(psnr) and psnr == expected
+
+
+def test_paired_differences_are_the_mean_and_standard_error_of_the_per_seed_gaps(monkeypatch) -> None:
+    """``benchmarks.real_content.paired``: a lead every seed agrees on is its mean ± the spread of the gaps, not
+    hidden by the seeds' common spread (which the independent ``hypot`` of the two means' errors counts)."""
+    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[1]))  # benchmarks/ is in the checkout only
+    from benchmarks.real_content import mean_se, paired
+
+    uniform, adaptive = [30.0, 33.0, 36.0], [30.5, 33.7, 36.6]  # a 0.5-0.7 dB lead over a 6 dB spread of seeds
+    assert paired(adaptive, uniform) == "+0.60 ± 0.06"
+    assert paired(uniform, adaptive) == "-0.60 ± 0.06"
+    assert np.hypot(mean_se(adaptive)[1], mean_se(uniform)[1]) > 2.4  # independent: the lead within the noise
+    assert paired([31.0], [30.0]) == "+1.00 ± 0.00"  # one seed: no spread to measure
