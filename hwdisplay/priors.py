@@ -12,34 +12,45 @@ animations' proximal prior (:meth:`~hwdisplay.displays.dual_layer.DualLayerDispl
 through the pixel would weigh what the prior weighs, scaled by the share ``1 - n / N`` of the lattice's ``N``
 rays the ``n`` samples leave out. Every ray sampled (``full``): no prior, the update exactly Eq. 9.
 
-A fixed strength helps one content and costs another (below), so the default ``adaptive`` solve chooses it on
-held-out rays, round by round (:func:`held_out_round`): each round of Algorithm 2 (line 8) is solved twice
-from the same layers, with no prior and with :data:`HELD_OUT_STRENGTH`, each for as many blocks of the round's
-updates (at most :data:`HELD_OUT_BLOCKS`) as keep lowering the squared error on the loop's validation rays
-(uniform, never solved on), and the prior is kept where it lowers that error beyond its standard error: early
-stopping (Prechelt 1998) for the number of updates and hold-out validation of ``β ∈ {0, 1}``, on the held-out
-set the loop already has. A fixed ``β > 0`` (``--smoothness``) is solved with as given.
+A fixed strength helps one content and costs another (below), so the default ``adaptive`` solve
+(``--smoothness auto``) chooses it on held-out rays, round by round (:class:`HeldOutChoice`): each round of
+Algorithm 2 (line 8) is solved twice from the same layers, with no prior and with :data:`HELD_OUT_STRENGTH`, and
+the prior is kept where it lowers the squared error on the loop's validation rays (uniform, never solved on)
+beyond its standard error; once one candidate has won :data:`HELD_OUT_LOCK` rounds in a row it is solved alone,
+and the last round goes on for as many blocks of updates (at most :data:`HELD_OUT_BLOCKS`) as keep lowering that
+error: hold-out validation of ``β ∈ {0, 1}`` and early stopping (Prechelt 1998) for the number of updates, on
+the held-out set the loop already has. ``--smoothness 0`` is off (Eq. 9 as the paper has it); a fixed ``β > 0``
+is solved with as given.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
+from scipy import sparse
 
 #: Measured β (``SynthesisOptions.smoothness``) against no prior: on the rendered Cornell box (9 × 9 views, 10 %)
 #: β = 1 +0.11 dB and 2 +0.09 dB (seeds 0-2), 4 +0.06 dB (seeds 0-1); on the demo's planes4d (seed 0) β = 1
 #: +0.03 dB, 2 -0.07 dB (its sharp texture smoothed); on a rendered 5 × 5-view 32² Cornell box at 25 % β = 1
 #: 37.23 dB against 41.44 dB without it, and on slice2d 28.12 against 28.48 dB. So no fixed β is the default.
-#: ``β`` that the default ``adaptive`` solve weighs against none on held-out rays, each round
-#: (:func:`held_out_round`; ``SynthesisOptions.smoothness`` 0). Measured at 10 %, dual-layer, against plain
-#: Eq. 9: rendered Cornell box 9 × 9 × 128², seeds 0-2, 41.21 dB against 41.11 (full 41.65); checkers 17 × 17 ×
-#: 64², seed 0, 19.10 against 19.03 (full 19.61); β = 2 there 19.09.
+#: ``SynthesisOptions.smoothness`` (``--smoothness``) that chooses the prior on the validation rays, the default:
+#: :class:`HeldOutChoice`.
+SMOOTHNESS_AUTO = "auto"
+#: ``β`` that the default ``adaptive`` solve weighs against none on held-out rays (:class:`HeldOutChoice`).
+#: Measured at 10 %, dual-layer, against plain Eq. 9 (41.11 dB; full 41.65), each round both solved for 20
+#: updates: rendered Cornell box 9 × 9 × 128², seeds 0-2, 41.21 dB; checkers 17 × 17 × 64², seed 0, 19.10
+#: against 19.03 (full 19.61); β = 2 there 19.09.
 HELD_OUT_STRENGTH = 1.0
-#: At most this many blocks of a round's updates per candidate of :func:`held_out_round`, each kept only while it
-#: lowers the held-out error. Measured with the β choice, at 10 %: 2 blocks (up to 40 updates) Cornell 41.31 dB
-#: (seeds 0-2), checkers 19.13 (seed 0); 1 block (20) 41.21 and 19.10.
-HELD_OUT_BLOCKS = 2
+#: At most this many blocks of updates in the last round of :class:`HeldOutChoice`, each kept only while it
+#: lowers the held-out error. Measured at 10 %, seeds 0-2 (Cornell, checkers as above): 4 blocks 41.28 and 19.13
+#: dB; 2 blocks 41.25 and 19.11. Earlier (commit 5014101) every round's two candidates took up to 2 blocks each:
+#: 41.31 and 19.13 dB at 3.5x the time of plain Eq. 9 on the demo, where this rule takes about 1.5x.
+HELD_OUT_BLOCKS = 4
+#: Rounds in a row that one candidate of :class:`HeldOutChoice` must be kept to be solved alone from then on
+#: (0: never). Measured on the Cornell box (2 blocks at the last round): 3, 41.25 dB; 0, 41.28 dB at about 1.2x
+#: the solve time. 2 would lock its seed 0 on no prior after its first two rounds, the prior kept in its last three.
+HELD_OUT_LOCK = 3
 
 
 def neighbour_mean(image: np.ndarray) -> np.ndarray:
@@ -59,24 +70,43 @@ def neighbour_mean(image: np.ndarray) -> np.ndarray:
     return total / np.maximum(degree, 1)
 
 
-def touched_neighbour_mean(stored: np.ndarray, touched: np.ndarray, values: np.ndarray,
-                           shape: tuple[int, int]) -> np.ndarray:
-    """:func:`neighbour_mean` of a layer at its ``touched`` pixels only, in float64: the layer is ``stored``
-    ``(pixels, k)`` but for the sorted flat pixels ``touched``, whose values are ``values`` ``(touched, k)``
-    (a solve's current ones). Work and memory scale with the touched pixels, not the layer."""
+def neighbour_operator(touched: np.ndarray, shape: tuple[int, int]) -> tuple[sparse.csr_matrix, sparse.csr_matrix,
+                                                                             np.ndarray]:
+    """The random-walk adjacency ``D⁻¹ A`` of a layer's 4-neighbour graph at its sorted flat pixels ``touched``,
+    split by where a neighbour's value is read: ``(inner, outer, beyond)``, the mean of the neighbours of the
+    touched pixels ``inner @ values + outer @ stored[beyond]`` (``values`` the touched pixels', ``stored`` the
+    layer's, ``beyond`` the untouched pixels next to a touched one). It depends on the design alone, so a solve
+    builds it once (:class:`LayerSmoothness`) and each update costs two sparse products of at most 4 entries a
+    row."""
     height, width = shape
     row, col = np.divmod(touched, width)
-    total = np.zeros(values.shape, dtype=np.float64)
-    degree = np.zeros(touched.size)
+    rows, neighbours = [], []
     for dy, dx in ((-1, 0), (1, 0), (0, -1), (0, 1)):
         inside = (row + dy >= 0) & (row + dy < height) & (col + dx >= 0) & (col + dx < width)
-        neighbour = (row + dy) * width + col + dx
-        at = np.minimum(np.searchsorted(touched, neighbour), max(touched.size - 1, 0))
-        mine = touched[at] == neighbour
-        seen = np.where(mine[:, None], values[at], stored[np.where(inside, neighbour, 0)]).astype(np.float64)
-        total += np.where(inside[:, None], seen, 0.0)
-        degree += inside
-    return total / np.maximum(degree, 1)[:, None]
+        rows.append(np.flatnonzero(inside))
+        neighbours.append(((row + dy) * width + col + dx)[inside])
+    rows, neighbours = np.concatenate(rows), np.concatenate(neighbours)
+    weight = 1.0 / np.maximum(np.bincount(rows, minlength=touched.size), 1)[rows]
+    at = np.minimum(np.searchsorted(touched, neighbours), max(touched.size - 1, 0))
+    mine = touched[at] == neighbours if touched.size else np.zeros(0, dtype=bool)
+    beyond, column = np.unique(neighbours[~mine], return_inverse=True)
+    inner = sparse.csr_matrix((weight[mine], (rows[mine], at[mine])), shape=(touched.size, touched.size))
+    outer = sparse.csr_matrix((weight[~mine], (rows[~mine], column)), shape=(touched.size, beyond.size))
+    return inner, outer, beyond
+
+
+def touched_neighbour_mean(stored: np.ndarray, touched: np.ndarray, values: np.ndarray, shape: tuple[int, int],
+                           operator: tuple[sparse.csr_matrix, sparse.csr_matrix, np.ndarray] | None = None
+                           ) -> np.ndarray:
+    """:func:`neighbour_mean` of a layer at its ``touched`` pixels only, in float64: the layer is ``stored``
+    ``(pixels, k)`` but for the sorted flat pixels ``touched``, whose values are ``values`` ``(touched, k)``
+    (a solve's current ones). Work and memory scale with the touched pixels, not the layer; ``operator`` is
+    :func:`neighbour_operator` of ``touched`` (built here if not given)."""
+    inner, outer, beyond = neighbour_operator(touched, shape) if operator is None else operator
+    mean = inner @ values.astype(np.float64, copy=False)
+    if beyond.size:
+        mean += outer @ stored[beyond].astype(np.float64, copy=False)
+    return np.asarray(mean, dtype=np.float64)
 
 
 def sample_deficit(rays: int, total: int) -> float:
@@ -95,6 +125,15 @@ class LayerSmoothness:
     """
 
     strength: float
+    #: :func:`neighbour_operator` of the front and back layers' touched pixels, with the arrays it was built for
+    _operators: dict = field(default_factory=dict, init=False, repr=False, compare=False)
+
+    def operator(self, touched: np.ndarray, shape: tuple[int, int], front_layer: bool):
+        """:func:`neighbour_operator` of ``touched``, built once per design (a new design's arrays rebuild it)."""
+        cached = self._operators.get(front_layer)
+        if cached is None or cached[0] is not touched or cached[1] != shape:
+            cached = self._operators[front_layer] = (touched, shape, neighbour_operator(touched, shape))
+        return cached[2]
 
     def join(self, solver, layer: np.ndarray, other: np.ndarray, front_layer: bool, scale: np.ndarray,
              mu: np.ndarray | None, prior: np.ndarray | None) -> tuple[np.ndarray | None, np.ndarray | None]:
@@ -127,7 +166,8 @@ class LayerSmoothness:
         weight = self.strength * deficit * np.mean(np.square(other, dtype=np.float64), axis=0) * scale
         touched = design.front if front_layer else design.back
         stored = (d.front if front_layer else d.back).reshape(-1, layer.shape[1])
-        smooth = touched_neighbour_mean(stored, touched, layer, d.layer_shape)
+        smooth = touched_neighbour_mean(stored, touched, layer, d.layer_shape,
+                                        self.operator(touched, d.layer_shape, front_layer))
         if prior is None:
             return weight.astype(np.float64 if mu is None else mu.dtype), smooth.astype(layer.dtype)
         total = mu + weight
@@ -138,74 +178,110 @@ class LayerSmoothness:
 def default_smoothness(options, display) -> LayerSmoothness | None:
     """The prior of a sampled solve with ``options`` (resolved) on ``display``: :class:`LayerSmoothness` of
     strength ``options.smoothness`` for an ``adaptive`` run on the stratified sampler on a still frame off kernels
-    gl when that strength is above 0; ``None`` otherwise (the default, and always for ``uniform``, Algorithm 3's
-    chains, an animation's frames, with their own proximal prior and earlier frames' carry, and the GL path)."""
+    gl when that strength is a number above 0; ``None`` otherwise (0, ``auto``, which :class:`HeldOutChoice`
+    solves, and always for ``uniform``, Algorithm 3's chains, an animation's frames, with their own proximal prior
+    and earlier frames' carry, and the GL path)."""
     still = getattr(display, "carry", None) is None and getattr(display, "prior", None) is None
-    if options.smoothness > 0 and options.method == "adaptive" and options.sampler == "stratified" and still \
+    fixed = options.smoothness != SMOOTHNESS_AUTO and options.smoothness > 0
+    if fixed and options.method == "adaptive" and options.sampler == "stratified" and still \
             and getattr(display, "kernels", None) != "gl":
-        return LayerSmoothness(options.smoothness)
+        return LayerSmoothness(float(options.smoothness))
     return None
 
 
 def held_out_strength(options, display) -> float | None:
-    """The strength :func:`held_out_round` weighs against none for a sampled solve with ``options`` (resolved) on
-    ``display``: :data:`HELD_OUT_STRENGTH` where :func:`default_smoothness` would take a prior but ``options``
-    gives none (``smoothness`` 0, the default); ``None`` otherwise (a fixed β given, ``uniform``, the chains,
-    animation frames, kernels gl)."""
-    if options.smoothness > 0:
+    """The strength :class:`HeldOutChoice` weighs against none for a sampled solve with ``options`` (resolved) on
+    ``display``: :data:`HELD_OUT_STRENGTH` where :func:`default_smoothness` would take a prior and ``options``
+    lets it be chosen (``smoothness`` :data:`SMOOTHNESS_AUTO`, the default); ``None`` otherwise (``smoothness`` 0,
+    off, or a fixed β given, ``uniform``, the chains, animation frames, kernels gl)."""
+    if options.smoothness != SMOOTHNESS_AUTO:
         return None
     chosen = default_smoothness(replace(options, smoothness=HELD_OUT_STRENGTH), display)
     return None if chosen is None else chosen.strength
 
 
-def held_out_round(solver, iterations: int, validation: np.ndarray, target: np.ndarray, strength: float) -> bool:
-    """One round of the sampled solve (Algorithm 2, line 8) with the smoothness and the number of updates
-    chosen on held-out rays (early stopping, Prechelt 1998, as the rule for both): from the same layers, with no
-    prior and with :class:`LayerSmoothness` of ``strength``, ``iterations`` updates of Eq. 9 and then up to
-    :data:`HELD_OUT_BLOCKS` - 1 further blocks of as many, each kept only while it lowers the mean squared
-    error on the ``validation`` rays; the prior's layers are kept only where it lowers that error by more than
-    the standard error of the fall (paired, ray by ray, as :func:`~hwdisplay.stops.converged` measures a
-    rise), else the plain solve's. Returns whether the prior was kept (``solver.smoothness`` is left so).
+@dataclass
+class HeldOutChoice:
+    """The default ``adaptive`` dual-layer solve's choice of the prior on held-out rays, round by round, for one
+    run (early stopping, Prechelt 1998, as the rule for the prior and for the number of updates).
 
-    Parameters
+    Each round of Algorithm 2 (line 8) is solved from the same layers with no prior and with
+    :class:`LayerSmoothness` of ``strength``, one block of updates each, and the prior's layers are kept only
+    where they lower the mean squared error on the validation rays by more than the standard error of the fall
+    (paired, ray by ray, as :func:`~hwdisplay.stops.converged` measures a rise), else the plain solve's. Once the
+    same candidate has been kept :data:`HELD_OUT_LOCK` rounds in a row, it is solved alone. The last round (the
+    ray budget spent: the layers the run returns) goes on in blocks while that error falls, at most
+    :data:`HELD_OUT_BLOCKS` in all. So a round costs 2 blocks, 1 once locked, where plain Eq. 9 costs 1.
+
+    Attributes
     ----------
-    solver : MultiplicativeUpdates
-        The solver, its sample set designed (``set_samples``); its display's layers are updated in place.
-    iterations : int
-        Updates per block.
-    validation, target : ndarray
-        The held-out rays (never solved on) and their scaled radiance ``(n, channels)``.
     strength : float
         ``β`` of the prior tried.
+    kept : list of bool
+        Whether each round so far kept the prior.
     """
+
+    strength: float
+    kept: list = field(default_factory=list)
+
+    def locked(self) -> bool | None:
+        """The candidate kept the last :data:`HELD_OUT_LOCK` rounds (``True``: the prior), else ``None``."""
+        last = self.kept[-HELD_OUT_LOCK:] if HELD_OUT_LOCK else []
+        return last[0] if len(last) == HELD_OUT_LOCK and len(set(last)) == 1 else None
+
+    def round(self, solver, iterations: int, validation: np.ndarray, target: np.ndarray, last: bool) -> bool:
+        """One round on ``solver`` (its sample set designed; the display's layers updated in place) of
+        ``iterations`` updates a block, measured on the ``validation`` rays and their scaled radiance ``target``;
+        ``last``: the run's last round. Returns whether the prior was kept (``solver.smoothness`` is left so)."""
+        candidates = (None, LayerSmoothness(self.strength))
+        kept = self.locked()
+        if kept is None:
+            kept, error = _compared(solver, iterations, validation, target, candidates)
+        else:
+            solver.smoothness = candidates[kept]
+            solver.run(iterations)
+            error = _held_out_error(solver.display, validation, target) if last else None
+        if last:
+            _stopped_early(solver, iterations, validation, target, error)
+        self.kept.append(kept)
+        return kept
+
+
+def held_out_round(solver, iterations: int, validation: np.ndarray, target: np.ndarray, strength: float,
+                   last: bool = True) -> bool:
+    """One round of :class:`HeldOutChoice` of ``strength`` with no rounds before it (both candidates solved)."""
+    return HeldOutChoice(strength).round(solver, iterations, validation, target, last)
+
+
+def _compared(solver, iterations: int, validation: np.ndarray, target: np.ndarray,
+              candidates: tuple) -> tuple[bool, np.ndarray]:
+    """Both ``candidates`` (no prior, the prior) solved for ``iterations`` updates from the same layers, the one
+    kept (:class:`HeldOutChoice`) left in the display; whether it is the prior, and its per-ray held-out error."""
     start = _touched(solver)
     solved = []
-    for prior in (None, LayerSmoothness(strength)):
+    for prior in candidates:
         _restore(solver, start)
         solver.smoothness = prior
-        solved.append(_stopped_early(solver, iterations, validation, target))
+        solver.run(iterations)
+        solved.append((_held_out_error(solver.display, validation, target), _touched(solver)))
     fall = solved[0][0] - solved[1][0]  # per held-out ray, paired: what the prior gained on each
     kept = bool(fall.size > 1 and fall.mean() > fall.std(ddof=1) / np.sqrt(fall.size))
     _restore(solver, solved[kept][1])
-    solver.smoothness = LayerSmoothness(strength) if kept else None
-    return kept
+    solver.smoothness = candidates[kept]
+    return kept, solved[kept][0]
 
 
-def _stopped_early(solver, iterations: int, validation: np.ndarray,
-                   target: np.ndarray) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray]]:
-    """Blocks of ``iterations`` updates, at most :data:`HELD_OUT_BLOCKS`, until one does not lower the mean
-    held-out error; the per-ray errors and the layers before the block that did not (the display is left after
-    the last block)."""
-    display = solver.display
-    solver.run(iterations)
-    error, layers = _held_out_error(display, validation, target), _touched(solver)
+def _stopped_early(solver, iterations: int, validation: np.ndarray, target: np.ndarray, error: np.ndarray) -> None:
+    """Up to :data:`HELD_OUT_BLOCKS` - 1 further blocks of ``iterations`` updates after one that left the
+    per-ray held-out ``error``, until one does not lower its mean; the layers are left before that one."""
     for _ in range(HELD_OUT_BLOCKS - 1):
+        layers = _touched(solver)
         solver.run(iterations)
-        now = _held_out_error(display, validation, target)
+        now = _held_out_error(solver.display, validation, target)
         if now.mean() >= error.mean():
-            break
-        error, layers = now, _touched(solver)
-    return error, layers
+            _restore(solver, layers)
+            return
+        error = now
 
 
 def _touched(solver) -> tuple[np.ndarray, np.ndarray]:

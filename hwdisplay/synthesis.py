@@ -27,6 +27,7 @@ import numpy as np
 from hwdisplay import stops
 from hwdisplay.displays.base import DisplayModel
 from hwdisplay.errors import InputError
+from hwdisplay.priors import SMOOTHNESS_AUTO
 from hwdisplay.sampling import MetropolisSampler, Sampler, StratifiedSampler, UniformSampler
 from hwdisplay.scenes.base import Scene
 from hwdisplay.stops import (  # noqa: F401 (the loop's rules)
@@ -111,8 +112,9 @@ class SynthesisOptions:
         ``stratified``: α, the share of each iteration's rays allocated to the strata by size alone.
     smoothness
         β of the layers' graph-smoothness prior in a dual-layer ``adaptive`` solve on a sparse sample set
-        (:mod:`hwdisplay.priors`), in rays through a layer pixel; 0 (the default): each round solved with no prior
-        and with β = 1, the one kept chosen on the validation rays (:func:`~hwdisplay.priors.held_out_round`).
+        (:mod:`hwdisplay.priors`), in rays through a layer pixel, a number ``>= 0``: 0 is off (Eq. 9 as the paper
+        has it), above 0 fixed; or ``"auto"`` (:data:`SMOOTHNESS_AUTO`, the default): β = 1 or none, chosen on
+        the validation rays (:class:`~hwdisplay.priors.HeldOutChoice`).
     record_rejected
         Solve on every rendered ray, rejected proposals included (``False``: accepted moves only, as in
         Algorithm 3, line 10); ``None``: the display's solver's choice (``Solver.records_rejected``).
@@ -142,7 +144,7 @@ class SynthesisOptions:
     temper: float = 0.5
     strata: tuple[int, int, int, int] | None = None
     uniform_share: float = 0.6
-    smoothness: float = 0.0
+    smoothness: float | str = SMOOTHNESS_AUTO
     record_rejected: bool | None = None
     validation_rays: int | None = None
     evaluate: str = "none"
@@ -168,8 +170,10 @@ class SynthesisOptions:
         MetropolisSampler.check(self.epsilon, self.sigma, self.restart_below, self.temper)  # whichever sampler runs
         if not 0 <= self.uniform_share <= 1:
             raise InputError(f"uniform_share must be in [0, 1], got {self.uniform_share}", field="uniform_share")
-        if not (np.isfinite(self.smoothness) and self.smoothness >= 0):
-            raise InputError(f"smoothness must be a finite number >= 0, got {self.smoothness}", field="smoothness")
+        if self.smoothness != SMOOTHNESS_AUTO and not (isinstance(self.smoothness, (int, float, np.number))
+                                                       and np.isfinite(self.smoothness) and self.smoothness >= 0):
+            raise InputError(f"smoothness must be {SMOOTHNESS_AUTO!r} or a finite number >= 0, got "
+                             f"{self.smoothness!r}", field="smoothness")
         if self.evaluate not in EVALUATE:
             raise InputError(f"evaluate must be one of {', '.join(EVALUATE)}, got {self.evaluate!r}", field="evaluate")
         for name in ("samples_per_iteration", "chain_length", "solver_iterations", "max_iterations"):

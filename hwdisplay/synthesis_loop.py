@@ -18,7 +18,7 @@ from hwdisplay.displays.base import DisplayModel
 from hwdisplay.errors import InputError
 from hwdisplay.memory import check_allocation
 from hwdisplay.metrics import chunked_psnr, psnr_from_mse, psnr_standard_error
-from hwdisplay.priors import default_smoothness, held_out_round, held_out_strength
+from hwdisplay.priors import HeldOutChoice, default_smoothness, held_out_strength
 from hwdisplay.progress import Progress
 from hwdisplay.rays import RayStore
 from hwdisplay.sampling import UniformSampler
@@ -228,9 +228,19 @@ class SampledLoop(SynthesisLoop):
         strength = held_out_strength(self.options, self.display) if hasattr(self.solver, "smoothness") else None
         if strength is None or self.exact or not self.validation.size:
             self.solver.run(self.options.solver_iterations)
-        else:  # the default adaptive dual-layer solve: the prior or none, chosen on held-out rays each round
-            held_out_round(self.solver, self.options.solver_iterations, self.validation, self.validation_target,
-                           strength)
+            return
+        if not hasattr(self, "choice"):  # the default adaptive dual-layer solve: the prior or none, on held-out rays
+            self.choice = HeldOutChoice(strength)
+        self.choice.round(self.solver, self.options.solver_iterations, self.validation, self.validation_target,
+                          self._last_round(k))
+
+    def _last_round(self, k: int) -> bool:
+        """Whether iteration ``k`` is the run's last by a rule known before its solve: the ray or sample budget
+        spent, or ``max_iterations`` (:func:`hwdisplay.stops.stop_reason`; a target, time budget or convergence
+        may stop it sooner)."""
+        options, rendered = self.options, self.scene.rays_rendered
+        sampled = options.sample_budget is not None and self.samples.keys.size >= options.sample_budget * self.total
+        return k == options.max_iterations or rendered >= min(self.budget, self.total) or sampled
 
 
 class FullLoop(SynthesisLoop):

@@ -11,11 +11,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hwdisplay import priors, synthesis_loop
+from hwdisplay import priors
+from hwdisplay.commands import arguments
 from hwdisplay.displays.dual_layer import DualLayerDisplay
 from hwdisplay.metrics import chunked_psnr
 from hwdisplay.priors import (
+    HELD_OUT_BLOCKS,
+    HELD_OUT_LOCK,
     HELD_OUT_STRENGTH,
+    SMOOTHNESS_AUTO,
+    HeldOutChoice,
+    _held_out_error,
     held_out_round,
     held_out_strength,
     neighbour_mean,
@@ -44,23 +50,21 @@ def checkers(tmp_path_factory) -> LightFieldScene:
                            disparity=rendered.depth_range())
 
 
-def _psnr(views: LightFieldScene, seed: int) -> float:
-    """The default adaptive run at 10 % of the rays, layers at the content's range, against the whole target."""
+def _psnr(views: LightFieldScene, seed: int, smoothness: float | str = SMOOTHNESS_AUTO) -> float:
+    """The default adaptive run at 10 % of the rays (``smoothness`` as given), layers at the content's range,
+    against the whole target."""
     scene = LightFieldScene(views.views, views.name, disparity=views.depth_range())
     display = DualLayerDisplay.for_scene(scene, rank=3, seed=seed)
-    result = synthesize(scene, display, SynthesisOptions(ray_budget=0.10, seed=seed))
+    result = synthesize(scene, display, SynthesisOptions(ray_budget=0.10, seed=seed, smoothness=smoothness))
     d = result.display
     return chunked_psnr(scene.lattice.chunks(), d.forward, lambda i: scene.reference(i) * result.scale, d.psnr_peak,
                         d.squared_error)
 
 
-def test_the_held_out_choice_beats_plain_eq9_on_a_rendered_light_field(checkers, monkeypatch) -> None:
-    """Each seed ahead of the paper's plain solve of Eq. 9 (measured: 17.01 against 16.98 dB at seed 0, 16.94
-    against 16.89 at seed 1; on benchmarks.real_content's quick render, layers placed: +0.04 to +0.05 dB at seeds
-    0-2)."""
+def test_the_held_out_choice_beats_plain_eq9_on_a_rendered_light_field(checkers) -> None:
+    """Each seed of the default (``auto``) ahead of ``--smoothness 0``, the paper's plain solve of Eq. 9."""
     chosen = [_psnr(checkers, seed) for seed in (0, 1)]
-    monkeypatch.setattr(synthesis_loop, "held_out_strength", lambda options, display: None)
-    plain = [_psnr(checkers, seed) for seed in (0, 1)]
+    plain = [_psnr(checkers, seed, 0.0) for seed in (0, 1)]
     assert all(c > p + 0.01 for c, p in zip(chosen, plain, strict=True)), (chosen, plain)
 
 
@@ -88,8 +92,9 @@ def test_a_prior_that_changes_nothing_is_not_kept_and_the_plain_solve_stays(chec
 
 
 @pytest.mark.parametrize("method, sampler, smoothness, expected", [
-    ("adaptive", None, 0.0, HELD_OUT_STRENGTH), ("adaptive", None, 2.0, None), ("adaptive", "metropolis", 0.0, None),
-    ("uniform", None, 0.0, None)])
+    ("adaptive", None, SMOOTHNESS_AUTO, HELD_OUT_STRENGTH), ("adaptive", None, 0.0, None),
+    ("adaptive", None, 2.0, None),
+    ("adaptive", "metropolis", SMOOTHNESS_AUTO, None), ("uniform", None, SMOOTHNESS_AUTO, None)])
 def test_only_the_default_adaptive_run_chooses_on_held_out_rays(checkers, method, sampler, smoothness,
                                                                 expected) -> None:
     display = DualLayerDisplay(checkers.lattice, 3, (0.5, -0.5))
@@ -113,3 +118,60 @@ def test_the_neighbour_mean_at_touched_pixels_is_the_whole_layer_s() -> None:
     expected = neighbour_mean(image.reshape(height, width, k)).reshape(-1, k)[touched]
     np.testing.assert_allclose(touched_neighbour_mean(stored, touched, values, (height, width)), expected,
                                rtol=1e-12)
+
+
+def _counted(solver) -> list[int]:
+    """The updates of each ``solver.run`` call from now on."""
+    runs: list[int] = []
+    run = solver.run
+
+    def counted(iterations):
+        runs.append(iterations)
+        return run(iterations)
+
+    solver.run = counted
+    return runs
+
+
+def test_a_candidate_kept_rounds_in_a_row_is_solved_alone_and_the_last_round_stops_early(checkers) -> None:
+    """Once one candidate has won HELD_OUT_LOCK rounds in a row, a round solves it alone (one block, not one per
+    candidate); the last round goes on in blocks, at most HELD_OUT_BLOCKS, and ends no worse on the held-out rays
+    than its first block left it."""
+    scene = LightFieldScene(checkers.views, checkers.name, disparity=checkers.depth_range())
+    sample = np.sort(np.random.default_rng(0).choice(scene.lattice.size, scene.lattice.size // 10, replace=False))
+    held = np.setdiff1d(np.arange(0, scene.lattice.size, 11), sample)
+    display = DualLayerDisplay(scene.lattice, 3, (0.5, -0.5), seed=0)
+    solver = display.default_solver()
+    solver.set_samples(sample, scene.reference(sample))
+    runs = _counted(solver)
+    choice = HeldOutChoice(HELD_OUT_STRENGTH, kept=[True, False] + [True] * (HELD_OUT_LOCK - 1))
+    assert choice.locked() is None
+    assert choice.round(solver, 3, held, scene.reference(held), last=False) is True  # compared: 2 blocks
+    assert runs == [3, 3] and choice.locked() is True and solver.smoothness is not None
+    runs.clear()
+    assert choice.round(solver, 3, held, scene.reference(held), last=False) is True  # locked: the prior alone
+    assert runs == [3]
+    runs.clear()
+    errors: list[float] = []
+    run = solver.run
+    solver.run = lambda n: (run(n), errors.append(float(_held_out_error(display, held, scene.reference(held)).mean())))
+    choice.round(solver, 3, held, scene.reference(held), last=True)
+    assert 2 <= len(runs) <= HELD_OUT_BLOCKS and len(errors) == len(runs)
+    assert all(b < a for a, b in zip(errors[:-2], errors[1:-1], strict=True))  # every block but the last kept fell
+    left = float(_held_out_error(display, held, scene.reference(held)).mean())
+    assert left == pytest.approx(min(errors)) and left <= errors[0]
+    assert HeldOutChoice(HELD_OUT_STRENGTH, kept=[False] * HELD_OUT_LOCK).locked() is False
+
+
+def test_the_command_line_takes_auto_or_a_number() -> None:
+    """``--smoothness auto`` (the default), ``0`` (off) or ``BETA``; a word that is neither is a parser error."""
+    import argparse
+
+    parser = argparse.ArgumentParser()
+    arguments.add_synthesis_options(parser)
+    assert parser.parse_args([]).smoothness == SMOOTHNESS_AUTO
+    assert parser.parse_args(["--smoothness", "AUTO"]).smoothness == SMOOTHNESS_AUTO
+    assert parser.parse_args(["--smoothness", "0"]).smoothness == 0.0
+    assert parser.parse_args(["--smoothness", "1.5"]).smoothness == 1.5
+    with pytest.raises(argparse.ArgumentTypeError, match="expected auto or a number BETA >= 0, got 'off'"):
+        arguments.smoothness("off")

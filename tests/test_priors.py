@@ -6,7 +6,7 @@ import pytest
 
 from hwdisplay.displays.dual_layer import DualLayerDisplay
 from hwdisplay.errors import InputError
-from hwdisplay.priors import LayerSmoothness, default_smoothness, neighbour_mean, sample_deficit
+from hwdisplay.priors import SMOOTHNESS_AUTO, LayerSmoothness, default_smoothness, neighbour_mean, sample_deficit
 from hwdisplay.scenes import open_scene
 from hwdisplay.synthesis import SynthesisOptions, resolve
 
@@ -73,7 +73,8 @@ def test_the_numba_and_numpy_paths_take_the_prior_alike():
 
 
 @pytest.mark.parametrize("method, sampler, smoothness, expected", [
-    ("adaptive", None, 1.0, True), ("adaptive", None, 0.0, False), ("adaptive", "metropolis", 1.0, False),
+    ("adaptive", None, 1.0, True), ("adaptive", None, 0.0, False), ("adaptive", None, "auto", False),
+    ("adaptive", "metropolis", 1.0, False),
     ("uniform", None, 1.0, False)])
 def test_the_prior_is_taken_only_when_asked_and_never_by_the_paper_s_methods(method, sampler, smoothness, expected):
     scene = open_scene(SCENE)
@@ -87,7 +88,13 @@ def test_the_prior_is_taken_only_when_asked_and_never_by_the_paper_s_methods(met
     assert default_smoothness(options, display) is None
 
 
-def test_the_default_run_solves_eq9_and_a_negative_strength_is_refused():
-    assert SynthesisOptions().smoothness == 0.0
-    with pytest.raises(InputError, match="smoothness must be a finite number >= 0, got -1"):
-        SynthesisOptions(smoothness=-1.0).check()
+def test_the_default_chooses_on_held_out_rays_and_a_strength_out_of_range_is_refused():
+    """``auto`` (the default) chooses the prior on held-out rays; 0 is off and a number above it fixed (both
+    checked); anything else is an ``InputError`` naming the field."""
+    assert SynthesisOptions().smoothness == SMOOTHNESS_AUTO
+    for beta in (SMOOTHNESS_AUTO, 0.0, 0, 1.5):
+        SynthesisOptions(smoothness=beta).check()
+    for beta in (-1.0, float("nan"), float("inf"), "off", None):
+        with pytest.raises(InputError, match=r"smoothness must be 'auto' or a finite number >= 0, got") as caught:
+            SynthesisOptions(smoothness=beta).check()
+        assert caught.value.fields == ("smoothness",)

@@ -30,6 +30,18 @@ def strata(text: str) -> tuple[int, ...]:
     return values
 
 
+def smoothness(text: str) -> float | str:
+    """``--smoothness``: ``auto`` or a number (its range is ``SynthesisOptions.check``'s, an ``InputError``)."""
+    from hwdisplay.priors import SMOOTHNESS_AUTO
+
+    if text.strip().lower() == SMOOTHNESS_AUTO:
+        return SMOOTHNESS_AUTO
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected {SMOOTHNESS_AUTO} or a number BETA >= 0, got {text!r}") from None
+
+
 def add_synthesis_options(p: argparse.ArgumentParser, still: bool = True) -> None:
     """The synthesis loop's options (Algorithms 1-3, :class:`hwdisplay.synthesis.SynthesisOptions`), with
     ``--evaluate`` and ``--smoothness`` where ``still`` (a still frame's: an animation's frames always measure
@@ -59,12 +71,16 @@ def add_synthesis_options(p: argparse.ArgumentParser, still: bool = True) -> Non
                    help="--sampler stratified: share of each iteration's rays given to the strata by size alone, "
                         f"the rest by their RMS residual (default {d.uniform_share})")
     if still:
-        g.add_argument("--smoothness", type=float, default=d.smoothness, metavar="BETA",
-                       help="adaptive, dual-layer: the layers' graph-smoothness prior on a sparse sample set, "
-                            "BETA rays through a layer pixel, fading to nothing as the samples fill the lattice "
-                            "(GNMF; measured +0.11 dB on a rendered 9 x 9-view Cornell box at 10 %%, -4 dB on a "
-                            f"5 x 5-view one at 25 %%; default {d.smoothness:g}: each round solved with none and "
-                            "with BETA 1, the one kept chosen on the validation rays)")
+        g.add_argument("--smoothness", type=smoothness, default=d.smoothness, metavar="auto|BETA",
+                       help="adaptive, dual-layer: the layers' graph-smoothness prior on a sparse sample set "
+                            "(GNMF), BETA rays through a layer pixel, fading to nothing as the samples fill the "
+                            "lattice. auto (default): each round's first updates solved with none and with BETA 1 "
+                            "from the same layers, the one that lowers the validation rays' error beyond its "
+                            "standard error kept, its updates doubled while that error falls (measured at 10 %%, "
+                            "seeds 0-2, against 0: rendered 9 x 9-view Cornell box 41.31 against 41.11 dB, full "
+                            "41.65, at 1.7x the CPU time; checkers 17 x 17 views 19.13 against 19.03, full 19.61). "
+                            "0: off, Eq. 9 as the paper has it; BETA > 0: fixed (+0.10 dB on that Cornell box, "
+                            "-4 dB on a 5 x 5-view one at 25 %%)")
     g.add_argument("--chain-length", type=int, default=d.chain_length, metavar="I",
                    help=f"proposals per Markov chain per iteration, I of Algorithm 3 (default {d.chain_length}); "
                         "chains = samples-per-iteration / I")
