@@ -64,6 +64,7 @@ def run(args: argparse.Namespace) -> int:
     from hwdisplay.io.results import write_animation
     from hwdisplay.temporal import TemporalFilter
 
+    # no --smoothness (the frames solve with their own proximal prior): 0, off, not the still frame's auto
     options = runs.synthesis_options(args, evaluate="none", smoothness=0.0)
     if args.rank == "auto":
         raise InputError("--rank auto and --layers auto apply to synth and dryrun; animate takes --rank M")
