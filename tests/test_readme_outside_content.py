@@ -196,21 +196,20 @@ def test_synth_to_a_target_on_a_folder_says_what_it_chose_and_that_the_target_wa
 def test_budgeted_and_full_synth_on_a_folder(folders, tmp_path):
     """The Usage block's ``--ray-budget 0.2`` runs (default batch, and ``--sampler stratified
     --samples-per-iteration 500``) and its ``--method full`` run, on the ±0.3 folder in place of the built-ins:
-    the stratified sampler chosen for the dual-layer display, the choice's rays inside the budget where the
-    batch caps them, full stopping by itself (measured 0.06 dB under 30 fixed iterations, after 6)."""
+    the stratified sampler chosen for the dual-layer display, the choice's rays within half the budget and the
+    runs within it, full stopping by itself (measured 0.06 dB under 30 fixed iterations, after 6)."""
     folder = str(folders[0.3][0])
     budget = readme_command("synth", "--ray-budget", "0.2", "results/slice")
     out, _ = run(as_run(budget, tmp_path, folder))
     result = record(tmp_path / "results/slice")
     check_choice(result, out, "synth", "estimated")
     assert result["options"]["sampler"] == "stratified" and result["stop_reason"] == "ray-budget"
-    # the choice's first round is 2000 rays here (not one 500-ray batch: no --samples-per-iteration): with its
-    # held-out rays and the range estimate it is 20.6 % of this small lattice, more than the budget, which then
-    # stops the run after its first iteration (21.6 % of the rays with the validation set)
+    # without a budget the choice's first round would be 2000 rays here (no --samples-per-iteration); the budget
+    # caps the choice's rays (range estimate, last round, held-out) at half of it (selection.EARLY_BUDGET_SHARE),
+    # so the sampler has rays to place and the run keeps to the budget (measured: 10.0 %, then 7 iterations)
     chosen = round(float(chose_line(out, "synth", "estimated")[5]) / 100 * result["rays_total"])
-    assert result["layer_placement"]["rays_per_round"] == [2000, 4000] and chosen > 0.2 * result["rays_total"]
-    assert result["iterations"] == 1 and result["rays_rendered"] <= chosen + 2 * result["options"][
-        "samples_per_iteration"]
+    assert result["layer_placement"]["rays_per_round"] == [512, 1024] and chosen <= 0.1 * result["rays_total"]
+    assert result["iterations"] > 1 and result["rays_rendered"] <= 0.2 * result["rays_total"]
     capped = readme_command("synth", "--sampler", "stratified", "--ray-budget", "0.2")
     out, _ = run(as_run(capped, tmp_path, folder))
     result = record(tmp_path / "results/slice-stratified")
