@@ -45,12 +45,16 @@ HELD_OUT_STRENGTH = 1.0
 #: At most this many blocks of updates in the last round of :class:`HeldOutChoice`, each kept only while it
 #: lowers the held-out error. Measured at 10 %, seeds 0-2 (Cornell, checkers as above): 4 blocks 41.28 and 19.13
 #: dB; 2 blocks 41.25 and 19.11. Earlier (commit 5014101) every round's two candidates took up to 2 blocks each:
-#: 41.31 and 19.13 dB at 3.5x the time of plain Eq. 9 on the demo, where this rule takes about 1.5x.
+#: 41.31 and 19.13 dB at 3.5x the time of plain Eq. 9 on the demo, where this rule takes about 1.3x.
 HELD_OUT_BLOCKS = 4
 #: Rounds in a row that one candidate of :class:`HeldOutChoice` must be kept to be solved alone from then on
 #: (0: never). Measured on the Cornell box (2 blocks at the last round): 3, 41.25 dB; 0, 41.28 dB at about 1.2x
 #: the solve time. 2 would lock its seed 0 on no prior after its first two rounds, the prior kept in its last three.
 HELD_OUT_LOCK = 3
+#: The share of a round's updates that both candidates of :class:`HeldOutChoice` are solved for and compared
+#: after; the one kept solves the rest. Measured at 10 %, seeds 0-2 (4 blocks at the last round, lock 3): 0.5,
+#: Cornell 41.28 dB, checkers 19.12; 1 (each candidate a whole block), 41.28 and 19.13 at 1.3x the solve time.
+HELD_OUT_TRIAL = 0.5
 
 
 def neighbour_mean(image: np.ndarray) -> np.ndarray:
@@ -206,12 +210,13 @@ class HeldOutChoice:
     run (early stopping, Prechelt 1998, as the rule for the prior and for the number of updates).
 
     Each round of Algorithm 2 (line 8) is solved from the same layers with no prior and with
-    :class:`LayerSmoothness` of ``strength``, one block of updates each, and the prior's layers are kept only
-    where they lower the mean squared error on the validation rays by more than the standard error of the fall
-    (paired, ray by ray, as :func:`~hwdisplay.stops.converged` measures a rise), else the plain solve's. Once the
-    same candidate has been kept :data:`HELD_OUT_LOCK` rounds in a row, it is solved alone. The last round (the
-    ray budget spent: the layers the run returns) goes on in blocks while that error falls, at most
-    :data:`HELD_OUT_BLOCKS` in all. So a round costs 2 blocks, 1 once locked, where plain Eq. 9 costs 1.
+    :class:`LayerSmoothness` of ``strength``, :data:`HELD_OUT_TRIAL` of its block of updates each, and the prior's
+    layers are kept only where they lower the mean squared error on the validation rays by more than the
+    standard error of the fall (paired, ray by ray, as :func:`~hwdisplay.stops.converged` measures a rise), else
+    the plain solve's; the one kept solves the rest of the block. Once the same candidate has been kept
+    :data:`HELD_OUT_LOCK` rounds in a row, it is solved alone. The last round (the ray budget spent: the layers
+    the run returns) goes on in blocks while that error falls, at most :data:`HELD_OUT_BLOCKS` in all. So a
+    round costs 1.5 blocks, 1 once locked, where plain Eq. 9 costs 1.
 
     Attributes
     ----------
@@ -234,15 +239,15 @@ class HeldOutChoice:
         ``iterations`` updates a block, measured on the ``validation`` rays and their scaled radiance ``target``;
         ``last``: the run's last round. Returns whether the prior was kept (``solver.smoothness`` is left so)."""
         candidates = (None, LayerSmoothness(self.strength))
-        kept = self.locked()
+        kept, trial = self.locked(), 0
         if kept is None:
-            kept, error = _compared(solver, iterations, validation, target, candidates)
-        else:
-            solver.smoothness = candidates[kept]
-            solver.run(iterations)
-            error = _held_out_error(solver.display, validation, target) if last else None
+            trial = min(max(1, round(HELD_OUT_TRIAL * iterations)), iterations)
+            kept = _compared(solver, trial, validation, target, candidates)
+        solver.smoothness = candidates[kept]
+        if iterations > trial:
+            solver.run(iterations - trial)
         if last:
-            _stopped_early(solver, iterations, validation, target, error)
+            _stopped_early(solver, iterations, validation, target, _held_out_error(solver.display, validation, target))
         self.kept.append(kept)
         return kept
 
@@ -253,10 +258,9 @@ def held_out_round(solver, iterations: int, validation: np.ndarray, target: np.n
     return HeldOutChoice(strength).round(solver, iterations, validation, target, last)
 
 
-def _compared(solver, iterations: int, validation: np.ndarray, target: np.ndarray,
-              candidates: tuple) -> tuple[bool, np.ndarray]:
+def _compared(solver, iterations: int, validation: np.ndarray, target: np.ndarray, candidates: tuple) -> bool:
     """Both ``candidates`` (no prior, the prior) solved for ``iterations`` updates from the same layers, the one
-    kept (:class:`HeldOutChoice`) left in the display; whether it is the prior, and its per-ray held-out error."""
+    kept (:class:`HeldOutChoice`) left in the display; whether it is the prior."""
     start = _touched(solver)
     solved = []
     for prior in candidates:
@@ -267,8 +271,7 @@ def _compared(solver, iterations: int, validation: np.ndarray, target: np.ndarra
     fall = solved[0][0] - solved[1][0]  # per held-out ray, paired: what the prior gained on each
     kept = bool(fall.size > 1 and fall.mean() > fall.std(ddof=1) / np.sqrt(fall.size))
     _restore(solver, solved[kept][1])
-    solver.smoothness = candidates[kept]
-    return kept, solved[kept][0]
+    return kept
 
 
 def _stopped_early(solver, iterations: int, validation: np.ndarray, target: np.ndarray, error: np.ndarray) -> None:

@@ -19,6 +19,7 @@ from hwdisplay.priors import (
     HELD_OUT_BLOCKS,
     HELD_OUT_LOCK,
     HELD_OUT_STRENGTH,
+    HELD_OUT_TRIAL,
     SMOOTHNESS_AUTO,
     HeldOutChoice,
     _held_out_error,
@@ -134,9 +135,9 @@ def _counted(solver) -> list[int]:
 
 
 def test_a_candidate_kept_rounds_in_a_row_is_solved_alone_and_the_last_round_stops_early(checkers) -> None:
-    """Once one candidate has won HELD_OUT_LOCK rounds in a row, a round solves it alone (one block, not one per
-    candidate); the last round goes on in blocks, at most HELD_OUT_BLOCKS, and ends no worse on the held-out rays
-    than its first block left it."""
+    """Once one candidate has won HELD_OUT_LOCK rounds in a row, a round solves it alone (one block, not a trial
+    share per candidate and the rest); the last round goes on in blocks, at most HELD_OUT_BLOCKS, and ends no
+    worse on the held-out rays than its first block left it."""
     scene = LightFieldScene(checkers.views, checkers.name, disparity=checkers.depth_range())
     sample = np.sort(np.random.default_rng(0).choice(scene.lattice.size, scene.lattice.size // 10, replace=False))
     held = np.setdiff1d(np.arange(0, scene.lattice.size, 11), sample)
@@ -146,11 +147,12 @@ def test_a_candidate_kept_rounds_in_a_row_is_solved_alone_and_the_last_round_sto
     runs = _counted(solver)
     choice = HeldOutChoice(HELD_OUT_STRENGTH, kept=[True, False] + [True] * (HELD_OUT_LOCK - 1))
     assert choice.locked() is None
-    assert choice.round(solver, 3, held, scene.reference(held), last=False) is True  # compared: 2 blocks
-    assert runs == [3, 3] and choice.locked() is True and solver.smoothness is not None
+    trial = round(HELD_OUT_TRIAL * 4)
+    assert choice.round(solver, 4, held, scene.reference(held), last=False) is True  # compared, then the rest
+    assert runs == [trial, trial, 4 - trial] and choice.locked() is True and solver.smoothness is not None
     runs.clear()
-    assert choice.round(solver, 3, held, scene.reference(held), last=False) is True  # locked: the prior alone
-    assert runs == [3]
+    assert choice.round(solver, 4, held, scene.reference(held), last=False) is True  # locked: the prior alone
+    assert runs == [4]
     runs.clear()
     errors: list[float] = []
     run = solver.run
