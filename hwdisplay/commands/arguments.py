@@ -74,14 +74,14 @@ def add_synthesis_options(p: argparse.ArgumentParser, still: bool = True) -> Non
         g.add_argument("--smoothness", type=smoothness, default=d.smoothness, metavar="auto|BETA",
                        help="adaptive, dual-layer: the layers' graph-smoothness prior on a sparse sample set "
                             "(GNMF), BETA rays through a layer pixel, fading to nothing as the samples fill the "
-                            "lattice. auto (default): each round solved from the same layers with none and with "
-                            "BETA 1, the one that lowers the validation rays' error beyond its standard error kept "
-                            "(after 3 rounds kept alike, solved alone), the last round's updates early-stopped on "
-                            "that error, up to 4x (measured at 10 %%, seeds 0-2, against 0: rendered 9 x 9-view "
-                            "Cornell box 41.28 against 41.11 dB, full 41.65; checkers 17 x 17 views 19.13 against "
-                            "19.03, full 19.61; demo, seed 0, 27.85 against 27.82; about 1.5x the CPU time). 0: "
-                            "off, Eq. 9 as the paper has it; BETA > 0: fixed (+0.10 dB on that Cornell box, -4 dB "
-                            "on a 5 x 5-view one at 25 %%)")
+                            "lattice. auto (default): half of each round's updates solved from the same layers "
+                            "with none and with BETA 1, the one that lowers the validation rays' error beyond its "
+                            "standard error kept for the rest (after 3 rounds kept alike, solved alone), the last "
+                            "round's updates early-stopped on that error, up to 4x (measured at 10 %%, seeds 0-2, "
+                            "against 0: rendered 9 x 9-view Cornell box 41.28 against 41.11 dB, full 41.65; "
+                            "checkers 17 x 17 views 19.12 against 19.03, full 19.61; demo, seed 0, 27.85 against "
+                            "27.82; about 1.3x the time). 0: off, Eq. 9 as the paper has it; BETA > 0: fixed "
+                            "(+0.10 dB on that Cornell box, -4 dB on a 5 x 5-view one at 25 %%)")
     g.add_argument("--chain-length", type=int, default=d.chain_length, metavar="I",
                    help=f"proposals per Markov chain per iteration, I of Algorithm 3 (default {d.chain_length}); "
                         "chains = samples-per-iteration / I")
