@@ -26,9 +26,12 @@ is solved with as given.
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy import sparse
+
+if TYPE_CHECKING:
+    from scipy import sparse
 
 #: Measured β (``SynthesisOptions.smoothness``) against no prior: on the rendered Cornell box (9 × 9 views, 10 %)
 #: β = 1 +0.11 dB and 2 +0.09 dB (seeds 0-2), 4 +0.06 dB (seeds 0-1); on the demo's planes4d (seed 0) β = 1
@@ -82,6 +85,8 @@ def neighbour_operator(touched: np.ndarray, shape: tuple[int, int]) -> tuple[spa
     layer's, ``beyond`` the untouched pixels next to a touched one). It depends on the design alone, so a solve
     builds it once (:class:`LayerSmoothness`) and each update costs two sparse products of at most 4 entries a
     row."""
+    from scipy import sparse  # here, not at the top: the command line's parser imports this module's options
+
     height, width = shape
     row, col = np.divmod(touched, width)
     rows, neighbours = [], []
