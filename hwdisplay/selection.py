@@ -11,21 +11,21 @@ Round ``r`` solves the candidates still in the running on the first ``n_0 · 2^r
 
 * **Placement** (:func:`choose_placement`), on uniform rays (``n_0``: :data:`EARLY_SHARE` of the lattice,
   at least :data:`MIN_EARLY_RAYS`, at most one batch of the synthesis and a sixteenth of the lattice, and with
-  a ray budget few enough that the placement's rays, its last round's, the held-out ones and the depth range
-  estimate's, are at most :data:`EARLY_BUDGET_SHARE` of the budget and leave room in it for the run's
-  validation rays:
-  :func:`capped_rounds`): the
-  candidates are layer pairs around the content's disparity range ``[far, near]`` of span ``s`` (at least
-  :data:`MIN_SPAN`): centres ``mid + s·{-¼, 0, ¼}`` times half gaps ``s·{½, ¼, ⅛}`` (nine placements; the
-  content's extremes are one of them, and often not the best). Successive halving: each round keeps the
-  best third by the held-out estimate, until one is left. Multilayer stacks spread their layers evenly
-  between a candidate's front and back depth.
+  a ray budget fewer: the budget rule below): the candidates are layer pairs around the content's disparity
+  range ``[far, near]`` of span ``s`` (at least :data:`MIN_SPAN`): centres ``mid + s·{-¼, 0, ¼}`` times half
+  gaps ``s·{½, ¼, ⅛}`` (nine placements; the content's extremes are one of them, and often not the best).
+  Successive halving: each round keeps the best third by the held-out estimate, until one is left. Multilayer
+  stacks spread their layers evenly between a candidate's front and back depth.
 * **Rank or layer count** (:func:`choose_count`), on dense tiles (:func:`tiles`: every view through a few
   pixel tiles covering :data:`TILE_SHARE` of the image, ``n_0`` :data:`TILE_DENSITY` of their rays), where
   the content is sampled as densely as a run samples it (on sparse uniform rays every count fits alike):
   every candidate is solved each round (dual-layer: over-relaxed updates, :data:`COUNT_RELAXATION`); the
   choice is the smallest count whose estimate is within :data:`MARGIN_DB` of the next larger candidate's; the
   rounds end when the choice holds twice in a row or after :data:`COUNT_ROUNDS` rounds.
+* **A ray budget** (:func:`capped_rounds`): the choices' rays (range estimate, placement, count) take at most
+  :data:`EARLY_BUDGET_SHARE` of it and leave the run's validation rays room. Of that early room the placement takes
+  all where no count is chosen, else at most :data:`PLACEMENT_ROOM_SHARE`; the count's tiles what the range and
+  the placement leave (:func:`count_samples`: its rounds grow as without a budget until that is spent).
 
 The winner is returned solved on its early set (a warm start for the synthesis).
 """
@@ -71,6 +71,8 @@ HOLDOUT_RAYS = 2048
 #: placement moves (wider on the Cornell box, narrower on checkers; with a share of 0.7 or 0.75 too). At 10 % and
 #: above the cap does not bind on these lattices.
 EARLY_BUDGET_SHARE = 0.5
+#: With a budget and a count to choose, the placement takes at most this share of the early room, the count the rest.
+PLACEMENT_ROOM_SHARE = 0.5
 #: The least number of held-out rays on touched layer pixels for the estimate to use only those.
 MIN_COVERED = 256
 #: The count is chosen on dense tiles (:func:`tiles`) covering this share of the image, their rays drawn
@@ -145,12 +147,13 @@ class EarlySamples:
         The rays to draw from (``None``: every ray of the lattice).
     holdout
         Rays held out (``None``: :func:`holdout_size`).
+    limit
+        Training rays at most, however many a round asks for (``None``: no limit).
     """
 
     def __init__(self, scene: Scene, first: int, seed: int, pool: np.ndarray | None = None,
-                 holdout: int | None = None) -> None:
-        self.scene = scene
-        self.first = first
+                 holdout: int | None = None, limit: int | None = None) -> None:
+        self.scene, self.first, self.limit = scene, first, limit
         self._uniform = UniformSampler(scene.lattice, 1, scene.cache.contains, seed=seed + 2)
         self._order = None if pool is None else pool[np.random.default_rng(seed + 2).permutation(pool.size)]
         self._drawn = 0
@@ -175,9 +178,9 @@ class EarlySamples:
         return np.sort(self._order[self._drawn - count:self._drawn])
 
     def round(self, r: int) -> tuple[np.ndarray, np.ndarray]:
-        """The training rays of round ``r`` (``first · 2^r``, drawn as needed) and their radiance."""
+        """The training rays of round ``r`` (``first · 2^r``, ``limit`` at most, drawn as needed), their radiance."""
         self.last = max(self.last, r)
-        want = min(self.first * 2 ** r, self.size - self.holdout.size)
+        want = min(self.first * 2 ** r, self.size - self.holdout.size, self.size if self.limit is None else self.limit)
         if want > self.train.keys.size:
             new = self._draw(want - self.train.keys.size)
             self.train.add(new, self.scene.render(new))
@@ -245,29 +248,42 @@ def placement_rounds(candidates: int) -> int:
 
 
 def capped_rounds(first: int, holdout: int, budget: int | None, rounds: int, reserved: int = 0,
-                  spent: int = 0) -> tuple[int, int]:
-    """``n_0`` and the held-out rays of the placement within a ray ``budget``: the last of ``rounds`` rounds
-    trains on ``n_0 · 2^(rounds - 1)`` rays, which with the held-out ones and the ``spent`` rays rendered before
-    (the depth range's estimate) take at most :data:`EARLY_BUDGET_SHARE` of the budget, and no more than the
-    ``reserved`` rays the run renders besides (its validation rays) leave of it, so that the run stays within
-    its budget; the held-out rays at most half of that room (``None``: no budget, ``first`` and ``holdout`` as
-    they are; at least 1 ray each)."""
+                  spent: int = 0, part: float = 1.0) -> tuple[int, int]:
+    """``n_0`` and the held-out rays of an early set within a ray ``budget``: its last of ``rounds`` rounds
+    (``n_0 · 2^(rounds - 1)`` rays) and its held-out rays take at most ``part`` of the early room, the least of
+    :data:`EARLY_BUDGET_SHARE` of the budget and what the ``reserved`` rays the run renders besides (its validation
+    rays) leave of it, less the ``spent`` rays (the range estimate's, a placement's); the held-out rays at most
+    half of that (``None``: no budget, ``first`` and ``holdout`` as they are; at least 1 ray each)."""
     if budget is None:
         return first, holdout
-    room = min(int(EARLY_BUDGET_SHARE * budget), budget - reserved) - spent
+    room = int(part * (min(int(EARLY_BUDGET_SHARE * budget), budget - reserved) - spent))
     holdout = max(1, min(holdout, room // 2))
     return int(max(1, min(first, (room - holdout) // 2 ** (rounds - 1)))), int(holdout)
 
 
+def budget_rays(scene: Scene, ray_budget: float | None) -> int | None:
+    """A ray budget (a share of the lattice) in rays, as the synthesis loop counts it; ``None``: none."""
+    return None if ray_budget is None else int(np.floor(ray_budget * scene.lattice.size))
+
+
 def placement_samples(scene: Scene, found: DepthRange, seed: int, batch: int | None, ray_budget: float | None,
-                      reserved: int) -> EarlySamples:
+                      reserved: int, part: float = 1.0) -> EarlySamples:
     """The early sample set of :func:`choose_placement` (:func:`choose_display`'s arguments): ``n_0`` and the
-    held-out rays of :func:`first_round_rays` and :func:`holdout_size`, within the run's budget
+    held-out rays of :func:`first_round_rays` and :func:`holdout_size`, within ``part`` of the run's early room
     (:func:`capped_rounds`, the range estimate's ``found.index`` spent already)."""
-    budget = None if ray_budget is None else int(np.floor(ray_budget * scene.lattice.size))  # as the loop's
-    first, holdout = capped_rounds(first_round_rays(scene, batch), holdout_size(scene.lattice.size), budget,
-                                   placement_rounds(len(placements(found))), reserved, found.index.size)
+    first, holdout = capped_rounds(first_round_rays(scene, batch), holdout_size(scene.lattice.size),
+                                   budget_rays(scene, ray_budget), placement_rounds(len(placements(found))),
+                                   reserved, found.index.size, part)
     return EarlySamples(scene, first, seed, holdout=holdout)
+
+
+def count_samples(scene: Scene, seed: int, ray_budget: float | None, reserved: int, spent: int) -> EarlySamples:
+    """The dense early set of :func:`choose_count` (:func:`tiles`, ``n_0`` :data:`TILE_DENSITY` of them), within what
+    the ``spent`` rays leave of the early room (:func:`capped_rounds` of one round: the training rays' ``limit``)."""
+    pool = tiles(scene.lattice)
+    limit, holdout = capped_rounds(pool.size, holdout_size(pool.size), budget_rays(scene, ray_budget), 1, reserved,
+                                   spent)
+    return EarlySamples(scene, max(1, int(TILE_DENSITY * pool.size)), seed, pool, holdout, limit)
 
 
 def placements(depth_range: DepthRange) -> list[tuple[float, float]]:
@@ -429,12 +445,12 @@ def choose_display(scene: Scene, make: Callable[[tuple[float, ...], int], Displa
     batch
         Rays per iteration of the synthesis (the first round takes at most that many); ``None``: no cap.
     ray_budget
-        The run's ray budget as a share of the lattice (``SynthesisOptions.ray_budget``): the placement's early
-        rays, with the depth range estimate's, take at most :data:`EARLY_BUDGET_SHARE` of it
-        (:func:`capped_rounds`); ``None``: no budget.
+        The run's ray budget as a share of the lattice (``SynthesisOptions.ray_budget``): the choices' early
+        rays (range estimate, placement, count) take at most :data:`EARLY_BUDGET_SHARE` of it, split as the
+        module docstring says; ``None``: no budget.
     reserved
         Rays of that budget the run renders besides (its validation rays, ``synthesis.validation_size``): the
-        placement's early rays leave them room.
+        choices' early rays leave them room.
 
     Returns
     -------
@@ -453,7 +469,7 @@ def choose_display(scene: Scene, make: Callable[[tuple[float, ...], int], Displa
 
     rendered = [found.index]
     if depths is None:
-        early = placement_samples(scene, found, seed, batch, ray_budget, reserved)
+        early = placement_samples(scene, found, seed, batch, ray_budget, reserved, PLACEMENT_ROOM_SHARE if auto else 1)
         placement = choose_placement(early, lambda d: make(spread(d, default_count), default_count), found,
                                      iterations)
         extent = tuple(placement.value)
@@ -468,8 +484,7 @@ def choose_display(scene: Scene, make: Callable[[tuple[float, ...], int], Displa
         display, chosen_count = None, default_count
     if auto:
         what = "rank" if stacked is None else "layers"
-        pool = tiles(scene.lattice)
-        dense = EarlySamples(scene, max(1, int(TILE_DENSITY * pool.size)), seed, pool)
+        dense = count_samples(scene, seed, ray_budget, reserved, np.unique(np.concatenate(rendered)).size)
         pick = choose_count(dense, lambda n: make(spread(extent, n), n), counts, what, iterations)
         rendered.append(dense.rays)
         record[f"{what}_choice"] = pick.record(COUNT_RULE)

@@ -62,7 +62,8 @@ class DualLayerOptions(DisplayOptions):
 
     rank: int | str = option(3, "time-multiplexed subframes M, or auto: the smallest of 1-6 whose PSNR estimate on "
                                 "the early samples is within 0.25 dB of the next larger rank's (synth, dryrun; "
-                                "default 3)", metavar="M", parse=parse_count)
+                                "default 3; with --ray-budget on fewer samples, within it)", metavar="M",
+                               parse=parse_count)
     layer_depths: tuple[float, ...] | None = _layer_depths()
     layer_scale: float = _layer_scale()
     regularization: float = option(1e-4, "Tikhonov weight λ of Γ = λM(‖F‖² + ‖G‖²) over the layer pixels the "
@@ -86,7 +87,8 @@ class MultilayerOptions(DisplayOptions):
 
     layers: int | str = option(4, "attenuation layers N, 2-8, or auto: the smallest of 2-6 whose PSNR estimate on "
                                   "the early samples is within 0.25 dB of the next larger count's (synth, dryrun; "
-                                  "default 4)", metavar="N", parse=parse_count)
+                                  "default 4; with --ray-budget on fewer samples, within it)", metavar="N",
+                                 parse=parse_count)
     layer_depths: tuple[float, ...] | None = _layer_depths()
     layer_scale: float = _layer_scale()
     min_transmittance: float = option(1e-3, "the darkest a layer gets and the floor of the target, so -log stays "
