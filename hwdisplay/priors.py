@@ -18,7 +18,8 @@ Algorithm 2 (line 8) is solved twice from the same layers, with no prior and wit
 the prior is kept where it lowers the squared error on the loop's validation rays (uniform, never solved on)
 beyond its standard error; once one candidate has won :data:`HELD_OUT_LOCK` rounds in a row it is solved alone,
 and the last round goes on for as many blocks of updates (at most :data:`HELD_OUT_BLOCKS`) as keep lowering that
-error: hold-out validation of ``β ∈ {0, 1}`` and early stopping (Prechelt 1998) for the number of updates, on
+error (every round, where a rule known only after the solve, ``converged``, a target or a time budget, may end the
+run): hold-out validation of ``β ∈ {0, 1}`` and early stopping (Prechelt 1998) for the number of updates, on
 the held-out set the loop already has. ``--smoothness 0`` is off (Eq. 9 as the paper has it); a fixed ``β > 0``
 is solved with as given.
 """
@@ -220,7 +221,9 @@ class HeldOutChoice:
     standard error of the fall (paired, ray by ray, as :func:`~hwdisplay.stops.converged` measures a rise), else
     the plain solve's; the one kept solves the rest of the block. Once the same candidate has been kept
     :data:`HELD_OUT_LOCK` rounds in a row, it is solved alone. The last round (the ray budget spent: the layers
-    the run returns) goes on in blocks while that error falls, at most :data:`HELD_OUT_BLOCKS` in all. So a
+    the run returns) goes on in blocks while that error falls, at most :data:`HELD_OUT_BLOCKS` in all; so does
+    every round of a run that stops on a rule known only after the solve (``last`` passed for each by the loop:
+    ``builtin:slice2d``, stopped on convergence, 28.12 dB with none of its rounds so solved, 28.70 with all). So a
     round costs 1.5 blocks, 1 once locked, where plain Eq. 9 costs 1.
 
     Attributes

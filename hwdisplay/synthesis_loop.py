@@ -232,7 +232,18 @@ class SampledLoop(SynthesisLoop):
         if not hasattr(self, "choice"):  # the default adaptive dual-layer solve: the prior or none, on held-out rays
             self.choice = HeldOutChoice(strength)
         self.choice.round(self.solver, self.options.solver_iterations, self.validation, self.validation_target,
-                          self._last_round(k))
+                          self._last_round(k) or self._end_unannounced())
+
+    def _end_unannounced(self) -> bool:
+        """Whether a rule known only after a round's solve may end the run: ``converged`` (no ray, sample or time
+        budget and no target), a target or a time budget (:mod:`hwdisplay.stops`). Then any round may return its
+        layers, and :class:`HeldOutChoice` solves each as the last (its further blocks while the held-out error
+        falls): on ``builtin:slice2d``, which stops on convergence, 28.70 dB at 12 % of the rays against 28.12 at
+        10 % with the further blocks at the budget's last round only, never reached there (no prior: 28.48 at
+        17 %)."""
+        options = self.options
+        return options.time_budget is not None or options.target_psnr is not None or (
+            options.ray_budget is None and options.sample_budget is None)
 
     def _last_round(self, k: int) -> bool:
         """Whether iteration ``k`` is the run's last by a rule known before its solve: the ray or sample budget

@@ -165,6 +165,37 @@ def test_a_candidate_kept_rounds_in_a_row_is_solved_alone_and_the_last_round_sto
     assert HeldOutChoice(HELD_OUT_STRENGTH, kept=[False] * HELD_OUT_LOCK).locked() is False
 
 
+def _rounds_as_last(monkeypatch, **options) -> tuple[list[bool], float]:
+    """The ``last`` flag of each :meth:`HeldOutChoice.round` of the default adaptive run on ``builtin:slice2d``
+    with ``options``, and the run's PSNR against the whole target."""
+    flags: list[bool] = []
+    round_ = HeldOutChoice.round
+
+    def recorded(self, solver, iterations, validation, target, last):
+        flags.append(last)
+        return round_(self, solver, iterations, validation, target, last)
+
+    monkeypatch.setattr(HeldOutChoice, "round", recorded)
+    scene = open_scene("builtin:slice2d")
+    result = synthesize(scene, DualLayerDisplay.for_scene(scene, None),
+                        SynthesisOptions(method="adaptive", evaluate="final", **options))
+    monkeypatch.setattr(HeldOutChoice, "round", round_)
+    return flags, result.psnr_db
+
+
+def test_a_run_that_stops_on_convergence_solves_every_round_as_its_last(monkeypatch) -> None:
+    """With no budget the run ends on ``converged``, known only after a round's solve, so every round takes the
+    last round's further blocks (it may be the layers returned); with a ray budget only the round that spends it.
+    On slice2d that puts the held-out choice ahead of no prior (it was 0.37 dB behind when no round was solved
+    as the last)."""
+    flags, chosen = _rounds_as_last(monkeypatch)
+    assert len(flags) > 1 and all(flags)
+    budgeted, _ = _rounds_as_last(monkeypatch, ray_budget=0.05)
+    assert budgeted[-1] and not any(budgeted[:-1]), budgeted
+    _, plain = _rounds_as_last(monkeypatch, smoothness=0.0)
+    assert chosen > plain, (chosen, plain)
+
+
 def test_the_command_line_takes_auto_or_a_number() -> None:
     """``--smoothness auto`` (the default), ``0`` (off) or ``BETA``; a word that is neither is a parser error."""
     import argparse
