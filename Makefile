@@ -11,11 +11,10 @@ TEST_STAMP := $(VENV)/.installed-test
 
 install: $(STAMP)
 
-$(STAMP): pyproject.toml scripts/system-packages.sh
+$(STAMP): pyproject.toml scripts/system-packages.sh scripts/install-python.sh
 	./scripts/system-packages.sh
 	test -x $(VENV)/bin/python || $(PYTHON) -m venv $(VENV)
-	$(VENV)/bin/python -m pip install -q --upgrade pip
-	$(VENV)/bin/python -m pip install -q --no-compile -e '.[test]'
+	./scripts/install-python.sh $(VENV) '.[test]'
 	touch $(STAMP)
 
 demo: $(STAMP)
