@@ -13,10 +13,11 @@ through the pixel would weigh what the prior weighs, scaled by the share ``1 - n
 rays the ``n`` samples leave out. Every ray sampled (``full``): no prior, the update exactly Eq. 9.
 
 A fixed strength helps one content and costs another (below), so the default ``adaptive`` solve
-(``--smoothness auto``) chooses it on held-out rays, round by round (:class:`HeldOutChoice`): each round of
-Algorithm 2 (line 8) is solved twice from the same layers, with no prior and with :data:`HELD_OUT_STRENGTH`, and
-the prior is kept where it lowers the squared error on the loop's validation rays (uniform, never solved on)
-beyond its standard error; once one candidate has won :data:`HELD_OUT_LOCK` rounds in a row it is solved alone,
+(``--smoothness auto``) chooses it on held-out rays, round by round (:class:`HeldOutChoice`): the first
+:data:`HELD_OUT_TRIAL` of each round's updates of Eq. 9 (Algorithm 2, line 8) is solved twice from the same
+layers, with no prior and with :data:`HELD_OUT_STRENGTH`, the prior kept where it lowers the squared error on the
+loop's validation rays (uniform, never solved on) beyond its standard error, and the one kept solves the rest of
+the round; once one candidate has won :data:`HELD_OUT_LOCK` rounds in a row it is solved alone,
 and the last round goes on for as many blocks of updates (at most :data:`HELD_OUT_BLOCKS`) as keep lowering that
 error (every round, where a rule known only after the solve, ``converged``, a target or a time budget, may end the
 run): hold-out validation of ``β ∈ {0, 1}`` and early stopping (Prechelt 1998) for the number of updates, on
@@ -47,9 +48,10 @@ SMOOTHNESS_AUTO = "auto"
 #: against 19.03 (full 19.61); β = 2 there 19.09.
 HELD_OUT_STRENGTH = 1.0
 #: At most this many blocks of updates in the last round of :class:`HeldOutChoice`, each kept only while it
-#: lowers the held-out error. Measured at 10 %, seeds 0-2 (Cornell, checkers as above): 4 blocks 41.28 and 19.13
-#: dB; 2 blocks 41.25 and 19.11. Earlier (commit 5014101) every round's two candidates took up to 2 blocks each:
-#: 41.31 and 19.13 dB at 3.5x the time of plain Eq. 9 on the demo, where this rule takes about 1.3x.
+#: lowers the held-out error. Measured at 10 %, seeds 0-2 (Cornell, checkers as above), each candidate a whole
+#: block: 4 blocks 41.28 and 19.13 dB; 2 blocks 41.25 and 19.11. Earlier (commit 5014101) every round's two
+#: candidates took up to 2 blocks each: 41.33 and 19.13 dB at 3.5x the time of plain Eq. 9 on the demo, where this
+#: rule (with :data:`HELD_OUT_TRIAL`) takes about 1.4x (seed 0, 6 runs each at commit 96f4dde, median wall time).
 HELD_OUT_BLOCKS = 4
 #: Rounds in a row that one candidate of :class:`HeldOutChoice` must be kept to be solved alone from then on
 #: (0: never). Measured on the Cornell box (2 blocks at the last round): 3, 41.25 dB; 0, 41.28 dB at about 1.2x
@@ -57,7 +59,8 @@ HELD_OUT_BLOCKS = 4
 HELD_OUT_LOCK = 3
 #: The share of a round's updates that both candidates of :class:`HeldOutChoice` are solved for and compared
 #: after; the one kept solves the rest. Measured at 10 %, seeds 0-2 (4 blocks at the last round, lock 3): 0.5,
-#: Cornell 41.28 dB, checkers 19.12; 1 (each candidate a whole block), 41.28 and 19.13 at 1.3x the solve time.
+#: Cornell 41.28 dB, checkers 19.12; 1 (each candidate a whole block), 41.28 and 19.13 at about 1.5x plain Eq. 9's
+#: time on the demo (commit 7eb5006), where 0.5 takes about 1.4x.
 HELD_OUT_TRIAL = 0.5
 
 
@@ -224,7 +227,13 @@ class HeldOutChoice:
     the run returns) goes on in blocks while that error falls, at most :data:`HELD_OUT_BLOCKS` in all; so does
     every round of a run that stops on a rule known only after the solve (``last`` passed for each by the loop:
     ``builtin:slice2d``, stopped on convergence, 28.12 dB with none of its rounds so solved, 28.70 with all). So a
-    round costs 1.5 blocks, 1 once locked, where plain Eq. 9 costs 1.
+    round costs 1.5 blocks, 1 once locked, and one solved as the last up to :data:`HELD_OUT_BLOCKS` - 1 more, where
+    plain Eq. 9 costs 1. Measured against ``--smoothness 0`` (seed 0, commit 96f4dde, wall time): the demo's
+    budgeted adaptive-stratified run 27.85 against 27.83 dB at about 1.4x; with no budget, every round solved as
+    the last, ``builtin:slice2d`` 28.70 against 28.48 dB at about 2.5x, and ``builtin:planes`` of 9 × 9 views of
+    48 × 32 px 27.77 against 27.25 dB at about 4.5x. The validation rays the choice is made on also give the
+    run's estimate; its gap to the true PSNR did not grow there (demo -0.58 against -0.55 dB, slice2d -1.37
+    against -1.44).
 
     Attributes
     ----------
@@ -258,12 +267,6 @@ class HeldOutChoice:
             _stopped_early(solver, iterations, validation, target, _held_out_error(solver.display, validation, target))
         self.kept.append(kept)
         return kept
-
-
-def held_out_round(solver, iterations: int, validation: np.ndarray, target: np.ndarray, strength: float,
-                   last: bool = True) -> bool:
-    """One round of :class:`HeldOutChoice` of ``strength`` with no rounds before it (both candidates solved)."""
-    return HeldOutChoice(strength).round(solver, iterations, validation, target, last)
 
 
 def _compared(solver, iterations: int, validation: np.ndarray, target: np.ndarray, candidates: tuple) -> bool:

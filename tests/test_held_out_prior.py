@@ -1,6 +1,6 @@
-"""The default adaptive dual-layer solve's held-out choice (hwdisplay.priors.held_out_round, issue 23): each round
-solved with no prior and with the layers' smoothness, for as many blocks of updates as lower the error on the
-validation rays, the prior kept only where it lowers that error beyond its standard error. Pinned on a light
+"""The default adaptive dual-layer solve's held-out choice (hwdisplay.priors.HeldOutChoice, issue 23): each round
+solved with no prior and with the layers' smoothness, the prior kept only where it lowers the error on the
+validation rays beyond its standard error, the last round early-stopped on that error. Pinned on a light
 field path-traced by Mitsuba (the checkers scene of benchmarks.rendered), which no code of the solve made."""
 
 from __future__ import annotations
@@ -23,7 +23,6 @@ from hwdisplay.priors import (
     SMOOTHNESS_AUTO,
     HeldOutChoice,
     _held_out_error,
-    held_out_round,
     held_out_strength,
     neighbour_mean,
     touched_neighbour_mean,
@@ -83,7 +82,7 @@ def test_a_prior_that_changes_nothing_is_not_kept_and_the_plain_solve_stays(chec
         solver = display.default_solver()
         solver.set_samples(index, target)
         if held_out:
-            assert held_out_round(solver, 5, index[::7], target[::7], HELD_OUT_STRENGTH) is False
+            assert HeldOutChoice(HELD_OUT_STRENGTH).round(solver, 5, index[::7], target[::7], last=True) is False
             assert solver.smoothness is None
         else:
             solver.run(5)
@@ -194,6 +193,19 @@ def test_a_run_that_stops_on_convergence_solves_every_round_as_its_last(monkeypa
     assert budgeted[-1] and not any(budgeted[:-1]), budgeted
     _, plain = _rounds_as_last(monkeypatch, smoothness=0.0)
     assert chosen > plain, (chosen, plain)
+
+
+def test_with_fewer_than_two_validation_rays_the_solve_is_plain_eq9() -> None:
+    """One validation ray leaves the choice's standard error undefined (and an early stop on one ray is noise):
+    no round is compared or early-stopped, and the layers are ``--smoothness 0``'s, bit for bit."""
+    layers = []
+    for smoothness in (SMOOTHNESS_AUTO, 0.0):
+        scene = open_scene("builtin:slice2d")
+        result = synthesize(scene, DualLayerDisplay.for_scene(scene, None),
+                            SynthesisOptions(validation_rays=1, max_iterations=5, smoothness=smoothness))
+        layers.append((result.display.front, result.display.back))
+    np.testing.assert_array_equal(layers[0][0], layers[1][0])
+    np.testing.assert_array_equal(layers[0][1], layers[1][1])
 
 
 def test_the_command_line_takes_auto_or_a_number() -> None:
