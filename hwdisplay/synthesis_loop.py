@@ -218,15 +218,15 @@ class SampledLoop(SynthesisLoop):
     def _solve(self, k: int) -> None:
         """Lines 6 and 8: the design of the grown sample set, then the solver's iterations on it (the default
         ``adaptive``, on the stratified sampler, with the layers' smoothness prior where the solver takes one,
-        fixed or chosen on the validation rays each round: :mod:`hwdisplay.priors`; ``uniform`` and Algorithm 3's
-        chains solve as the paper does)."""
+        fixed or chosen on the validation rays each round, where there are 2 or more, as the choice's standard error
+        needs: :mod:`hwdisplay.priors`; ``uniform`` and Algorithm 3's chains solve as the paper does)."""
         if hasattr(self.solver, "smoothness"):
             self.solver.smoothness = default_smoothness(self.options, self.display)
         if hasattr(self.solver, "sparse_subsets"):  # SART: subsets at the sample density (sampled_subsets)
             self.solver.sparse_subsets = True
         self.solver.set_samples(self.samples.keys, self.samples.values, self.sampler.weights(self.samples.keys))
         strength = held_out_strength(self.options, self.display) if hasattr(self.solver, "smoothness") else None
-        if strength is None or self.exact or not self.validation.size:
+        if strength is None or self.exact or self.validation.size < 2:
             self.solver.run(self.options.solver_iterations)
             return
         if not hasattr(self, "choice"):  # the default adaptive dual-layer solve: the prior or none, on held-out rays
@@ -240,7 +240,7 @@ class SampledLoop(SynthesisLoop):
         layers, and :class:`HeldOutChoice` solves each as the last (its further blocks while the held-out error
         falls): on ``builtin:slice2d``, which stops on convergence, 28.70 dB at 12 % of the rays against 28.12 at
         10 % with the further blocks at the budget's last round only, never reached there (no prior: 28.48 at
-        17 %)."""
+        17 %, in about 0.4x the time)."""
         options = self.options
         return options.time_budget is not None or options.target_psnr is not None or (
             options.ray_budget is None and options.sample_budget is None)

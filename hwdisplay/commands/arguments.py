@@ -78,11 +78,12 @@ def add_synthesis_options(p: argparse.ArgumentParser, still: bool = True) -> Non
                             "with none and with BETA 1, the one that lowers the validation rays' error beyond its "
                             "standard error kept for the rest (after 3 rounds kept alike, solved alone), the last "
                             "round's updates early-stopped on that error, up to 4x (every round's where the run "
-                            "ends on convergence, a target or a time budget: slice2d 28.70 against 28.48 dB) "
+                            "ends on convergence, a target or a time budget: slice2d 28.70 against 28.48 dB, at "
+                            "about 2.5x the time) "
                             "(measured at 10 %%, seeds 0-2, "
                             "against 0: rendered 9 x 9-view Cornell box 41.28 against 41.11 dB, full 41.65; "
                             "checkers 17 x 17 views 19.12 against 19.03, full 19.61; demo, seed 0, 27.85 against "
-                            "27.82; about 1.3x the time). 0: off, Eq. 9 as the paper has it; BETA > 0: fixed "
+                            "27.83; about 1.4x the time). 0: off, Eq. 9 as the paper has it; BETA > 0: fixed "
                             "(+0.10 dB on that Cornell box, -4 dB on a 5 x 5-view one at 25 %%)")
     g.add_argument("--chain-length", type=int, default=d.chain_length, metavar="I",
                    help=f"proposals per Markov chain per iteration, I of Algorithm 3 (default {d.chain_length}); "
