@@ -192,8 +192,10 @@ def default_smoothness(options, display) -> LayerSmoothness | None:
     """The prior of a sampled solve with ``options`` (resolved) on ``display``: :class:`LayerSmoothness` of
     strength ``options.smoothness`` for an ``adaptive`` run on the stratified sampler on a still frame off kernels
     gl when that strength is a number above 0; ``None`` otherwise (0, ``auto``, which :class:`HeldOutChoice`
-    solves, and always for ``uniform``, Algorithm 3's chains, an animation's frames, with their own proximal prior
-    and earlier frames' carry, and the GL path)."""
+    solves, and always for ``uniform``, Algorithm 3's chains, an animation's frames after the first, with their
+    own proximal prior and earlier frames' carry, and the GL path). An animation's first frame has neither, so it
+    is solved as a still: with ``options`` as given where the sampler is stratified
+    (:func:`hwdisplay.animation.animate`'s default is the chains; ``hwdisplay animate`` passes 0)."""
     still = getattr(display, "carry", None) is None and getattr(display, "prior", None) is None
     fixed = options.smoothness != SMOOTHNESS_AUTO and options.smoothness > 0
     if fixed and options.method == "adaptive" and options.sampler == "stratified" and still \
@@ -206,7 +208,7 @@ def held_out_strength(options, display) -> float | None:
     """The strength :class:`HeldOutChoice` weighs against none for a sampled solve with ``options`` (resolved) on
     ``display``: :data:`HELD_OUT_STRENGTH` where :func:`default_smoothness` would take a prior and ``options``
     lets it be chosen (``smoothness`` :data:`SMOOTHNESS_AUTO`, the default); ``None`` otherwise (``smoothness`` 0,
-    off, or a fixed β given, ``uniform``, the chains, animation frames, kernels gl)."""
+    off, or a fixed β given, ``uniform``, the chains, animation frames after the first, kernels gl)."""
     if options.smoothness != SMOOTHNESS_AUTO:
         return None
     chosen = default_smoothness(replace(options, smoothness=HELD_OUT_STRENGTH), display)
