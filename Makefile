@@ -24,9 +24,13 @@ $(TEST_STAMP): $(STAMP)
 	./scripts/system-packages.sh test
 	touch $(TEST_STAMP)
 
+# one xdist worker more than there are cores: the tests that wait on real timers (keepalives, frame pacing, Ray's
+# start) leave a core to the others (a full run on these 2 cores, warm: 3 workers 217 s, 2 workers 229-278 s)
+WORKERS ?= $(shell echo $$(( $$(nproc) + 1 )))
+
 test: $(TEST_STAMP)
 	$(VENV)/bin/ruff check .
-	$(VENV)/bin/python -m pytest -n auto --dist worksteal
+	$(VENV)/bin/python -m pytest -n $(WORKERS) --dist worksteal
 
 bench: $(STAMP)
 	$(VENV)/bin/python -m benchmarks
