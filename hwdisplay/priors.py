@@ -64,23 +64,6 @@ HELD_OUT_LOCK = 3
 HELD_OUT_TRIAL = 0.5
 
 
-def neighbour_mean(image: np.ndarray) -> np.ndarray:
-    """The mean of each pixel's 4-neighbours ``(A x)_p / D_p`` of an ``(H, W, …)`` image, in float64 (a border
-    pixel's mean is over its 2 or 3 neighbours)."""
-    image = np.asarray(image, dtype=np.float64)
-    total = np.zeros_like(image)
-    degree = np.zeros(image.shape[:2] + (1,) * (image.ndim - 2))
-    for axis in (0, 1):
-        ahead = [slice(None)] * image.ndim
-        behind = [slice(None)] * image.ndim
-        ahead[axis], behind[axis] = slice(1, None), slice(None, -1)
-        total[tuple(ahead)] += image[tuple(behind)]
-        total[tuple(behind)] += image[tuple(ahead)]
-        degree[tuple(ahead[:2])] += 1
-        degree[tuple(behind[:2])] += 1
-    return total / np.maximum(degree, 1)
-
-
 def neighbour_operator(touched: np.ndarray, shape: tuple[int, int]) -> tuple[sparse.csr_matrix, sparse.csr_matrix,
                                                                              np.ndarray]:
     """The random-walk adjacency ``D⁻¹ A`` of a layer's 4-neighbour graph at its sorted flat pixels ``touched``,
@@ -111,7 +94,8 @@ def neighbour_operator(touched: np.ndarray, shape: tuple[int, int]) -> tuple[spa
 def touched_neighbour_mean(stored: np.ndarray, touched: np.ndarray, values: np.ndarray, shape: tuple[int, int],
                            operator: tuple[sparse.csr_matrix, sparse.csr_matrix, np.ndarray] | None = None
                            ) -> np.ndarray:
-    """:func:`neighbour_mean` of a layer at its ``touched`` pixels only, in float64: the layer is ``stored``
+    """The mean of each touched pixel's 4-neighbours ``(A x)_p / D_p`` (a border pixel's over its 2 or 3) of a
+    layer at its ``touched`` pixels only, in float64: the layer is ``stored``
     ``(pixels, k)`` but for the sorted flat pixels ``touched``, whose values are ``values`` ``(touched, k)``
     (a solve's current ones). Work and memory scale with the touched pixels, not the layer; ``operator`` is
     :func:`neighbour_operator` of ``touched`` (built here if not given)."""

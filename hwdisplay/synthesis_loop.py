@@ -249,9 +249,9 @@ class SampledLoop(SynthesisLoop):
         """Whether iteration ``k`` is the run's last by a rule known before its solve: the ray or sample budget
         spent, or ``max_iterations`` (:func:`hwdisplay.stops.stop_reason`; a target, time budget or convergence
         may stop it sooner)."""
-        options, rendered = self.options, self.scene.rays_rendered
-        sampled = options.sample_budget is not None and self.samples.keys.size >= options.sample_budget * self.total
-        return k == options.max_iterations or rendered >= min(self.budget, self.total) or sampled
+        budget_spent = stops.stop_reason(self.options, -np.inf, self.scene.rays_rendered, self.samples.keys.size,
+                                         self.budget, self.total, -np.inf)  # no estimate, no time: budgets only
+        return k == self.options.max_iterations or budget_spent != ""
 
 
 class FullLoop(SynthesisLoop):

@@ -5,7 +5,6 @@ field path-traced by Mitsuba (the checkers scene of benchmarks.rendered), which 
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -24,7 +23,6 @@ from hwdisplay.priors import (
     HeldOutChoice,
     _held_out_error,
     held_out_strength,
-    neighbour_mean,
     touched_neighbour_mean,
 )
 from hwdisplay.scenes import open_scene
@@ -37,11 +35,7 @@ VIEWS, SIZE = 9, 32
 @pytest.fixture(scope="module")
 def checkers(tmp_path_factory) -> LightFieldScene:
     """9 × 9 views of 32² of three checkerboard planes, rendered by Mitsuba at 4 spp, as a light field."""
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/ is in the checkout only
-    try:
-        from benchmarks.rendered import checkers_xml
-    finally:
-        sys.path.pop(0)
+    from benchmarks.rendered import checkers_xml
     xml = Path(tmp_path_factory.mktemp("checkers")) / "checkers.xml"
     xml.write_text(checkers_xml(SIZE, SIZE))
     rendered = open_scene(f"{xml}?views_y={VIEWS}&views_x={VIEWS}&height={SIZE}&width={SIZE}&spp=4&baseline=0.01")
@@ -103,6 +97,23 @@ def test_only_the_default_adaptive_run_chooses_on_held_out_rays(checkers, method
     assert held_out_strength(options, display) == expected
     display.set_prior(display.front, display.back, 1.0)  # an animation frame: its own prior, no choice
     assert held_out_strength(options, display) is None
+
+
+def neighbour_mean(image: np.ndarray) -> np.ndarray:
+    """The reference, over the whole image by shifted slices, not the solve's sparse operator: the mean of each
+    pixel's 4-neighbours of an ``(H, W, …)`` image, in float64 (a border pixel's over its 2 or 3)."""
+    image = np.asarray(image, dtype=np.float64)
+    total = np.zeros_like(image)
+    degree = np.zeros(image.shape[:2] + (1,) * (image.ndim - 2))
+    for axis in (0, 1):
+        ahead = [slice(None)] * image.ndim
+        behind = [slice(None)] * image.ndim
+        ahead[axis], behind[axis] = slice(1, None), slice(None, -1)
+        total[tuple(ahead)] += image[tuple(behind)]
+        total[tuple(behind)] += image[tuple(ahead)]
+        degree[tuple(ahead[:2])] += 1
+        degree[tuple(behind[:2])] += 1
+    return total / np.maximum(degree, 1)
 
 
 def test_the_neighbour_mean_at_touched_pixels_is_the_whole_layer_s() -> None:

@@ -6,7 +6,13 @@ import pytest
 
 from hwdisplay.displays.dual_layer import DualLayerDisplay
 from hwdisplay.errors import InputError
-from hwdisplay.priors import SMOOTHNESS_AUTO, LayerSmoothness, default_smoothness, neighbour_mean, sample_deficit
+from hwdisplay.priors import (
+    SMOOTHNESS_AUTO,
+    LayerSmoothness,
+    default_smoothness,
+    sample_deficit,
+    touched_neighbour_mean,
+)
 from hwdisplay.scenes import open_scene
 from hwdisplay.synthesis import SynthesisOptions, resolve
 
@@ -17,6 +23,14 @@ def roughness(layers: np.ndarray, shape: tuple[int, int]) -> float:
     """Mean squared difference of 4-neighbour layer pixels."""
     image = layers.reshape(*shape, -1).astype(np.float64)
     return float(np.mean(np.diff(image, axis=0) ** 2) + np.mean(np.diff(image, axis=1) ** 2))
+
+
+def neighbour_mean(image: np.ndarray) -> np.ndarray:
+    """The solve's neighbour mean of an ``(H, W, k)`` image, every pixel touched."""
+    height, width, k = image.shape
+    every = np.arange(height * width)
+    flat = image.reshape(-1, k)
+    return touched_neighbour_mean(flat, every, flat, (height, width)).reshape(image.shape)
 
 
 def test_neighbour_mean_is_the_mean_of_the_four_neighbours_and_of_fewer_at_the_border():
