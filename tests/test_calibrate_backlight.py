@@ -5,18 +5,15 @@ path reads."""
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
 from hwdisplay.drivers.cameras.rig_backlight import RigBacklight
 from hwdisplay.drivers.prototype import load_prototype
 
+from benchmarks.rigs import camera, panels, table
 from hwdisplay.cli import main
 from hwdisplay.rig import load_rig
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository: the rigs of benchmarks.rigs
-from benchmarks.rigs import camera, panels, table  # noqa: E402
 
 # A small HDR prototype: a 160x120 LCD (0.5 mm pixels) over 8x6 LEDs (20 px pitch), modelled with sigma 1.0.
 PROTOTYPE = panels("backlight test", resolution=(160, 120), pitch_mm=0.5, positions_mm=(0.0,), names=("lcd",)) \

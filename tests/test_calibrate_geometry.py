@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -13,11 +12,9 @@ from hwdisplay.drivers.cameras.bench import Bench
 from hwdisplay.drivers.cameras.virtual import VirtualCamera
 from hwdisplay.drivers.prototype import load_prototype
 
+from benchmarks.rigs import camera, panels, table
 from hwdisplay.calibrate.geometry import calibrate_geometry, corner_distance, trace_to_panel
 from hwdisplay.errors import InputError
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository: the rigs of benchmarks.rigs
-from benchmarks.rigs import camera, panels, table  # noqa: E402
 
 PROTOTYPE = panels("geometry test")  # two 320 x 240 panels 6 mm apart
 

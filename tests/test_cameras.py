@@ -16,11 +16,9 @@ from hwdisplay.drivers.cameras.uvc import V4L2_MANUAL_EXPOSURE, UvcCamera
 from hwdisplay.drivers.cameras.virtual import VirtualCamera
 from hwdisplay.drivers.prototype import load_prototype
 
+from benchmarks.rigs import panels
 from hwdisplay.errors import DeviceError, InputError
 from hwdisplay.rig import load_rig
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository: the rigs of benchmarks.rigs
-from benchmarks.rigs import panels  # noqa: E402
 
 PROTOTYPE = panels("camera test", resolution=(64, 48), pitch_mm=0.5, positions_mm=(0.0, 4.0))
 

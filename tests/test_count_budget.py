@@ -7,17 +7,14 @@ count's rounds, the count is chosen as before."""
 from __future__ import annotations
 
 import json
-import sys
-from pathlib import Path
 
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository: benchmarks.placement writes scenes
-from benchmarks.placement import FOLDER_SCENE, write_hci  # noqa: E402
-from hwdisplay.cli import main  # noqa: E402
-from hwdisplay.displays.dual_layer import DualLayerDisplay  # noqa: E402
-from hwdisplay.scenes import open_scene  # noqa: E402
-from hwdisplay.selection import (  # noqa: E402
+from benchmarks.placement import FOLDER_SCENE, write_hci
+from hwdisplay.cli import main
+from hwdisplay.displays.dual_layer import DualLayerDisplay
+from hwdisplay.scenes import open_scene
+from hwdisplay.selection import (
     COUNT_ROUNDS,
     EARLY_BUDGET_SHARE,
     PLACEMENT_ROOM_SHARE,

@@ -5,20 +5,18 @@ warning where the views show no reliable parallax, and --layer-depths winning ov
 from __future__ import annotations
 
 import json
-import sys
 import warnings
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository: benchmarks.placement writes scenes
-from benchmarks.placement import CARDS_OPTIONS, FOLDER_SCENE, write_cards, write_hci  # noqa: E402
-from hwdisplay.cli import main  # noqa: E402
-from hwdisplay.errors import DeviceError  # noqa: E402
-from hwdisplay.scenes import open_scene  # noqa: E402
-from hwdisplay.scenes.depth import ESTIMATE_SHARE, content_range, estimate_range  # noqa: E402
-from hwdisplay.scenes.lightfield import LightFieldScene  # noqa: E402
+from benchmarks.placement import CARDS_OPTIONS, FOLDER_SCENE, write_cards, write_hci
+from hwdisplay.cli import main
+from hwdisplay.errors import DeviceError
+from hwdisplay.scenes import open_scene
+from hwdisplay.scenes.depth import ESTIMATE_SHARE, content_range, estimate_range
+from hwdisplay.scenes.lightfield import LightFieldScene
 
 
 def within(found: tuple[float, float], truth: tuple[float, float], tolerance: float = 0.15) -> bool:

@@ -18,7 +18,6 @@ import io
 import json
 import re
 import shlex
-import sys
 import warnings
 from pathlib import Path
 
@@ -26,14 +25,13 @@ import numpy as np
 import OpenEXR
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository: benchmarks.placement writes folders
-from benchmarks.placement import write_cards, write_hci  # noqa: E402
-from hwdisplay import plots  # noqa: E402
-from hwdisplay.animation import FrameScene  # noqa: E402
-from hwdisplay.cli import main  # noqa: E402
-from hwdisplay.errors import DeviceError  # noqa: E402
-from hwdisplay.io.images import write_png  # noqa: E402
-from hwdisplay.scenes import open_scene  # noqa: E402
+from benchmarks.placement import write_cards, write_hci
+from hwdisplay import plots
+from hwdisplay.animation import FrameScene
+from hwdisplay.cli import main
+from hwdisplay.errors import DeviceError
+from hwdisplay.io.images import write_png
+from hwdisplay.scenes import open_scene
 
 README = Path(__file__).resolve().parents[1] / "README.md"
 #: The folders' scene (``depth``: disparity per view step) and whether parameters.cfg gives the range.

@@ -4,15 +4,12 @@ the wrong assumed gamma, on the same rig calibrated, and on an ideal rig; the ca
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
 
+from benchmarks.rigs import VIEWING, camera, panels
 from hwdisplay.cli import main
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository: the rigs of benchmarks.rigs
-from benchmarks.rigs import VIEWING, camera, panels  # noqa: E402
 
 PROTOTYPE = panels("verify test", VIEWING)  # two 320 x 240 panels 6 mm apart
 # a distorted, noisy, gamma-encoding camera 20 mm off axis, 400 mm in front (about 1.3 camera px per panel px)
