@@ -34,13 +34,16 @@ def calls(kernels) -> list[list[Callable[[], object]]]:
     """The warm-up calls of ``kernels`` (the module), shared out over :data:`PARTS` lists."""
     f32, f64, i32, i64, e = np.float32, np.float64, np.int32, np.int64, _empty
     step = [lambda d=d: kernels.dual_layer_step(e(d, 2), e(d, 2), _one(), e(i32, 1), e(f64, 2), e(f64, 1), e(f64, 2),
-                                                1, True, e(f64, 1), e(f64, 1), e(d, 2)) for d in (f32, f64)]
+                                                1, True, e(f64, 1), e(f64, 1), e(d, 2), np.ones(1, d), e(f64, 1))
+            for d in (f32, f64)]
     rest = [lambda d=d: kernels.dual_layer_forward(e(d, 3), e(d, 3), e(i64, 1), e(i64, 1), e(d, 1), e(d, 2))
             for d in (f32, f64)]
     rest += [
         lambda: kernels.dual_layer_data(e(f64, 3), e(f64, 3), e(i64, 1), e(i64, 1), e(f64, 2), e(f64, 3), e(f64, 2),
                                         e(f64, 1), e(f64, 1)),
         lambda: kernels.layer_sum(e(f64, 3), e(i64, 2), e(f64, 2)),
+        lambda: kernels.dual_layer_pair_data(e(f32, 2), e(f32, 2), _one(), e(i32, 1), e(f64, 2), e(f64, 1), 1,
+                                             e(f64, 1)),
         lambda: kernels.sart(e(f64, 2), e(i64, 2), e(f64, 2), e(f64, 1), _one(), _one(), e(i64, 1), _one(),
                              e(i64, 1), e(f64, 1), 0.5, 1.0, 1, e(f64, 2)),
         lambda: kernels.sharing_step(e(f64, 2), e(i64, 1), _one(), e(i64, 1), e(f64, 2), e(f64, 2), e(f64, 2), 0.1,

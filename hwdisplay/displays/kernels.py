@@ -11,6 +11,9 @@ SART's clipped step).
 - :func:`dual_layer_step`: one layer's weighted multiplicative update of Eq. 9, with the temporal rows of
   Eq. 10 (the ``(M, M)`` mixing ``M Wᵀ diag(r) W``), the Tikhonov term and a proximal prior, over the
   distinct (front, back) pixel pairs of the rays.
+- :func:`dual_layer_pair_data`: a still frame's data term of Eq. 5 over the same pairs, which
+  :func:`dual_layer_step` also measures on its way: the safeguard of ``full``'s over-relaxed updates
+  (:mod:`hwdisplay.solvers.relaxation`).
 - :func:`dual_layer_forward`: Eq. 8's ``1/M Σ_m w_m F_m G_m`` for a batch of rays (the samplers' forward
   model); :func:`dual_layer_data`: the data term of Eq. 5 on the sample set.
 - :func:`sart`: the ordered-subset SART sweeps of Eq. 7 (multilayer), all iterations in one call, over
@@ -80,17 +83,60 @@ if numba is not None:
     except AttributeError:  # no sched_getaffinity (macOS): numba's default, every core
         pass
     jit = numba.njit(parallel=True, cache=True, nogil=True)
+    inline = numba.njit(cache=True, nogil=True, inline="always")
     prange = numba.prange
 else:
     def jit(function):
         """Without numba the kernels stay plain (slow) Python; :func:`resolve` never picks them."""
         return function
 
+    inline = jit
     prange = range
 
 
+@inline
+def _pair_share(front, back, p, q, c, aim, w, channels):
+    """One ray pair's (front pixel ``p``, back pixel ``q``) share in channel ``c`` of a still frame's data term
+    of Eq. 5 less its constant ``Σ W a²``, in float64: ``(Σ W) f² − 2 f Σ W a`` (``w``, ``aim``), ``f = 1/M Σ_m
+    F_m G_m`` the pair's estimate (Eq. 8)."""
+    rank = front.shape[1] // channels
+    f = 0.0
+    for n in range(rank):
+        f += np.float64(front[p, n * channels + c]) * np.float64(back[q, n * channels + c])
+    f /= rank
+    return (w * f - 2.0 * np.float64(aim)) * f
+
+
+@inline
+def _multiply(layer, p, numerator, denominator, tikhonov, mu, prior, power):
+    """Pixel ``p`` of ``layer`` times its factor of Eq. 9 (``numerator / denominator`` with the Tikhonov and
+    prior terms; 1 where the denominator vanishes), clipped to ``[0, 1]``; with ``power`` not 1, over-relaxed:
+    the factor to that power, in the layer's dtype, as :func:`~hwdisplay.solvers.relaxation.over_relax`
+    computes it (pixels at 0 stay there)."""
+    for j in range(layer.shape[1]):
+        value = layer[p, j]
+        below = denominator[j] + (tikhonov[j] + mu[j]) * value
+        above = numerator[j] + mu[j] * prior[p, j]
+        ratio = above / below if below > _TINY else 1.0
+        layer[p, j] = min(max(value * ratio, 0.0), 1.0)
+        if power != 1.0:
+            if value > _TINY:
+                factor = layer[p, j] / value  # the stored (clipped) step over the value, in the layer's dtype
+                layer[p, j] = min(max(value * factor**power, 0.0), 1.0)
+            else:
+                layer[p, j] = value
+
+
+@inline
+def blocks(pixels):
+    """The parallel tasks of :func:`dual_layer_step` and :func:`dual_layer_pair_data` over ``pixels`` layer
+    pixels (the length of their ``partial`` sums)."""
+    return (pixels + _BLOCK - 1) // _BLOCK
+
+
 @jit
-def dual_layer_step(layer, other, start, theirs, target, weight, mixing, channels, still, tikhonov, mu, prior):
+def dual_layer_step(layer, other, start, theirs, target, weight, mixing, channels, still, tikhonov, mu, prior,
+                    exponent, partial):
     """One weighted multiplicative update of one layer, in place (a line of Eq. 9, rows of Eq. 10).
 
     The sums of Eq. 9 run over ray pairs: rays that cross the same front and back pixel, counted together
@@ -124,13 +170,16 @@ def dual_layer_step(layer, other, start, theirs, target, weight, mixing, channel
         ``tikhonov · F`` and ``mu · F``; numerator ``mu · prior``).
     prior : ndarray ``(pixels, k)``
         The prior's layer values (any values where ``mu`` is 0).
+    exponent, partial : ndarray ``(1,)`` of the layer's dtype, ndarray of float64 ``(blocks(pixels),)`` or ``(0,)``
+        ``w``, the factor's power (:func:`_multiply`; 1: Eq. 9). Where ``partial`` is not empty (a still frame,
+        ``layer`` the front), it is filled with the data term before the step, the bits of
+        :func:`dual_layer_pair_data`: each pair's estimate is at hand, so ``full``'s safeguard needs no pass.
     """
     pixels, k = layer.shape
-    rank = k // channels
-    for block in prange((pixels + _BLOCK - 1) // _BLOCK):
-        numerator = np.empty(k)
-        denominator = np.empty(k)
-        seen = np.empty(k)
+    rank, power, measure = k // channels, exponent[0], partial.size > 0
+    for block in prange(blocks(pixels)):
+        share = 0.0
+        numerator, denominator, seen = np.empty(k), np.empty(k), np.empty(k)
         for p in range(block * _BLOCK, min(pixels, (block + 1) * _BLOCK)):
             numerator[:] = 0.0
             denominator[:] = 0.0
@@ -148,6 +197,8 @@ def dual_layer_step(layer, other, start, theirs, target, weight, mixing, channel
                             g = other[q, j]
                             denominator[j] += w * estimate * g
                             numerator[j] += aim * g
+                        if measure:  # the data term of the layers before the step (p has not changed yet)
+                            share += _pair_share(layer, other, p, q, c, aim, w, channels)
                     continue
                 for j in range(k):
                     seen[j] = layer[p, j] * other[q, j]
@@ -160,12 +211,40 @@ def dual_layer_step(layer, other, start, theirs, target, weight, mixing, channel
                         g = other[q, j]
                         denominator[j] += w * estimate * g
                         numerator[j] += target[r, j] * g
-            for j in range(k):
-                value = layer[p, j]
-                below = denominator[j] + (tikhonov[j] + mu[j]) * value
-                above = numerator[j] + mu[j] * prior[p, j]
-                ratio = above / below if below > _TINY else 1.0
-                layer[p, j] = min(max(value * ratio, 0.0), 1.0)
+            _multiply(layer, p, numerator, denominator, tikhonov, mu, prior, power)
+        if measure:
+            partial[block] = share
+
+
+@jit
+def dual_layer_pair_data(front, back, start, theirs, aim, weight, channels, partial):
+    """A still frame's data term of Eq. 5 on its ray pairs less its constant ``Σ W a²``, in float64, per block
+    of front pixels into ``partial`` (``(blocks(pixels),)``; their sum is the term): what
+    :func:`dual_layer_step` measures on the way with the same arguments, to the last bit, and
+    :class:`~hwdisplay.solvers.relaxation.PairObjective` computes in numpy, to round-off.
+
+    Parameters
+    ----------
+    front, back : ndarray ``(pixels, k)``
+        The touched pixels of both layers, ``k = M · channels`` (subframe-major).
+    start, theirs, weight : ndarray
+        The pairs grouped by front pixel (:func:`group_rays`): pixel ``p``'s pairs are ``start[p]:start[p + 1]``,
+        each with its back pixel ``theirs`` and summed ray weight ``weight`` (``Σ W``).
+    aim : ndarray ``(pairs, channels)``
+        ``Σ W a`` of each pair, in the same order.
+    channels : int
+        Colour channels.
+    partial : ndarray of float64 ``(blocks(pixels),)``
+        Filled with each block's share.
+    """
+    pixels = front.shape[0]
+    for block in prange(partial.size):
+        total = 0.0
+        for p in range(block * _BLOCK, min(pixels, (block + 1) * _BLOCK)):
+            for r in range(start[p], start[p + 1]):
+                for c in range(channels):
+                    total += _pair_share(front, back, p, theirs[r], c, aim[r, c], weight[r], channels)
+        partial[block] = total
 
 
 @jit

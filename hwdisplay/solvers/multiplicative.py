@@ -19,7 +19,7 @@ from hwdisplay import operators
 from hwdisplay.displays import kernels as fused
 from hwdisplay.errors import InputError
 from hwdisplay.solvers.base import Solver
-from hwdisplay.solvers.relaxation import PairObjective, over_relax, safeguarded
+from hwdisplay.solvers.relaxation import KernelObjective, PairObjective, checked_each, over_relax, safeguarded
 
 _TINY = 1e-12
 #: Rays per chunk of a design: bounds the solver's workspace (about 150 MB at rank 3, RGB).
@@ -141,6 +141,10 @@ class MultiplicativeUpdates(Solver):
         self.relaxation = 1.0
         #: Over-relaxed updates the safeguard took back (:func:`~hwdisplay.solvers.relaxation.safeguarded`).
         self.rejected = 0
+        #: How the safeguard measures the objective: ``"kernel"`` on the update's own pass (numba), or
+        #: ``"numpy"``, on its own after every update (:func:`~hwdisplay.solvers.relaxation.checked_each`,
+        #: the reference the tests and ``benchmarks.solver_speed`` compare with).
+        self.safeguard = "kernel"
         #: The GL compute update per target width (:class:`~hwdisplay.displays.gl_kernels.ComputeUpdate`).
         self._compute: dict[int, object] = {}
         #: The layers' smoothness prior on a sparse sample set (:class:`~hwdisplay.priors.LayerSmoothness`, which
@@ -230,24 +234,35 @@ class MultiplicativeUpdates(Solver):
                                        ws.mixing, ws.inverse_weight, d.regularization, iterations)
             return
 
-        def update(relaxation: float) -> None:  # one update of Eq. 9, each layer's factor to the power relaxation
-            for layer, other, grouped, aim_in_order, prior in steps:
+        safeguard = self.relaxation != 1.0 and still and prior_front is None
+        objective = (KernelObjective if self.safeguard == "kernel" else PairObjective)(
+            pairs.by_front, in_order[0], d.rank * d.regularization) if safeguard else None
+        unmeasured = np.zeros(0)
+        in_kernel = self.safeguard == "kernel"  # over-relaxed in the kernel's pass, or by over_relax after it
+
+        def update(relaxation: float, before: tuple | None = None, measure: bool = False) -> float | None:
+            """One update of Eq. 9, each layer's factor to the power ``relaxation`` from ``before``; with
+            ``measure``, the objective of the layers before it (the front step measures it on its way)."""
+            power = np.array([relaxation if in_kernel else 1.0], dtype=d.dtype)
+            for (layer, other, grouped, aim_in_order, prior), was in zip(steps, before or (None, None), strict=True):
                 mu = none if prior is None else self._prior_weight(other, ws).astype(d.dtype)
                 if self.smoothness is not None:  # hwdisplay.priors: joined to the proximal prior
                     mu, prior = self.smoothness.join(self, layer, other, grouped is pairs.by_front, ws.prior_scale,
                                                      mu, prior)
-                before = None if relaxation == 1.0 else layer.copy()
+                partial = objective.partial if measure and grouped is pairs.by_front else unmeasured
                 fused.dual_layer_step(layer, other, grouped.start, grouped.theirs, aim_in_order, grouped.weight,
-                                      ws.mixing, channels, still, tikhonov, mu, layer if prior is None else prior)
-                if before is not None:
-                    over_relax(layer, before, relaxation)
+                                      ws.mixing, channels, still, tikhonov, mu, layer if prior is None else prior,
+                                      power, partial)
+                if relaxation != 1.0 and not in_kernel:
+                    over_relax(layer, was, relaxation)
+            return objective.total(*before) if measure else None
 
-        if self.relaxation == 1.0 or not still or prior_front is not None:
+        if not safeguard:
             for _ in range(iterations):
                 update(1.0)
         else:
-            objective = PairObjective(pairs.by_front, in_order[0], d.rank * d.regularization)
-            self.rejected += safeguarded(update, objective, front, back, iterations, self.relaxation)
+            check = safeguarded if self.safeguard == "kernel" else checked_each
+            self.rejected += check(update, objective, front, back, iterations, self.relaxation)
 
     def _pair_aims(self, target: np.ndarray, ws: _Workspace, still: bool) -> tuple[np.ndarray, list[np.ndarray]]:
         """What each subframe aims at (``target``, or each subframe's target of :meth:`_Workspace.target`)
