@@ -15,7 +15,7 @@ from benchmarks.placement import CARDS_OPTIONS, FOLDER_SCENE, write_cards, write
 from hwdisplay.cli import main
 from hwdisplay.errors import DeviceError
 from hwdisplay.scenes import open_scene
-from hwdisplay.scenes.depth import ESTIMATE_SHARE, content_range, estimate_range
+from hwdisplay.scenes.depth import ESTIMATE_SHARE, FIRST_SHARE, _stable, content_range, estimate_range
 from hwdisplay.scenes.lightfield import LightFieldScene
 
 
@@ -50,6 +50,24 @@ def test_the_range_estimated_from_8bit_views_is_within_15_percent(folders, depth
     assert found.source == "estimated" and within((found.near, found.far), (depth, -depth)), found
     assert 0.2 < found.confidence <= 1
     assert found.rays == scene.rays_rendered <= ESTIMATE_SHARE * scene.lattice.size + scene.lattice.views * 64
+
+
+def test_the_estimate_takes_more_lines_only_while_its_halves_disagree(folders):
+    """The ±1.6 folder's first stage of lines gives a stable range (about 1.4 % of the rays); the ±0.3 folder's near
+    plane is crossed by too few of the first lines, so it goes on to the last stage (and is within 15 % there)."""
+    quick, slow = (estimate_range(open_scene(str(folders[depth]))) for depth in (1.6, 0.3))
+    size = open_scene(str(folders[0.3])).lattice.size
+    assert quick.rays <= 2 * FIRST_SHARE * size < slow.rays <= ESTIMATE_SHARE * size + 9 * 64
+    assert within((slow.near, slow.far), (0.3, -0.3)) and within((quick.near, quick.far), (1.6, -1.6))
+
+
+def test_a_range_is_stable_where_both_halves_of_the_lines_give_its_ends():
+    halves = np.random.default_rng(0).uniform(-1, 1, (2, 500))
+    assert _stable(halves.ravel(), tuple(halves), 2000)
+    shy = np.clip(halves[1], -1, 0.5)  # one half of the lines never sees the near end
+    assert not _stable(np.concatenate([halves[0], shy]), (halves[0], shy), 2000)
+    few = halves[:, :40]  # fewer than MIN_PIXELS in each half
+    assert not _stable(few.ravel(), tuple(few), 200)
 
 
 def test_a_folder_without_a_range_is_estimated_through_content_range(folders):

@@ -22,7 +22,13 @@ default range is taken with a warning; content with no texture at all (no parall
 placement better than another) takes it silently.
 
 Its cost is the rays of the EPI lines, rendered through :meth:`Scene.render` and so counted (and reused by
-the solve): at most :data:`ESTIMATE_SHARE` of the lattice, and at least one line each way.
+the solve), as few as give a stable range: a first stage of lines takes :data:`FIRST_SHARE` of the lattice, and
+each further stage twice the lines (the new ones between the old) until either half of the lines (alternate
+lines) gives both ends within :data:`STABILITY` of the span of the whole's, or :data:`ESTIMATE_SHARE` is spent;
+at least one line each way. Measured on ``benchmarks.placement``'s scenes: the ±0.8 and ±1.6 folders and the
+Mitsuba cards stop at the first stage (1.3-1.4 % of the rays, each end within 11.4 % of the truth), the ±0.3
+folder, whose near plane the first lines cross too seldom (halves 0.31 and 0.27 px), at the last (4.7 %, 3.2 %);
+a fixed first-stage share of 1.4 % had taken 0.277 there and moved its chosen placement 1.5 dB down.
 """
 
 from __future__ import annotations
@@ -45,6 +51,12 @@ DEFAULT_RANGE = (0.5, -0.5)
 MAX_DISPARITY = 4.0
 #: The most rays of the lattice the estimate renders, as a share.
 ESTIMATE_SHARE = 0.05
+#: The share its first stage renders; each further stage twice the lines, while the range is not stable.
+FIRST_SHARE = 0.0125
+#: Stable: each end of the range from either half of the lines within this share of the whole's span, and that
+#: span taken as at least STABLE_SPAN px per view step.
+STABILITY = 0.05
+STABLE_SPAN = 0.25
 #: Window along an EPI line over which costs are summed, pixels.
 WINDOW = 7
 #: A pixel's cost curve counts where ``1 - min / mean`` is at least this.
@@ -112,7 +124,8 @@ def content_range(scene: Scene, warn: bool = True) -> DepthRange:
 
 
 def estimate_range(scene: Scene, max_disparity: float = MAX_DISPARITY, warn: bool = True) -> DepthRange:
-    """Estimate the disparity range from the views (the module docstring's plane sweep over EPIs).
+    """Estimate the disparity range from the views (the module docstring's plane sweep over EPIs), on as few
+    lines as give a stable range (:func:`_stages`).
 
     Parameters
     ----------
@@ -135,25 +148,9 @@ def estimate_range(scene: Scene, max_disparity: float = MAX_DISPARITY, warn: boo
     before = scene.rays_rendered
     if lat.views_x < 2 and lat.views_y < 2:
         return _default(scene, "one view has no parallax to measure", None, 0, start, warn=warn)
-    budget = max(1, int(ESTIMATE_SHARE * lat.size))
-    per_line = {"x": lat.views_x * lat.width if lat.views_x > 1 else 0,
-                "y": lat.views_y * lat.height if lat.views_y > 1 else 0}
-    share = budget // max(1, sum(1 for n in per_line.values() if n))
-    disparities, counted, pixels, rendered, textureless = [], 0, 0, [], 0
-    for axis, cost in per_line.items():
-        if not cost:
-            continue
-        across = lat.height if axis == "x" else lat.width
-        lines = int(np.clip(share // cost, 1, across))
-        epi, index = _epi(scene, axis, np.linspace(0, across - 1, lines + 2)[1:-1].round().astype(np.int64))
-        rendered.append(index)
-        found, total, flat = _sweep(epi, max_disparity)
-        textureless += flat
-        disparities.append(found)
-        counted, pixels = counted + found.size, pixels + total
-    rays, index = scene.rays_rendered - before, np.unique(np.concatenate(rendered))
-    found = np.concatenate(disparities)
-    confidence = counted / max(pixels, 1)
+    found, pixels, textureless, index = _stages(scene, max_disparity)
+    rays = scene.rays_rendered - before
+    confidence = found.size / max(pixels, 1)
     if textureless > (1 - MIN_CONFIDENCE) * pixels:  # nothing to see parallax in: any placement shows it
         return DepthRange(*DEFAULT_RANGE, "default", confidence, rays, time.perf_counter() - start, index)
     if confidence < MIN_CONFIDENCE:
@@ -165,6 +162,65 @@ def estimate_range(scene: Scene, max_disparity: float = MAX_DISPARITY, warn: boo
     low, high = np.percentile(found, [PERCENTILE, 100 - PERCENTILE])
     return DepthRange(float(high), float(low), "estimated", float(confidence), rays, time.perf_counter() - start,
                       index)
+
+
+def _stages(scene: Scene, max_disparity: float) -> tuple[np.ndarray, int, int, np.ndarray]:
+    """The sweep's lines in stages: first :data:`FIRST_SHARE` of the lattice, then twice the lines (the new
+    ones between the old) until the range is stable (:func:`_stable`) or :data:`ESTIMATE_SHARE` is spent.
+
+    Each view axis with parallax gets half the share, as lines of the central view row (pixel rows) or column
+    (pixel columns) spread evenly over the image, at least one line each. Returns the counted disparities, those
+    the pixels swept, the textureless ones, and the rays rendered.
+    """
+    lat = scene.lattice
+    axes = [(axis, views * size, across) for axis, views, size, across in
+            (("x", lat.views_x, lat.width, lat.height), ("y", lat.views_y, lat.height, lat.width)) if views > 1]
+    plans = {}
+    for axis, cost, across in axes:
+        lines = int(np.clip(ESTIMATE_SHARE * lat.size / len(axes) // cost, 1, across))
+        plans[axis] = np.linspace(0, across - 1, lines + 2)[1:-1].round().astype(np.int64)
+    stages = 1 + max(0, int(np.ceil(np.log2(ESTIMATE_SHARE / FIRST_SHARE))))
+    per_line: dict[str, list[np.ndarray]] = {axis: [] for axis in plans}
+    order: dict[str, list[int]] = {axis: [] for axis in plans}
+    pixels, textureless, rendered = 0, 0, []
+    for stage in range(stages):
+        stride = 2 ** (stages - 1 - stage)
+        for axis, positions in plans.items():
+            wanted = np.arange(0, positions.size, stride)
+            new = wanted[~np.isin(wanted, order[axis])] if order[axis] else wanted
+            if not new.size:
+                continue
+            epi, index = _epi(scene, axis, positions[new])
+            rendered.append(index)
+            disparity, total, flat = _sweep(epi, max_disparity)
+            per_line[axis].extend(row[np.isfinite(row)] for row in disparity)
+            order[axis].extend(int(n) for n in new)
+            pixels, textureless = pixels + total, textureless + flat
+        halves = _halves(per_line, order)
+        found = np.concatenate([np.concatenate(lines) for lines in per_line.values()])
+        if _stable(found, halves, pixels):
+            break
+    return found, pixels, textureless, np.unique(np.concatenate(rendered))
+
+
+def _halves(per_line: dict[str, list[np.ndarray]], order: dict[str, list[int]]) -> tuple[np.ndarray, np.ndarray]:
+    """The counted disparities of alternate lines (by position, on each axis): two independent estimates."""
+    halves: tuple[list[np.ndarray], list[np.ndarray]] = ([], [])
+    for axis, lines in per_line.items():
+        for rank, i in enumerate(np.argsort(order[axis])):
+            halves[rank % 2].append(lines[i])
+    return tuple(np.concatenate(h) if h else np.zeros(0) for h in halves)
+
+
+def _stable(found: np.ndarray, halves: tuple[np.ndarray, np.ndarray], pixels: int) -> bool:
+    """Whether the lines swept so far suffice: enough distinct pixels (:data:`MIN_PIXELS` in each half, and
+    :data:`MIN_CONFIDENCE` of the pixels), and each end of the range of either half within :data:`STABILITY`
+    of the span of the whole's (at least :data:`STABLE_SPAN`)."""
+    if found.size < max(MIN_CONFIDENCE * pixels, MIN_PIXELS) or min(h.size for h in halves) < MIN_PIXELS:
+        return False
+    ends = np.percentile(found, [PERCENTILE, 100 - PERCENTILE])
+    tolerance = STABILITY * max(float(ends[1] - ends[0]), STABLE_SPAN)
+    return all(np.all(np.abs(np.percentile(h, [PERCENTILE, 100 - PERCENTILE]) - ends) <= tolerance) for h in halves)
 
 
 def _default(scene: Scene, why: str, confidence: float | None, rays: int, start: float,
@@ -214,8 +270,9 @@ def _epi(scene: Scene, axis: str, lines: np.ndarray) -> tuple[tuple[np.ndarray, 
 
 
 def _sweep(epi: tuple[np.ndarray, np.ndarray], max_disparity: float) -> tuple[np.ndarray, int, int]:
-    """Disparities of the distinct, textured pixels of the central view along EPI lines, how many pixels
-    there were and how many of them are textureless (no candidate's cost above the noise)."""
+    """Disparities of the central view's pixels along EPI lines ``(lines, pixels)``, NaN where a pixel is not
+    distinct or not textured; how many pixels there were and how many of them are textureless (no candidate's
+    cost above the noise)."""
     values, nu = epi
     lines, n_views, width = values.shape
     reach = float(np.abs(nu).max())
@@ -250,7 +307,7 @@ def _sweep(epi: tuple[np.ndarray, np.ndarray], max_disparity: float) -> tuple[np
         shift = np.where(bowl, 0.5 * (c0 - c2) / np.where(bowl, curvature, 1), 0.0)
     disparity = candidates[inner] + np.clip(shift, -0.5, 0.5) * step
     flat = int(np.sum(np.where(finite, costs, 0.0).max(axis=0) <= NOISE_FLOOR))
-    return disparity[keep], lines * width, flat
+    return np.where(keep, disparity, np.nan), lines * width, flat
 
 
 def _window(cost: np.ndarray) -> np.ndarray:
