@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from hwdisplay.cli import main
+from hwdisplay.displays import kernels as fused
 from hwdisplay.displays.dual_layer import DualLayerDisplay
 from hwdisplay.displays.gl_kernels import context, device
 from hwdisplay.displays.multilayer import MultilayerDisplay
@@ -17,6 +18,8 @@ from hwdisplay.displays.pixel_sharing import PixelSharingDisplay
 from hwdisplay.errors import DeviceError, InputError
 from hwdisplay.rays import RayLattice
 from hwdisplay.scenes import open_scene
+from hwdisplay.solvers.multiplicative import PairGroups
+from hwdisplay.solvers.relaxation import PairObjective, over_relax
 
 pytest.importorskip("numba")
 
@@ -120,6 +123,50 @@ def test_dual_layer_objective_kernel_matches_the_numpy_objective_on_the_same_lay
     assert expected > 1.0
     assert kernel.default_solver().set_samples(SAMPLES, target, WEIGHTS).objective() == pytest.approx(expected,
                                                                                                       rel=1e-12)
+
+
+def random_pairs(front_pixels=700, back_pixels=500, pairs=5000, seed=8):
+    """Ray pairs on random layers, grouped by front pixel as the solver groups them (several parallel blocks of
+    front pixels), with their summed weights and weighted targets ``(pairs, 3)``."""
+    rng = np.random.default_rng(seed)
+    mine, theirs = rng.integers(0, front_pixels, pairs), rng.integers(0, back_pixels, pairs)
+    order, start = fused.group_rays(mine, front_pixels)
+    by_front = PairGroups(order, start, theirs[order].astype(np.int32), rng.uniform(0.5, 4.0, pairs))
+    front = rng.uniform(0.05, 1.0, (front_pixels, 9)).astype(np.float32)
+    back = rng.uniform(0.05, 1.0, (back_pixels, 9)).astype(np.float32)
+    front[:20] = 0.0  # pixels at 0 stay there under over-relaxation
+    return by_front, rng.uniform(0.0, 3.0, (pairs, 3)), front, back
+
+
+def step(front, back, by_front, aim, exponent, partial):
+    """One still-frame step of the front layer (rank 3, RGB, Tikhonov 1e-3, no prior) on :func:`random_pairs`."""
+    tikhonov = np.full(9, 3e-3, np.float32)
+    fused.dual_layer_step(front, back, by_front.start, by_front.theirs, aim, by_front.weight,
+                            np.full((3, 3), 1 / 3, np.float32), 3, True, tikhonov, np.zeros(9, np.float32), front,
+                            np.array([exponent], np.float32), partial)
+
+
+def test_dual_layer_step_measures_the_pair_objective_before_it_and_over_relaxes_as_numpy_does():
+    """The data term the front step measures on its way is :func:`dual_layer_pair_data`'s on the layers before
+    the step, bit for bit, and PairObjective's (numpy) to round-off; the step with w = 1.8 is the plain step
+    over-relaxed by over_relax (numpy), to float32's last bit."""
+    by_front, aim, front, back = random_pairs()
+    blocks = fused.blocks(front.shape[0])
+    assert blocks > 1
+    standalone, measured = np.zeros(blocks), np.zeros(blocks)
+    fused.dual_layer_pair_data(front, back, by_front.start, by_front.theirs, aim, by_front.weight, 3, standalone)
+    reference = PairObjective(by_front, aim, 0.0)(front, back)
+    assert abs(reference) > 1.0
+    assert float(np.sum(standalone)) == pytest.approx(reference, rel=1e-12)
+    relaxed, plain = front.copy(), front.copy()
+    step(relaxed, back, by_front, aim, 1.8, measured)
+    assert np.array_equal(measured, standalone)
+    step(plain, back, by_front, aim, 1.0, np.zeros(0))
+    assert relative(front, plain) > 0.01  # the step moved the layer
+    expected = over_relax(plain.copy(), front, 1.8)
+    np.testing.assert_allclose(relaxed, expected, rtol=3e-7, atol=0)
+    assert np.all(relaxed[:20] == 0.0)
+    assert relative(plain, relaxed) > 1e-3  # over-relaxation went further
 
 
 def test_dual_layer_forward_kernel_is_eq_8_on_layers_written_by_hand():

@@ -6,7 +6,7 @@ import pytest
 
 from hwdisplay.displays.dual_layer import DualLayerDisplay
 from hwdisplay.scenes import open_scene
-from hwdisplay.solvers.relaxation import PairObjective, over_relax
+from hwdisplay.solvers.relaxation import KernelObjective, PairObjective, over_relax
 
 SPEC = "builtin:slice2d?views=48&width=64"
 
@@ -18,6 +18,15 @@ def solver_on_every_ray(relaxation, weights=None, regularization=0.0):
     solver = display.default_solver().set_samples(index, scene.reference(index), weights)
     solver.relaxation = relaxation
     return solver
+
+
+def pair_aim(solver, weights):
+    """``Σ W a`` of each ray pair of the solver's design, in the front layer's pair order."""
+    pairs, target = solver.design.pairs, np.asarray(solver.target, dtype=np.float64)
+    w = np.ones(target.shape[0]) if weights is None else weights
+    summed = np.zeros((pairs.by_front.weight.size, target.shape[1]))
+    np.add.at(summed, pairs.of_ray, w[:, None] * target)
+    return summed[pairs.by_front.order]
 
 
 def test_over_relaxation_raises_the_factor_to_its_power_and_keeps_zeros_and_bounds():
@@ -40,10 +49,7 @@ def test_the_pair_objective_is_eq5_up_to_its_constant(weighted, regularization):
     target = np.asarray(solver.target, dtype=np.float64)
     w = np.ones(target.shape[0]) if weights is None else weights
     constant = float(np.sum(w[:, None] * target * target))
-    summed = np.zeros((design.pairs.by_front.weight.size, target.shape[1]))
-    np.add.at(summed, design.pairs.of_ray, w[:, None] * target)
-    pair = PairObjective(design.pairs.by_front, summed[design.pairs.by_front.order],
-                         display.rank * display.regularization)
+    pair = PairObjective(design.pairs.by_front, pair_aim(solver, weights), display.rank * display.regularization)
     k = display.rank * scene.lattice.channels
     front = display.front[design.front].reshape(-1, k)
     back = display.back[design.back].reshape(-1, k)
@@ -62,3 +68,59 @@ def test_the_relaxed_solve_falls_monotonically_and_faster_than_eq9():
         trace[relaxation] = np.array(values)
     assert np.all(np.diff(trace[1.8]) <= 1e-9 * trace[1.8][:-1])  # the safeguard keeps it monotone
     assert trace[1.8][6] < trace[1.0][10], (trace[1.8], trace[1.0])
+
+
+def layers(solver):
+    display, design = solver.display, solver.design
+    k = display.rank * display.lattice.channels
+    return display.front[design.front].reshape(-1, k), display.back[design.back].reshape(-1, k)
+
+
+@pytest.mark.parametrize("weighted, regularization", [(False, 0.0), (True, 1e-3)])
+def test_the_kernel_objective_is_the_numpy_one_to_round_off(weighted, regularization):
+    """KernelObjective (numba, a sum per block of front pixels) against PairObjective (numpy), after solves."""
+    scene = open_scene(SPEC)
+    weights = np.random.default_rng(1).uniform(0.5, 2.0, scene.lattice.size) if weighted else None
+    solver = solver_on_every_ray(1.0, weights, regularization)
+    solver.run(3)
+    by_front, aim = solver.design.pairs.by_front, pair_aim(solver, weights)
+    tikhonov = solver.display.rank * solver.display.regularization
+    kernel, reference = KernelObjective(by_front, aim, tikhonov), PairObjective(by_front, aim, tikhonov)
+    front, back = layers(solver)
+    assert kernel(front, back) == pytest.approx(reference(front, back), rel=1e-12)
+
+
+@pytest.mark.parametrize("exponent", [1.8, 2.5])
+def test_the_safeguard_takes_the_numpy_references_decisions_and_layers(exponent):
+    """The objective measured on the next update's pass (kernel) and on its own after every update (numpy):
+    the same updates taken back and the same layers, in runs of 10 updates (the last of each checked on its own
+    pass) and of 1; at w = 2.5 over-relaxation overshoots and most updates are taken back."""
+    for per_run in (10, 1):
+        solvers = {}
+        for safeguard in ("kernel", "numpy"):
+            solvers[safeguard] = solver = solver_on_every_ray(exponent, regularization=1e-3)
+            solver.safeguard = safeguard
+            for _ in range(30 // per_run):
+                solver.run(per_run)
+        kernel, reference = solvers["kernel"], solvers["numpy"]
+        assert kernel.rejected == reference.rejected
+        assert (kernel.rejected > 15) == (exponent == 2.5), kernel.rejected
+        for mine, theirs in zip(layers(kernel), layers(reference), strict=True):
+            np.testing.assert_allclose(mine, theirs, rtol=0, atol=1e-6)
+
+
+def test_an_overshooting_relaxation_still_falls_monotonically():
+    """w = 2.5 overshoots (most updates are taken back): the objective still never rises, update by update,
+    and ends below where plain Eq. 9 ends after as many updates."""
+    values = {}
+    for relaxation in (1.0, 2.5):
+        solver = solver_on_every_ray(relaxation, regularization=1e-3)
+        trace = [solver.objective()]
+        for _ in range(40):
+            solver.run(1)
+            trace.append(solver.objective())
+        values[relaxation] = np.array(trace)
+        if relaxation > 1:
+            assert solver.rejected > 10
+    assert np.all(np.diff(values[2.5]) <= 1e-9 * np.abs(values[2.5][:-1]))
+    assert values[2.5][-1] < values[1.0][-1]
