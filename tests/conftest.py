@@ -58,6 +58,15 @@ def pytest_unconfigure(config: pytest.Config) -> None:
     _warmed(config)
 
 
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Under ``--dist worksteal``, the longest tests first, one share on each worker (``tests/slow_first.py``)."""
+    workers = getattr(config, "workerinput", {}).get("workercount", 0)
+    if workers > 1 and config.getoption("dist", "no") == "worksteal":
+        from slow_first import order
+
+        items[:] = order(items, workers)
+
+
 @pytest.fixture(scope="session")
 def bench(tmp_path_factory) -> Path:
     """The camera-loop folder (prototype, assumed profile, a dual-layer result for the prototype) that

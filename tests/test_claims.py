@@ -131,15 +131,17 @@ def test_2d_slice_stratified_adaptive_within_half_a_db_of_full_on_average_with_a
     assert np.mean([r.psnr_db for r in runs]) >= np.mean(full_slice_psnr) - 0.5
 
 
-def test_4d_scene_stratified_adaptive_beats_uniform_at_the_same_budget():
+@pytest.mark.parametrize("seed", [0, 1])  # one test per seed: two workers share the claim's wall time
+def test_4d_scene_stratified_adaptive_beats_uniform_at_the_same_budget(seed):
     """Dual-layer, 10 % of the rays in batches of 0.5 %: measured +0.065 and +0.082 dB at seeds 0 and 1."""
-    assert_ahead(DENSE, range(2), 0.03, samples_per_iteration=6450, solver_iterations=30, max_iterations=400,
+    assert_ahead(DENSE, [seed], 0.03, samples_per_iteration=6450, solver_iterations=30, max_iterations=400,
                  ray_budget=0.1, evaluate="final")
 
 
-def test_4d_scene_tomographic_stack_stratified_adaptive_beats_uniform_at_the_same_budget():
+@pytest.mark.parametrize("seed", [0, 1])
+def test_4d_scene_tomographic_stack_stratified_adaptive_beats_uniform_at_the_same_budget(seed):
     """4 layers, SART, 6 % of the rays in batches of 0.5 % on the benchmark's 48 × 32 pixels (at 24 × 32 the
     difference is within the spread between seeds): measured +0.145 and +0.229 dB at seeds 0 and 1."""
-    assert_ahead("builtin:planes?views_y=41&views_x=41&height=32&width=48&depth=0.075", range(2), 0.08, layers=4,
+    assert_ahead("builtin:planes?views_y=41&views_x=41&height=32&width=48&depth=0.075", [seed], 0.08, layers=4,
                  samples_per_iteration=12_900, solver_iterations=10, max_iterations=400, ray_budget=0.06,
                  evaluate="final")
