@@ -16,7 +16,7 @@ full-white luminance (the prototype's ``peak_nits``). Two ways to apply H, which
 from __future__ import annotations
 
 import numpy as np
-from scipy import signal, sparse
+from scipy import sparse
 from scipy.spatial import cKDTree
 
 from hwdisplay.errors import InputError
@@ -123,6 +123,8 @@ class Backlight:
         levels = np.asarray(levels, dtype=np.float64)
         if levels.shape != (self.count,):
             raise ValueError(f"expected {self.count} LED levels, got shape {levels.shape}")
+        from scipy import signal  # here: its import (~1 s) is not paid by every process that loads H
+
         return signal.fftconvolve(self._impulses(levels), self.psf, mode="same")
 
     def image(self, levels: np.ndarray) -> np.ndarray:
@@ -133,6 +135,8 @@ class Backlight:
     def adjoint(self, image: np.ndarray) -> np.ndarray:
         """``Hᵀ g`` for a per-pixel image g ``(height, width)``: the correlation of g with h at each LED (for
         the gradient of Eq. 12 in ξ_b)."""
+        from scipy import signal
+
         correlated = signal.fftconvolve(np.asarray(image, dtype=np.float64), self.psf[::-1, ::-1], mode="same")
         return correlated[self.positions[:, 0], self.positions[:, 1]] * self.gains
 
