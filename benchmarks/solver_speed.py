@@ -1,8 +1,9 @@
 """Solver speed: ray-updates per second of each display family's update on the numpy reference path, on
 the fused numba kernels and (dual-layer) on the GL compute shader (``--kernels``), at three lattice sizes,
 side by side in one run; a memory-bandwidth floor measured in the same run; memory per ray; the re-solve
-rate of a panel-sized frame; the time of ``full`` on planes4d (dual-layer and 4-layer stack) and of the
-dual-layer ``adaptive`` to the same PSNR on the default path.
+rate of a panel-sized frame; ``full``'s over-relaxed, safeguarded update against a plain one and against the
+old numpy safeguard (``--safeguard``: only that table); the time of ``full`` on planes4d (dual-layer and
+4-layer stack) and of the dual-layer ``adaptive`` to the same PSNR on the default path.
 
 ``python -m benchmarks.solver_speed [FAMILY …]`` (``--quick``: the two smaller sizes and no frame or synthesis runs). A
 ray-update is one ray's share of one solver iteration: for the dual-layer display one multiplicative update
@@ -41,6 +42,7 @@ from hwdisplay.displays.multilayer import MultilayerDisplay
 from hwdisplay.displays.pixel_sharing import PixelSharingDisplay
 from hwdisplay.gl_show import PanelSolve
 from hwdisplay.scenes import open_scene
+from hwdisplay.solvers.relaxation import FULL_RELAXATION
 from hwdisplay.synthesis import SynthesisOptions, synthesize
 
 #: Light-field sizes (views per axis) of the planes scene at 48 × 32 pixels; 41 × 41 (2.58 M rays) is the
@@ -163,6 +165,45 @@ HEADER = ["display", "lattice", "rays", "numpy M/s", "numba M/s", "gl M/s", "bes
           "gathers", "B/ray numpy", "B/ray numba", "rays/pair"]
 
 
+#: The lattices of the safeguard table: builtin:cornell's as ``benchmarks.rendered`` solves it (9 × 9 views of
+#: 128 × 128, on the planes scene: no rendering) and planes4d.
+SAFEGUARD_CASES = (("cornell-sized, 9x9 views 128x128", "builtin:planes?views_y=9&views_x=9&height=128&width=128"),
+                   ("planes4d, 41x41 views 48x32", DENSE))
+#: The updates of the safeguard table: (label, w, how the safeguard measures the objective).
+SAFEGUARD_UPDATES = (("plain (Eq. 9, w = 1)", 1.0, "kernel"), ("over-relaxed, safeguarded", FULL_RELAXATION, "kernel"),
+                     ("over-relaxed, old numpy safeguard", FULL_RELAXATION, "numpy"))
+
+
+def safeguard_rows(rounds: int = 7) -> list[list[object]]:
+    """``full``'s update on every ray of each :data:`SAFEGUARD_CASES` lattice (rank-3 dual-layer, numba, float32,
+    seed 0): ms per update of the plain update, of the over-relaxed one safeguarded on the update's own pass
+    (:func:`~hwdisplay.solvers.relaxation.safeguarded`) and with the old numpy safeguard (the objective on its
+    own after every update, ``over_relax`` in numpy: :func:`~hwdisplay.solvers.relaxation.checked_each`), with
+    the updates taken back. Each from the same start, compiled first; then ``rounds`` rounds of a run of each
+    in turn (about 0.3 s each; interleaved, so that all see the same load), the best round of each."""
+    rows = []
+    for label, spec in SAFEGUARD_CASES:
+        scene = open_scene(spec)
+        index = np.arange(scene.lattice.size)
+        target = scene.reference(index)
+        solvers = []
+        for _, relaxation, safeguard in SAFEGUARD_UPDATES:
+            solver = DualLayerDisplay.for_scene(scene, rank=3, seed=0).default_solver().set_samples(index, target)
+            solver.relaxation, solver.safeguard = relaxation, safeguard
+            solver.run(1)
+            solvers.append(solver)
+        per_run = int(np.clip(round(0.3 / seconds(solvers[0].step, repeat=1)), 1, 30))
+        times = np.array([[seconds(functools.partial(solver.run, per_run), repeat=1) for solver in solvers]
+                          for _ in range(rounds)]).min(axis=0) / per_run
+        made = 2 + rounds * per_run
+        for (name, relaxation, _), solver, each in zip(SAFEGUARD_UPDATES, solvers, times, strict=True):
+            rows.append([label, name, index.size, 1e3 * each, each / times[0],
+                         f"{solver.rejected} / {made}" if relaxation != 1.0 else "-"])
+            label = ""
+        print(f"  safeguard {spec}: done", file=sys.stderr, flush=True)
+    return rows
+
+
 def gl_device() -> str:
     """What the GL path ran on, for the tables: the renderer, and ``no GPU available`` where it is a software
     rasteriser (llvmpipe: the CPU cores; :func:`~hwdisplay.displays.gl_kernels.device`)."""
@@ -238,21 +279,33 @@ def synthesis_rows(families) -> list[list[object]]:
     return rows
 
 
+def print_safeguard() -> None:
+    """The table of :func:`safeguard_rows`."""
+    print(f"\nfull's update on every ray (rank-3 dual-layer, numba, w = {FULL_RELAXATION} over-relaxed):")
+    print(table(["lattice", "update", "rays", "ms/update", "x plain", "taken back"], safeguard_rows()))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=description(__doc__))
     parser.add_argument("families", nargs="*", default=list(FAMILIES), help=f"any of {', '.join(FAMILIES)}")
     parser.add_argument("--quick", action="store_true", help="the two smaller sizes, no frame or synthesis runs")
+    parser.add_argument("--safeguard", action="store_true", help="only the table of full's safeguarded update")
     args = parser.parse_args()
     unknown = set(args.families) - set(FAMILIES)
     if unknown:
         parser.error(f"unknown display families {sorted(unknown)}; known: {', '.join(FAMILIES)}")
     print(f"machine: {machine()}")
+    if args.safeguard:
+        print_safeguard()
+        return
     rows = speed_rows(args.families, args.quick)
     print()
     header = HEADER
     if "dual-layer" in args.families:
         header = [f"gl M/s ({gl_device()})" if name == "gl M/s" else name for name in HEADER]
     print(table(header, rows))
+    if "dual-layer" in args.families:
+        print_safeguard()
     if args.quick:
         return
     if "dual-layer" in args.families:

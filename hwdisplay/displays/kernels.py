@@ -97,14 +97,13 @@ else:
 @inline
 def _pair_share(front, back, p, q, c, aim, w, channels):
     """One ray pair's (front pixel ``p``, back pixel ``q``) share in channel ``c`` of a still frame's data term
-    of Eq. 5 less its constant ``Σ W a²``, in float64: ``(Σ W) f² − 2 f Σ W a`` (``w``, ``aim``), ``f = 1/M Σ_m
-    F_m G_m`` the pair's estimate (Eq. 8)."""
+    of Eq. 5 less its constant ``Σ W a²``, times ``M²``, in float64: ``(Σ W) s² − 2 M s Σ W a`` (``w``, ``aim``),
+    ``s = Σ_m F_m G_m = M f``, ``f`` the pair's estimate (Eq. 8; the ``M²`` is divided out once per block)."""
     rank = front.shape[1] // channels
-    f = 0.0
+    s = 0.0
     for n in range(rank):
-        f += np.float64(front[p, n * channels + c]) * np.float64(back[q, n * channels + c])
-    f /= rank
-    return (w * f - 2.0 * np.float64(aim)) * f
+        s += np.float64(front[p, n * channels + c]) * np.float64(back[q, n * channels + c])
+    return (w * s - 2.0 * rank * np.float64(aim)) * s
 
 
 @inline
@@ -213,7 +212,7 @@ def dual_layer_step(layer, other, start, theirs, target, weight, mixing, channel
                         numerator[j] += target[r, j] * g
             _multiply(layer, p, numerator, denominator, tikhonov, mu, prior, power)
         if measure:
-            partial[block] = share
+            partial[block] = share / (rank * rank)
 
 
 @jit
@@ -237,14 +236,14 @@ def dual_layer_pair_data(front, back, start, theirs, aim, weight, channels, part
     partial : ndarray of float64 ``(blocks(pixels),)``
         Filled with each block's share.
     """
-    pixels = front.shape[0]
+    pixels, rank = front.shape[0], front.shape[1] // channels
     for block in prange(partial.size):
         total = 0.0
         for p in range(block * _BLOCK, min(pixels, (block + 1) * _BLOCK)):
             for r in range(start[p], start[p + 1]):
                 for c in range(channels):
                     total += _pair_share(front, back, p, theirs[r], c, aim[r, c], weight[r], channels)
-        partial[block] = total
+        partial[block] = total / (rank * rank)
 
 
 @jit
