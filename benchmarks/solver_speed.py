@@ -304,10 +304,10 @@ def main() -> None:
     if "dual-layer" in args.families:
         header = [f"gl M/s ({gl_device()})" if name == "gl M/s" else name for name in HEADER]
     print(table(header, rows))
-    if "dual-layer" in args.families:
-        print_safeguard()
     if args.quick:
         return
+    if "dual-layer" in args.families:
+        print_safeguard()
     if "dual-layer" in args.families:
         print(f"\nre-solving a 5 x 5-view 840 x 525 frame from a warm start (GL on {device()[0]}):")
         print(table(["path", "rays", "frames/s", "ms/frame"], frame_rows()))
