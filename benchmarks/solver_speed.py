@@ -87,6 +87,13 @@ def per_update(solver) -> float:
     return seconds(lambda: solver.run(iterations), repeat=3 if iterations * first < 1.0 else 1) / iterations
 
 
+def wall_and_cpu(call) -> tuple[float, float]:
+    """Wall and CPU seconds (the process's, all threads) of one ``call()``."""
+    wall, cpu = time.perf_counter(), time.process_time()
+    call()
+    return time.perf_counter() - wall, time.process_time() - cpu
+
+
 def floor(values: np.ndarray, of_ray: np.ndarray) -> float:
     """Seconds of one in-order gather of ``values`` rows for every ray (the bandwidth floor)."""
     out = np.empty((of_ray.size, values.shape[1]), dtype=values.dtype)
@@ -180,7 +187,8 @@ def safeguard_rows(rounds: int = 7) -> list[list[object]]:
     (:func:`~hwdisplay.solvers.relaxation.safeguarded`) and with the old numpy safeguard (the objective on its
     own after every update, ``over_relax`` in numpy: :func:`~hwdisplay.solvers.relaxation.checked_each`), with
     the updates taken back. Each from the same start, compiled first; then ``rounds`` rounds of a run of each
-    in turn (about 0.3 s each; interleaved, so that all see the same load), the best round of each."""
+    in turn (about 0.3 s each; interleaved, so that all see the same load), the best round of each, in wall
+    and in CPU time (all threads: steadier on cores other jobs share)."""
     rows = []
     for label, spec in SAFEGUARD_CASES:
         scene = open_scene(spec)
@@ -193,11 +201,11 @@ def safeguard_rows(rounds: int = 7) -> list[list[object]]:
             solver.run(1)
             solvers.append(solver)
         per_run = int(np.clip(round(0.3 / seconds(solvers[0].step, repeat=1)), 1, 30))
-        times = np.array([[seconds(functools.partial(solver.run, per_run), repeat=1) for solver in solvers]
-                          for _ in range(rounds)]).min(axis=0) / per_run
+        wall, cpu = np.array([[wall_and_cpu(functools.partial(solver.run, per_run)) for solver in solvers]
+                              for _ in range(rounds)]).min(axis=0).T / per_run
         made = 2 + rounds * per_run
-        for (name, relaxation, _), solver, each in zip(SAFEGUARD_UPDATES, solvers, times, strict=True):
-            rows.append([label, name, index.size, 1e3 * each, each / times[0],
+        for (name, relaxation, _), solver, each, used in zip(SAFEGUARD_UPDATES, solvers, wall, cpu, strict=True):
+            rows.append([label, name, index.size, 1e3 * each, each / wall[0], 1e3 * used, used / cpu[0],
                          f"{solver.rejected} / {made}" if relaxation != 1.0 else "-"])
             label = ""
         print(f"  safeguard {spec}: done", file=sys.stderr, flush=True)
@@ -282,7 +290,8 @@ def synthesis_rows(families) -> list[list[object]]:
 def print_safeguard() -> None:
     """The table of :func:`safeguard_rows`."""
     print(f"\nfull's update on every ray (rank-3 dual-layer, numba, w = {FULL_RELAXATION} over-relaxed):")
-    print(table(["lattice", "update", "rays", "ms/update", "x plain", "taken back"], safeguard_rows()))
+    print(table(["lattice", "update", "rays", "ms/update", "x plain", "CPU ms/update", "x plain CPU", "taken back"],
+                safeguard_rows()))
 
 
 def main() -> None:
