@@ -11,7 +11,9 @@ import numpy as np
 import pytest
 from hwdisplay.drivers.calibration import PanelCalibration
 from hwdisplay.drivers.sequence import read_result_layers
+from undrawn import not_drawn
 
+from hwdisplay import plots
 from hwdisplay.cli import main
 from hwdisplay.errors import DeviceError
 from hwdisplay.io.images import read_png_levels
@@ -130,7 +132,7 @@ def test_dryrun_reports_and_checks_the_prototype_before_work(tmp_path, capsys):
     assert code == 2 and "10x10" in err and not (tmp_path / "dry2").exists()
 
 
-def test_demo_ends_with_a_virtual_playback(tmp_path, capsys):
+def test_demo_ends_with_a_virtual_playback(tmp_path, capsys, monkeypatch):
     assert main(["demo", "--scene", SCENE, "--out", str(tmp_path / "demo"), "--quiet"]) == 0
     out = capsys.readouterr().out
     assert "virtual panel (" in out and "virtual observer on the 8-bit panels" in out
@@ -146,7 +148,9 @@ def test_demo_ends_with_a_virtual_playback(tmp_path, capsys):
     options = json.loads((tmp_path / "demo" / "adaptive-stratified" / "result.json").read_text())["options"]
     assert options["sampler"] == "stratified"
     assert (tmp_path / "demo" / "convergence.png").is_file()  # the three runs and the uniform PSNR line
-    assert main(["demo", "--scene", SCENE, "--out", str(tmp_path / "demo"), "--quiet"]) == 0  # replaces its own
+    # the second run replaces its own: the same files, its figures not drawn (their drawing is most of a demo's CPU)
+    monkeypatch.setattr(plots, "_save", not_drawn)
+    assert main(["demo", "--scene", SCENE, "--out", str(tmp_path / "demo"), "--quiet"]) == 0
     assert sorted(p.name for p in tmp_path.iterdir()) == ["demo"]
 
 

@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 import OpenEXR
 import pytest
+from undrawn import not_drawn
 
 from benchmarks.placement import write_cards, write_hci
 from hwdisplay import plots
@@ -109,8 +110,7 @@ def record(result: str | Path) -> dict:
 def no_figures():
     """The figures are written as a 1-pixel PNG (their drawing is most of a small run's time)."""
     with pytest.MonkeyPatch.context() as patch:
-        patch.setattr(plots, "_save", lambda fig, path: (
-            write_png(path, np.zeros((1, 1, 3)), bits=8) if path is not None else None, fig)[1])
+        patch.setattr(plots, "_save", not_drawn)
         yield
 
 
