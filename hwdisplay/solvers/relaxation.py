@@ -11,10 +11,11 @@ The objective after an update is the one before the next: the next update's firs
 every pair's estimate anyway, measures it on its way (:func:`~hwdisplay.displays.kernels.dual_layer_step`,
 :class:`KernelObjective`), and the check of each update waits for it. An update found to have raised it is
 taken back with the step after it; the last update of a call is checked on its own pass
-(:func:`~hwdisplay.displays.kernels.dual_layer_pair_data`). The layers before an update are kept in one of two
-buffers that swap, and are what over-relaxation starts from. :func:`checked_each` is the plain form (the
-objective measured on its own after every update, :class:`PairObjective` in numpy): the reference the tests
-and ``benchmarks.solver_speed`` hold the safeguard to, the same decisions to round-off.
+(:func:`~hwdisplay.displays.kernels.dual_layer_pair_data`). The layers before an update, what it is taken back
+to, are kept in one of two buffers that swap; the kernel takes the factor's power itself (the bits of
+:func:`over_relax`). :func:`checked_each` is the plain form (the objective measured on its own after every
+update, :class:`PairObjective` and :func:`over_relax` in numpy): the reference the tests and
+``benchmarks.solver_speed`` hold the safeguard to, the same decisions to round-off.
 """
 
 from __future__ import annotations
