@@ -11,9 +11,9 @@ from hwdisplay.solvers.relaxation import KernelObjective, PairObjective, over_re
 SPEC = "builtin:slice2d?views=48&width=64"
 
 
-def solver_on_every_ray(relaxation, weights=None, regularization=0.0):
-    scene = open_scene(SPEC)
-    display = DualLayerDisplay.for_scene(scene, None, rank=3, seed=0, regularization=regularization)
+def solver_on_every_ray(relaxation, weights=None, regularization=0.0, spec=SPEC, rank=3, dtype=np.float32):
+    scene = open_scene(spec)
+    display = DualLayerDisplay.for_scene(scene, None, rank=rank, seed=0, regularization=regularization, dtype=dtype)
     index = np.arange(scene.lattice.size)
     solver = display.default_solver().set_samples(index, scene.reference(index), weights)
     solver.relaxation = relaxation
@@ -107,6 +107,26 @@ def test_the_safeguard_takes_the_numpy_references_decisions_and_layers(exponent)
         assert (kernel.rejected > 15) == (exponent == 2.5), kernel.rejected
         for mine, theirs in zip(layers(kernel), layers(reference), strict=True):
             np.testing.assert_allclose(mine, theirs, rtol=0, atol=1e-6)
+
+
+def test_the_safeguard_takes_the_numpy_references_decisions_at_rank_1_grey_float64_and_in_short_runs():
+    """Rank 1, one channel, float64 layers: the kernel safeguard's layers and updates taken back are the numpy
+    reference's after runs of 0, 1, 2 and 5 updates (a run's first update checked by its second, its last on its
+    own pass, a run of 1 by that pass alone)."""
+    for per_run in (0, 1, 2, 5):
+        solvers = {}
+        for safeguard in ("kernel", "numpy"):
+            solvers[safeguard] = solver = solver_on_every_ray(2.5, regularization=1e-3, rank=1, dtype=np.float64,
+                                                              spec=SPEC + "&channels=1")
+            solver.safeguard = safeguard
+            for _ in range(2):
+                solver.run(per_run)
+        kernel, reference = solvers["kernel"], solvers["numpy"]
+        assert kernel.display.lattice.channels == 1 and kernel.display.front.dtype == np.float64
+        assert kernel.rejected == reference.rejected
+        assert (kernel.rejected > 0) == (per_run > 0), kernel.rejected
+        for mine, theirs in zip(layers(kernel), layers(reference), strict=True):
+            np.testing.assert_allclose(mine, theirs, rtol=0, atol=1e-12)
 
 
 def test_an_overshooting_relaxation_still_falls_monotonically():

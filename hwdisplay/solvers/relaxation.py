@@ -78,10 +78,10 @@ def tikhonov_term(tikhonov: float, front: np.ndarray, back: np.ndarray) -> float
 
 
 class KernelObjective:
-    """:class:`PairObjective` on the numba kernels, the same value to round-off: the data term summed per block
-    of front pixels into :attr:`partial` by :func:`~hwdisplay.displays.kernels.dual_layer_pair_data` (called)
-    or by the front layer's :func:`~hwdisplay.displays.kernels.dual_layer_step` on its way (given
-    :attr:`partial`), then :meth:`total`.
+    """:class:`PairObjective` (Eq. 5 on the ray pairs, less its constant) on the numba kernels, the same value to
+    round-off: the data term summed per block of front pixels into :attr:`partial` by
+    :func:`~hwdisplay.displays.kernels.dual_layer_pair_data` (called) or by the front layer's
+    :func:`~hwdisplay.displays.kernels.dual_layer_step` on its way (given :attr:`partial`), then :meth:`total`.
 
     Parameters
     ----------
@@ -116,11 +116,13 @@ Update = Callable[[float, tuple[np.ndarray, np.ndarray], bool], float | None]
 
 def safeguarded(update: Update, objective: Callable[[np.ndarray, np.ndarray], float], front: np.ndarray,
                 back: np.ndarray, iterations: int, exponent: float) -> int:
-    """``iterations`` updates of ``front`` and ``back`` (in place), over-relaxed by ``exponent``; one that raised
-    the objective is taken back and redone with ``w = 1``. Returns how many were taken back.
+    """``iterations`` updates of Eq. 9 of ``front`` and ``back`` (in place), over-relaxed by ``exponent``; one
+    that raised the objective (Eq. 5, ``objective``) is taken back and redone with ``w = 1``. Returns how many
+    were taken back.
 
     Each update's check waits for the next update, which measures the objective of the layers before it (the
-    ones to check); ``objective(front, back)`` checks the last. The decisions are :func:`checked_each`'s.
+    ones to check); ``objective(front, back)`` checks the last. The decisions are :func:`checked_each`'s, but
+    for ties: an update that leaves the objective unchanged to round-off may be kept here and taken back there.
     """
     saved = np.empty_like(front), np.empty_like(back)  # the layers before this update
     last = np.empty_like(front), np.empty_like(back)  # the layers before the last, unchecked, one
