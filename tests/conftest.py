@@ -67,6 +67,28 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
         items[:] = order(items, workers)
 
 
+@pytest.fixture(scope="session", autouse=True)
+def undrawn_figures():
+    """Figures written undrawn for the whole session (``tests/undrawn.py``); yields the drawing ``_save``."""
+    from undrawn import not_drawn
+
+    from hwdisplay import plots
+
+    with pytest.MonkeyPatch.context() as patch:
+        drawn = plots._save
+        patch.setattr(plots, "_save", not_drawn)
+        yield drawn
+
+
+@pytest.fixture(autouse=True)
+def _drawn_where_marked(request, undrawn_figures) -> None:
+    """A test marked ``drawn`` draws its figures."""
+    if request.node.get_closest_marker("drawn") is not None:
+        from hwdisplay import plots
+
+        request.getfixturevalue("monkeypatch").setattr(plots, "_save", undrawn_figures)
+
+
 @pytest.fixture(scope="session")
 def bench(tmp_path_factory) -> Path:
     """The camera-loop folder (prototype, assumed profile, a dual-layer result for the prototype) that

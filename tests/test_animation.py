@@ -96,6 +96,7 @@ def test_one_frame_and_a_cut_are_finite_and_bounded(tmp_path):
         assert all(np.all(np.isfinite(v) & (v >= 0) & (v <= 1)) for v in record.display.layers().values())
 
 
+@pytest.mark.drawn  # its figures drawn (tests/undrawn.py)
 def test_animate_writes_frames_and_plays_them_without_gaps(tmp_path, capsys):
     out, record = tmp_path / "anim", tmp_path / "rec"
     assert main(["animate", "--scene", "builtin:moving?frames=3&views_y=5&views_x=5&height=16&width=24",

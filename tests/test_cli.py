@@ -26,6 +26,7 @@ def synth(tmp_path, *extra, scene=SCENE):
     return code, out
 
 
+@pytest.mark.drawn  # its figures drawn (tests/undrawn.py)
 def test_synth_writes_a_complete_result(tmp_path):
     code, out = synth(tmp_path, "--evaluate", "--rank", "2")
     assert code == 0
@@ -60,6 +61,7 @@ def test_rerun_replaces_a_result_atomically(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["result"]
 
 
+@pytest.mark.drawn  # its figures drawn (tests/undrawn.py)
 def test_2d_slice_writes_epipolar_images(tmp_path):
     """A 2D slice's views are epipolar images, views × pixels: the target's is the scaled scene (rows shift
     from view to view), and the perceived one against it gives the recorded PSNR (to 8-bit rounding)."""
@@ -200,6 +202,7 @@ def test_out_in_an_unwritable_place_fails_before_any_work(tmp_path, capsys):
     assert "cannot write in /proc" in err and len(err.strip().splitlines()) == 1
 
 
+@pytest.mark.drawn  # its figures drawn (tests/undrawn.py)
 def test_an_exact_fit_reports_infinite_psnr(tmp_path, capsys):
     path = tmp_path / "black.exr"
     write_exr(path, np.zeros((3 * 4, 3 * 5, 3), dtype=np.float32), {"views_y": 3, "views_x": 3})

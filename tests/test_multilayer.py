@@ -70,6 +70,7 @@ def test_sart_decreases_the_sampled_objective_on_few_samples():
     assert psnr(display.forward(index), target) > 25
 
 
+@pytest.mark.drawn  # its figures drawn (tests/undrawn.py)
 def test_synth_multilayer_writes_layers_transparencies_and_plays(tmp_path):
     out = tmp_path / "ml"
     assert main(["synth", "--display", "multilayer", "--layers", "3", "--scene", SCENE, "--out", str(out), "--quiet",

@@ -243,6 +243,7 @@ def test_flat_images_are_shown_exactly_and_stay_in_bounds(tmp_path, value):
             assert np.all((layer >= 0) & (layer <= 1))
 
 
+@pytest.mark.drawn  # its figures drawn (tests/undrawn.py)
 @pytest.mark.parametrize("jumble", ["tile", "mirror"])
 def test_synth_writes_both_time_steps_plays_them_in_sequence_and_the_observer_agrees(tmp_path, jumble):
     out, record = tmp_path / "ps", tmp_path / "rec"

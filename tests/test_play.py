@@ -48,6 +48,7 @@ def test_play_virtual_records_exactly_the_sent_subframes(result, tmp_path, capsy
     assert "9 flips at 60 Hz, 0 dropped" in capsys.readouterr().out
 
 
+@pytest.mark.drawn  # its figures drawn (tests/undrawn.py)
 def test_play_virtual_observe_reports_perceived_psnr(result, capsys):
     assert main(["play", str(result), "--virtual", "--frames", "1", "--observe", "--clock", "simulated"]) == 0
     observed = json.loads((result / "observer.json").read_text())
@@ -132,6 +133,7 @@ def test_dryrun_reports_and_checks_the_prototype_before_work(tmp_path, capsys):
     assert code == 2 and "10x10" in err and not (tmp_path / "dry2").exists()
 
 
+@pytest.mark.drawn  # its figures drawn (tests/undrawn.py)
 def test_demo_ends_with_a_virtual_playback(tmp_path, capsys, monkeypatch):
     assert main(["demo", "--scene", SCENE, "--out", str(tmp_path / "demo"), "--quiet"]) == 0
     out = capsys.readouterr().out

@@ -10,6 +10,8 @@ from matplotlib.colors import LogNorm
 
 from hwdisplay.plots import DENSITY_LABEL, convergence_plot, density_plot, perceived_timeline_plot, view_psnr_plot
 
+pytestmark = pytest.mark.drawn  # every figure drawn (the suite writes them undrawn: tests/undrawn.py)
+
 PNG = b"\x89PNG\r\n\x1a\n"
 
 
