@@ -1,11 +1,12 @@
 """What a display models, chosen from the target before the synthesis: where its layers go, and its rank
 (dual-layer) or number of layers (multilayer).
 
-Both choices are made on early sample sets that grow, as Algorithm 2's does (:class:`EarlySamples`): rays
-rendered once (counted, and handed to the synthesis as its first samples through the display's
-``initial_samples``, :func:`seed_samples`, so none is wasted) and a held-out set of :data:`HOLDOUT_RAYS`
-on which each candidate's PSNR is estimated (on the held-out rays whose layer pixels :data:`MIN_TOUCHES`
-training rays reach: a pixel no early ray has reached is still at its start, whatever the candidate).
+Both choices are made on early sample sets that grow, as Algorithm 2's does
+(:class:`~hwdisplay.early_samples.EarlySamples`): rays rendered once (counted, and handed to the synthesis as its
+first samples through the display's ``initial_samples``, :func:`seed_samples`, so none is wasted) and a held-out
+set of :data:`~hwdisplay.early_samples.HOLDOUT_RAYS` on which each candidate's PSNR is estimated (on the held-out
+rays whose layer pixels :data:`~hwdisplay.early_samples.MIN_TOUCHES` training rays reach: a pixel no early ray has
+reached is still at its start, whatever the candidate).
 Round ``r`` solves the candidates still in the running on the first ``n_0 · 2^r`` rays with
 ``--solver-iterations`` updates, warm from the round before.
 
@@ -14,7 +15,9 @@ Round ``r`` solves the candidates still in the running on the first ``n_0 · 2^r
   a ray budget fewer: the budget rule below): the candidates are layer pairs around the content's disparity
   range ``[far, near]`` of span ``s`` (at least :data:`MIN_SPAN`): centres ``mid + s·{-¼, 0, ¼}`` times half
   gaps ``s·{½, ¼, ⅛}`` (nine placements; the content's extremes are one of them, and often not the best).
-  Successive halving: each round keeps the best third by the held-out estimate, until one is left. Multilayer
+  Successive halving: each round keeps the best third by the held-out estimate, until a third would be one; of
+  the last round's, the widest pair whose estimate is within the standard error of its difference from the
+  leader's (:func:`widest_tie`: a wide pair gains more from the run's later rays than a narrow one). Multilayer
   stacks spread their layers evenly between a candidate's front and back depth.
 * **Rank or layer count** (:func:`choose_count`), on dense tiles (:func:`tiles`: every view through a few
   pixel tiles covering :data:`TILE_SHARE` of the image, ``n_0`` :data:`TILE_DENSITY` of their rays), where
@@ -33,16 +36,14 @@ The winner is returned solved on its early set (a warm start for the synthesis).
 from __future__ import annotations
 
 import time
-import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from hwdisplay.displays.base import DisplayModel
-from hwdisplay.metrics import psnr_from_mse, psnr_standard_error
-from hwdisplay.rays import RayLattice, RayStore
-from hwdisplay.sampling import UniformSampler
+from hwdisplay.early_samples import EarlySamples, holdout_size
+from hwdisplay.rays import RayLattice
 from hwdisplay.scenes.base import Scene
 from hwdisplay.scenes.depth import DepthRange
 from hwdisplay.solvers.relaxation import FULL_RELAXATION
@@ -59,8 +60,6 @@ AUTO_LAYERS = (2, 3, 4, 5, 6)
 #: The first round's training rays as a share of the lattice, and their least number.
 EARLY_SHARE = 0.02
 MIN_EARLY_RAYS = 2000
-#: Rays held out of the early set to estimate each candidate's PSNR on.
-HOLDOUT_RAYS = 2048
 #: With a ray budget, the placement's early rays (training and held out; they count as the run's) take at most
 #: this share of it, so the residual-driven sampler has the rest to place: uncapped, the 4.15 % of the lattice
 #: they take (two rounds of 2 % and the held-out rays) were more than a 5 % budget on the rendered Cornell box of
@@ -73,16 +72,12 @@ HOLDOUT_RAYS = 2048
 EARLY_BUDGET_SHARE = 0.5
 #: With a budget and a count to choose, the placement takes at most this share of the early room, the count the rest.
 PLACEMENT_ROOM_SHARE = 0.5
-#: The least number of held-out rays on touched layer pixels for the estimate to use only those.
-MIN_COVERED = 256
 #: The count is chosen on dense tiles (:func:`tiles`) covering this share of the image, their rays drawn
 #: :data:`TILE_DENSITY` of them in round 0, twice as many in each round after.
 TILE_SHARE = 0.25
 TILE_DENSITY = 0.1
 TILES = 2
 MIN_TILE = 8
-#: A held-out ray counts in an estimate where each of its layer pixels is crossed by this many training rays.
-MIN_TOUCHES = 2
 #: Rounds of :func:`choose_count` at most.
 COUNT_ROUNDS = 3
 #: The least span of the placement candidates, px per view step (flat content still gets distinct layers).
@@ -123,100 +118,6 @@ class Choice:
         """JSON-ready: the value, the rule, the candidates' estimates, the rays per round and the time."""
         return {self.what: self.value, "rule": rule, "candidates": self.candidates, "rays_per_round": self.rounds,
                 "seconds": self.seconds}
-
-
-def holdout_size(size: int) -> int:
-    """Rays held out of an early set drawn from ``size`` rays: :data:`HOLDOUT_RAYS`, at most a sixteenth (the
-    default of :class:`EarlySamples`)."""
-    return min(HOLDOUT_RAYS, size // 16)
-
-
-class EarlySamples:
-    """The early sample set: rays drawn in a seeded random order (uniform over the lattice, or out of a
-    ``pool`` such as :func:`tiles`) and rendered as the rounds need them, and a held-out set drawn first.
-
-    Parameters
-    ----------
-    scene
-        The target (rays rendered through ``scene.render``: counted and cached).
-    first
-        Training rays of round 0.
-    seed
-        Seed of the draws.
-    pool
-        The rays to draw from (``None``: every ray of the lattice).
-    holdout
-        Rays held out (``None``: :func:`holdout_size`).
-    limit
-        Training rays at most, however many a round asks for (``None``: no limit).
-    """
-
-    def __init__(self, scene: Scene, first: int, seed: int, pool: np.ndarray | None = None,
-                 holdout: int | None = None, limit: int | None = None) -> None:
-        self.scene, self.first, self.limit = scene, first, limit
-        self._uniform = UniformSampler(scene.lattice, 1, scene.cache.contains, seed=seed + 2)
-        self._order = None if pool is None else pool[np.random.default_rng(seed + 2).permutation(pool.size)]
-        self._drawn = 0
-        self.size = scene.lattice.size if pool is None else pool.size
-        self.holdout = self._draw(holdout_size(self.size) if holdout is None else holdout)
-        self.holdout_values = scene.render(self.holdout)
-        self.train = RayStore(scene.lattice.channels)
-        #: The largest round drawn so far (-1: none).
-        self.last = -1
-        with warnings.catch_warnings():  # what the peak tells is the synthesis's to say, once
-            warnings.simplefilter("ignore")
-            peak = scene.peak()
-        if peak is None:  # as synthesize scales the target
-            peak = float(np.quantile(self.holdout_values, 0.999)) if self.holdout_values.size else 1.0
-        self.peak = peak
-
-    def _draw(self, count: int) -> np.ndarray:
-        """The next ``count`` rays, sorted."""
-        if self._order is None:
-            return self._uniform.draw(count)
-        self._drawn += count
-        return np.sort(self._order[self._drawn - count:self._drawn])
-
-    def round(self, r: int) -> tuple[np.ndarray, np.ndarray]:
-        """The training rays of round ``r`` (``first · 2^r``, ``limit`` at most, drawn as needed), their radiance."""
-        self.last = max(self.last, r)
-        want = min(self.first * 2 ** r, self.size - self.holdout.size, self.size if self.limit is None else self.limit)
-        if want > self.train.keys.size:
-            new = self._draw(want - self.train.keys.size)
-            self.train.add(new, self.scene.render(new))
-            self.train.flush()
-        return self.train.keys, self.train.values
-
-    @property
-    def rays(self) -> np.ndarray:
-        """Every ray rendered for the choices (training and held out), sorted."""
-        return np.union1d(self.train.keys, self.holdout)
-
-    def estimate(self, display: DisplayModel) -> tuple[float, float]:
-        """The held-out PSNR of ``display`` and its standard error, dB, on the held-out rays whose layer
-        pixels the training rays all touch (where the display has stacked layers): a pixel no early ray has
-        reached is still at its start, whatever the placement, and would swamp the comparison."""
-        held, values = self.holdout, self.holdout_values
-        stack = getattr(display, "stack", None)
-        if stack is not None and self.train.keys.size:
-            covered = np.ones(held.size, dtype=bool)
-            for touched, crossed in zip(stack.crossings(self.train.keys), stack.crossings(held), strict=True):
-                covered &= np.bincount(touched, minlength=stack.pixels)[crossed] >= MIN_TOUCHES
-            if covered.sum() >= MIN_COVERED:
-                held, values = held[covered], values[covered]
-        target = values * display.target_scale(self.peak)
-        error = display.squared_error(display.forward(held), target)
-        return psnr_from_mse(float(np.mean(error)), display.psnr_peak), psnr_standard_error(error)
-
-    def solve(self, display: DisplayModel, r: int, iterations: int, relaxation: float = 1.0) -> float:
-        """Solve ``display`` on round ``r``'s rays (Eq. 5, Algorithm 2 line 8), its updates over-relaxed by
-        ``relaxation`` where its solver has one (:mod:`hwdisplay.solvers.relaxation`); its held-out estimate."""
-        keys, values = self.round(r)
-        solver = display.default_solver().set_samples(keys, values * display.target_scale(self.peak))
-        if hasattr(solver, "relaxation"):
-            solver.relaxation = relaxation
-        solver.run(iterations)
-        return self.estimate(display)[0]
 
 
 def tiles(lattice: RayLattice, share: float = TILE_SHARE) -> np.ndarray:
@@ -296,7 +197,8 @@ def placements(depth_range: DepthRange) -> list[tuple[float, float]]:
 
 def choose_placement(early: EarlySamples, make: Callable[[tuple[float, float]], DisplayModel],
                      depth_range: DepthRange, iterations: int) -> Choice:
-    """Successive halving over :func:`placements`: the best third of each round goes on to twice the rays.
+    """Successive halving over :func:`placements`: the best third of each round goes on to twice the rays; of
+    the last round's, the widest within the noise of the leader (:func:`widest_tie`).
 
     Parameters
     ----------
@@ -312,20 +214,40 @@ def choose_placement(early: EarlySamples, make: Callable[[tuple[float, float]], 
     start = time.perf_counter()
     alive = [(depths, make(depths)) for depths in placements(depth_range)]
     estimates: dict[tuple[float, float], list[float]] = {depths: [] for depths, _ in alive}
+    errors: dict[tuple[float, float], list[float]] = {depths: [] for depths, _ in alive}
     rounds = []
     r = 0
     while True:
         for depths, display in alive:
-            estimates[depths].append(early.solve(display, r, iterations))
+            estimate, error = early.solve(display, r, iterations)
+            estimates[depths].append(estimate)
+            errors[depths].append(error)
         rounds.append(int(early.train.keys.size))
         alive.sort(key=lambda item: -estimates[item[0]][-1])
-        alive = alive[:max(1, len(alive) // 3)]
-        if len(alive) == 1:
+        if len(alive) // 3 <= 1:
             break
+        alive = alive[:len(alive) // 3]
         r += 1
-    best, display = alive[0]
-    candidates = [{"layer_depths": list(d), "estimates_db": e} for d, e in estimates.items()]
+    best, display = alive[widest_tie([(d, estimates[d][-1], errors[d][-1]) for d, _ in alive])]
+    candidates = [{"layer_depths": list(d), "estimates_db": e, "standard_errors_db": errors[d]}
+                  for d, e in estimates.items()]
     return Choice("layer_depths", list(best), candidates, rounds, time.perf_counter() - start, display)
+
+
+def widest_tie(last: Sequence[tuple[tuple[float, float], float, float]]) -> int:
+    """The index of the placement :func:`choose_placement` takes from its last round's ``(depths, estimate,
+    standard error)``, the leader first: the widest ``front - back`` of those whose estimate is within the standard
+    error of its difference from the leader's (``√(se² + se_leader²)``), the higher estimate among equal gaps.
+
+    On few rays a narrow pair fits the samples as well as a wide one or better, and the wide pair gains more as the
+    run's rays come (more of the content's depth within the layers' reach): the ±0.8 px HCI folder of
+    ``benchmarks.placement``, (0, -0.8) against (0.8, -0.8) on uniform rays, 18.06 ± 0.31 against 17.72 ± 0.32 dB
+    at 4 % of the lattice, 19.81 against 19.94 at 8 %, 22.70 against 23.07 at 32 % (23.50 and 24.12 dB at the
+    budget of 25 %)."""
+    lead, lead_error = last[0][1], last[0][2]
+    tied = [i for i, (_, estimate, error) in enumerate(last)
+            if not lead - estimate >= np.sqrt(np.nan_to_num(error) ** 2 + np.nan_to_num(lead_error) ** 2)]
+    return max(tied, key=lambda i: (round(last[i][0][0] - last[i][0][-1], 9), last[i][1]))
 
 
 def choose_count(early: EarlySamples, make: Callable[[int], DisplayModel], counts: Sequence[int], what: str,
@@ -353,7 +275,7 @@ def choose_count(early: EarlySamples, make: Callable[[int], DisplayModel], count
     first = max(early.last, 0)  # on from the largest set drawn so far (a placement chosen before)
     for r in range(first, first + COUNT_ROUNDS):
         for count, display in alive.items():
-            estimates[count].append(early.solve(display, r, iterations, COUNT_RELAXATION))
+            estimates[count].append(early.solve(display, r, iterations, COUNT_RELAXATION)[0])
         rounds.append(int(early.train.keys.size))
         order = list(counts)
         chosen = next((m for m, bigger in zip(order, order[1:], strict=False)
@@ -397,7 +319,8 @@ class Chosen:
 #: The placement rule, as recorded.
 PLACEMENT_RULE = (f"successive halving over {len(CENTRES) * len(HALF_GAPS)} placements around the depth range "
                   "(centres mid + span*(-1/4, 0, 1/4), half gaps span*(1/2, 1/4, 1/8)), the best third kept per "
-                  "round on twice the early rays, by the held-out PSNR estimate")
+                  "round on twice the early rays, by the held-out PSNR estimate; of the last round's, the widest "
+                  "within the standard error of its difference from the leader")
 #: The count rule, as recorded.
 COUNT_RULE = (f"the smallest candidate whose held-out PSNR estimate is within {MARGIN_DB:g} dB of the next larger "
               "one, on the early rays as they grow (until the choice holds twice)")

@@ -36,6 +36,15 @@ def chosen_count(candidates: list[dict], what: str) -> int:
                 counts[-1])
 
 
+def widest_within_noise(last: list[dict]) -> dict:
+    """The documented rule on the last round's estimates: of the candidates whose estimate is within the standard
+    error of its difference from the leader's, the widest pair (the higher estimate among equal gaps)."""
+    lead = max(last, key=lambda c: c["estimates_db"][-1])
+    tied = [c for c in last if lead["estimates_db"][-1] - c["estimates_db"][-1]
+            < np.hypot(lead["standard_errors_db"][-1], c["standard_errors_db"][-1])]
+    return max(tied, key=lambda c: (c["layer_depths"][0] - c["layer_depths"][1], c["estimates_db"][-1]))
+
+
 def test_the_placement_is_chosen_by_successive_halving_and_beats_a_poor_one(tmp_path, capsys):
     record, out = synth(tmp_path, capsys)
     placement = record["layer_placement"]
@@ -48,12 +57,26 @@ def test_the_placement_is_chosen_by_successive_halving_and_beats_a_poor_one(tmp_
     survivors = [c for c in candidates if len(c["estimates_db"]) == 2]
     first = sorted(candidates, key=lambda c: -c["estimates_db"][0])[:3]
     assert survivors == [c for c in candidates if c in first]  # the best third went on
-    best = max(survivors, key=lambda c: c["estimates_db"][1])
-    assert record["display_config"]["layer_depths"] == best["layer_depths"]
+    assert record["display_config"]["layer_depths"] == widest_within_noise(survivors)["layer_depths"]
     assert out[0].startswith("hwdisplay synth: content depth range 0.8,-0.8 px/view (scene); layers ")
     poor, _ = synth(tmp_path, capsys, "--layer-depths=0.4,-0.4")  # the middle half of the range: 5 dB worse
     assert poor["layer_depths_source"] == "option" and poor["rays_rendered"] == record["rays_rendered"]
     assert record["psnr_db"] > poor["psnr_db"] + 3
+
+
+def test_a_tie_on_the_early_rays_goes_to_the_wider_pair_which_wins_at_the_budget(tmp_path, capsys):
+    """builtin:planes at ±0.8 px per view step, 9 × 9 views of 48 × 64 px (``benchmarks.placement``'s folder, here
+    from the scene): on the early rays the narrow (0, -0.8) leads the extremes (0.8, -0.8) within the noise; the run
+    takes the wider pair, and at a quarter of the rays it beats the early leader given as ``--layer-depths``
+    (measured: 24.09 against 23.50 dB)."""
+    scene = "builtin:planes?views_y=9&views_x=9&height=48&width=64&depth=0.8"
+    record, _ = synth(tmp_path, capsys, scene=scene)
+    last = [c for c in record["layer_placement"]["candidates"] if len(c["estimates_db"]) == 2]
+    leader = max(last, key=lambda c: c["estimates_db"][-1])["layer_depths"]
+    chosen = record["display_config"]["layer_depths"]
+    assert chosen == widest_within_noise(last)["layer_depths"] == [0.8, -0.8] and leader == [0.0, -0.8]
+    given, _ = synth(tmp_path, capsys, f"--layer-depths={leader[0]},{leader[1]}", scene=scene)
+    assert record["psnr_db"] > given["psnr_db"] + 0.3
 
 
 def test_rank_auto_takes_the_smallest_rank_within_the_margin(tmp_path, capsys):
