@@ -2,8 +2,8 @@
 the fused numba kernels and (dual-layer) on the GL compute shader (``--kernels``), at three lattice sizes,
 side by side in one run; a memory-bandwidth floor measured in the same run; memory per ray; the re-solve
 rate of a panel-sized frame; ``full``'s over-relaxed, safeguarded update against a plain one and against the
-old numpy safeguard (``--safeguard``: only that table); the time of ``full`` on planes4d (dual-layer and
-4-layer stack) and of the dual-layer ``adaptive`` to the same PSNR on the default path.
+tests' numpy check after every update (``--safeguard``: only that table); the time of ``full`` on planes4d
+(dual-layer and 4-layer stack) and of the dual-layer ``adaptive`` to the same PSNR on the default path.
 
 ``python -m benchmarks.solver_speed [FAMILY …]`` (``--quick``: the two smaller sizes and no frame or synthesis runs). A
 ray-update is one ray's share of one solver iteration: for the dual-layer display one multiplicative update
@@ -42,8 +42,9 @@ from hwdisplay.displays.multilayer import MultilayerDisplay
 from hwdisplay.displays.pixel_sharing import PixelSharingDisplay
 from hwdisplay.gl_show import PanelSolve
 from hwdisplay.scenes import open_scene
-from hwdisplay.solvers.relaxation import FULL_RELAXATION
+from hwdisplay.solvers.relaxation import FULL_RELAXATION, safeguarded
 from hwdisplay.synthesis import SynthesisOptions, synthesize
+from tests.reference_safeguard import checked_each
 
 #: Light-field sizes (views per axis) of the planes scene at 48 × 32 pixels; 41 × 41 (2.58 M rays) is the
 #: paper's angular density (planes4d) and the largest that fits the solve of every path here in minutes.
@@ -176,17 +177,18 @@ HEADER = ["display", "lattice", "rays", "numpy M/s", "numba M/s", "gl M/s", "bes
 #: 128 × 128, on the planes scene: no rendering) and planes4d.
 SAFEGUARD_CASES = (("cornell-sized, 9x9 views 128x128", "builtin:planes?views_y=9&views_x=9&height=128&width=128"),
                    ("planes4d, 41x41 views 48x32", DENSE))
-#: The updates of the safeguard table: (label, w, how the safeguard measures the objective).
-SAFEGUARD_UPDATES = (("plain (Eq. 9, w = 1)", 1.0, "kernel"), ("over-relaxed, safeguarded", FULL_RELAXATION, "kernel"),
-                     ("over-relaxed, old numpy safeguard", FULL_RELAXATION, "numpy"))
+#: The updates of the safeguard table: (label, w, the check of the over-relaxed updates).
+SAFEGUARD_UPDATES = (("plain (Eq. 9, w = 1)", 1.0, safeguarded),
+                     ("over-relaxed, safeguarded", FULL_RELAXATION, safeguarded),
+                     ("over-relaxed, numpy check after each", FULL_RELAXATION, checked_each))
 
 
 def safeguard_rows(rounds: int = 7) -> list[list[object]]:
     """``full``'s update on every ray of each :data:`SAFEGUARD_CASES` lattice (rank-3 dual-layer, numba, float32,
     seed 0): ms per update of the plain update, of the over-relaxed one safeguarded on the update's own pass
-    (:func:`~hwdisplay.solvers.relaxation.safeguarded`) and with the old numpy safeguard (the objective on its
-    own after every update, ``over_relax`` in numpy: :func:`~hwdisplay.solvers.relaxation.checked_each`), with
-    the updates taken back. Each from the same start, compiled first; then ``rounds`` rounds of a run of each
+    (:func:`~hwdisplay.solvers.relaxation.safeguarded`) and checked by the tests' numpy reference (the objective
+    in numpy on its own after every update, the power in the kernel: ``tests.reference_safeguard.checked_each``),
+    with the updates taken back. Each from the same start, compiled first; then ``rounds`` rounds of a run of each
     in turn (about 0.3 s each; interleaved, so that all see the same load), the best round of each, in wall
     and in CPU time (all threads: steadier on cores other jobs share)."""
     rows = []
@@ -195,9 +197,9 @@ def safeguard_rows(rounds: int = 7) -> list[list[object]]:
         index = np.arange(scene.lattice.size)
         target = scene.reference(index)
         solvers = []
-        for _, relaxation, safeguard in SAFEGUARD_UPDATES:
+        for _, relaxation, check in SAFEGUARD_UPDATES:
             solver = DualLayerDisplay.for_scene(scene, rank=3, seed=0).default_solver().set_samples(index, target)
-            solver.relaxation, solver.safeguard = relaxation, safeguard
+            solver.relaxation, solver.safeguard = relaxation, check
             solver.run(1)
             solvers.append(solver)
         per_run = int(np.clip(round(0.3 / seconds(solvers[0].step, repeat=1)), 1, 30))

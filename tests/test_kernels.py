@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from reference_safeguard import PairObjective, over_relax
 
 from hwdisplay.cli import main
 from hwdisplay.displays import kernels as fused
@@ -19,7 +20,6 @@ from hwdisplay.errors import DeviceError, InputError
 from hwdisplay.rays import RayLattice
 from hwdisplay.scenes import open_scene
 from hwdisplay.solvers.multiplicative import PairGroups
-from hwdisplay.solvers.relaxation import PairObjective, over_relax
 
 pytest.importorskip("numba")
 

@@ -3,10 +3,11 @@ solves a still dual-layer frame with (issue 18: full's convergence stop in a thi
 
 import numpy as np
 import pytest
+from reference_safeguard import PairObjective, checked_each, over_relax
 
 from hwdisplay.displays.dual_layer import DualLayerDisplay
 from hwdisplay.scenes import open_scene
-from hwdisplay.solvers.relaxation import KernelObjective, PairObjective, over_relax
+from hwdisplay.solvers.relaxation import KernelObjective, safeguarded
 
 SPEC = "builtin:slice2d?views=48&width=64"
 
@@ -97,9 +98,10 @@ def test_the_safeguard_takes_the_numpy_references_decisions_and_layers(exponent)
     pass) and of 1; at w = 2.5 over-relaxation overshoots and most updates are taken back."""
     for per_run in (10, 1):
         solvers = {}
-        for safeguard in ("kernel", "numpy"):
-            solvers[safeguard] = solver = solver_on_every_ray(exponent, regularization=1e-3)
-            solver.safeguard = safeguard
+        for name, check in (("kernel", safeguarded), ("numpy", checked_each)):
+            solvers[name] = solver = solver_on_every_ray(exponent, regularization=1e-3)
+            assert solver.safeguard is safeguarded  # the default
+            solver.safeguard = check
             for _ in range(30 // per_run):
                 solver.run(per_run)
         kernel, reference = solvers["kernel"], solvers["numpy"]
@@ -115,10 +117,10 @@ def test_the_safeguard_takes_the_numpy_references_decisions_at_rank_1_grey_float
     own pass, a run of 1 by that pass alone)."""
     for per_run in (0, 1, 2, 5):
         solvers = {}
-        for safeguard in ("kernel", "numpy"):
-            solvers[safeguard] = solver = solver_on_every_ray(2.5, regularization=1e-3, rank=1, dtype=np.float64,
-                                                              spec=SPEC + "&channels=1")
-            solver.safeguard = safeguard
+        for name, check in (("kernel", safeguarded), ("numpy", checked_each)):
+            solvers[name] = solver = solver_on_every_ray(2.5, regularization=1e-3, rank=1, dtype=np.float64,
+                                                         spec=SPEC + "&channels=1")
+            solver.safeguard = check
             for _ in range(2):
                 solver.run(per_run)
         kernel, reference = solvers["kernel"], solvers["numpy"]
@@ -144,3 +146,12 @@ def test_an_overshooting_relaxation_still_falls_monotonically():
             assert solver.rejected > 10
     assert np.all(np.diff(values[2.5]) <= 1e-9 * np.abs(values[2.5][:-1]))
     assert values[2.5][-1] < values[1.0][-1]
+
+
+@pytest.mark.parametrize("mode", ["numpy", "kernel", None])
+def test_a_safeguard_that_is_not_a_check_is_refused_and_the_check_kept(mode):
+    """The old mode strings (and anything else not callable) are an error, not a fallback to some check."""
+    solver = solver_on_every_ray(1.8)
+    with pytest.raises(TypeError, match=r"^the safeguard is a check \(hwdisplay.solvers.relaxation.Check\), not "):
+        solver.safeguard = mode
+    assert solver.safeguard is safeguarded

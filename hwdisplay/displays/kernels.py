@@ -110,8 +110,8 @@ def _pair_share(front, back, p, q, c, aim, w, channels):
 def _multiply(layer, p, numerator, denominator, tikhonov, mu, prior, power):
     """Pixel ``p`` of ``layer`` times its factor of Eq. 9 (``numerator / denominator`` with the Tikhonov and
     prior terms; 1 where the denominator vanishes), clipped to ``[0, 1]``; with ``power`` not 1, over-relaxed:
-    the factor to that power, in the layer's dtype, as :func:`~hwdisplay.solvers.relaxation.over_relax`
-    computes it (pixels at 0 stay there)."""
+    the factor to that power, in the layer's dtype, as the tests' numpy reference (``tests/reference_safeguard.py``)
+    computes it after the step (pixels at 0 stay there)."""
     for j in range(layer.shape[1]):
         value = layer[p, j]
         below = denominator[j] + (tikhonov[j] + mu[j]) * value
@@ -220,7 +220,7 @@ def dual_layer_pair_data(front, back, start, theirs, aim, weight, channels, part
     """A still frame's data term of Eq. 5 on its ray pairs less its constant ``Σ W a²``, in float64, per block
     of front pixels into ``partial`` (``(blocks(pixels),)``; their sum is the term): what
     :func:`dual_layer_step` measures on the way with the same arguments, to the last bit, and
-    :class:`~hwdisplay.solvers.relaxation.PairObjective` computes in numpy, to round-off.
+    the tests' numpy reference (``tests/reference_safeguard.py``) computes, to round-off.
 
     Parameters
     ----------

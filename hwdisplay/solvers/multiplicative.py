@@ -19,7 +19,7 @@ from hwdisplay import operators
 from hwdisplay.displays import kernels as fused
 from hwdisplay.errors import InputError
 from hwdisplay.solvers.base import Solver
-from hwdisplay.solvers.relaxation import KernelObjective, PairObjective, checked_each, over_relax, safeguarded
+from hwdisplay.solvers.relaxation import Check, KernelObjective, safeguarded
 
 _TINY = 1e-12
 #: Rays per chunk of a design: bounds the solver's workspace (about 150 MB at rank 3, RGB).
@@ -141,10 +141,7 @@ class MultiplicativeUpdates(Solver):
         self.relaxation = 1.0
         #: Over-relaxed updates the safeguard took back (:func:`~hwdisplay.solvers.relaxation.safeguarded`).
         self.rejected = 0
-        #: How the safeguard measures the objective: ``"kernel"`` on the update's own pass (numba), or
-        #: ``"numpy"``, on its own after every update (:func:`~hwdisplay.solvers.relaxation.checked_each`,
-        #: the reference the tests and ``benchmarks.solver_speed`` compare with).
-        self.safeguard = "kernel"
+        self._safeguard: Check = safeguarded
         #: The GL compute update per target width (:class:`~hwdisplay.displays.gl_kernels.ComputeUpdate`).
         self._compute: dict[int, object] = {}
         #: The layers' smoothness prior on a sparse sample set (:class:`~hwdisplay.priors.LayerSmoothness`, which
@@ -152,6 +149,19 @@ class MultiplicativeUpdates(Solver):
         self.smoothness = None
         #: :meth:`_pair_aims`' last result and what it was made from.
         self._aims: tuple | None = None
+
+    @property
+    def safeguard(self) -> Check:
+        """How over-relaxed updates are checked (a :data:`~hwdisplay.solvers.relaxation.Check`): by default
+        :func:`~hwdisplay.solvers.relaxation.safeguarded`, the objective measured on the next update's own pass;
+        another check (the tests' numpy reference) is given the same updates and objective."""
+        return self._safeguard
+
+    @safeguard.setter
+    def safeguard(self, check: Check) -> None:
+        if not callable(check):
+            raise TypeError(f"the safeguard is a check (hwdisplay.solvers.relaxation.Check), not {check!r}")
+        self._safeguard = check
 
     def prepare(self, index: np.ndarray, weights: np.ndarray | None) -> DualLayerDesign:
         """Layer pixels touched by the sample set and the gathers onto them; ``weights`` (one per ray, ≥ 0)
@@ -212,7 +222,7 @@ class MultiplicativeUpdates(Solver):
         (:class:`RayPairs`); what each subframe aims at, summed per pair with the rays' weights and laid out in
         each layer's pair order, is made once per sample set and target (:meth:`_pair_aims`). With
         :attr:`relaxation` above 1 (``full``), a still frame's updates are over-relaxed and safeguarded
-        (:func:`~hwdisplay.solvers.relaxation.safeguarded`); the GL path runs Eq. 9 as it is."""
+        (:attr:`safeguard`); the GL path runs Eq. 9 as it is."""
         d, design = self.display, self.design
         channels = d.lattice.channels
         still = ws.still and design.carry is None
@@ -235,16 +245,14 @@ class MultiplicativeUpdates(Solver):
             return
 
         safeguard = self.relaxation != 1.0 and still and prior_front is None
-        objective = (KernelObjective if self.safeguard == "kernel" else PairObjective)(
-            pairs.by_front, in_order[0], d.rank * d.regularization) if safeguard else None
+        objective = KernelObjective(pairs.by_front, in_order[0], d.rank * d.regularization) if safeguard else None
         unmeasured = np.zeros(0)
-        in_kernel = self.safeguard == "kernel"  # over-relaxed in the kernel's pass, or by over_relax after it
 
         def update(relaxation: float, before: tuple | None = None, measure: bool = False) -> float | None:
-            """One update of Eq. 9, each layer's factor to the power ``relaxation`` from ``before``; with
-            ``measure``, the objective of the layers before it (the front step measures it on its way)."""
-            power = np.array([relaxation if in_kernel else 1.0], dtype=d.dtype)
-            for (layer, other, grouped, aim_in_order, prior), was in zip(steps, before or (None, None), strict=True):
+            """One update of Eq. 9, each layer's factor to the power ``relaxation`` (in the kernel); with
+            ``measure``, the objective of the layers ``before`` it (the front step measures it on its way)."""
+            power = np.array([relaxation], dtype=d.dtype)
+            for layer, other, grouped, aim_in_order, prior in steps:
                 mu = none if prior is None else self._prior_weight(other, ws).astype(d.dtype)
                 if self.smoothness is not None:  # hwdisplay.priors: joined to the proximal prior
                     mu, prior = self.smoothness.join(self, layer, other, grouped is pairs.by_front, ws.prior_scale,
@@ -253,16 +261,13 @@ class MultiplicativeUpdates(Solver):
                 fused.dual_layer_step(layer, other, grouped.start, grouped.theirs, aim_in_order, grouped.weight,
                                       ws.mixing, channels, still, tikhonov, mu, layer if prior is None else prior,
                                       power, partial)
-                if relaxation != 1.0 and not in_kernel:
-                    over_relax(layer, was, relaxation)
             return objective.total(*before) if measure else None
 
         if not safeguard:
             for _ in range(iterations):
                 update(1.0)
         else:
-            check = safeguarded if self.safeguard == "kernel" else checked_each
-            self.rejected += check(update, objective, front, back, iterations, self.relaxation)
+            self.rejected += self.safeguard(update, objective, front, back, iterations, self.relaxation)
 
     def _pair_aims(self, target: np.ndarray, ws: _Workspace, still: bool) -> tuple[np.ndarray, list[np.ndarray]]:
         """What each subframe aims at (``target``, or each subframe's target of :meth:`_Workspace.target`)

@@ -1,7 +1,8 @@
 """Over-relaxed multiplicative updates (Eq. 9) with a monotonicity safeguard: what ``full`` solves with.
 
 An update of Eq. 9 multiplies each layer pixel by a factor, ``F ← clip(F · ρ, 0, 1)``; over-relaxed, by that
-factor to a power ``w > 1``, ``F ← clip(F · ρ^w, 0, 1)`` (:func:`over_relax`): a step further the way the
+factor to a power ``w > 1``, ``F ← clip(F · ρ^w, 0, 1)`` (taken in the layer step's own kernel,
+:func:`~hwdisplay.displays.kernels.dual_layer_step`): a step further the way the
 Lee–Seung step points, in the log domain where the update is additive. It need not lower the objective of
 Eq. 5, so :func:`safeguarded` measures the objective after every over-relaxed update (on the ray pairs) and
 takes back an update that raised it, redoing it with ``w = 1`` (plain Eq. 9, which never raises it). The
@@ -12,10 +13,10 @@ every pair's estimate anyway, measures it on its way (:func:`~hwdisplay.displays
 :class:`KernelObjective`), and the check of each update waits for it. An update found to have raised it is
 taken back with the step after it; the last update of a call is checked on its own pass
 (:func:`~hwdisplay.displays.kernels.dual_layer_pair_data`). The layers before an update, what it is taken back
-to, are kept in one of two buffers that swap; the kernel takes the factor's power itself (the bits of
-:func:`over_relax`). :func:`checked_each` is the plain form (the objective measured on its own after every
-update, :class:`PairObjective` and :func:`over_relax` in numpy): the reference the tests and
-``benchmarks.solver_speed`` hold the safeguard to, the same decisions to round-off.
+to, are kept in one of two buffers that swap. The solver takes the check as a :data:`Check`
+(``MultiplicativeUpdates.safeguard``, :func:`safeguarded` unless set): through it the tests hold the safeguard to
+their numpy reference (``tests/reference_safeguard.py``: the objective measured on its own after every update),
+the same decisions and layers; the kernel's power is held there to the numpy power taken after the step.
 """
 
 from __future__ import annotations
@@ -26,48 +27,8 @@ import numpy as np
 
 from hwdisplay.displays import kernels as fused
 
-_TINY = 1e-12
 #: The exponent ``w`` that ``full`` solves a still frame with (:class:`~hwdisplay.synthesis_loop.FullLoop`).
 FULL_RELAXATION = 1.8
-
-
-def over_relax(stepped: np.ndarray, before: np.ndarray, exponent: float) -> np.ndarray:
-    """The update ``before → stepped`` over-relaxed, in place in ``stepped``: ``clip(before · (stepped /
-    before)^w, 0, 1)``, ``w = exponent`` (pixels at 0 stay at 0, as under Eq. 9)."""
-    ratio = np.divide(stepped, before, out=np.ones_like(stepped), where=before > _TINY)
-    np.power(ratio, exponent, out=ratio)
-    np.multiply(before, ratio, out=ratio)
-    return np.clip(ratio, 0.0, 1.0, out=stepped)
-
-
-class PairObjective:
-    """The objective of Eq. 5 on a still frame's sample set, summed over its ray pairs (rays that cross the same
-    front and back pixel, :class:`~hwdisplay.solvers.multiplicative.RayPairs`), up to the constant ``Σ W a²``:
-    ``Σ_pairs (Σ W) f² − 2 f · Σ W a + λ M (‖F‖² + ‖G‖²)``, ``f`` the pair's estimate (Eq. 8: the mean over the
-    subframes of ``F G``), in float64.
-
-    Parameters
-    ----------
-    by_front : PairGroups
-        The pairs grouped by front pixel (:class:`~hwdisplay.solvers.multiplicative.PairGroups`).
-    aim : ndarray ``(pairs, channels)``
-        ``Σ W a`` of each pair, in ``by_front``'s order.
-    tikhonov : float
-        ``λ M``.
-    """
-
-    def __init__(self, by_front, aim: np.ndarray, tikhonov: float) -> None:
-        self.front = np.repeat(np.arange(by_front.start.size - 1), np.diff(by_front.start))
-        self.back = by_front.theirs
-        self.aim = np.asarray(aim, dtype=np.float64)
-        self.weight = by_front.weight[:, None]
-        self.tikhonov = tikhonov
-
-    def __call__(self, front: np.ndarray, back: np.ndarray) -> float:
-        product = front[self.front].astype(np.float64) * back[self.back]
-        f = product.reshape(product.shape[0], -1, self.aim.shape[1]).mean(axis=1)
-        return float(np.sum(self.weight * f * f) - 2 * np.sum(f * self.aim)) + tikhonov_term(self.tikhonov, front,
-                                                                                                 back)
 
 
 def tikhonov_term(tikhonov: float, front: np.ndarray, back: np.ndarray) -> float:
@@ -78,8 +39,11 @@ def tikhonov_term(tikhonov: float, front: np.ndarray, back: np.ndarray) -> float
 
 
 class KernelObjective:
-    """:class:`PairObjective` (Eq. 5 on the ray pairs, less its constant) on the numba kernels, the same value to
-    round-off: the data term summed per block of front pixels into :attr:`partial` by
+    """The objective of Eq. 5 on a still frame's sample set, summed over its ray pairs (rays that cross the same
+    front and back pixel, :class:`~hwdisplay.solvers.multiplicative.RayPairs`), up to the constant ``Σ W a²``:
+    ``Σ_pairs (Σ W) f² − 2 f · Σ W a + λ M (‖F‖² + ‖G‖²)``, ``f`` the pair's estimate (Eq. 8: the mean over the
+    subframes of ``F G``), in float64, on the numba kernels: the data term summed per block of front pixels into
+    :attr:`partial` by
     :func:`~hwdisplay.displays.kernels.dual_layer_pair_data` (called) or by the front layer's
     :func:`~hwdisplay.displays.kernels.dual_layer_step` on its way (given :attr:`partial`), then :meth:`total`.
 
@@ -112,17 +76,21 @@ class KernelObjective:
 #: ``update(w, before, measure)``: one update of both layers in place, over-relaxed by ``w`` from the layers
 #: ``before`` it (a copy); with ``measure``, the objective of ``before`` measured on its way.
 Update = Callable[[float, tuple[np.ndarray, np.ndarray], bool], float | None]
+#: ``check(update, objective, front, back, iterations, w)``: ``iterations`` safeguarded updates of ``front`` and
+#: ``back`` in place (``objective`` a :class:`KernelObjective` of them); returns how many were taken back.
+Check = Callable[[Update, KernelObjective, np.ndarray, np.ndarray, int, float], int]
 
 
-def safeguarded(update: Update, objective: Callable[[np.ndarray, np.ndarray], float], front: np.ndarray,
-                back: np.ndarray, iterations: int, exponent: float) -> int:
+def safeguarded(update: Update, objective: KernelObjective, front: np.ndarray, back: np.ndarray, iterations: int,
+                exponent: float) -> int:
     """``iterations`` updates of Eq. 9 of ``front`` and ``back`` (in place), over-relaxed by ``exponent``; one
     that raised the objective (Eq. 5, ``objective``) is taken back and redone with ``w = 1``. Returns how many
     were taken back.
 
     Each update's check waits for the next update, which measures the objective of the layers before it (the
-    ones to check); ``objective(front, back)`` checks the last. The decisions are :func:`checked_each`'s, but
-    for ties: an update that leaves the objective unchanged to round-off may be kept here and taken back there.
+    ones to check); ``objective(front, back)`` checks the last. The decisions are those of the objective measured
+    on its own after every update (the tests' reference), but for ties: an update that leaves the objective
+    unchanged to round-off may be kept here and taken back there.
     """
     saved = np.empty_like(front), np.empty_like(back)  # the layers before this update
     last = np.empty_like(front), np.empty_like(back)  # the layers before the last, unchecked, one
@@ -133,36 +101,19 @@ def safeguarded(update: Update, objective: Callable[[np.ndarray, np.ndarray], fl
         value = update(exponent, saved, True)
         if bound is not None and value > bound:  # the last update raised it: back to the layers before it
             rejected += 1
-            _redo(update, last, front, back)
+            redo(update, last, front, back)
             bound = None  # the plain update is taken as it is, and this one is made again after it
             continue
         bound, done = value, done + 1
         saved, last = last, saved
     if bound is not None and objective(front, back) > bound:
         rejected += 1
-        _redo(update, last, front, back)
+        redo(update, last, front, back)
     return rejected
 
 
-def _redo(update: Update, before: tuple[np.ndarray, np.ndarray], front: np.ndarray, back: np.ndarray) -> None:
+def redo(update: Update, before: tuple[np.ndarray, np.ndarray], front: np.ndarray, back: np.ndarray) -> None:
     """The layers back to ``before`` and the update made again with ``w = 1`` (plain Eq. 9)."""
     np.copyto(front, before[0])
     np.copyto(back, before[1])
     update(1.0, before, False)
-
-
-def checked_each(update: Update, objective: Callable[[np.ndarray, np.ndarray], float], front: np.ndarray,
-                 back: np.ndarray, iterations: int, exponent: float) -> int:
-    """:func:`safeguarded` with ``objective`` measured on its own after every update (nothing measured on the
-    way): the reference it is held to."""
-    value, rejected = objective(front, back), 0
-    for _ in range(iterations):
-        saved = front.copy(), back.copy()
-        update(exponent, saved, False)
-        new = objective(front, back)
-        if new > value:
-            rejected += 1
-            _redo(update, saved, front, back)
-            new = objective(front, back)
-        value = new
-    return rejected
