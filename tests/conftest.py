@@ -58,10 +58,17 @@ def pytest_unconfigure(config: pytest.Config) -> None:
     _warmed(config)
 
 
+@pytest.hookimpl(optionalhook=True)
+def pytest_configure_node(node) -> None:
+    """The controller's ``--dist`` handed to each worker (a worker's own option reads ``no``)."""
+    node.workerinput["dist"] = node.config.getoption("dist", "no")
+
+
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     """Under ``--dist worksteal``, the longest tests first, one share on each worker (``tests/slow_first.py``)."""
-    workers = getattr(config, "workerinput", {}).get("workercount", 0)
-    if workers > 1 and config.getoption("dist", "no") == "worksteal":
+    workerinput = getattr(config, "workerinput", {})
+    if workerinput.get("workercount", 0) > 1 and workerinput.get("dist") == "worksteal":
+        workers = workerinput["workercount"]
         from slow_first import order
 
         items[:] = order(items, workers)

@@ -38,6 +38,8 @@ SLOW: dict[str, float] = {
     "tests/test_prototype_synthesis.py::test_animate_and_dryrun_take_the_prototype": 11.0,
     "tests/test_claims.py::test_4d_scene_tomographic_stack_adaptive_within_half_a_db_of_full_with_15_percent_of_the_rays":
         11.0,
+    "tests/test_relaxation.py::test_the_safeguard_takes_the_numpy_references_decisions_at_rank_1_grey_float64_and_in"
+    "_short_runs": 20.0,  # added at 2826595 (30 s in a loaded run)
 }
 
 
