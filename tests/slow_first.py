@@ -23,6 +23,7 @@ SLOW: dict[str, float] = {
     "tests/test_live_window.py": 40.0,  # an Xvfb server: module fixture
     "tests/test_refine.py::test_refine_gains_a_db_where_it_looked_and_loses_nothing_held_out": 34.0,
     "tests/test_result_schema.py": 30.0,  # every kind of result written once: module fixture
+    "tests/test_result_safety.py": 30.0,  # an earlier result made once: module fixture (stolen, it was made 3 times)
     "tests/test_malformed_inputs.py": 22.0,
     "tests/test_play.py::test_demo_ends_with_a_virtual_playback": 21.0,
     "tests/test_hdr.py::test_hdr_play_solves_numbered_exr_frames_first": 19.0,
