@@ -107,12 +107,13 @@ def test_without_a_budget_the_count_is_chosen_as_before() -> None:
 
 
 def test_where_the_room_holds_the_choice_the_budget_changes_nothing(tmp_path) -> None:
-    """The ±0.8 folder of ``benchmarks.placement --rank-only`` (9 × 9 views of 64 × 48 px) at its 25 %: the
-    placement and the count choose on the rays they choose on without a budget (rank 2 there, as in the README)."""
+    """The ±0.8 folder of ``benchmarks.placement --rank-only`` (9 × 9 views of 64 × 48 px) at 30 %: the
+    placement and the count choose on the rays they choose on without a budget (rank 2 there, as in the README; at
+    its 25 % the count's third round, which it takes on the wider placement chosen since 572e974, is capped)."""
     source = open_scene(FOLDER_SCENE.format(depth=0.8))
     folder = str(write_hci(source, tmp_path / "hci", source.depth_range()))
     records = []
-    for budget in (None, 0.25):
+    for budget in (None, 0.3):
         scene = open_scene(folder)
         record = dual(scene, budget, reserved=int(0.01 * scene.lattice.size)).record
         records.append({key: {**value, "seconds": 0} if isinstance(value, dict) and "seconds" in value else value
