@@ -25,8 +25,6 @@ from collections.abc import Callable
 
 import numpy as np
 
-from hwdisplay.displays import kernels as fused
-
 #: The exponent ``w`` that ``full`` solves a still frame with (:class:`~hwdisplay.synthesis_loop.FullLoop`).
 FULL_RELAXATION = 1.8
 
@@ -58,11 +56,15 @@ class KernelObjective:
     """
 
     def __init__(self, by_front, aim: np.ndarray, tikhonov: float) -> None:
+        from hwdisplay.displays import kernels as fused  # here: the parser reads FULL_RELAXATION without numba
+
         self.by_front, self.aim, self.tikhonov = by_front, aim, tikhonov
         #: The data term per block of front pixels, as the last kernel that measured it left it.
         self.partial = np.zeros(fused.blocks(by_front.start.size - 1))
 
     def __call__(self, front: np.ndarray, back: np.ndarray) -> float:
+        from hwdisplay.displays import kernels as fused
+
         g = self.by_front
         fused.dual_layer_pair_data(front, back, g.start, g.theirs, self.aim, g.weight, self.aim.shape[1],
                                    self.partial)
