@@ -237,7 +237,8 @@ def choose_placement(early: EarlySamples, make: Callable[[tuple[float, float]], 
 def widest_tie(last: Sequence[tuple[tuple[float, float], float, float]]) -> int:
     """The index of the placement :func:`choose_placement` takes from its last round's ``(depths, estimate,
     standard error)``, the leader first: the widest ``front - back`` of those whose estimate is within the standard
-    error of its difference from the leader's (``√(se² + se_leader²)``), the higher estimate among equal gaps.
+    error of its difference from the leader's (``√(se² + se_leader²)``, a NaN error taken as 0; the leader always
+    counts), the higher estimate among equal gaps.
 
     On few rays a narrow pair fits the samples as well as a wide one or better, and the wide pair gains more as the
     run's rays come (more of the content's depth within the layers' reach): the ±0.8 px HCI folder of
@@ -245,8 +246,8 @@ def widest_tie(last: Sequence[tuple[tuple[float, float], float, float]]) -> int:
     at 4 % of the lattice, 19.81 against 19.94 at 8 %, 22.70 against 23.07 at 32 % (23.50 and 24.12 dB at the
     budget of 25 %)."""
     lead, lead_error = last[0][1], last[0][2]
-    tied = [i for i, (_, estimate, error) in enumerate(last)
-            if not lead - estimate >= np.sqrt(np.nan_to_num(error) ** 2 + np.nan_to_num(lead_error) ** 2)]
+    tied = [0] + [i for i, (_, estimate, error) in enumerate(last[1:], 1)
+                  if lead - estimate < np.sqrt(np.nan_to_num(error) ** 2 + np.nan_to_num(lead_error) ** 2)]
     return max(tied, key=lambda i: (round(last[i][0][0] - last[i][0][-1], 9), last[i][1]))
 
 

@@ -13,7 +13,7 @@ from hwdisplay.cli import main
 from hwdisplay.displays.dual_layer import DualLayerDisplay
 from hwdisplay.scenes import open_scene
 from hwdisplay.scenes.depth import DepthRange
-from hwdisplay.selection import AUTO_LAYERS, AUTO_RANKS, MARGIN_DB, choose_display, placements
+from hwdisplay.selection import AUTO_LAYERS, AUTO_RANKS, MARGIN_DB, choose_display, placements, widest_tie
 from hwdisplay.synthesis import SynthesisOptions, synthesize
 
 SCENE = "builtin:planes?views_y=7&views_x=7&height=32&width=48&depth=0.8"
@@ -77,6 +77,14 @@ def test_a_tie_on_the_early_rays_goes_to_the_wider_pair_which_wins_at_the_budget
     assert chosen == widest_within_noise(last)["layer_depths"] == [0.8, -0.8] and leader == [0.0, -0.8]
     given, _ = synth(tmp_path, capsys, f"--layer-depths={leader[0]},{leader[1]}", scene=scene)
     assert record["psnr_db"] > given["psnr_db"] + 0.3
+
+
+def test_the_last_rounds_tie_goes_to_the_wider_pair_and_the_leader_always_counts():
+    narrow, wide, wider = ((0.0, -0.8), 18.06, 0.31), ((0.8, -0.8), 17.72, 0.32), ((1.2, -0.4), 15.0, 0.3)
+    assert widest_tie([narrow, wide, wider]) == 1  # 0.34 dB apart, within √(0.31² + 0.32²) = 0.45
+    assert widest_tie([(narrow[0], 18.06, 0.1), (wide[0], 17.72, 0.1), wider]) == 0  # 0.34 > 0.14: the leader
+    assert widest_tie([(narrow[0], 18.0, float("nan")), (wide[0], 18.0, float("nan"))]) == 0  # no error: no tie
+    assert widest_tie([(narrow[0], float("inf"), float("nan")), (wide[0], 30.0, 0.0)]) == 0  # an exact fit leads
 
 
 def test_rank_auto_takes_the_smallest_rank_within_the_margin(tmp_path, capsys):
