@@ -64,6 +64,7 @@ def pytest_configure_node(node) -> None:
     node.workerinput["dist"] = node.config.getoption("dist", "no")
 
 
+@pytest.hookimpl(trylast=True)  # after ``-k``/``-m``/``--deselect``: the shares are those of the tests that run
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     """Under ``--dist worksteal``, the longest tests first, one share on each worker (``tests/slow_first.py``)."""
     workerinput = getattr(config, "workerinput", {})

@@ -1,5 +1,8 @@
 """The long tests placed at the heads of the worksteal shares (tests/slow_first.py)."""
 
+import ast
+from contextlib import suppress
+from pathlib import Path
 from types import SimpleNamespace
 
 from slow_first import SLOW, order, share_sizes
@@ -28,3 +31,29 @@ def test_the_long_tests_head_the_shares_and_every_test_runs_once():
     rest = [i for i in placed if i.startswith(("tests/test_a.py", "tests/test_z.py"))]
     assert rest == [i for i in ids if i.startswith(("tests/test_a.py", "tests/test_z.py"))]  # collected order
     assert order(items, 3) == order(items, 3)  # every worker collects the same order
+
+
+def _parameter_ids(function: ast.FunctionDef) -> set[str] | None:
+    """The ids of ``function``'s literal one-argument ``parametrize`` values (``None``: not parametrized so)."""
+    for decorator in function.decorator_list:
+        if isinstance(decorator, ast.Call) and ast.unparse(decorator.func).endswith("mark.parametrize"):
+            with suppress(ValueError):
+                return {str(value) for value in ast.literal_eval(decorator.args[1])}
+    return None
+
+
+def test_every_listed_entry_names_a_test_that_exists():
+    """A renamed or removed test would drop out of the order unnoticed (``order`` ignores what it does not find):
+    each entry's module, test and parameters are still there (read from the source, nothing collected)."""
+    root = Path(__file__).resolve().parent.parent
+    for entry in SLOW:
+        module, _, test = entry.partition("::")
+        assert (root / module).is_file(), entry
+        if not test:
+            continue
+        name, _, parameters = test.partition("[")
+        functions = {f.name: f for f in ast.walk(ast.parse((root / module).read_text())) if
+                     isinstance(f, ast.FunctionDef)}
+        assert name in functions, entry
+        if parameters:
+            assert parameters.rstrip("]") in (_parameter_ids(functions[name]) or {parameters.rstrip("]")}), entry
