@@ -44,7 +44,8 @@ def test_convergence_has_the_standard_error_band_and_the_reference_lines(tmp_pat
 
 def test_convergence_without_any_psnr_says_so(tmp_path):
     history = [{"rays_rendered": 10, "elapsed_s": 0.1, "psnr_db": None, "psnr_estimate_db": None}]
-    fig = convergence_plot(None, [("full", history)], 100)
+    fig = convergence_plot(tmp_path / "c.png", [("full", history)], 100)  # drawn: no unmarked test draws it
+    assert (tmp_path / "c.png").read_bytes().startswith(PNG)
     assert [t.get_text() for t in fig.axes[0].texts] == ["no PSNR recorded: run with evaluate or validation_rays"]
 
 
