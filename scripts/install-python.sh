@@ -4,14 +4,16 @@
 # With uv where pip can fetch it (a fresh environment in about 8 s here, against pip's 24 s; the same versions),
 # else with pip. uv does not read pip's configuration, so the package sources pip would use (its config files
 # and PIP_* variables: index-url, extra-index-url, find-links, constraint) are handed to it; if uv fails for any
-# reason, pip installs instead. Neither compiles the dependencies' bytecode up front: modules compile on first
-# import, and most of a dependency's modules are never imported.
+# reason, pip installs instead. Both compile the dependencies' bytecode up front (uv in parallel, about 6 s more
+# here): where PYTHONDONTWRITEBYTECODE is set, as on these machines, a module without its .pyc is compiled again in
+# every process that imports it (NumPy, SciPy, matplotlib and numba: 5.0 s a process, 2.6 s compiled; the suite
+# starts dozens of processes: 257 s of pytest from a fresh clone, 200 s compiled).
 set -euo pipefail
 venv=$1 spec=$2
 python=$venv/bin/python
 with_pip() {
   "$python" -m pip install -q --upgrade pip
-  "$python" -m pip install -q --no-compile -e "$spec"
+  "$python" -m pip install -q -e "$spec"
 }
 uv_sources() {
   local key value item indexes=0
@@ -30,7 +32,7 @@ uv_sources() {
 }
 if "$python" -m pip install -q uv >/dev/null 2>&1 && [ -x "$venv/bin/uv" ]; then
   mapfile -t sources < <(uv_sources)
-  if "$venv/bin/uv" pip install -q --python "$python" "${sources[@]}" -e "$spec"; then exit 0; fi
+  if "$venv/bin/uv" pip install -q --compile-bytecode --python "$python" "${sources[@]}" -e "$spec"; then exit 0; fi
   echo "uv could not install; installing with pip" >&2
 fi
 with_pip
