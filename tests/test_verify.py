@@ -26,7 +26,7 @@ def make_bench(folder: Path) -> Path:
     (folder / "proto.toml").write_text(PROTOTYPE)
     (folder / "assumed.toml").write_text(ASSUMED)
     assert main(["synth", "--scene", "builtin:planes?views_y=5&views_x=5", "--prototype", str(folder / "proto.toml"),
-                 "--out", str(folder / "result"), "--rank", "2", "--max-iterations", "10", "--quiet",
+                 "--out", str(folder / "result"), "--rank", "2", "--ray-budget", "0.11", "--quiet",
                  "--no-previews"]) == 0  # verify and refine read its layers and result.json, not its previews
     return folder
 
