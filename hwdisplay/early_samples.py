@@ -31,7 +31,8 @@ def holdout_size(size: int) -> int:
 
 class EarlySamples:
     """The early sample set: rays drawn in a seeded random order (uniform over the lattice, or out of a
-    ``pool`` such as :func:`tiles`) and rendered as the rounds need them, and a held-out set drawn first.
+    ``pool`` such as :func:`~hwdisplay.selection.tiles`) and rendered as the rounds need them, and a held-out set
+    drawn first.
 
     Parameters
     ----------

@@ -140,8 +140,8 @@ def first_round_rays(scene: Scene, batch: int | None = None) -> int:
 
 
 def placement_rounds(candidates: int) -> int:
-    """Rounds of :func:`choose_placement` over ``candidates`` placements: each keeps the best third (at least
-    one) until one is left."""
+    """Rounds of :func:`choose_placement` over ``candidates`` placements: each keeps the best third until a third
+    would be one (of the last round's, :func:`widest_tie` takes one)."""
     rounds, alive = 1, max(1, candidates // 3)
     while alive > 1:
         alive, rounds = max(1, alive // 3), rounds + 1

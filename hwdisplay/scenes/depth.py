@@ -169,8 +169,8 @@ def _stages(scene: Scene, max_disparity: float) -> tuple[np.ndarray, int, int, n
     ones between the old) until the range is stable (:func:`_stable`) or :data:`ESTIMATE_SHARE` is spent.
 
     Each view axis with parallax gets half the share, as lines of the central view row (pixel rows) or column
-    (pixel columns) spread evenly over the image, at least one line each. Returns the counted disparities, those
-    the pixels swept, the textureless ones, and the rays rendered.
+    (pixel columns) spread evenly over the image, at least one line each. Returns the counted disparities, how
+    many pixels were swept, how many of them are textureless, and the rays rendered (sorted).
     """
     lat = scene.lattice
     axes = [(axis, views * size, across) for axis, views, size, across in
