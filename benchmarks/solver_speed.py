@@ -205,7 +205,7 @@ def safeguard_rows(rounds: int = 7) -> list[list[object]]:
         per_run = int(np.clip(round(0.3 / seconds(solvers[0].step, repeat=1)), 1, 30))
         wall, cpu = np.array([[wall_and_cpu(functools.partial(solver.run, per_run)) for solver in solvers]
                               for _ in range(rounds)]).min(axis=0).T / per_run
-        made = 2 + rounds * per_run
+        made = 1 + rounds * per_run  # the over-relaxed solvers' updates: the compiling one, then the rounds'
         for (name, relaxation, _), solver, each, used in zip(SAFEGUARD_UPDATES, solvers, wall, cpu, strict=True):
             rows.append([label, name, index.size, 1e3 * each, each / wall[0], 1e3 * used, used / cpu[0],
                          f"{solver.rejected} / {made}" if relaxation != 1.0 else "-"])
@@ -319,7 +319,6 @@ def main() -> None:
         return
     if "dual-layer" in args.families:
         print_safeguard()
-    if "dual-layer" in args.families:
         print(f"\nre-solving a 5 x 5-view 840 x 525 frame from a warm start (GL on {device()[0]}):")
         print(table(["path", "rays", "frames/s", "ms/frame"], frame_rows()))
     print("\nplanes4d (41 x 41 views, 48 x 32 px), default path (rank-3 dual-layer; 4-layer stack):")

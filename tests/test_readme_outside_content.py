@@ -171,7 +171,7 @@ def within(found, truth, tolerance: float) -> bool:
 
 def test_synth_to_a_target_on_a_folder_says_what_it_chose_and_that_the_target_was_missed(folders, tmp_path):
     """``synth --scene path/to/hci_folder --target-psnr 30`` on the ±0.8 folder: the range from parameters.cfg
-    (``file``), the placement chosen of nine; 30 dB is beyond this content (``full`` reaches 22.64 dB), so the run
+    (``file``), the placement chosen of nine; 30 dB is beyond this content (``full`` reaches 22.74 dB), so the run
     says the target was not reached and why. The result then plays on the virtual panel (the README's ``play
     results/hci --virtual``) and exports as quilts that reopen to the views."""
     folder = folders[0.8][0]
