@@ -13,7 +13,8 @@ Round ``r`` solves the candidates still in the running on the first ``n_0 · 2^r
 * **Placement** (:func:`choose_placement`), on uniform rays (``n_0``: :data:`EARLY_SHARE` of the lattice,
   at least :data:`MIN_EARLY_RAYS`, at most one batch of the synthesis and a sixteenth of the lattice, and with
   a ray budget fewer: the budget rule below): the candidates are layer pairs around the content's disparity
-  range ``[far, near]`` of span ``s`` (at least :data:`MIN_SPAN`): centres ``mid + s·{-¼, 0, ¼}`` times half
+  range ``[far, near]`` of span ``s`` (at least :func:`~hwdisplay.scenes.depth.least_span`: 0.25 px per view step,
+  or 2 px of parallax between the outermost views where that is less): centres ``mid + s·{-¼, 0, ¼}`` times half
   gaps ``s·{½, ¼, ⅛}`` (nine placements; the content's extremes are one of them, and often not the best).
   Successive halving: each round keeps the best third by the held-out estimate, until a third would be one; of
   the last round's, the widest pair whose estimate is within the standard error of its difference from the
@@ -45,7 +46,7 @@ from hwdisplay.displays.base import DisplayModel
 from hwdisplay.early_samples import EarlySamples, holdout_size
 from hwdisplay.rays import RayLattice
 from hwdisplay.scenes.base import Scene
-from hwdisplay.scenes.depth import DepthRange
+from hwdisplay.scenes.depth import DepthRange, least_span
 from hwdisplay.solvers.relaxation import FULL_RELAXATION
 
 #: A smaller count is chosen when the next larger one gains less than this on the held-out estimate, dB.
@@ -80,8 +81,6 @@ TILES = 2
 MIN_TILE = 8
 #: Rounds of :func:`choose_count` at most.
 COUNT_ROUNDS = 3
-#: The least span of the placement candidates, px per view step (flat content still gets distinct layers).
-MIN_SPAN = 0.25
 #: Centres (as shares of the span, from the middle) and half gaps (as shares of the span) of the placements.
 CENTRES = (-0.25, 0.0, 0.25)
 HALF_GAPS = (0.5, 0.25, 0.125)
@@ -172,9 +171,9 @@ def placement_samples(scene: Scene, found: DepthRange, seed: int, batch: int | N
     """The early sample set of :func:`choose_placement` (:func:`choose_display`'s arguments): ``n_0`` and the
     held-out rays of :func:`first_round_rays` and :func:`holdout_size`, within ``part`` of the run's early room
     (:func:`capped_rounds`, the range estimate's ``found.index`` spent already)."""
+    rounds = placement_rounds(len(placements(found, scene.lattice)))
     first, holdout = capped_rounds(first_round_rays(scene, batch), holdout_size(scene.lattice.size),
-                                   budget_rays(scene, ray_budget), placement_rounds(len(placements(found))),
-                                   reserved, found.index.size, part)
+                                   budget_rays(scene, ray_budget), rounds, reserved, found.index.size, part)
     return EarlySamples(scene, first, seed, holdout=holdout)
 
 
@@ -187,9 +186,10 @@ def count_samples(scene: Scene, seed: int, ray_budget: float | None, reserved: i
     return EarlySamples(scene, max(1, int(TILE_DENSITY * pool.size)), seed, pool, holdout, limit)
 
 
-def placements(depth_range: DepthRange) -> list[tuple[float, float]]:
-    """The candidate ``(front, back)`` layer depths around a range (the module docstring's nine)."""
-    span = max(depth_range.span, MIN_SPAN)
+def placements(depth_range: DepthRange, lattice: RayLattice) -> list[tuple[float, float]]:
+    """The candidate ``(front, back)`` layer depths around a range (the module docstring's nine), its span at
+    least :func:`~hwdisplay.scenes.depth.least_span` of ``lattice``."""
+    span = max(depth_range.span, least_span(lattice))
     mid = 0.5 * (depth_range.near + depth_range.far)
     return [(round(mid + c * span + h * span, 4), round(mid + c * span - h * span, 4))
             for h in HALF_GAPS for c in CENTRES]
@@ -212,7 +212,7 @@ def choose_placement(early: EarlySamples, make: Callable[[tuple[float, float]], 
         Solver iterations per round.
     """
     start = time.perf_counter()
-    alive = [(depths, make(depths)) for depths in placements(depth_range)]
+    alive = [(depths, make(depths)) for depths in placements(depth_range, early.scene.lattice)]
     estimates: dict[tuple[float, float], list[float]] = {depths: [] for depths, _ in alive}
     errors: dict[tuple[float, float], list[float]] = {depths: [] for depths, _ in alive}
     rounds = []
@@ -339,7 +339,7 @@ def _depth_range(scene: Scene, depths: tuple[float, ...] | None) -> DepthRange:
     if found.source == "default":  # nothing better known: the range is the one the user gave
         return DepthRange(max(depths), min(depths), "option", found.confidence, found.rays, found.seconds,
                           found.index)
-    disagreement(found, depths)
+    disagreement(found, depths, least_span(scene.lattice))
     return found
 
 

@@ -12,7 +12,7 @@ import pytest
 from hwdisplay.cli import main
 from hwdisplay.displays.dual_layer import DualLayerDisplay
 from hwdisplay.scenes import open_scene
-from hwdisplay.scenes.depth import DepthRange
+from hwdisplay.scenes.depth import DepthRange, least_span
 from hwdisplay.selection import AUTO_LAYERS, AUTO_RANKS, MARGIN_DB, choose_display, placements, widest_tie
 from hwdisplay.synthesis import SynthesisOptions, synthesize
 
@@ -51,7 +51,8 @@ def test_the_placement_is_chosen_by_successive_halving_and_beats_a_poor_one(tmp_
     assert record["depth_range"] == [0.8, -0.8] and record["depth_range_source"] == "scene"
     assert record["layer_depths_source"] == "chosen"
     candidates = placement["candidates"]
-    assert [c["layer_depths"] for c in candidates] == [list(p) for p in placements(DepthRange(0.8, -0.8, "scene"))]
+    assert [c["layer_depths"] for c in candidates] == [list(p) for p in placements(DepthRange(0.8, -0.8, "scene"),
+                                                                                   open_scene(SCENE).lattice)]
     rounds = placement["rays_per_round"]
     assert len(rounds) == 2 and rounds[1] == 2 * rounds[0]
     survivors = [c for c in candidates if len(c["estimates_db"]) == 2]
@@ -138,3 +139,21 @@ def test_a_rank_that_is_neither_a_number_nor_auto_is_an_option_error(tmp_path, c
         main(["synth", "--scene", SCENE, "--out", str(tmp_path / "out"), "--rank", "many"])
     assert exit_.value.code == 2 and capsys.readouterr().err.splitlines() == [
         "hwdisplay synth: error: argument --rank: expected an integer or auto, got 'many' (see hwdisplay synth --help)"]
+
+
+def test_the_least_span_comes_down_to_two_pixels_of_parallax_so_a_wide_baseline_gets_its_planes(tmp_path, capsys):
+    """``builtin:slice2d`` (256 views, planes at ±0.05 px per view step): the candidates' least span is 2 px
+    between the outermost views, 2/255 px per view step (0.25 up to 9 views), so the content's extremes are a
+    candidate and ``full`` without ``--layer-depths`` comes within 0.1 dB of the layers given at them (with a
+    least span of 0.25 at any view count it chose 0.0625 px per view step, 1.6 px off at the outer views: 21.26
+    against 28.82 dB)."""
+    assert least_span(open_scene(SCENE).lattice) == 0.25
+    assert least_span(open_scene("builtin:slice2d").lattice) == pytest.approx(2 / 255)
+    def full(name: str, *args: str) -> dict:
+        assert main(["synth", "--scene", "builtin:slice2d", "--method", "full", "--out", str(tmp_path / name),
+                     "--quiet", "--evaluate", "final", "--no-previews", *args]) == 0
+        return json.loads((tmp_path / name / "result.json").read_text())
+
+    chosen, given = full("chosen"), full("given", "--layer-depths=0.05,-0.05")
+    assert [0.05, -0.05] in [c["layer_depths"] for c in chosen["layer_placement"]["candidates"]]
+    assert chosen["psnr_db"] > given["psnr_db"] - 0.1 and given["psnr_db"] > 28, (chosen["psnr_db"], given["psnr_db"])

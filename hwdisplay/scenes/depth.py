@@ -41,6 +41,7 @@ import numpy as np
 from scipy.ndimage import uniform_filter1d
 
 from hwdisplay.errors import FieldWarning
+from hwdisplay.rays import RayLattice
 from hwdisplay.scenes.base import Scene
 
 #: Provenances of a depth range, as ``result.json``'s ``depth_range_source`` records them.
@@ -64,6 +65,9 @@ DISTINCT = 0.6
 #: Cost (variance of the square root of grey) below which a pixel is taken as textureless: about the
 #: variance of 8-bit quantisation, (1/255)² / 12, times the window.
 NOISE_FLOOR = WINDOW * (1 / 255) ** 2
+#: The least span, px per view step, a range is taken to cover where the content's is smaller (:func:`least_span`),
+#: and the parallax between the outermost views, px, it comes down to where that is less (0.25 across 9 views).
+MIN_SPAN, MIN_PARALLAX_PX = 0.25, 2.0
 #: The range's lower and upper percentiles of the counted pixels' disparities.
 PERCENTILE = 5.0
 #: The least share of pixels counted for the estimate to be used.
@@ -233,11 +237,19 @@ def _default(scene: Scene, why: str, confidence: float | None, rays: int, start:
                       np.zeros(0, dtype=np.int64) if index is None else index)
 
 
-def disagreement(found: DepthRange, depths: tuple[float, ...]) -> str | None:
+def least_span(lattice: RayLattice) -> float:
+    """The least span, px per view step, a range is taken to cover: :data:`MIN_SPAN`, or :data:`MIN_PARALLAX_PX`
+    between the outermost views of ``lattice``'s longer view axis where that is less (beyond 9 views). At 256
+    views, as ``builtin:slice2d`` has, it is 0.0078: a floor of 0.25 there had put the layers at 0.0625 px per view
+    step for planes at 0.05, 1.6 px off at the outer views (21.26 dB against 28.82 with ``full``)."""
+    return min(MIN_SPAN, MIN_PARALLAX_PX / max(lattice.views_x - 1, lattice.views_y - 1, 1))
+
+
+def disagreement(found: DepthRange, depths: tuple[float, ...], floor: float) -> str | None:
     """Warn in one line (and return it) where layers at ``depths`` disagree strongly with the content's
-    range: their extent less than half or more than twice its span (at least 0.25 px per view step), or
+    range: their extent less than half or more than twice its span (at least ``floor``, :func:`least_span`), or
     their middle off its middle by more than half its span; ``None`` where they agree."""
-    span = max(found.span, 0.25)
+    span = max(found.span, floor)
     extent = max(depths) - min(depths)
     offset = abs(0.5 * (max(depths) + min(depths)) - 0.5 * (found.near + found.far))
     if 0.5 * span <= extent <= 2 * span and offset <= 0.5 * span:
