@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 import OpenEXR
 import pytest
+from test_selection import widest_within_noise
 from undrawn import not_drawn
 
 from benchmarks.placement import write_cards, write_hci
@@ -146,11 +147,8 @@ def check_choice(result: dict, stdout: str, command: str, source: str) -> None:
     assert len(candidates) == 9 and [depths[0], depths[-1]] in candidates  # a stack spreads over front and back
     rounds = max(len(c["estimates_db"]) for c in placement["candidates"])
     last = [c for c in placement["candidates"] if len(c["estimates_db"]) == rounds]
-    lead = max(last, key=lambda c: c["estimates_db"][-1])
-    tied = [c for c in last if lead["estimates_db"][-1] - c["estimates_db"][-1]
-            < np.hypot(lead["standard_errors_db"][-1], c["standard_errors_db"][-1])]
-    best = max(tied, key=lambda c: (c["layer_depths"][0] - c["layer_depths"][1], c["estimates_db"][-1]))
-    assert best["layer_depths"] == placement["layer_depths"]  # the widest within the noise of the last round's leader
+    # the widest within the noise of the last round's leader (tests/test_selection.py: the documented rule)
+    assert widest_within_noise(last)["layer_depths"] == placement["layer_depths"]
     assert [float(found[3]), float(found[4])] == pytest.approx(placement["layer_depths"], abs=0.006)
     choice_rays = round(float(found[5]) / 100 * result["rays_total"])
     assert choice_rays <= result["rays_rendered"]  # counted in the run's rays

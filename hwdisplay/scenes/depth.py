@@ -191,7 +191,7 @@ def _stages(scene: Scene, max_disparity: float) -> tuple[np.ndarray, int, int, n
         stride = 2 ** (stages - 1 - stage)
         for axis, positions in plans.items():
             wanted = np.arange(0, positions.size, stride)
-            new = wanted[~np.isin(wanted, order[axis])] if order[axis] else wanted
+            new = wanted[~np.isin(wanted, order[axis])]
             if not new.size:
                 continue
             epi, index = _epi(scene, axis, positions[new])
