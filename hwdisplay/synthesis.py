@@ -110,6 +110,10 @@ class SynthesisOptions:
         :func:`default_strata` of the lattice.
     uniform_share
         ``stratified``: α, the share of each iteration's rays allocated to the strata by size alone.
+    coverage
+        ``stratified``: the fewest sampled rays through each layer pixel that some ray crosses; after each batch,
+        one more ray through every pixel with fewer (within the budget left:
+        :meth:`~hwdisplay.displays.base.DisplayModel.coverage_rays`, the displays' layer pixels); ``0``: off.
     smoothness
         β of the layers' graph-smoothness prior in a dual-layer ``adaptive`` solve on a sparse sample set
         (:mod:`hwdisplay.priors`), in rays through a layer pixel, a number ``>= 0``: 0 is off (Eq. 9 as the paper
@@ -144,6 +148,7 @@ class SynthesisOptions:
     temper: float = 0.5
     strata: tuple[int, int, int, int] | None = None
     uniform_share: float = 0.6
+    coverage: int = 2
     smoothness: float | str = SMOOTHNESS_AUTO
     record_rejected: bool | None = None
     validation_rays: int | None = None
@@ -170,6 +175,8 @@ class SynthesisOptions:
         MetropolisSampler.check(self.epsilon, self.sigma, self.restart_below, self.temper)  # whichever sampler runs
         if not 0 <= self.uniform_share <= 1:
             raise InputError(f"uniform_share must be in [0, 1], got {self.uniform_share}", field="uniform_share")
+        if not isinstance(self.coverage, (int, np.integer)) or isinstance(self.coverage, bool) or self.coverage < 0:
+            raise InputError(f"coverage must be an integer >= 0, got {self.coverage!r}", field="coverage")
         if self.smoothness != SMOOTHNESS_AUTO and not (isinstance(self.smoothness, (int, float, np.number))
                                                        and np.isfinite(self.smoothness) and self.smoothness >= 0):
             raise InputError(f"smoothness must be {SMOOTHNESS_AUTO!r} or a finite number >= 0, got "
