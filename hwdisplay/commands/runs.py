@@ -41,8 +41,8 @@ def synthesis_options(args: argparse.Namespace, **overrides):
 
     fields = ("method", "sampler", "samples_per_iteration", "chain_length", "solver_iterations", "max_iterations",
               "tolerance", "target_psnr", "ray_budget", "sample_budget", "time_budget", "epsilon", "sigma",
-              "restart_below", "temper", "strata", "uniform_share", "smoothness", "record_rejected", "validation_rays",
-              "evaluate", "seed")
+              "restart_below", "temper", "strata", "uniform_share", "coverage", "smoothness", "record_rejected",
+              "validation_rays", "evaluate", "seed")
     values = {name: getattr(args, name) for name in fields if name not in overrides}  # animate has no --evaluate
     values.update(overrides)
     options = SynthesisOptions(**values)

@@ -1,0 +1,127 @@
+"""Coverage of every layer pixel by the adaptive sample set (issue 18 B): ``LayerStack.coverage_rays`` against a
+brute-force count of crossings over the whole of small lattices, the loop's use of it after each stratified batch
+(``--coverage``), and its gain in quality."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from hwdisplay.cli import main
+from hwdisplay.displays.dual_layer import DualLayerDisplay
+from hwdisplay.displays.layers import LayerStack
+from hwdisplay.displays.multilayer import MultilayerDisplay
+from hwdisplay.errors import InputError
+from hwdisplay.rays import RayLattice
+from hwdisplay.scenes import open_scene
+from hwdisplay.synthesis import SynthesisOptions, synthesize
+
+#: (lattice, depths, layer_scale): two layers at scale 1, 0.5 and 2, a multilayer stack, and two frames.
+STACKS = [(RayLattice(5, 7, 11, 13), (0.8, -0.8), 1.0), (RayLattice(5, 7, 11, 13), (0.25, -1.6), 0.5),
+          (RayLattice(5, 7, 11, 13), (0.8, -0.3), 2.0), (RayLattice(3, 5, 9, 10), (1.3, 0.4, 0.0, -0.7), 0.7),
+          (RayLattice(3, 3, 8, 9, frames=2), (0.6, -0.6), 1.0)]
+SMALL = "builtin:planes?views_y=9&views_x=9&height=24&width=32&depth=0.8"
+
+
+def brute_force(stack: LayerStack) -> list[np.ndarray]:
+    """The layer pixel every ray of the lattice crosses (``crossings`` over all of it)."""
+    return stack.crossings(np.arange(stack.lattice.size))
+
+
+def random_set(size: int, share: float, seed: int) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    return np.sort(rng.choice(size, int(size * share), replace=False))
+
+
+@pytest.mark.parametrize(("lattice", "depths", "scale"), STACKS)
+def test_reach_counts_the_rays_through_each_layer_pixel(lattice, depths, scale):
+    stack = LayerStack(lattice, depths, scale)
+    for crossed, reach in zip(brute_force(stack), stack.reach(), strict=True):
+        assert np.array_equal(np.bincount(crossed, minlength=stack.pixels), reach)
+
+
+@pytest.mark.parametrize(("lattice", "depths", "scale"), STACKS)
+@pytest.mark.parametrize("draws", [4, 0])  # 0: every pixel's rays enumerated
+def test_coverage_rays_reach_every_under_sampled_pixel_and_no_other(lattice, depths, scale, draws, monkeypatch):
+    monkeypatch.setattr("hwdisplay.displays.layers.COVERAGE_DRAWS", draws)
+    stack = LayerStack(lattice, depths, scale)
+    keys, held = random_set(lattice.size, 0.05, 1), random_set(lattice.size, 0.3, 2)
+    new = stack.coverage_rays(keys, 2, np.random.default_rng(3), lambda index: np.isin(index, held))
+    assert new.size and np.array_equal(new, np.unique(new))
+    assert not np.isin(new, keys).any() and not np.isin(new, held).any()  # excluded rays never returned
+    free = ~np.isin(np.arange(lattice.size), np.concatenate([keys, held]))
+    serves = np.zeros(new.size, dtype=bool)
+    for crossed in brute_force(stack):
+        hits = np.bincount(crossed[keys], minlength=stack.pixels)
+        fillable = (hits < 2) & (np.bincount(crossed[free], minlength=stack.pixels) > 0)
+        assert np.all(np.bincount(crossed[new], minlength=stack.pixels)[fillable] >= 1)
+        serves |= hits[crossed[new]] < 2
+    assert serves.all()  # each ray goes through some under-sampled pixel
+
+
+def test_coverage_rays_are_seeded_and_uniform_over_a_pixel():
+    lattice, depths, scale = STACKS[1]
+    stack = LayerStack(lattice, depths, scale)
+    keys = random_set(lattice.size, 0.1, 4)
+    draw = [stack.coverage_rays(keys, 2, np.random.default_rng(seed)) for seed in (7, 7, 8)]
+    assert np.array_equal(draw[0], draw[1]) and not np.array_equal(draw[0], draw[2])
+    stack = LayerStack(RayLattice(3, 3, 6, 7, frames=2), depths[:1], scale)
+    crossed = brute_force(stack)[0]
+    through = np.flatnonzero(crossed == np.argmax(np.bincount(crossed)))  # up to 4 pixels x 9 views x 2 frames
+    others = np.setdiff1d(np.arange(stack.lattice.size), through)  # every other layer pixel is covered
+    rng = np.random.default_rng(5)
+    picks = np.concatenate([np.intersect1d(stack.coverage_rays(others, 1, rng), through)
+                            for _ in range(40 * through.size)])
+    counts = np.bincount(np.searchsorted(through, picks), minlength=through.size)
+    assert picks.size == 40 * through.size and counts.min() > 15 and counts.max() < 70  # ~Binomial mean 40
+
+
+def test_coverage_rays_off_and_on_a_display_without_layers():
+    stack = LayerStack(*STACKS[0][:2])
+    assert stack.coverage_rays(np.zeros(0, dtype=np.int64), 0, np.random.default_rng(0)).size == 0
+    display = MultilayerDisplay(STACKS[3][0], STACKS[3][1])
+    keys = random_set(display.lattice.size, 0.05, 0)
+    assert np.array_equal(display.coverage_rays(keys, 2, np.random.default_rng(1)),
+                          display.stack.coverage_rays(keys, 2, np.random.default_rng(1)))
+    with pytest.raises(InputError, match="coverage"):
+        SynthesisOptions(coverage=-1).check()
+
+
+def run(coverage: int, seed: int = 0, **options):
+    scene = open_scene(SMALL)
+    display = DualLayerDisplay(scene.lattice, 3, scene.depth_range(), seed=seed)
+    return synthesize(scene, display, SynthesisOptions(coverage=coverage, seed=seed, **options))
+
+
+def test_a_default_adaptive_run_leaves_no_reachable_layer_pixel_under_two_samples():
+    result = run(2)
+    assert result.options.coverage == 2 and result.stop_reason == "converged"
+    stack, lattice = result.display.stack, result.display.lattice
+    free = ~np.isin(np.arange(lattice.size), result.validation_index)
+    for crossed in brute_force(stack):
+        possible = np.minimum(np.bincount(crossed[free], minlength=stack.pixels), 2)
+        assert np.all(np.bincount(crossed[result.sample_index], minlength=stack.pixels) >= possible)
+    assert not np.isin(result.sample_index, result.validation_index).any()
+
+
+def test_coverage_gains_on_a_small_light_field_at_a_tenth_of_the_rays():
+    """9 × 9 views of 32 × 24, layers at ±0.8, rank 3, 10 % of the rays (measured, seeds 0/1/2: 18.75/18.58/18.71 dB
+    without, 19.26/19.31/19.35 with: +0.50/+0.73/+0.64 dB; at 25 %: +0.18/+0.07/+0.05)."""
+    plain, covered = (run(c, ray_budget=0.1, evaluate="final") for c in (0, 2))
+    assert covered.psnr_db > plain.psnr_db + 0.35
+    assert covered.summary()["rays_rendered"] <= int(0.1 * plain.display.lattice.size)
+
+
+def test_the_chains_and_uniform_sampling_stay_as_the_paper_has_them():
+    for options in ({"sampler": "metropolis"}, {"method": "uniform"}):
+        plain, covered = (run(c, ray_budget=0.05, **options) for c in (0, 2))
+        assert np.array_equal(plain.sample_index, covered.sample_index)
+
+
+def test_synth_takes_and_records_coverage(tmp_path):
+    out = tmp_path / "result"
+    assert main(["synth", "--scene", "builtin:planes?views_y=5&views_x=5&height=16&width=24", "--out", str(out),
+                 "--quiet", "--layer-depths=0.15,-0.15", "--ray-budget", "0.2", "--coverage", "3"]) == 0
+    assert json.loads((out / "result.json").read_text())["options"]["coverage"] == 3
