@@ -27,6 +27,11 @@ from hwdisplay.solvers.relaxation import FULL_RELAXATION
 from hwdisplay.stops import PATIENCE
 from hwdisplay.synthesis import Iteration, SynthesisOptions, SynthesisResult, make_sampler, resolve, validation_size
 
+#: The most coverage rays (:meth:`SampledLoop._cover`) an iteration adds, as a share of its batch: while the sample
+#: set is sparse nearly every layer pixel is under-covered, and uncapped they took a 5 x 5-view Cornell box's whole
+#: 15 % budget in the first iteration (4-layer stack: 29.71 dB against 32.56 without; capped at 0.5: 32.47).
+COVERAGE_SHARE = 0.5
+
 
 @runtime_checkable
 class GreedyStart(Protocol):
@@ -227,14 +232,15 @@ class SampledLoop(SynthesisLoop):
     def _cover(self) -> None:
         """After the batch, one ray through every layer pixel that some ray crosses and fewer than ``coverage``
         samples do (:meth:`~hwdisplay.displays.base.DisplayModel.coverage_rays`; never a validation ray), within
-        the ray budget left (a random subset where it affords fewer), rendered and counted like the batch's.
+        the ray budget left and at most :data:`COVERAGE_SHARE` of a batch (a random subset where that affords
+        fewer), rendered and counted like the batch's.
 
         The design of Eq. 5 (Eq. 6, 8) pins a layer pixel down only through the samples that cross it: the
         margin pixels that only a few rays of the outer views reach are missed by the strata's draws and keep
         their initial values. On 9 x 9-view HCI folders at 25 % of the rays (dual-layer rank 3, seeds 0-2),
         rays with a layer pixel no sample crossed (0.3 % of them) carried 35-38 % of the excess error over
         ``full``; coverage 2 gained 0.12-0.38 dB."""
-        left = self.budget - self.scene.rays_rendered
+        left = min(self.budget - self.scene.rays_rendered, int(COVERAGE_SHARE * self.options.samples_per_iteration))
         if left <= 0:
             return
         self.samples.flush()

@@ -107,12 +107,13 @@ STRATIFIED = {"method": "adaptive", "sampler": "stratified"}
 
 
 def assert_ahead(spec, seeds, margin, layers=None, **options):
-    """Stratified adaptive ahead of uniform by ``margin`` dB on every seed, with as many rays and solves."""
+    """Stratified adaptive ahead of uniform by ``margin`` dB on every seed, with as many rays and no more solves
+    (its coverage rays, ``--coverage``, come out of the same budget: it may reach it an iteration sooner)."""
     for seed in seeds:
         stratified = seeded(spec, seed, layers, **STRATIFIED, **options)
         uniform = seeded(spec, seed, layers, method="uniform", **options)
         assert stratified.scene.rays_rendered == uniform.scene.rays_rendered
-        assert len(stratified.history) == len(uniform.history)
+        assert len(stratified.history) <= len(uniform.history)
         assert stratified.psnr_db > uniform.psnr_db + margin, seed
 
 
@@ -133,7 +134,8 @@ def test_2d_slice_stratified_adaptive_within_half_a_db_of_full_on_average_with_a
 
 @pytest.mark.parametrize("seed", [0, 1])  # one test per seed: two workers share the claim's wall time
 def test_4d_scene_stratified_adaptive_beats_uniform_at_the_same_budget(seed):
-    """Dual-layer, 10 % of the rays in batches of 0.5 %: measured +0.065 and +0.082 dB at seeds 0 and 1."""
+    """Dual-layer, 10 % of the rays in batches of 0.5 %: measured +0.114 and +0.110 dB at seeds 0 and 1 (18 solves
+    against uniform's 19; without the coverage rays +0.114 and +0.102 in 19)."""
     assert_ahead(DENSE, [seed], 0.03, samples_per_iteration=6450, solver_iterations=30, max_iterations=400,
                  ray_budget=0.1, evaluate="final")
 

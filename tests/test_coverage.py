@@ -5,6 +5,7 @@ brute-force count of crossings over the whole of small lattices, the loop's use 
 from __future__ import annotations
 
 import json
+import tracemalloc
 
 import numpy as np
 import pytest
@@ -78,6 +79,20 @@ def test_coverage_rays_are_seeded_and_uniform_over_a_pixel():
     assert picks.size == 40 * through.size and counts.min() > 15 and counts.max() < 70  # ~Binomial mean 40
 
 
+def test_coverage_rays_of_a_paper_scale_lattice_never_cross_the_lattice():
+    """85 × 21 views of 840 × 525 pixels (787 M rays): nearly every layer pixel under a sparse sample set is
+    under-covered, and the rays through them come in a few tens of MB (crossing the lattice would take 6.3 GB)."""
+    stack = LayerStack(RayLattice(21, 85, 525, 840), (0.5, -0.5))
+    keys = np.unique(np.random.default_rng(0).integers(0, stack.lattice.size, 20_000))
+    tracemalloc.start()
+    new = stack.coverage_rays(keys, 2, np.random.default_rng(1))
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    assert peak < 96 * 2**20
+    front, back = (np.bincount(c, minlength=stack.pixels) for c in stack.crossings(np.concatenate([keys, new])))
+    assert front.min() >= 1 and back.min() >= 1  # every pixel of both layers is reached by some ray here
+
+
 def test_coverage_rays_off_and_on_a_display_without_layers():
     stack = LayerStack(*STACKS[0][:2])
     assert stack.coverage_rays(np.zeros(0, dtype=np.int64), 0, np.random.default_rng(0)).size == 0
@@ -108,9 +123,9 @@ def test_a_default_adaptive_run_leaves_no_reachable_layer_pixel_under_two_sample
 
 def test_coverage_gains_on_a_small_light_field_at_a_tenth_of_the_rays():
     """9 × 9 views of 32 × 24, layers at ±0.8, rank 3, 10 % of the rays (measured, seeds 0/1/2: 18.75/18.58/18.71 dB
-    without, 19.26/19.31/19.35 with: +0.50/+0.73/+0.64 dB; at 25 %: +0.18/+0.07/+0.05)."""
+    without, 19.32/19.35/19.42 with: +0.57/+0.77/+0.71 dB)."""
     plain, covered = (run(c, ray_budget=0.1, evaluate="final") for c in (0, 2))
-    assert covered.psnr_db > plain.psnr_db + 0.35
+    assert covered.psnr_db > plain.psnr_db + 0.4
     assert covered.summary()["rays_rendered"] <= int(0.1 * plain.display.lattice.size)
 
 

@@ -132,7 +132,8 @@ def test_stratified_memory_scales_with_the_strata_and_samples_not_the_lattice():
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
     assert peak < 512 * 2**20  # an index over the lattice alone would be 6.3 GB
-    assert result.sample_index.size == result.scene.rays_rendered - result.validation_index.size == 40_000
+    # each iteration: the batch and half a batch of coverage rays (nearly every layer pixel under-covered yet)
+    assert result.sample_index.size == result.scene.rays_rendered - result.validation_index.size == 60_000
 
 
 def test_stratified_adaptive_renders_uniform_batches_and_solves_with_stratum_weights(monkeypatch):
@@ -145,7 +146,7 @@ def test_stratified_adaptive_renders_uniform_batches_and_solves_with_stratum_wei
 
     monkeypatch.setattr(MultiplicativeUpdates, "prepare", spy)
     result = run(method="adaptive", sampler="stratified", samples_per_iteration=1500, max_iterations=5,
-                 strata=(2, 2, 4, 4), seed=3)
+                 strata=(2, 2, 4, 4), seed=3, coverage=0)  # the sampler's batches alone (no coverage rays)
     s = result.summary()
     rendered = [s["validation_rays"]] + [h["rays_rendered"] for h in s["history"]]
     assert np.all(np.diff(rendered) == 1500)  # as many new rays per iteration as uniform sampling
@@ -154,7 +155,7 @@ def test_stratified_adaptive_renders_uniform_batches_and_solves_with_stratum_wei
     index, w = weights[-1]
     assert np.array_equal(index, result.sample_index) and w.mean() == pytest.approx(1.0) and w.std() > 0.05
     again = run(method="adaptive", sampler="stratified", samples_per_iteration=1500, max_iterations=5,
-                strata=(2, 2, 4, 4), seed=3)
+                strata=(2, 2, 4, 4), seed=3, coverage=0)
     assert np.array_equal(again.sample_index, result.sample_index)
     np.testing.assert_array_equal(again.display.front, result.display.front)
 
