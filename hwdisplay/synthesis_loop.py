@@ -1,7 +1,8 @@
 """The synthesis loop that stills, animation frames and HDR frames all run on (:func:`hwdisplay.synthesis.synthesize`).
 
 :class:`SynthesisLoop` owns the loop; each method is a subclass that writes how rays are sampled and solved on:
-:class:`SampledLoop` (Algorithm 2: ``adaptive`` and ``uniform``), :class:`FullLoop` (Algorithm 1: ``full``,
+:class:`SampledLoop` (Algorithm 2: ``adaptive`` and ``uniform``; ``adaptive`` on the stratified sampler adds
+coverage rays after each batch, :meth:`SampledLoop._cover`), :class:`FullLoop` (Algorithm 1: ``full``,
 every ray) and :class:`GreedyLoop` (``greedy``: a display's closed-form start, e.g. the HDR display's LED levels
 of Seetzen et al. 2004, measured and not solved). The stopping rules are :mod:`hwdisplay.stops`'.
 """
@@ -239,7 +240,7 @@ class SampledLoop(SynthesisLoop):
         margin pixels that only a few rays of the outer views reach are missed by the strata's draws and keep
         their initial values. On 9 x 9-view HCI folders at 25 % of the rays (dual-layer rank 3, seeds 0-2),
         rays with a layer pixel no sample crossed (0.3 % of them) carried 35-38 % of the excess error over
-        ``full``; coverage 2 gained 0.12-0.38 dB."""
+        ``full``; coverage 2 gained 0.11-0.38 dB."""
         left = min(self.budget - self.scene.rays_rendered, int(COVERAGE_SHARE * self.options.samples_per_iteration))
         if left <= 0:
             return
