@@ -15,7 +15,7 @@ from benchmarks.placement import CARDS_OPTIONS, FOLDER_SCENE, write_cards, write
 from hwdisplay.cli import main
 from hwdisplay.errors import DeviceError
 from hwdisplay.scenes import open_scene
-from hwdisplay.scenes.depth import ESTIMATE_SHARE, FIRST_SHARE, _stable, content_range, estimate_range
+from hwdisplay.scenes.depth import ESTIMATE_SHARE, FIRST_SHARE, STABILITY, _stable, content_range, estimate_range
 from hwdisplay.scenes.lightfield import LightFieldScene
 
 
@@ -52,13 +52,18 @@ def test_the_range_estimated_from_8bit_views_is_within_15_percent(folders, depth
     assert found.rays == scene.rays_rendered <= ESTIMATE_SHARE * scene.lattice.size + scene.lattice.views * 64
 
 
-def test_the_estimate_takes_more_lines_only_while_its_halves_disagree(folders):
-    """The ±1.6 folder's first stage of lines gives a stable range (about 1.4 % of the rays); the ±0.3 folder's near
-    plane is crossed by too few of the first lines, so it goes on to the last stage (and is within 15 % there)."""
-    quick, slow = (estimate_range(open_scene(str(folders[depth]))) for depth in (1.6, 0.3))
+def test_the_estimate_takes_more_lines_only_while_its_halves_disagree(folders, monkeypatch):
+    """The ±1.6 and ±0.3 folders' first stage of lines gives a stable range (about 1.4 % of the rays); held to
+    half the tolerance, the ±0.3 folder's halves (its near plane crossed by few of the first lines) disagree, so it
+    goes on to the last stage; within 15 % of the truth either way."""
+    quick, first = (estimate_range(open_scene(str(folders[depth]))) for depth in (1.6, 0.3))
     size = open_scene(str(folders[0.3])).lattice.size
-    assert quick.rays <= 2 * FIRST_SHARE * size < slow.rays <= ESTIMATE_SHARE * size + 9 * 64
-    assert within((slow.near, slow.far), (0.3, -0.3)) and within((quick.near, quick.far), (1.6, -1.6))
+    assert max(quick.rays, first.rays) <= 2 * FIRST_SHARE * size
+    monkeypatch.setattr("hwdisplay.scenes.depth.STABILITY", STABILITY / 2)
+    slow = estimate_range(open_scene(str(folders[0.3])))
+    assert 2 * FIRST_SHARE * size < slow.rays <= ESTIMATE_SHARE * size + 9 * 64
+    for found, depth in ((quick, 1.6), (first, 0.3), (slow, 0.3)):
+        assert within((found.near, found.far), (depth, -depth)), (found, depth)
 
 
 def test_a_range_is_stable_where_both_halves_of_the_lines_give_its_ends():

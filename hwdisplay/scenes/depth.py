@@ -25,10 +25,12 @@ Its cost is the rays of the EPI lines, rendered through :meth:`Scene.render` and
 the solve), as few as give a stable range: a first stage of lines takes :data:`FIRST_SHARE` of the lattice, and
 each further stage twice the lines (the new ones between the old) until either half of the lines (alternate
 lines) gives both ends within :data:`STABILITY` of the span of the whole's, or :data:`ESTIMATE_SHARE` is spent;
-at least one line each way. Measured on ``benchmarks.placement``'s scenes: the ±0.8 and ±1.6 folders and the
-Mitsuba cards stop at the first stage (1.3-1.4 % of the rays, each end within 11.4 % of the truth), the ±0.3
-folder, whose near plane the first lines cross too seldom (halves 0.31 and 0.27 px), at the last (4.7 %, 3.2 %);
-a fixed first-stage share of 1.4 % had taken 0.277 there and moved its chosen placement 1.5 dB down.
+at least one line each way. Measured on ``benchmarks.placement``'s scenes: all four (the ±0.3, ±0.8 and ±1.6
+folders and the Mitsuba cards) stop at the first stage (1.3-1.4 % of the rays). At a :data:`STABILITY` of 0.05 the
+±0.3 folder, whose near plane the first lines cross seldom (halves 0.31 and 0.27 px), went on to the last stage
+(4.7 % of the rays, its near end 0.310 instead of 0.277): the placement chosen from 0.277 costs nothing since the
+placement's ties go to the wider pair (dual-layer rank 3, seed 0, coverage rays: at 25 % of the rays 29.08 against
+29.07 dB, ``full`` 29.49 against 29.49), and the 3.3 % of the rays saved go to the solve.
 """
 
 from __future__ import annotations
@@ -55,8 +57,8 @@ ESTIMATE_SHARE = 0.05
 #: The share its first stage renders; each further stage twice the lines, while the range is not stable.
 FIRST_SHARE = 0.0125
 #: Stable: each end of the range from either half of the lines within this share of the whole's span, and that
-#: span taken as at least STABLE_SPAN px per view step.
-STABILITY = 0.05
+#: span taken as at least STABLE_SPAN px per view step (the placements' finest step is an eighth of the span).
+STABILITY = 0.1
 STABLE_SPAN = 0.25
 #: Window along an EPI line over which costs are summed, pixels.
 WINDOW = 7
