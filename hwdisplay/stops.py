@@ -8,6 +8,7 @@ no longer improving (:func:`converged`); else after ``max_iterations``. Why it s
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -37,10 +38,19 @@ def placement_iterations(options: SynthesisOptions) -> int:
 #: 6, 0.038 dB under the 30th, on builtin:slice2d at 7, 0.028 dB under (1.5e-3: 8 and 8, 0.026 and 0.023 dB).
 FULL_TOLERANCE = 2.5e-3
 #: ``adaptive`` and ``uniform`` with no budget and no target stop when over the last :data:`PATIENCE`
-#: iterations the validation estimate rose by less than the standard error of that rise, or by less than
-#: :data:`MIN_RISE_DB` (with the default batch, what rendering 3 % more of the rays still buys).
+#: iterations the validation estimate rose by less than the standard error of that rise, or when its least-squares
+#: slope against the share of the lattice rendered, over the last :data:`SLOPE_WINDOW` iterations, is under
+#: :data:`MIN_GAIN_DB` per 1 % of the lattice's rays (what rendering more still buys; a fit over five iterations,
+#: where a difference of two is at the mercy of a few validation rays). Measured on the 7 cases of
+#: ``benchmarks.stops`` x seeds 0-2, the default run's whole trajectory recorded and the rules replayed on it: with
+#: the true PSNR in place of the estimate, a rise of 0.05 dB per 1 % stops every run within 25 % of the rays and
+#: 0.5 dB of ``full``; on the estimate, 3 of the 21 miss (the HCI folders, whose curves pass 0.5 dB under ``full``
+#: at 21-24 % of the rays), against 7 for the rule before (0.1 dB over the last 3 iterations of 1 % each).
 PATIENCE = 3
-MIN_RISE_DB = 0.1
+SLOPE_WINDOW = 5
+MIN_GAIN_DB = 0.05
+#: The iterations of validation errors the rules look back over.
+HISTORY = max(PATIENCE + 1, SLOPE_WINDOW)
 #: Why a run stopped (``stop_reason``) that is not reaching ``target_psnr``, in words for the summary line.
 STOP_WORDS = {"ray-budget": "the ray budget was spent", "sample-budget": "the sample budget was reached",
               "time-budget": "the time budget ran out", "max-iterations": "max_iterations ran out",
@@ -67,7 +77,8 @@ def stop_reason(options: SynthesisOptions, estimate: float, rendered: int, used:
     return ""
 
 
-def converged(options: SynthesisOptions, objective: list[float], errors: list[np.ndarray]) -> str:
+def converged(options: SynthesisOptions, objective: list[float], errors: list[np.ndarray],
+              shares: Sequence[float] = ()) -> str:
     """``converged`` when the run has stopped improving, else ``""``.
 
     ``full``: the last iteration lowered the objective of Eq. 5 (on all rays) by less than
@@ -75,9 +86,10 @@ def converged(options: SynthesisOptions, objective: list[float], errors: list[np
     no target: over the last :data:`PATIENCE` iterations the squared error on the validation rays (``errors``,
     per ray, one array per iteration) fell by less than the standard error of that fall (paired, ray by
     ray: the set is fixed, so what the estimate gained is measured against the noise of the gain itself),
-    or the estimate rose by less than :data:`MIN_RISE_DB`. A budget or a target is the user's own rule and
-    replaces this one; a run with no validation rays (or measured exactly, on the whole target) has only
-    ``max_iterations``.
+    or over the last :data:`SLOPE_WINDOW` iterations the estimate rose by less than :data:`MIN_GAIN_DB` per 1 % of
+    the lattice rendered (:func:`gain_per_share`; ``shares``: the share of the lattice rendered at each
+    iteration of ``errors``). A budget or a target is the user's own rule and replaces this one; a run with no
+    validation rays (or measured exactly, on the whole target) has only ``max_iterations``.
     """
     if options.method == "full":
         return "converged" if len(objective) >= 2 and objective[-2] - objective[-1] < options.tolerance * abs(
@@ -85,7 +97,19 @@ def converged(options: SynthesisOptions, objective: list[float], errors: list[np
     if any(v is not None for v in (options.ray_budget, options.sample_budget, options.time_budget,
                                    options.target_psnr)) or len(errors) <= PATIENCE or errors[-1].size < 2:
         return ""
-    before, now = errors[-1 - PATIENCE], errors[-1]
-    fall = before - now
-    rise_db = 10 * np.log10(before.mean() / now.mean()) if now.mean() > 0 else np.inf
-    return "converged" if fall.mean() < fall.std(ddof=1) / np.sqrt(fall.size) or rise_db < MIN_RISE_DB else ""
+    fall = errors[-1 - PATIENCE] - errors[-1]
+    if fall.mean() < fall.std(ddof=1) / np.sqrt(fall.size):
+        return "converged"
+    gain = gain_per_share(errors[-SLOPE_WINDOW:], shares[-SLOPE_WINDOW:]) if len(errors) >= SLOPE_WINDOW else np.inf
+    return "converged" if gain < MIN_GAIN_DB else ""
+
+
+def gain_per_share(errors: Sequence[np.ndarray], shares: Sequence[float]) -> float:
+    """The least-squares slope of the validation estimate (dB, ``-10 log10`` of the mean squared ``errors`` of
+    each iteration) against the share of the lattice rendered (``shares``), in dB per 1 % of the lattice's rays
+    (``inf`` where the share did not grow: no new ray to measure a gain by)."""
+    x = 100 * np.asarray(shares, dtype=np.float64)
+    if x.size != len(errors) or x.size < 2 or np.ptp(x) <= 0:
+        return np.inf
+    y = -10 * np.log10(np.maximum([float(np.mean(e)) for e in errors], np.finfo(np.float64).tiny))
+    return float(np.polyfit(x, y, 1)[0])

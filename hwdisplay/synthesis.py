@@ -33,8 +33,9 @@ from hwdisplay.scenes.base import Scene
 from hwdisplay.stops import (  # noqa: F401 (the loop's rules)
     FULL_SOLVER_ITERATIONS,
     FULL_TOLERANCE,
-    MIN_RISE_DB,
+    MIN_GAIN_DB,
     PATIENCE,
+    SLOPE_WINDOW,
     SOLVER_ITERATIONS,
     STOP_WORDS,
 )
@@ -82,7 +83,7 @@ class SynthesisOptions:
     max_iterations
         ``K`` of Algorithm 2: an upper bound (``full`` stops when the objective of Eq. 5 falls by less than
         ``tolerance`` of itself in an iteration; ``adaptive`` and ``uniform`` with no budget and no target
-        when the validation estimate stops rising, see :func:`_converged`).
+        when the validation estimate stops rising, :func:`hwdisplay.stops.converged`).
     tolerance
         ``full``: the relative fall of the objective in an iteration below which it stops (``0``: it runs
         ``max_iterations``).

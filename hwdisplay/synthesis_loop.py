@@ -25,7 +25,7 @@ from hwdisplay.rays import RayStore
 from hwdisplay.sampling import UniformSampler
 from hwdisplay.scenes.base import Scene
 from hwdisplay.solvers.relaxation import FULL_RELAXATION
-from hwdisplay.stops import PATIENCE
+from hwdisplay.stops import HISTORY
 from hwdisplay.synthesis import Iteration, SynthesisOptions, SynthesisResult, make_sampler, resolve, validation_size
 
 #: The most coverage rays (:meth:`SampledLoop._cover`) an iteration adds, as a share of its batch: while the sample
@@ -65,6 +65,7 @@ class SynthesisLoop:
         self.solver = display.default_solver()  # the design of the sample set, the solve and its objective
         self.objective: list[float] = []  # full's objective of Eq. 5 after each solve
         self.errors: list[np.ndarray] = []  # per-ray validation errors, one array per iteration
+        self.shares: list[float] = []  # the share of the lattice rendered after each iteration
         self.sample_s = self.optimize_s = 0.0
 
     def _begin(self) -> None:
@@ -142,8 +143,9 @@ class SynthesisLoop:
         reason = "ray-budget" if exhausted else stops.stop_reason(
             options, estimate, scene.rays_rendered, self.samples.keys.size, self.budget, self.total,
             time.perf_counter() - self.start)
-        reason = reason or stops.converged(options, self.objective, self.errors)
-        del self.errors[:-PATIENCE - 1]
+        self.shares.append(scene.rays_rendered / self.total)
+        reason = reason or stops.converged(options, self.objective, self.errors, self.shares[-len(self.errors):])
+        del self.errors[:-HISTORY], self.shares[:-HISTORY]
         return reason
 
     def _full_psnr(self) -> float:

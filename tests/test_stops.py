@@ -155,8 +155,31 @@ def test_the_stopping_rules_fire_in_order_and_converged_compares_the_gain_with_i
     rng = np.random.default_rng(0)
     before = 0.01 + rng.random(500) * 0.01
     halved = [before, before * 0.8, before * 0.6, before * 0.5]  # 3 dB over PATIENCE iterations, on every ray
-    noise = [before, before, before, before + 1e-4 * rng.standard_normal(500)]
+    noise = [before] * (stops.SLOPE_WINDOW - 1) + [before + 1e-4 * rng.standard_normal(500)]
+    shares = 0.01 * np.arange(1, stops.SLOPE_WINDOW + 1)
     adaptive = SynthesisOptions()
-    assert stops.converged(adaptive, [], halved) == ""
-    assert stops.converged(adaptive, [], noise) == "converged"
-    assert stops.converged(adaptive, [], noise[:stops.PATIENCE]) == ""  # too few iterations to tell
+    assert stops.converged(adaptive, [], halved, shares[:len(halved)]) == ""
+    assert stops.converged(adaptive, [], noise, shares) == "converged"
+    assert stops.converged(adaptive, [], noise[:stops.PATIENCE], shares[:stops.PATIENCE]) == ""  # too few to tell
+
+
+def test_converged_stops_when_the_estimate_gains_less_than_its_least_rate_per_share_of_the_rays():
+    """A gain of 0.06 dB per 1 % of the rays rendered goes on and one of 0.04 stops (both far beyond their noise:
+    every ray's error falls alike); the slope is fitted over the last SLOPE_WINDOW iterations, so one jump among
+    them does not hide a flat run, and a share that does not grow gives no rate."""
+    from hwdisplay import stops
+
+    rng = np.random.default_rng(1)
+    base, shares = 0.01 + 0.01 * rng.random(800), 0.10 + 0.01 * np.arange(stops.SLOPE_WINDOW)
+    adaptive = SynthesisOptions()
+
+    def run(rates_db):
+        return [base * 10 ** (-gain / 10) for gain in np.cumsum(np.r_[0.0, rates_db])]
+
+    assert stops.converged(adaptive, [], run([0.06] * 4), shares) == ""
+    assert stops.converged(adaptive, [], run([0.04] * 4), shares) == "converged"
+    assert abs(stops.gain_per_share(run([0.04] * 4), shares) - 0.04) < 1e-9
+    assert stops.converged(adaptive, [], run([0.0, 0.0, 0.12, 0.0]), shares) == "converged"  # one jump of 0.12 dB
+    assert stops.converged(adaptive, [], run([0.04] * 4)[1:], shares[1:]) == ""  # too few for a slope
+    assert stops.gain_per_share(run([0.04] * 4), np.full(stops.SLOPE_WINDOW, 0.1)) == np.inf
+    assert stops.converged(SynthesisOptions(ray_budget=0.5), [], run([0.0] * 4), shares) == ""  # the budget's rule

@@ -104,9 +104,10 @@ def add_synthesis_options(p: argparse.ArgumentParser, still: bool = True) -> Non
     g.add_argument("--max-iterations", type=int, default=d.max_iterations, metavar="K",
                    help=f"iterations K of Algorithm 2, an upper bound (default {d.max_iterations}): full stops "
                         "when an iteration lowers the objective of Eq. 5 by less than --tolerance of itself; "
-                        "adaptive and uniform with no budget and no "
-                        "--target-psnr when the PSNR estimate rose by less than its standard error or "
-                        f"{loop.MIN_RISE_DB:g} dB over {loop.PATIENCE} iterations (stop: converged)")
+                        "adaptive and uniform with no budget and no --target-psnr when the PSNR estimate rose by "
+                        f"less than its standard error over {loop.PATIENCE} iterations, or by less than "
+                        f"{loop.MIN_GAIN_DB:g} dB per 1 %% of the rays rendered (its slope "
+                        f"over {loop.SLOPE_WINDOW} iterations; stop: converged)")
     g.add_argument("--tolerance", type=float, default=d.tolerance, metavar="REL",
                    help="--method full: stop when an iteration (--solver-iterations updates, "
                         f"{loop.FULL_SOLVER_ITERATIONS} by default; the dual-layer's over-relaxed, w = "
