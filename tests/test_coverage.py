@@ -12,7 +12,7 @@ import pytest
 
 from hwdisplay.cli import main
 from hwdisplay.displays.dual_layer import DualLayerDisplay
-from hwdisplay.displays.layers import LayerStack
+from hwdisplay.displays.layers import SPARSE_REACH, LayerStack
 from hwdisplay.displays.multilayer import MultilayerDisplay
 from hwdisplay.errors import InputError
 from hwdisplay.rays import RayLattice
@@ -31,6 +31,16 @@ def brute_force(stack: LayerStack) -> list[np.ndarray]:
     return stack.crossings(np.arange(stack.lattice.size))
 
 
+def sparse(stack: LayerStack) -> list[np.ndarray]:
+    """Per layer, its sparsely reached pixels from a brute-force count: reach above 0 and below
+    ``SPARSE_REACH`` x the median reach of the layer's reached pixels."""
+    out = []
+    for crossed in brute_force(stack):
+        reach = np.bincount(crossed, minlength=stack.pixels)
+        out.append((reach > 0) & (reach < SPARSE_REACH * np.median(reach[reach > 0])))
+    return out
+
+
 def random_set(size: int, share: float, seed: int) -> np.ndarray:
     rng = np.random.default_rng(seed)
     return np.sort(rng.choice(size, int(size * share), replace=False))
@@ -45,7 +55,8 @@ def test_reach_counts_the_rays_through_each_layer_pixel(lattice, depths, scale):
 
 @pytest.mark.parametrize(("lattice", "depths", "scale"), STACKS)
 @pytest.mark.parametrize("draws", [4, 0])  # 0: every pixel's rays enumerated
-def test_coverage_rays_reach_every_under_sampled_pixel_and_no_other(lattice, depths, scale, draws, monkeypatch):
+def test_coverage_rays_reach_every_under_sampled_sparse_pixel_and_no_other(lattice, depths, scale, draws,
+                                                                           monkeypatch):
     monkeypatch.setattr("hwdisplay.displays.layers.COVERAGE_DRAWS", draws)
     stack = LayerStack(lattice, depths, scale)
     keys, held = random_set(lattice.size, 0.05, 1), random_set(lattice.size, 0.3, 2)
@@ -54,12 +65,26 @@ def test_coverage_rays_reach_every_under_sampled_pixel_and_no_other(lattice, dep
     assert not np.isin(new, keys).any() and not np.isin(new, held).any()  # excluded rays never returned
     free = ~np.isin(np.arange(lattice.size), np.concatenate([keys, held]))
     serves = np.zeros(new.size, dtype=bool)
-    for crossed in brute_force(stack):
+    for depth, crossed, thin in zip(depths, brute_force(stack), sparse(stack), strict=True):
         hits = np.bincount(crossed[keys], minlength=stack.pixels)
-        fillable = (hits < 2) & (np.bincount(crossed[free], minlength=stack.pixels) > 0)
+        fillable = (hits < 2) & thin & (np.bincount(crossed[free], minlength=stack.pixels) > 0)
         assert np.all(np.bincount(crossed[new], minlength=stack.pixels)[fillable] >= 1)
-        serves |= hits[crossed[new]] < 2
-    assert serves.all()  # each ray goes through some under-sampled pixel
+        serves |= (hits < 2)[crossed[new]] & thin[crossed[new]]
+        if depth == 0:  # a layer at the zero plane: every pixel reached alike, none sparse
+            assert not thin.any()
+    assert serves.all()  # each ray goes through some under-sampled, sparsely reached pixel
+
+
+@pytest.mark.parametrize(("lattice", "depths", "scale"), STACKS)
+def test_well_reached_interior_pixels_get_no_coverage_rays(lattice, depths, scale):
+    """One layer, no samples: every pixel is under-covered, yet exactly the sparse pixels get one ray each and the
+    interior (reach at least half the median), most of the layer, none (a ray crosses one pixel of one layer)."""
+    stack = LayerStack(lattice, depths[:1], scale)
+    crossed, thin = brute_force(stack)[0], sparse(stack)[0]
+    interior = ~thin & (np.bincount(crossed, minlength=stack.pixels) > 0)
+    assert thin.any() and interior.sum() > thin.sum()
+    new = stack.coverage_rays(np.zeros(0, dtype=np.int64), 2, np.random.default_rng(0))
+    assert np.array_equal(np.bincount(crossed[new], minlength=stack.pixels), thin.astype(np.int64))
 
 
 def test_coverage_rays_are_seeded_and_uniform_over_a_pixel():
@@ -68,9 +93,11 @@ def test_coverage_rays_are_seeded_and_uniform_over_a_pixel():
     keys = random_set(lattice.size, 0.1, 4)
     draw = [stack.coverage_rays(keys, 2, np.random.default_rng(seed)) for seed in (7, 7, 8)]
     assert np.array_equal(draw[0], draw[1]) and not np.array_equal(draw[0], draw[2])
-    stack = LayerStack(RayLattice(3, 3, 6, 7, frames=2), depths[:1], scale)
+    stack = LayerStack(RayLattice(3, 3, 6, 7, frames=2), depths[1:], scale)  # -1.6: the margins are sparse
     crossed = brute_force(stack)[0]
-    through = np.flatnonzero(crossed == np.argmax(np.bincount(crossed)))  # up to 4 pixels x 9 views x 2 frames
+    reach = np.where(sparse(stack)[0], np.bincount(crossed, minlength=stack.pixels), 0)
+    through = np.flatnonzero(crossed == np.argmax(reach))  # the rays of the most reached sparse pixel
+    assert through.size == 8
     others = np.setdiff1d(np.arange(stack.lattice.size), through)  # every other layer pixel is covered
     rng = np.random.default_rng(5)
     picks = np.concatenate([np.intersect1d(stack.coverage_rays(others, 1, rng), through)
@@ -81,7 +108,8 @@ def test_coverage_rays_are_seeded_and_uniform_over_a_pixel():
 
 def test_coverage_rays_of_a_paper_scale_lattice_never_cross_the_lattice():
     """85 × 21 views of 840 × 525 pixels (787 M rays): nearly every layer pixel under a sparse sample set is
-    under-covered, and the rays through them come in a few tens of MB (crossing the lattice would take 6.3 GB)."""
+    under-covered; every sparsely reached one gets a ray, and they come in a few tens of MB (crossing the lattice
+    would take 6.3 GB)."""
     stack = LayerStack(RayLattice(21, 85, 525, 840), (0.5, -0.5))
     keys = np.unique(np.random.default_rng(0).integers(0, stack.lattice.size, 20_000))
     tracemalloc.start()
@@ -89,8 +117,12 @@ def test_coverage_rays_of_a_paper_scale_lattice_never_cross_the_lattice():
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
     assert peak < 96 * 2**20
-    front, back = (np.bincount(c, minlength=stack.pixels) for c in stack.crossings(np.concatenate([keys, new])))
-    assert front.min() >= 1 and back.min() >= 1  # every pixel of both layers is reached by some ray here
+    thin = 0
+    for crossed, reach in zip(stack.crossings(np.concatenate([keys, new])), stack.reach(), strict=True):
+        sparse_pixels = (reach > 0) & (reach < SPARSE_REACH * np.median(reach[reach > 0]))  # the outer margins
+        assert np.bincount(crossed, minlength=stack.pixels)[sparse_pixels].min() >= 1
+        thin += int(sparse_pixels.sum())
+    assert 0 < new.size <= thin < stack.pixels  # two layers: rays for 29 % of their pixels, not for all
 
 
 def test_coverage_rays_off_and_on_a_display_without_layers():
@@ -110,22 +142,24 @@ def run(coverage: int, seed: int = 0, **options):
     return synthesize(scene, display, SynthesisOptions(coverage=coverage, seed=seed, **options))
 
 
-def test_a_default_adaptive_run_leaves_no_reachable_layer_pixel_under_two_samples():
+def test_a_default_adaptive_run_leaves_no_sparsely_reached_layer_pixel_under_two_samples():
     result = run(2)
     assert result.options.coverage == 2 and result.stop_reason == "converged"
     stack, lattice = result.display.stack, result.display.lattice
     free = ~np.isin(np.arange(lattice.size), result.validation_index)
-    for crossed in brute_force(stack):
+    for crossed, thin in zip(brute_force(stack), sparse(stack), strict=True):
         possible = np.minimum(np.bincount(crossed[free], minlength=stack.pixels), 2)
-        assert np.all(np.bincount(crossed[result.sample_index], minlength=stack.pixels) >= possible)
+        assert thin.any()
+        assert np.all(np.bincount(crossed[result.sample_index], minlength=stack.pixels)[thin] >= possible[thin])
     assert not np.isin(result.sample_index, result.validation_index).any()
 
 
 def test_coverage_gains_on_a_small_light_field_at_a_tenth_of_the_rays():
     """9 × 9 views of 32 × 24, layers at ±0.8, rank 3, 10 % of the rays (measured, seeds 0/1/2: 18.75/18.58/18.71 dB
-    without, 19.32/19.35/19.42 with: +0.57/+0.77/+0.71 dB)."""
+    without, 19.05/19.00/18.95 with: +0.29/+0.42/+0.24 dB; covering every layer pixel, not the sparse ones alone,
+    gave 19.32/19.35/19.42 here, while at 25 % the two tie: 20.75/20.48/20.80 against 20.59/20.59/20.79)."""
     plain, covered = (run(c, ray_budget=0.1, evaluate="final") for c in (0, 2))
-    assert covered.psnr_db > plain.psnr_db + 0.4
+    assert covered.psnr_db > plain.psnr_db + 0.15
     assert covered.summary()["rays_rendered"] <= int(0.1 * plain.display.lattice.size)
 
 

@@ -25,6 +25,14 @@ MAX_LAYER_PIXELS = 1 << 27
 COVERAGE_CHUNK = 1 << 22
 #: :meth:`LayerStack.coverage_rays`: uniform draws through a pixel before its rays are enumerated.
 COVERAGE_DRAWS = 4
+#: :meth:`LayerStack.coverage_rays` gives rays only to the sparsely reached layer pixels: those whose reach (rays of
+#: the whole lattice through them, :meth:`LayerStack.reach`) is below this share of the median reach of the layer's
+#: reached pixels -- the margins only the outer views reach; the sampler covers the interior as the set grows.
+#: Measured on the default no-budget adaptive runs' trajectories (benchmarks.stops cases, seeds 0-2) at a fixed 25 %
+#: budget: the same PSNR as covering every pixel (±0.3 29.08/29.02/29.11 against 29.07/28.99/29.11 dB, ±0.8
+#: 24.32/24.36/24.39 against 24.34/24.36/24.35, ±1.6 21.02/21.00/21.00 against 21.01/21.01/21.00), and far fewer
+#: rays early (every pixel: 1339 rays added to a 500-ray first batch on a 7 x 7-view 32 x 24 lattice).
+SPARSE_REACH = 0.5
 
 #: ``(first, count, through)`` of :meth:`LayerStack._spans` along one axis; a pair of them is a layer's rows and
 #: columns.
@@ -111,25 +119,27 @@ class LayerStack:
     def reach(self) -> list[np.ndarray]:
         """Rays of the whole lattice that cross each layer pixel, one flat array per layer, without crossing the
         lattice: the count factors as ``frames x (rows' rays) x (columns' rays)`` (:meth:`_spans`)."""
-        out = []
-        for depth in self.depths:
-            rows, cols = (self._spans(depth, axis)[2][-1] for axis in (0, 1))
-            out.append((self.lattice.frames * np.multiply.outer(rows, cols)).ravel())
-        return out
+        return [self._reach(tuple(self._spans(depth, axis) for axis in (0, 1))) for depth in self.depths]
+
+    def _reach(self, spans: tuple[Span, Span]) -> np.ndarray:
+        """:meth:`reach` of one layer from its rows' and columns' :meth:`_spans`: ``frames x (rows' rays) x
+        (columns' rays)``, flat."""
+        return (self.lattice.frames * np.multiply.outer(spans[0][2][-1], spans[1][2][-1])).ravel()
 
     def coverage_rays(self, keys: np.ndarray, least: int, rng: np.random.Generator,
                       exclude: Callable[[np.ndarray], np.ndarray] | None = None) -> np.ndarray:
-        """New rays through the layer pixels the sample set ``keys`` leaves under-determined.
+        """New rays through the sparsely reached layer pixels the sample set ``keys`` leaves under-determined.
 
         The sampled objective of Eq. 5 pins a layer pixel down only through the sampled rays that cross it (the
         rows of the design of Eq. 6, 8 that touch it); a pixel that some lattice ray crosses but no sample does
-        keeps its initial value and shows garbage on those rays. For each layer pixel that some ray of the
-        lattice crosses and fewer than ``least`` rays of ``keys`` do, this gives one ray through it, drawn
-        uniformly among the lattice rays crossing it that are neither in ``keys`` nor ``exclude``-d (none where
-        there are no such rays). The rays crossing a pixel are found by inverting the geometry of
-        :meth:`crossings` per view (:meth:`_spans`), never by crossing the whole lattice: memory
-        ``O(deficient pixels x views)``, in chunks. Every frame's rays cross the same layer pixels (as in
-        :meth:`crossings`; the displays take stills, one frame).
+        keeps its initial value and shows garbage on those rays. For every sparsely reached layer pixel (its reach,
+        :meth:`reach`, above 0 and below :data:`SPARSE_REACH` x the median reach of the layer's reached pixels:
+        the margins only the outer views reach, which the sampler's draws miss) that fewer than ``least`` rays of
+        ``keys`` cross, this gives one ray through it, drawn uniformly among the lattice rays crossing it that
+        are neither in ``keys`` nor ``exclude``-d (none where there are no such rays). The rays crossing a pixel
+        are found by inverting the geometry of :meth:`crossings` per view (:meth:`_spans`), never by crossing the
+        whole lattice: memory ``O(deficient pixels x views)``, in chunks. Every frame's rays cross the same layer
+        pixels (as in :meth:`crossings`; the displays take stills, one frame).
 
         Parameters
         ----------
@@ -155,9 +165,10 @@ class LayerStack:
         for depth, crossed in zip(self.depths, self.crossings(keys), strict=True):
             hits = np.bincount(crossed, minlength=self.pixels)
             spans = (self._spans(depth, 0), self._spans(depth, 1))
-            pixels = np.flatnonzero(hits < least)
-            rows, cols = np.divmod(pixels, self.shape[1])
-            pixels = pixels[(spans[0][2][-1][rows] > 0) & (spans[1][2][-1][cols] > 0)]  # reached by some ray
+            reach = self._reach(spans)
+            reached = reach[reach > 0]
+            sparse = SPARSE_REACH * np.median(reached) if reached.size else 0.0
+            pixels = np.flatnonzero((hits < least) & (reach > 0) & (reach < sparse))
             step = max(1, COVERAGE_CHUNK // (self.lattice.views_y + self.lattice.views_x))
             found.extend(self._draw_through(pixels[i:i + step], spans, taken, rng)
                          for i in range(0, pixels.size, step))
