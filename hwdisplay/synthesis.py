@@ -112,9 +112,10 @@ class SynthesisOptions:
     uniform_share
         ``stratified``: α, the share of each iteration's rays allocated to the strata by size alone.
     coverage
-        ``stratified``: the fewest sampled rays through each layer pixel that some ray crosses; after each batch,
-        one more ray through every pixel with fewer (within the budget left, at most half a batch:
-        :meth:`~hwdisplay.displays.base.DisplayModel.coverage_rays`, the displays' layer pixels); ``0``: off.
+        ``stratified``: the fewest sampled rays through each sparsely reached layer pixel (the margins only the
+        outer views reach); after each batch, one more ray through every such pixel with fewer (within the budget
+        left, at most half a batch: :meth:`~hwdisplay.displays.base.DisplayModel.coverage_rays`, the displays'
+        layer pixels); ``0``: off.
     smoothness
         β of the layers' graph-smoothness prior in a dual-layer ``adaptive`` solve on a sparse sample set
         (:mod:`hwdisplay.priors`), in rays through a layer pixel, a number ``>= 0``: 0 is off (Eq. 9 as the paper

@@ -233,8 +233,9 @@ class SampledLoop(SynthesisLoop):
         self.samples.add(new, self.scene.render(new) * self.scale)
 
     def _cover(self) -> None:
-        """After the batch, one ray through every layer pixel that some ray crosses and fewer than ``coverage``
-        samples do (:meth:`~hwdisplay.displays.base.DisplayModel.coverage_rays`; never a validation ray), within
+        """After the batch, one ray through every sparsely reached layer pixel (some ray crosses it, fewer than
+        :data:`~hwdisplay.displays.layers.SPARSE_REACH` x the layer's median reach) that fewer than ``coverage``
+        samples cross (:meth:`~hwdisplay.displays.base.DisplayModel.coverage_rays`; never a validation ray), within
         the ray budget left and at most :data:`COVERAGE_SHARE` of a batch (a random subset where that affords
         fewer), rendered and counted like the batch's.
 

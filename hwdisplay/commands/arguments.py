@@ -72,12 +72,14 @@ def add_synthesis_options(p: argparse.ArgumentParser, still: bool = True) -> Non
                         f"the rest by their RMS residual (default {d.uniform_share})")
     g.add_argument("--coverage", type=int, default=d.coverage, metavar="N",
                    help="--sampler stratified: after each iteration's batch, one more ray (not a validation ray, "
-                        "within the ray budget, at most half a batch) through every layer pixel that some ray "
-                        "crosses and fewer than N sampled rays do: the layers' margin pixels that only the outer "
-                        f"views reach, which the strata miss and leave as garbage (default {d.coverage}; 0: off). "
+                        "within the ray budget, at most half a batch) through every sparsely reached layer pixel "
+                        "(reached by some ray, by fewer than half the layer's median) that fewer than N sampled "
+                        "rays cross: the layers' margin pixels that only the outer views reach, which the strata "
+                        f"miss and leave as garbage (default {d.coverage}; 0: off). "
                         "Measured at 25 %% of "
                         "the rays, dual-layer rank 3, seeds 0-2, on 9 x 9-view HCI folders: +0.22 to +0.38 dB "
-                        "at ±0.3 px of disparity, +0.17 to +0.24 at ±0.8, +0.11 to +0.18 at ±1.6")
+                        "at ±0.3 px of disparity, +0.17 to +0.24 at ±0.8, +0.11 to +0.18 at ±1.6 (covering every "
+                        "pixel; the sparse ones alone gave the same within 0.04 dB)")
     if still:
         g.add_argument("--smoothness", type=smoothness, default=d.smoothness, metavar="auto|BETA",
                        help="adaptive, dual-layer: the layers' graph-smoothness prior on a sparse sample set "

@@ -103,10 +103,11 @@ class DisplayModel(ABC):
     def coverage_rays(self, keys: np.ndarray, least: int, rng: np.random.Generator,
                       exclude: Callable[[np.ndarray], np.ndarray] | None = None) -> np.ndarray:
         """Rays not in the sample set ``keys`` (sorted) nor ``exclude``-d that leave none of the display's
-        parameters crossed by fewer than ``least`` sampled rays where some ray of the lattice crosses it: one new
-        ray through each such parameter per call, drawn with ``rng`` (the sampled design of Eq. 5 pins a
-        parameter down only through the samples that reach it). None by default; the layered displays'
-        :meth:`hwdisplay.displays.layers.LayerStack.coverage_rays`."""
+        sparsely reached parameters crossed by fewer than ``least`` sampled rays where some ray of the lattice
+        crosses it: one new ray through each such parameter per call, drawn with ``rng`` (the sampled design of
+        Eq. 5 pins a parameter down only through the samples that reach it). None by default; the layered
+        displays' :meth:`hwdisplay.displays.layers.LayerStack.coverage_rays` (every sparsely reached layer pixel:
+        reach below :data:`~hwdisplay.displays.layers.SPARSE_REACH` x the layer's median)."""
         return np.zeros(0, dtype=np.int64)
 
     @abstractmethod
