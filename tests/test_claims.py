@@ -118,15 +118,16 @@ def assert_ahead(spec, seeds, margin, layers=None, **options):
 
 
 def test_2d_slice_stratified_adaptive_beats_uniform_at_the_same_budget():
-    """10 % of the rays, seeds 0–2: measured +0.61, +0.65 and +0.38 dB (``benchmarks.stratified`` over 10
-    seeds)."""
+    """10 % of the rays, seeds 0–2: measured +1.17, +1.61 and +0.87 dB (coverage rays for every layer pixel +1.19,
+    +1.33, +0.95; ``--coverage 0`` +1.04, +1.48, +0.91; ``benchmarks.stratified`` runs 10 seeds)."""
     assert_ahead("builtin:slice2d", range(3), 0.2, **SLICE, ray_budget=0.1)
 
 
 def test_2d_slice_stratified_adaptive_within_half_a_db_of_full_on_average_with_a_fifth_of_the_rays(
         full_slice_psnr, stratified_slice_20):
     """The issue's 2D claim in expectation (the Metropolis sampler meets it at seed 0 only): measured at
-    20 %, seeds 0–2, 28.71 dB against full's 28.92 dB."""
+    20 %, seeds 0–2, 28.85 dB against full's 28.92 dB (coverage rays for every layer pixel 28.86, ``--coverage 0``
+    28.89)."""
     runs = stratified_slice_20
     assert all(r.scene.rays_rendered <= 0.2 * r.rays_total for r in runs)
     assert np.mean([r.psnr_db for r in runs]) >= np.mean(full_slice_psnr) - 0.5
@@ -134,8 +135,9 @@ def test_2d_slice_stratified_adaptive_within_half_a_db_of_full_on_average_with_a
 
 @pytest.mark.parametrize("seed", [0, 1])  # one test per seed: two workers share the claim's wall time
 def test_4d_scene_stratified_adaptive_beats_uniform_at_the_same_budget(seed):
-    """Dual-layer, 10 % of the rays in batches of 0.5 %: measured +0.114 and +0.110 dB at seeds 0 and 1 (18 solves
-    against uniform's 19; without the coverage rays +0.114 and +0.102 in 19)."""
+    """Dual-layer, 10 % of the rays in batches of 0.5 %: measured +0.131 and +0.133 dB at seeds 0 and 1 (18 solves
+    against uniform's 19; with coverage rays for every layer pixel +0.114 and +0.110, without them +0.114 and
+    +0.102 in 19)."""
     assert_ahead(DENSE, [seed], 0.03, samples_per_iteration=6450, solver_iterations=30, max_iterations=400,
                  ray_budget=0.1, evaluate="final")
 
@@ -143,7 +145,8 @@ def test_4d_scene_stratified_adaptive_beats_uniform_at_the_same_budget(seed):
 @pytest.mark.parametrize("seed", [0, 1])
 def test_4d_scene_tomographic_stack_stratified_adaptive_beats_uniform_at_the_same_budget(seed):
     """4 layers, SART, 6 % of the rays in batches of 0.5 % on the benchmark's 48 × 32 pixels (at 24 × 32 the
-    difference is within the spread between seeds): measured +0.145 and +0.229 dB at seeds 0 and 1."""
+    difference is within the spread between seeds): measured +0.189 and +0.293 dB at seeds 0 and 1 (for every
+    layer pixel +0.189 and +0.314; ``--coverage 0`` +0.184 and +0.258)."""
     assert_ahead("builtin:planes?views_y=41&views_x=41&height=32&width=48&depth=0.075", [seed], 0.08, layers=4,
                  samples_per_iteration=12_900, solver_iterations=10, max_iterations=400, ray_budget=0.06,
                  evaluate="final")

@@ -132,7 +132,7 @@ def test_stratified_memory_scales_with_the_strata_and_samples_not_the_lattice():
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
     assert peak < 512 * 2**20  # an index over the lattice alone would be 6.3 GB
-    # each iteration: the batch and half a batch of coverage rays (nearly every layer pixel under-covered yet)
+    # each iteration: the batch and half a batch of coverage rays (the sparse margins hold 272k under-covered pixels)
     assert result.sample_index.size == result.scene.rays_rendered - result.validation_index.size == 60_000
 
 
