@@ -6,7 +6,7 @@ they are given renders the rays it is asked about (through the scene's cache, so
 once and counted) and returns the penalty ρ of the current display parameters on them, ``P_ξ(p)`` of
 Eq. 3. A sampler may also give each ray of the sample set a weight for the solve (:meth:`Sampler.weights`,
 the values of the mask ``W`` of Eq. 9); only the stratified sampler does. After a stratified batch the loop adds
-rays through the layer pixels the sample set leaves under-covered (``SynthesisOptions.coverage``,
+rays through the sparsely reached layer pixels the sample set leaves under-covered (``SynthesisOptions.coverage``,
 :meth:`hwdisplay.displays.layers.LayerStack.coverage_rays`); they are weighted as the stratum they fall in.
 """
 
