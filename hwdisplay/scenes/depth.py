@@ -57,8 +57,10 @@ ESTIMATE_SHARE = 0.05
 #: The share its first stage renders; each further stage twice the lines, while the range is not stable.
 FIRST_SHARE = 0.0125
 #: Stable: each end of the range from either half of the lines within this share of the whole's span, and that
-#: span taken as at least STABLE_SPAN px per view step (the placements' finest step is an eighth of the span).
-STABILITY = 0.1
+#: span taken as at least STABLE_SPAN px per view step (the placements' finest step is an eighth of the span). Above
+#: 0.057 the ±0.3 folder stops at the first stage (module docstring); at 0.1 the README's Mitsuba cards (7 × 7 views
+#: of 48 × 32 px) stopped a stage early with their far end 17 % off.
+STABILITY = 0.075
 STABLE_SPAN = 0.25
 #: Window along an EPI line over which costs are summed, pixels.
 WINDOW = 7
