@@ -42,10 +42,12 @@ FULL_TOLERANCE = 2.5e-3
 #: slope against the share of the lattice rendered, over the last :data:`SLOPE_WINDOW` iterations, is under
 #: :data:`MIN_GAIN_DB` per 1 % of the lattice's rays (what rendering more still buys; a fit over five iterations,
 #: where a difference of two is at the mercy of a few validation rays). Measured on the 7 cases of
-#: ``benchmarks.stops`` x seeds 0-2, the default run's whole trajectory recorded and the rules replayed on it: with
-#: the true PSNR in place of the estimate, a rise of 0.05 dB per 1 % stops every run within 25 % of the rays and
-#: 0.5 dB of ``full``; on the estimate, 3 of the 21 miss (the HCI folders, whose curves pass 0.5 dB under ``full``
-#: at 21-24 % of the rays), against 7 for the rule before (0.1 dB over the last 3 iterations of 1 % each).
+#: ``benchmarks.stops`` x seeds 0-2 against the issue's claim (at most 25 % of the rays, within 0.5 dB of
+#: ``full``): the default runs' whole trajectories recorded and the rules replayed on them, a rise of 0.05 dB per
+#: 1 % on the true PSNR would stop all 21 within it; on the estimate 3 miss, against 7 for the rule before (0.1 dB
+#: over the last 3 iterations of 1 % each). Run as shipped (c233af6): 5 of 21 miss, against 6 for the rule before;
+#: all on the 9 x 9-view HCI folders, whose curves pass 0.5 dB under ``full`` at 21-24 % of the rays, where the
+#: estimate's noise moves the stop by several per cent either way.
 PATIENCE = 3
 SLOPE_WINDOW = 5
 MIN_GAIN_DB = 0.05
