@@ -31,7 +31,9 @@ COVERAGE_DRAWS = 4
 #: Measured on the default no-budget adaptive runs' trajectories (benchmarks.stops cases, seeds 0-2) at a fixed 25 %
 #: budget: the same PSNR as covering every pixel (±0.3 29.08/29.02/29.11 against 29.07/28.99/29.11 dB, ±0.8
 #: 24.32/24.36/24.39 against 24.34/24.36/24.35, ±1.6 21.02/21.00/21.00 against 21.01/21.01/21.00), and far fewer
-#: rays early (every pixel: 1339 rays added to a 500-ray first batch on a 7 x 7-view 32 x 24 lattice).
+#: rays early (every pixel: 1339 rays added to a 500-ray first batch on a 7 x 7-view 32 x 24 lattice), which moved the
+#: no-budget runs' stops (replayed: 2 of 21 missing 25 % / 0.5 dB against 6). The cost: at 10 % of the rays of a
+#: 9 x 9-view 32 x 24 field (±0.8, seeds 0-2) the sparse pixels' rays gain 0.24-0.42 dB, every pixel's 0.57-0.77.
 SPARSE_REACH = 0.5
 
 #: ``(first, count, through)`` of :meth:`LayerStack._spans` along one axis; a pair of them is a layer's rows and
