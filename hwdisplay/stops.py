@@ -80,7 +80,7 @@ def stop_reason(options: SynthesisOptions, estimate: float, rendered: int, used:
 
 
 def converged(options: SynthesisOptions, objective: list[float], errors: list[np.ndarray],
-              shares: Sequence[float] = ()) -> str:
+              shares: Sequence[float]) -> str:
     """``converged`` when the run has stopped improving, else ``""``.
 
     ``full``: the last iteration lowered the objective of Eq. 5 (on all rays) by less than

@@ -163,6 +163,12 @@ def test_coverage_gains_on_a_small_light_field_at_a_tenth_of_the_rays():
     assert covered.summary()["rays_rendered"] <= int(0.1 * plain.display.lattice.size)
 
 
+def test_a_run_with_coverage_rays_is_reproducible_from_its_seed():
+    first, again = (run(2, ray_budget=0.1, evaluate="final") for _ in range(2))
+    assert np.array_equal(first.sample_index, again.sample_index) and first.psnr_db == again.psnr_db
+    assert not np.array_equal(first.sample_index, run(2, seed=1, ray_budget=0.1).sample_index)
+
+
 def test_the_chains_and_uniform_sampling_stay_as_the_paper_has_them():
     for options in ({"sampler": "metropolis"}, {"method": "uniform"}):
         plain, covered = (run(c, ray_budget=0.05, **options) for c in (0, 2))

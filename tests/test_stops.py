@@ -150,8 +150,8 @@ def test_the_stopping_rules_fire_in_order_and_converged_compares_the_gain_with_i
     assert stops.stop_reason(options, 20.0, 10, 5, 50, 100, 20.0) == "time-budget"
     assert stops.stop_reason(options, 20.0, 10, 5, 50, 100, 1.0) == ""
     full = SynthesisOptions(method="full")
-    assert stops.converged(full, [1.0, 0.9999], []) == "converged"
-    assert stops.converged(full, [1.0, 0.5], []) == ""
+    assert stops.converged(full, [1.0, 0.9999], [], []) == "converged"
+    assert stops.converged(full, [1.0, 0.5], [], []) == ""
     rng = np.random.default_rng(0)
     before = 0.01 + rng.random(500) * 0.01
     halved = [before, before * 0.8, before * 0.6, before * 0.5]  # 3 dB over PATIENCE iterations, on every ray

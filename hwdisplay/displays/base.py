@@ -102,13 +102,15 @@ class DisplayModel(ABC):
 
     def coverage_rays(self, keys: np.ndarray, least: int, rng: np.random.Generator,
                       exclude: Callable[[np.ndarray], np.ndarray] | None = None) -> np.ndarray:
-        """Rays not in the sample set ``keys`` (sorted) nor ``exclude``-d that leave none of the display's
-        sparsely reached parameters crossed by fewer than ``least`` sampled rays where some ray of the lattice
-        crosses it: one new ray through each such parameter per call, drawn with ``rng`` (the sampled design of
-        Eq. 5 pins a parameter down only through the samples that reach it). None by default; the layered
-        displays' :meth:`hwdisplay.displays.layers.LayerStack.coverage_rays` (every sparsely reached layer pixel:
-        reach below :data:`~hwdisplay.displays.layers.SPARSE_REACH` x the layer's median)."""
-        return np.zeros(0, dtype=np.int64)
+        """Rays not in the sample set ``keys`` (sorted) nor ``exclude``-d for the display's sparsely reached
+        parameters that fewer than ``least`` sampled rays cross (and some ray of the lattice does): one new ray
+        through each such parameter per call, so repeated calls bring each up to ``least``, drawn with ``rng``
+        (the sampled design of Eq. 5 pins a parameter down only through the samples that reach it). None by
+        default; a display with a layer ``stack`` (dual-layer, multilayer) takes its
+        :meth:`hwdisplay.displays.layers.LayerStack.coverage_rays` (every sparsely reached layer pixel: reach below
+        :data:`~hwdisplay.displays.layers.SPARSE_REACH` x the layer's median)."""
+        stack = getattr(self, "stack", None)
+        return np.zeros(0, dtype=np.int64) if stack is None else stack.coverage_rays(keys, least, rng, exclude)
 
     @abstractmethod
     def config(self) -> dict[str, object]:

@@ -242,11 +242,6 @@ class DualLayerDisplay(DisplayModel):
 
         return lambda: np.stack([self.front, self.back]).astype(np.float64), put, (0.0, 1.0)
 
-    def coverage_rays(self, keys: np.ndarray, least: int, rng: np.random.Generator,
-                      exclude: Callable[[np.ndarray], np.ndarray] | None = None) -> np.ndarray:
-        """The layer pixels' coverage rays (:meth:`~hwdisplay.displays.layers.LayerStack.coverage_rays`)."""
-        return self.stack.coverage_rays(keys, least, rng, exclude)
-
     def config(self) -> dict[str, object]:
         """The display's configuration, for ``result.json``."""
         return {"rank": self.rank, **self.stack.config(), "regularization": self.regularization,

@@ -168,11 +168,6 @@ class MultilayerDisplay(DisplayModel):
         top = -float(np.log(self.min_transmittance))
         return lambda: np.array(self.attenuation, dtype=np.float64), put, (0.0, top)
 
-    def coverage_rays(self, keys: np.ndarray, least: int, rng: np.random.Generator,
-                      exclude: Callable[[np.ndarray], np.ndarray] | None = None) -> np.ndarray:
-        """The layer pixels' coverage rays (:meth:`~hwdisplay.displays.layers.LayerStack.coverage_rays`)."""
-        return self.stack.coverage_rays(keys, least, rng, exclude)
-
     def config(self) -> dict[str, object]:
         """The display's configuration, for ``result.json``."""
         return {"rank": 1, "layers": self.layer_count, **self.stack.config(),
