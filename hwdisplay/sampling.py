@@ -257,6 +257,16 @@ class MetropolisSampler(Sampler):
 STRATUM_BYTES = 64
 
 
+#: ``settle`` of a run with no ray budget (:class:`StratifiedSampler`): α = 0.6 held to 5 % of the lattice sampled,
+#: then ``α √(0.05 N / n)`` (0.27 at 25 %). Measured with every default (no budget, seeds 0-2, the true PSNR against
+#: ``full`` along the whole run, commit a0ab6f6): on ``benchmarks.placement``'s three 9 x 9-view folders, at 22 % of
+#: the rays -0.50 dB → -0.44 (25 %: -0.39 → -0.33); on slice2d, planes4d, the 4-layer stack and the 7 x 7 folder
+#: at 10 % -0.41/-0.26/-0.25/-0.49 → -0.30/-0.26/-0.23/-0.80, at 14 % -0.14/-0.14/-0.23/-0.10 → -0.09/-0.13/-0.21/
+#: -0.09 (the 7 x 7 folder, whose layers start far from its content, climbs more slowly). A fixed α of 0.3 gives
+#: the folders the same at 22 % but that folder -6.4 dB at 10 %; 0.03 in place of 0.05, -1.7 there.
+SETTLE_SHARE = 0.05
+
+
 class StratifiedSampler(Sampler):
     """Stratified sampling that follows the residual, with weights that undo its bias.
 
@@ -269,8 +279,11 @@ class StratifiedSampler(Sampler):
     where ``r_s`` is the RMS residual ``√mean ρ`` of the current parameters on the stratum's sampled rays
     (the mean over all samples for a stratum without any): Neyman's allocation, mixed with a share α of
     proportional allocation that keeps every stratum sampled. The first call, with no residual yet, is
-    proportional. Expectations are capped at the rays a stratum has left and rounded systematically, so the
-    total is exact.
+    proportional. With a ``settle`` share (a run with no ray budget, whose horizon is unknown), α holds until
+    ``settle · N`` rays are sampled and then falls as ``α √(settle N / n)`` with the ``n`` sampled: the
+    exploration share of adaptive stratified sampling decays as the strata's residual estimates settle
+    (their standard errors fall as ``1/√n_s``; Carpentier & Munos 2011, Étoré & Jourdain 2010). Expectations
+    are capped at the rays a stratum has left and rounded systematically, so the total is exact.
 
     Within a stratum the rays are taken in the order of a random affine permutation ``t ↦ (a_s t + b_s)
     mod N_s`` (``a_s`` coprime to ``N_s``, ``b_s`` uniform), so none is drawn twice, the state is a few
@@ -289,12 +302,16 @@ class StratifiedSampler(Sampler):
         Stratum size in rays per dimension ``(frame, view_y, view_x, y, x)``.
     uniform_share
         α: the share of each call allocated in proportion to the strata's sizes alone.
+    settle
+        The share of the lattice sampled beyond which α decays (:data:`SETTLE_SHARE` for a run with no ray
+        budget), or ``None``: α held (a budget's horizon sets it once instead, :meth:`sample`).
     seed
         Seed of the random generator.
     """
 
     def __init__(self, lattice: RayLattice, per_iteration: int, rendered: Callable[[np.ndarray], np.ndarray],
-                 strata: tuple[int, ...] = (1, 4, 4, 4, 4), uniform_share: float = 0.6, seed: int = 0) -> None:
+                 strata: tuple[int, ...] = (1, 4, 4, 4, 4), uniform_share: float = 0.6, seed: int = 0,
+                 settle: float | None = None) -> None:
         super().__init__(lattice, seed)
         if per_iteration < 1:
             raise InputError(f"samples_per_iteration must be >= 1, got {per_iteration}", field="samples_per_iteration")
@@ -306,6 +323,7 @@ class StratifiedSampler(Sampler):
         self.per_iteration = int(per_iteration)
         self.rendered = rendered
         self.uniform_share = float(uniform_share)
+        self.settle = settle
         shape = np.asarray(lattice.shape, dtype=np.int64)
         self.block = np.minimum(block, shape)
         #: Strata per dimension.
@@ -376,7 +394,15 @@ class StratifiedSampler(Sampler):
         spread = self.sizes * np.sqrt(np.maximum(mean, 0.0))
         norm = spread.sum()
         follow = spread / norm if norm > 0 else share
-        return self.per_iteration * (self.uniform_share * share + (1 - self.uniform_share) * follow)
+        alpha = self.proportional_share(drawn.size)
+        return self.per_iteration * (alpha * share + (1 - alpha) * follow)
+
+    def proportional_share(self, sampled: int) -> float:
+        """α of the next call with ``sampled`` rays in the set: ``uniform_share``, or past ``settle`` of the
+        lattice, ``uniform_share · √(settle N / sampled)``."""
+        if self.settle is None or sampled <= self.settle * self.lattice.size:
+            return self.uniform_share
+        return self.uniform_share * float(np.sqrt(self.settle * self.lattice.size / sampled))
 
     def _take(self, counts: np.ndarray) -> np.ndarray:
         """The next ``counts[s]`` rays of each stratum's permutation (advancing it)."""

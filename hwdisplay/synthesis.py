@@ -28,7 +28,7 @@ from hwdisplay import stops
 from hwdisplay.displays.base import DisplayModel
 from hwdisplay.errors import InputError
 from hwdisplay.priors import SMOOTHNESS_AUTO
-from hwdisplay.sampling import MetropolisSampler, Sampler, StratifiedSampler, UniformSampler
+from hwdisplay.sampling import SETTLE_SHARE, MetropolisSampler, Sampler, StratifiedSampler, UniformSampler
 from hwdisplay.scenes.base import Scene
 from hwdisplay.stops import (  # noqa: F401 (the loop's rules)
     FULL_SOLVER_ITERATIONS,
@@ -110,7 +110,8 @@ class SynthesisOptions:
         ``stratified``: stratum size in rays, ``(view_y, view_x, y, x)`` (one frame each); ``None``:
         :func:`default_strata` of the lattice.
     uniform_share
-        ``stratified``: α, the share of each iteration's rays allocated to the strata by size alone.
+        ``stratified``: α, the share of each iteration's rays allocated to the strata by size alone (with no
+        ``ray_budget``, decaying past :data:`~hwdisplay.sampling.SETTLE_SHARE` of the lattice sampled).
     coverage
         ``stratified``: the fewest sampled rays through each sparsely reached layer pixel (the margins only the
         outer views reach); after each batch, one more ray through every such pixel with fewer (within the budget
@@ -388,7 +389,8 @@ def make_sampler(options: SynthesisOptions, scene: Scene, display: DisplayModel,
                              "display does not do; use dual-layer or multilayer, or sampler metropolis",
                              field=("sampler", "sampler"))
         return StratifiedSampler(scene.lattice, options.samples_per_iteration, scene.cache.contains,
-                                 (1, *options.strata), options.uniform_share, seed=options.seed)
+                                 (1, *options.strata), options.uniform_share, seed=options.seed,
+                                 settle=SETTLE_SHARE if options.ray_budget is None else None)
     if options.method == "adaptive":
         cap = scene.lattice.size if budget is None else min(budget, scene.lattice.size)
         chains = max(1, min(options.samples_per_iteration // options.chain_length, cap))

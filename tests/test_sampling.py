@@ -55,6 +55,18 @@ def test_chains_never_outnumber_the_rays():
     assert sampler.chains == 100
 
 
+
+def test_only_a_run_with_no_ray_budget_decays_the_uniform_share():
+    from hwdisplay.displays.dual_layer import DualLayerDisplay
+    from hwdisplay.sampling import SETTLE_SHARE
+    from hwdisplay.scenes import open_scene
+    from hwdisplay.synthesis import SynthesisOptions, make_sampler
+
+    scene = open_scene("builtin:planes?views_y=3&views_x=3&height=8&width=8")
+    display = DualLayerDisplay.for_scene(scene)
+    assert make_sampler(SynthesisOptions(), scene, display).settle == SETTLE_SHARE
+    assert make_sampler(SynthesisOptions(ray_budget=0.2), scene, display).settle is None  # the budget's horizon
+
 def test_epsilon_drops_low_residual_samples():
     sampler = MetropolisSampler(LATTICE, chains=200, chain_length=10, epsilon=0.5, record_rejected=False, seed=2)
     batch = sampler.sample(bump_residual(LATTICE), max_proposals=10**6)
@@ -208,6 +220,22 @@ def test_stratified_allocation_follows_the_residual_and_keeps_a_uniform_share():
     proportional.sample(residual, 10**6)
     assert band(LATTICE.coords(proportional.sample(residual, 10**6).index)[4]) < 0.16
 
+
+
+@pytest.mark.parametrize("settle", [None, 0.05])
+def test_stratified_uniform_share_decays_past_the_settle_share(settle):
+    # a run with no ray budget: α held until settle · N rays are sampled, then α √(settle N / n); the strata
+    # with no residual get exactly the proportional part of a call
+    sampler = StratifiedSampler(LATTICE, 400, never_rendered, strata=(1, 1, 8, 1, 16), seed=3, settle=settle)
+    residual = lambda i: (LATTICE.coords(i)[4] < 16).astype(float)  # noqa: E731  (one column of strata)
+    flat = np.unique(sampler.stratum(np.flatnonzero(LATTICE.coords(np.arange(LATTICE.size))[4] >= 16)))
+    sampled, shares = 0, []
+    while sampled < 0.3 * LATTICE.size:
+        shares.append(sampler.allocation(residual)[flat].sum() / 400 / (sampler.sizes[flat].sum() / LATTICE.size))
+        sampled += sampler.sample(residual, 10**6).index.size
+    assert shares[1] == pytest.approx(0.6)  # 400 of 8192 rays sampled: under 5 %
+    last = 0.6 if settle is None else 0.6 * np.sqrt(0.05 * LATTICE.size / (sampled - 400))
+    assert shares[-1] == pytest.approx(last) and (settle is None or shares[-1] < 0.3)
 
 def test_stratified_weights_are_stratum_size_over_sampled_rays_with_mean_one():
     sampler = StratifiedSampler(UNEVEN, 300, never_rendered, seed=4)

@@ -69,7 +69,9 @@ def add_synthesis_options(p: argparse.ArgumentParser, still: bool = True) -> Non
                         f"hold more than {loop.MAX_STRATA} strata)")
     g.add_argument("--uniform-share", type=float, default=d.uniform_share, metavar="ALPHA",
                    help="--sampler stratified: share of each iteration's rays given to the strata by size alone, "
-                        f"the rest by their RMS residual (default {d.uniform_share})")
+                        f"the rest by their RMS residual (default {d.uniform_share}; with no --ray-budget it "
+                        f"holds to {100 * loop.SETTLE_SHARE:g}%% of the rays sampled, then falls as the root of "
+                        "that share over the share sampled)")
     g.add_argument("--coverage", type=int, default=d.coverage, metavar="N",
                    help="--sampler stratified: after each iteration's batch, one more ray (not a validation ray, "
                         "within the ray budget, at most half a batch) through every sparsely reached layer pixel "
