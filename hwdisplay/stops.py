@@ -46,8 +46,9 @@ FULL_TOLERANCE = 2.5e-3
 #: ``full``): the default runs' whole trajectories recorded and the rules replayed on them, a rise of 0.05 dB per
 #: 1 % on the true PSNR would stop all 21 within it; on the estimate 3 miss, against 7 for the rule before (0.1 dB
 #: over the last 3 iterations of 1 % each). Run as shipped (c233af6): 5 of 21 miss, against 6 for the rule before;
-#: all on the 9 x 9-view HCI folders, whose curves pass 0.5 dB under ``full`` at 21-24 % of the rays, where the
-#: estimate's noise moves the stop by several per cent either way.
+#: at f897d4a (the stratified sampler's uniform share decaying with no budget) 4 of 21; all on the 9 x 9-view HCI
+#: folders, whose curves pass 0.5 dB under ``full`` at 19-22 % of the rays, where the estimate's noise (its slope
+#: over 5 iterations off by 0.025 dB per 1 % rms) moves the stop by several per cent either way.
 PATIENCE = 3
 SLOPE_WINDOW = 5
 MIN_GAIN_DB = 0.05
