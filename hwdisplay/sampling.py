@@ -280,10 +280,14 @@ class StratifiedSampler(Sampler):
     (the mean over all samples for a stratum without any): Neyman's allocation, mixed with a share α of
     proportional allocation that keeps every stratum sampled. The first call, with no residual yet, is
     proportional. With a ``settle`` share (a run with no ray budget, whose horizon is unknown), α holds until
-    ``settle · N`` rays are sampled and then falls as ``α √(settle N / n)`` with the ``n`` sampled: the
-    exploration share of adaptive stratified sampling decays as the strata's residual estimates settle
-    (their standard errors fall as ``1/√n_s``; Carpentier & Munos 2011, Étoré & Jourdain 2010). Expectations
-    are capped at the rays a stratum has left and rounded systematically, so the total is exact.
+    ``settle · N`` rays are sampled and then falls as ``α √(settle N / n)``, ``n`` the rays this sampler has
+    drawn and observed (:meth:`observe`; not the loop's coverage or validation rays): the exploration share
+    of adaptive stratified sampling shrinks as the strata's residual estimates settle, their standard errors
+    falling as ``1/√n_s`` (the confidence bonus of MC-UCB, Carpentier & Munos 2011, "Finite-time analysis of
+    stratified sampling for Monte Carlo"; the allocation tending to Neyman's as the estimates converge, Étoré
+    & Jourdain 2010, "Adaptive optimal allocation in stratified sampling methods"). The schedule and
+    :data:`SETTLE_SHARE` are measured, not taken from either. Expectations are capped at the rays a stratum
+    has left and rounded systematically, so the total is exact.
 
     Within a stratum the rays are taken in the order of a random affine permutation ``t ↦ (a_s t + b_s)
     mod N_s`` (``a_s`` coprime to ``N_s``, ``b_s`` uniform), so none is drawn twice, the state is a few
@@ -303,8 +307,8 @@ class StratifiedSampler(Sampler):
     uniform_share
         α: the share of each call allocated in proportion to the strata's sizes alone.
     settle
-        The share of the lattice sampled beyond which α decays (:data:`SETTLE_SHARE` for a run with no ray
-        budget), or ``None``: α held (a budget's horizon sets it once instead, :meth:`sample`).
+        The share of the lattice, in (0, 1], sampled beyond which α decays (:data:`SETTLE_SHARE` for a run
+        with no ray budget), or ``None``: α held (a budget's horizon sets it once instead, :meth:`sample`).
     seed
         Seed of the random generator.
     """
@@ -320,10 +324,12 @@ class StratifiedSampler(Sampler):
             raise InputError(f"strata must be {len(DIMENSIONS)} positive ray counts {DIMENSIONS}, got {strata}")
         if not 0 <= uniform_share <= 1:
             raise InputError(f"uniform_share must be in [0, 1], got {uniform_share}", field="uniform_share")
+        if settle is not None and not 0 < settle <= 1:
+            raise InputError(f"settle must be a share of the rays in (0, 1] or None, got {settle}", field="settle")
         self.per_iteration = int(per_iteration)
         self.rendered = rendered
         self.uniform_share = float(uniform_share)
-        self.settle = settle
+        self.settle = None if settle is None else float(settle)
         shape = np.asarray(lattice.shape, dtype=np.int64)
         self.block = np.minimum(block, shape)
         #: Strata per dimension.
@@ -398,8 +404,8 @@ class StratifiedSampler(Sampler):
         return self.per_iteration * (alpha * share + (1 - alpha) * follow)
 
     def proportional_share(self, sampled: int) -> float:
-        """α of the next call with ``sampled`` rays in the set: ``uniform_share``, or past ``settle`` of the
-        lattice, ``uniform_share · √(settle N / sampled)``."""
+        """α of the next call, with ``sampled`` (``n``) rays drawn and observed by this sampler so far:
+        ``uniform_share``, or past ``settle · N`` of them, ``uniform_share · √(settle N / n)``."""
         if self.settle is None or sampled <= self.settle * self.lattice.size:
             return self.uniform_share
         return self.uniform_share * float(np.sqrt(self.settle * self.lattice.size / sampled))
@@ -424,7 +430,9 @@ class StratifiedSampler(Sampler):
         With ``K`` uniform rays observed before the first call (:meth:`observe`) and ``R = max_proposals``
         left to the budget then, α becomes ``max(0, (α (K + R) - K) / R)`` for the run: the observed rays are
         the proportional share of the whole sample set already, and the rays left follow the residual the
-        more (a placement's 4 % of early rays in a 10 % budget: α 0.6 → 0.32).
+        more (a placement's 4 % of early rays in a 10 % budget: α 0.6 → 0.32). With no budget ``R`` is the
+        rays left to the lattice (the same 4 %: 0.6 → 0.58), and with ``settle`` it is that α which then
+        decays (:meth:`proportional_share`; the observed rays count in ``n``).
         """
         if self._observed and len(self._drawn) == 1:  # the first call after observe
             left = max(int(max_proposals), 1)

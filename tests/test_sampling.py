@@ -55,7 +55,6 @@ def test_chains_never_outnumber_the_rays():
     assert sampler.chains == 100
 
 
-
 def test_only_a_run_with_no_ray_budget_decays_the_uniform_share():
     from hwdisplay.displays.dual_layer import DualLayerDisplay
     from hwdisplay.sampling import SETTLE_SHARE
@@ -66,6 +65,7 @@ def test_only_a_run_with_no_ray_budget_decays_the_uniform_share():
     display = DualLayerDisplay.for_scene(scene)
     assert make_sampler(SynthesisOptions(), scene, display).settle == SETTLE_SHARE
     assert make_sampler(SynthesisOptions(ray_budget=0.2), scene, display).settle is None  # the budget's horizon
+
 
 def test_epsilon_drops_low_residual_samples():
     sampler = MetropolisSampler(LATTICE, chains=200, chain_length=10, epsilon=0.5, record_rejected=False, seed=2)
@@ -221,7 +221,6 @@ def test_stratified_allocation_follows_the_residual_and_keeps_a_uniform_share():
     assert band(LATTICE.coords(proportional.sample(residual, 10**6).index)[4]) < 0.16
 
 
-
 @pytest.mark.parametrize("settle", [None, 0.05])
 def test_stratified_uniform_share_decays_past_the_settle_share(settle):
     # a run with no ray budget: α held until settle · N rays are sampled, then α √(settle N / n); the strata
@@ -236,6 +235,7 @@ def test_stratified_uniform_share_decays_past_the_settle_share(settle):
     assert shares[1] == pytest.approx(0.6)  # 400 of 8192 rays sampled: under 5 %
     last = 0.6 if settle is None else 0.6 * np.sqrt(0.05 * LATTICE.size / (sampled - 400))
     assert shares[-1] == pytest.approx(last) and (settle is None or shares[-1] < 0.3)
+
 
 def test_stratified_weights_are_stratum_size_over_sampled_rays_with_mean_one():
     sampler = StratifiedSampler(UNEVEN, 300, never_rendered, seed=4)
@@ -263,6 +263,8 @@ def test_stratified_seeded_runs_repeat_and_different_seeds_differ():
 @pytest.mark.parametrize("kwargs, message", [
     ({"per_iteration": 0}, "samples_per_iteration"), ({"strata": (1, 4, 4)}, "strata"),
     ({"strata": (1, 0, 4, 4, 4)}, "strata"), ({"uniform_share": 1.5}, "uniform_share"),
+    ({"settle": -0.05}, "settle"), ({"settle": 0.0}, "settle"), ({"settle": 1.5}, "settle"),
+    ({"settle": float("nan")}, "settle"),
 ])
 def test_nonsensical_stratified_options(kwargs, message):
     args = {"per_iteration": 10} | kwargs
