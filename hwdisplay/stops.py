@@ -43,9 +43,10 @@ FULL_TOLERANCE = 2.5e-3
 #: :data:`MIN_GAIN_DB` per 1 % of the lattice's rays (what rendering more still buys; a fit over five iterations,
 #: where a difference of two is at the mercy of a few validation rays). Measured on the 7 cases of
 #: ``benchmarks.stops`` x seeds 0-2 against the issue's claim (at most 25 % of the rays, within 0.5 dB of
-#: ``full``): the default runs' whole trajectories recorded and the rules replayed on them, a rise of 0.05 dB per
-#: 1 % on the true PSNR would stop all 21 within it; on the estimate 3 miss, against 7 for the rule before (0.1 dB
-#: over the last 3 iterations of 1 % each). Run as shipped (c233af6): 5 of 21 miss, against 6 for the rule before;
+#: ``full``): the default runs' whole trajectories recorded (at 402c18d) and the rules replayed on them, a rise
+#: of 0.05 dB per 1 % on the true PSNR would stop all 21 within it (on f897d4a's 2 miss, at 25.3 %,
+#: and 0.06 dB stops all 21); on the estimate 3 miss, against 7 for the rule before (0.1 dB over the last 3
+#: iterations of 1 % each). Run as shipped (c233af6): 5 of 21 miss, against 6 for the rule before;
 #: at f897d4a (the stratified sampler's uniform share decaying with no budget) 4 of 21; all on the 9 x 9-view HCI
 #: folders, whose curves pass 0.5 dB under ``full`` at 19-22 % of the rays, where the estimate's noise (its slope
 #: over 5 iterations off by 0.025 dB per 1 % rms) moves the stop by several per cent either way.
