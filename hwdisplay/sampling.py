@@ -325,7 +325,7 @@ class StratifiedSampler(Sampler):
         if not 0 <= uniform_share <= 1:
             raise InputError(f"uniform_share must be in [0, 1], got {uniform_share}", field="uniform_share")
         if settle is not None and not 0 < settle <= 1:
-            raise InputError(f"settle must be a share of the rays in (0, 1] or None, got {settle}", field="settle")
+            raise InputError(f"settle must be a share of the rays in (0, 1] or None, got {settle}")
         self.per_iteration = int(per_iteration)
         self.rendered = rendered
         self.uniform_share = float(uniform_share)
