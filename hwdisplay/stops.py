@@ -98,14 +98,20 @@ def converged(options: SynthesisOptions, objective: list[float], errors: list[np
     if options.method == "full":
         return "converged" if len(objective) >= 2 and objective[-2] - objective[-1] < options.tolerance * abs(
             objective[-2]) else ""
-    if any(v is not None for v in (options.ray_budget, options.sample_budget, options.time_budget,
-                                   options.target_psnr)) or len(errors) <= PATIENCE or errors[-1].size < 2:
+    if not stops_by_itself(options) or len(errors) <= PATIENCE or errors[-1].size < 2:
         return ""
     fall = errors[-1 - PATIENCE] - errors[-1]
     if fall.mean() < fall.std(ddof=1) / np.sqrt(fall.size):
         return "converged"
     gain = gain_per_share(errors[-SLOPE_WINDOW:], shares[-SLOPE_WINDOW:]) if len(errors) >= SLOPE_WINDOW else np.inf
     return "converged" if gain < MIN_GAIN_DB else ""
+
+
+def stops_by_itself(options: SynthesisOptions) -> bool:
+    """Whether a sampled run (``adaptive``, ``uniform``) stops on :func:`converged`'s validation rules: no ray,
+    sample or time budget and no target, the user's own rules, given."""
+    return options.method not in EVERY_RAY and all(
+        v is None for v in (options.ray_budget, options.sample_budget, options.time_budget, options.target_psnr))
 
 
 def gain_per_share(errors: Sequence[np.ndarray], shares: Sequence[float]) -> float:

@@ -343,12 +343,27 @@ def json_ready(value: Any) -> Any:
     return value
 
 
+#: The least validation set of a run that stops by itself (:func:`hwdisplay.stops.stops_by_itself`), at most
+#: :data:`STOP_VALIDATION_SHARE` of the lattice: the slope :func:`~hwdisplay.stops.converged` stops on is read from
+#: these rays. On the 9 x 9-view folders of ``benchmarks.stops`` (248,832 rays), whose 1 % (2488 rays, 1 % of
+#: which carry half the squared error on ±0.3) put the slope over 5 iterations 0.025 dB per 1 % off the true one
+#: (rms), recorded whole and replayed at seeds 0-2 (commit a47494f): 4096 rays, 0.65 % more of the lattice, and
+#: the stop misses the claim (at most 25 % of the rays, within 0.5 dB of ``full``) on 2 of the 9 runs, against 4.
+STOP_VALIDATION = 4096
+STOP_VALIDATION_SHARE = 0.02
+
+
 def validation_size(options: SynthesisOptions, total: int) -> int:
     """The size of the held-out validation set of a lattice of ``total`` rays: ``options.validation_rays``, or
-    1 % of the rays, between 256 (a quarter of the rays at most) and 16384."""
+    1 % of the rays, between 256 (a quarter of the rays at most) and 16384; for a run that stops by itself (no
+    budget and no target), at least :data:`STOP_VALIDATION` rays where that is at most
+    :data:`STOP_VALIDATION_SHARE` of the lattice, else that share."""
     if options.validation_rays is not None:
         return min(options.validation_rays, total)
-    return int(min(max(total // 100, min(256, total // 4)), 16384))
+    size = min(max(total // 100, min(256, total // 4)), 16384)
+    if stops.stops_by_itself(options):
+        size = max(size, min(STOP_VALIDATION, int(STOP_VALIDATION_SHARE * total)))
+    return int(size)
 
 
 def default_batch(total: int) -> int:

@@ -13,7 +13,7 @@ from hwdisplay.cli import main
 from hwdisplay.displays.dual_layer import DualLayerDisplay
 from hwdisplay.scenes import open_scene
 from hwdisplay.stops import FULL_SOLVER_ITERATIONS, FULL_TOLERANCE, SOLVER_ITERATIONS, placement_iterations
-from hwdisplay.synthesis import SynthesisOptions, default_batch, default_strata, synthesize
+from hwdisplay.synthesis import SynthesisOptions, default_batch, default_strata, synthesize, validation_size
 
 TINY = "builtin:planes?views_y=3&views_x=3&height=12&width=16"
 
@@ -26,6 +26,18 @@ def test_the_default_batch_and_strata_follow_the_lattice():
     view_y, view_x, y, x = default_strata(787_185_000)
     assert 787_185_000 / (view_y * view_x * y * x) <= 1 << 16 and (view_y, view_x) == (4, 4)
 
+
+
+def test_a_run_that_stops_by_itself_holds_out_enough_rays_for_its_stop():
+    folder = 9 * 9 * 64 * 48  # benchmarks.stops' HCI folders
+    budgeted = SynthesisOptions(ray_budget=0.25)
+    assert validation_size(budgeted, folder) == folder // 100  # 1 %: 2488
+    assert validation_size(SynthesisOptions(target_psnr=30.0), folder) == folder // 100
+    assert validation_size(SynthesisOptions(), folder) == 4096  # no budget, no target: the slope's rays
+    assert validation_size(SynthesisOptions(), 65_536) == 1310  # builtin:slice2d: at most 2 %
+    assert validation_size(SynthesisOptions(), 1_354_752) == 13_547  # 1 % is more already
+    assert validation_size(SynthesisOptions(validation_rays=100), folder) == 100  # as given
+    assert validation_size(SynthesisOptions(method="full"), folder) == folder // 100
 
 def run(spec, method, depths=None, **options):
     scene = open_scene(spec)
