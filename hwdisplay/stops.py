@@ -50,8 +50,8 @@ FULL_TOLERANCE = 2.5e-3
 #: at f897d4a (the stratified sampler's uniform share decaying with no budget) 4 of 21; all on the 9 x 9-view HCI
 #: folders, whose curves pass 0.5 dB under ``full`` at 19-22 % of the rays, where the estimate's noise (its slope
 #: over 5 iterations off by 0.025 dB per 1 % rms) moves the stop by several per cent either way; with the
-#: 4096 validation rays such a run holds out since fecd6a4 (:data:`~hwdisplay.synthesis.STOP_VALIDATION`), 2 of the
-#: folders' 9 runs.
+#: 4096 validation rays such a run holds out since fecd6a4 (:data:`~hwdisplay.synthesis.STOP_VALIDATION`), 2 of
+#: 21, both on the folders.
 PATIENCE = 3
 SLOPE_WINDOW = 5
 MIN_GAIN_DB = 0.05

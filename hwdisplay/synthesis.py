@@ -348,7 +348,8 @@ def json_ready(value: Any) -> Any:
 #: these rays. On the 9 x 9-view folders of ``benchmarks.stops`` (248,832 rays), whose 1 % (2488 rays, 1 % of
 #: which carry half the squared error on ±0.3) put the slope over 5 iterations 0.025 dB per 1 % off the true one
 #: (rms), recorded whole and replayed at seeds 0-2 (commit a47494f): 4096 rays, 0.65 % more of the lattice, and
-#: the stop misses the claim (at most 25 % of the rays, within 0.5 dB of ``full``) on 2 of the 9 runs, against 4.
+#: the stop misses the claim (at most 25 % of the rays, within 0.5 dB of ``full``) on 2 of the 9 runs, against 4
+#: (and on none of the built-ins' 12, at fecd6a4).
 STOP_VALIDATION = 4096
 STOP_VALIDATION_SHARE = 0.02
 
