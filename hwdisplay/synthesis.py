@@ -126,7 +126,8 @@ class SynthesisOptions:
         Solve on every rendered ray, rejected proposals included (``False``: accepted moves only, as in
         Algorithm 3, line 10); ``None``: the display's solver's choice (``Solver.records_rejected``).
     validation_rays
-        Size of the held-out uniform validation set; ``None`` picks 1 % of the lattice, 256 to 16384.
+        Size of the held-out uniform validation set; ``None`` picks 1 % of the lattice, 256 to 16384 (more for a
+        run that stops by itself: :func:`validation_size`).
     evaluate
         PSNR against the whole target: ``none``, ``final`` or ``every`` iteration (chunked; not counted as
         rendering).
@@ -356,9 +357,10 @@ STOP_VALIDATION_SHARE = 0.02
 
 def validation_size(options: SynthesisOptions, total: int) -> int:
     """The size of the held-out validation set of a lattice of ``total`` rays: ``options.validation_rays``, or
-    1 % of the rays, between 256 (a quarter of the rays at most) and 16384; for a run that stops by itself (no
-    budget and no target), at least :data:`STOP_VALIDATION` rays where that is at most
-    :data:`STOP_VALIDATION_SHARE` of the lattice, else that share."""
+    1 % of the rays, between 256 (a quarter of the rays at most) and 16384; for a run that stops by itself
+    (:func:`~hwdisplay.stops.stops_by_itself`: ``adaptive`` or ``uniform``, no budget, no target), at least
+    :data:`STOP_VALIDATION` rays where that is at most :data:`STOP_VALIDATION_SHARE` of the lattice, else that
+    share (never fewer than the 1 % rule gives)."""
     if options.validation_rays is not None:
         return min(options.validation_rays, total)
     size = min(max(total // 100, min(256, total // 4)), 16384)

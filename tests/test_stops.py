@@ -27,7 +27,6 @@ def test_the_default_batch_and_strata_follow_the_lattice():
     assert 787_185_000 / (view_y * view_x * y * x) <= 1 << 16 and (view_y, view_x) == (4, 4)
 
 
-
 def test_a_run_that_stops_by_itself_holds_out_enough_rays_for_its_stop():
     folder = 9 * 9 * 64 * 48  # benchmarks.stops' HCI folders
     budgeted = SynthesisOptions(ray_budget=0.25)
@@ -38,6 +37,13 @@ def test_a_run_that_stops_by_itself_holds_out_enough_rays_for_its_stop():
     assert validation_size(SynthesisOptions(), 1_354_752) == 13_547  # 1 % is more already
     assert validation_size(SynthesisOptions(validation_rays=100), folder) == 100  # as given
     assert validation_size(SynthesisOptions(method="full"), folder) == folder // 100
+    assert validation_size(SynthesisOptions(method="greedy"), folder) == folder // 100
+    assert validation_size(SynthesisOptions(method="uniform"), folder) == 4096  # stops by itself too
+    assert validation_size(SynthesisOptions(time_budget=60.0), folder) == folder // 100
+    assert validation_size(SynthesisOptions(sample_budget=0.2), folder) == folder // 100
+    assert validation_size(SynthesisOptions(), 100) == 25  # tiny: the quarter cap, 2 % (2 rays) never lowers it
+    assert validation_size(SynthesisOptions(), 10_000) == 256  # 2 % (200) under the 1 % rule's floor
+
 
 def run(spec, method, depths=None, **options):
     scene = open_scene(spec)

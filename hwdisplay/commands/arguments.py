@@ -146,8 +146,9 @@ def add_synthesis_options(p: argparse.ArgumentParser, still: bool = True) -> Non
                         help="solve on every rendered ray, rejected proposals included (the default otherwise)")
     g.add_argument("--validation-rays", type=int, default=None, metavar="N",
                    help="uniform rays held out to estimate PSNR (default 1%% of the rays, 256–16384, at most a "
-                        f"quarter of them; with no budget and no target at least {loop.STOP_VALIDATION} or "
-                        f"{100 * loop.STOP_VALIDATION_SHARE:g}%% of the rays, the fewer, for the convergence stop)")
+                        "quarter of them; adaptive and uniform with no budget and no target: at least "
+                        f"{loop.STOP_VALIDATION} or {100 * loop.STOP_VALIDATION_SHARE:g}%% of the rays, the fewer, for "
+                        "the convergence stop)")
     g.add_argument("--seed", type=int, default=0, help="seed of every random process (default 0)")
     if still:
         g.add_argument("--evaluate", nargs="?", const="every", default="none", choices=("none", "final", "every"),
