@@ -54,6 +54,17 @@ def test_reach_counts_the_rays_through_each_layer_pixel(lattice, depths, scale):
 
 
 @pytest.mark.parametrize(("lattice", "depths", "scale"), STACKS)
+@pytest.mark.parametrize("share", [0.0, 0.003, 0.2, 1.0])
+def test_touched_pixels_are_numpys_unique_of_the_crossings(lattice, depths, scale, share):
+    stack = LayerStack(lattice, depths, scale)
+    index = np.random.default_rng(3).permutation(lattice.size)[: int(lattice.size * share)]
+    for (touched, of_ray), crossed in zip(stack.touched(index), stack.crossings(index), strict=True):
+        unique, inverse = np.unique(crossed, return_inverse=True)
+        assert np.array_equal(touched, unique) and np.array_equal(of_ray, inverse.ravel())
+        assert of_ray.dtype == np.intp and np.array_equal(touched[of_ray], crossed)
+
+
+@pytest.mark.parametrize(("lattice", "depths", "scale"), STACKS)
 @pytest.mark.parametrize("draws", [4, 0])  # 0: every pixel's rays enumerated
 def test_coverage_rays_reach_every_under_sampled_sparse_pixel_and_no_other(lattice, depths, scale, draws,
                                                                            monkeypatch):

@@ -93,6 +93,17 @@ class LayerStack:
         return [self._layer_line(y, my, depth, nu_y, hl) * wl + self._layer_line(x, mx, depth, nu_x, wl)
                 for depth in self.depths]
 
+    def touched(self, index: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+        """The layer pixels the rays ``index`` cross, one ``(touched, of_ray)`` per layer: the distinct flat
+        pixels in increasing order and each ray's position among them (``np.unique(crossed,
+        return_inverse=True)`` of :meth:`crossings`, by marking the layer's pixels: ``O(rays + pixels)``, no sort)."""
+        found = []
+        for crossed in self.crossings(index):
+            marked = np.zeros(self.pixels, dtype=bool)
+            marked[crossed] = True
+            found.append((np.flatnonzero(marked), (np.cumsum(marked, dtype=np.intp) - 1)[crossed]))
+        return found
+
     def _layer_line(self, pixel: np.ndarray, margin: int, depth: float, nu: np.ndarray, size: int) -> np.ndarray:
         """The layer row (or column) a target row (column) ``pixel`` at view offset ``nu`` crosses: ``x + d ν``
         in layer pixels, rounded half to even, clipped to the layer (Eq. 6, 8)."""

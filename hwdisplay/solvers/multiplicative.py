@@ -167,10 +167,7 @@ class MultiplicativeUpdates(Solver):
         """Layer pixels touched by the sample set and the gathers onto them; ``weights`` (one per ray, ≥ 0)
         are the values of the mask ``W`` of Eq. 9 (``None``: 1 for every sampled ray)."""
         d = self.display
-        front, back = d.layer_pixels(index)
-        touched_f, of_ray_f = np.unique(front, return_inverse=True)
-        touched_b, of_ray_b = np.unique(back, return_inverse=True)
-        of_ray_f, of_ray_b = of_ray_f.ravel().astype(np.intp), of_ray_b.ravel().astype(np.intp)
+        (touched_f, of_ray_f), (touched_b, of_ray_b) = d.stack.touched(index)
         k = (d.rank * d.lattice.channels,)
         chunks = []
         for start in range(0, index.size, CHUNK_RAYS):

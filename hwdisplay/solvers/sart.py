@@ -135,12 +135,8 @@ class SART(Solver):
         subset = (vy * d.lattice.views_x + vx) % count
         order = np.argsort(subset, kind="stable")
         bounds = np.searchsorted(subset[order], np.arange(count + 1))
-        touched, local = [], []
-        for pixels in d.stack.crossings(index[order]):
-            unique, inverse = np.unique(pixels, return_inverse=True)
-            touched.append(unique)
-            local.append(inverse.ravel())
-        local = np.stack(local, axis=1).astype(np.intp)
+        found = d.stack.touched(index[order])
+        touched, local = [pixels for pixels, _ in found], np.stack([of_ray for _, of_ray in found], axis=1)
         weight = None if weights is None else weights[order]
         groups = None if d.kernels == "numpy" else _back_projection(touched, local, bounds, weight, count)
         return TomographyDesign(touched, local, order, bounds, weight, groups)
