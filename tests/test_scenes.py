@@ -18,6 +18,16 @@ def test_render_counts_each_ray_once_and_caches():
     assert scene.rays_rendered == 4  # reference renders are not counted
 
 
+def test_render_gives_the_same_radiance_for_rays_in_order_or_not():
+    spec = "builtin:planes?views_y=3&views_x=3&height=8&width=10"
+    ordered, shuffled = open_scene(spec), open_scene(spec)
+    index = np.arange(0, ordered.lattice.size, 3)
+    order = np.random.default_rng(0).permutation(index.size)
+    assert np.array_equal(shuffled.render(index[order]), ordered.render(index)[order])
+    assert np.array_equal(ordered.render(index[:7]), shuffled.reference(index[:7]))  # from the cache, in order
+    assert ordered.rays_rendered == shuffled.rays_rendered == index.size
+
+
 def test_procedural_scene_is_exact_and_has_parallax():
     scene = open_scene("builtin:planes?views_y=1&views_x=5&height=48&width=64&depth=2")
     lat = scene.lattice

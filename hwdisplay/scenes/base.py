@@ -59,7 +59,8 @@ class Scene(ABC):
         start = time.perf_counter()
         index = self.lattice.check(index)
         self.render_calls += 1
-        unique, inverse = np.unique(index, return_inverse=True)
+        ordered = bool(np.all(index[1:] > index[:-1]))  # already unique, in order (a chunk, a sampler's batch)
+        unique, inverse = (index, None) if ordered else np.unique(index, return_inverse=True)
         found, values = self.cache.lookup(unique)
         missing = unique[~found]
         if missing.size:
@@ -68,7 +69,7 @@ class Scene(ABC):
             self.cache.add(missing, fresh)
             self.rays_rendered += missing.size
         self.render_s += time.perf_counter() - start
-        return values[inverse.ravel()]
+        return values if inverse is None else values[inverse.ravel()]
 
     def reference(self, index: np.ndarray) -> np.ndarray:
         """Ground-truth radiance of rays, neither cached nor counted here (evaluation, pre-passes)."""
