@@ -302,6 +302,7 @@ class FullLoop(SynthesisLoop):
         lattice = self.lattice  # the render cache and the sample set hold every ray
         check_allocation(f"method {self.options.method} on a lattice of {self.total} rays x {lattice.channels} "
                          "channels", 2 * RayStore.merge_bytes(self.total, lattice.channels), field="method")
+        self.whole: np.ndarray | None = None
         super()._begin()
 
     def _sample(self, k: int) -> tuple[float, int, bool]:
@@ -309,7 +310,14 @@ class FullLoop(SynthesisLoop):
         if k == 1:
             for index in self.lattice.chunks():
                 self.samples.add(index, self.scene.render(index) * self.scale)
+            self.samples.flush()
+            self.whole = self.samples.values  # keyed by every flat index, in order
         return 1.0, 0, False
+
+    def _reference(self, index: np.ndarray) -> np.ndarray:
+        """The sample set's radiance once it holds every ray: the measures against the whole target (the final
+        PSNR, the display's evaluation) read no ray again."""
+        return super()._reference(index) if self.whole is None else self.whole[index]
 
     def _solve(self, k: int) -> None:
         """The design once (the set is the same after the first iteration), the solver's iterations, and the

@@ -7,7 +7,7 @@ import pytest
 
 from hwdisplay.displays.dual_layer import DualLayerDisplay
 from hwdisplay.errors import InputError
-from hwdisplay.metrics import psnr_standard_error
+from hwdisplay.metrics import chunked_psnr, psnr_standard_error
 from hwdisplay.scenes import open_scene
 from hwdisplay.solvers.multiplicative import MultiplicativeUpdates
 from hwdisplay.synthesis import SynthesisOptions, synthesize
@@ -75,6 +75,10 @@ def test_full_renders_every_ray_once():
     assert result.scene.rays_rendered == result.rays_total
     assert result.sample_index.size == result.rays_total
     assert abs(result.psnr_db - result.psnr_estimate_db) < 1.0
+    # measured on the sample set, which holds every ray: the PSNR against the scene's own radiance
+    display, reference = result.display, lambda index: result.scene.reference(index) * result.scale
+    assert result.psnr_db == pytest.approx(chunked_psnr(result.scene.lattice.chunks(), display.forward, reference,
+                                                        display.psnr_peak, display.squared_error), abs=1e-9)
 
 
 def test_seeded_runs_are_identical():
