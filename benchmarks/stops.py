@@ -5,9 +5,11 @@ convergence stop, against full run for a fixed 30 iterations.
 the sampler the display calls for): ``--method adaptive`` (it stops when the validation estimate stops
 rising), ``--method full`` (it stops when an iteration lowers the objective of Eq. 5 by less than
 ``--tolerance``) and ``--method full --tolerance 0 --max-iterations 30``. The PSNR is measured against the
-whole target at the end. It prints each run's PSNR, rays rendered, iterations, stop, wall time and CPU
-seconds, then adaptive − full (the claim: at most 25 % of the rays, within 0.5 dB) and full's stop against 30 iterations
-(within 0.05 dB, in at most a third of the time).
+whole target at the end. The kernels are compiled first (:func:`compile_kernels`), and ``full`` and its 30 fixed
+iterations run ``--repeats`` times, alternating, their times the medians (:func:`measured`). It prints each run's
+PSNR, rays rendered, iterations, stop, wall time and CPU seconds, then adaptive − full (the claim: at most 25 % of
+the rays, within 0.5 dB) and full's stop against 30 iterations (within 0.05 dB, in at most a third of the time),
+with the range of the pairs' time ratios.
 
 The cases: the dual-layer display (rank 3) on the built-in 2D slice and 4D scene, the 4-layer stack on the
 4D scene, and the dual-layer display on a 7 × 7-view HCI folder of 8-bit sRGB PNGs written from the 4D
@@ -22,6 +24,8 @@ from __future__ import annotations
 import tempfile
 import time
 from pathlib import Path
+
+import numpy as np
 
 from benchmarks.common import machine, parse_cases, run, table
 from hwdisplay.io.images import write_png
@@ -91,37 +95,70 @@ def write_folder(folder: Path, spec: str) -> str:
     return str(folder)
 
 
+def compile_kernels() -> None:
+    """Every run's numba kernels compiled before any run is timed: each method once on each display, untimed, on a
+    small scene (without it the first case's ``full`` paid the over-relaxed kernels' compilation, 2.3 s, and
+    slice2d's stop took 3.5 x its 30 fixed iterations)."""
+    for display in ("dual-layer", "multilayer"):
+        for _, options in RUNS:
+            run(SMALL, display=display, evaluate="final", **{**options, "max_iterations": 2})
+
+
+def case_source(name: str, tmp: Path) -> tuple[str, str, object]:
+    """Case ``name``'s scene specification, display and layer depths (its folder written under ``tmp``)."""
+    spec, display, depths = CASES[name]
+    if spec == "FOLDER":
+        return write_folder(tmp / "hci", SMALL), display, open_scene(SMALL).depth_range()
+    if spec == "PLACEMENT":
+        from benchmarks.placement import FOLDER_SCENE, write_hci
+
+        source = open_scene(FOLDER_SCENE.format(depth=depths[0]))
+        return str(write_hci(source, tmp / name, source.depth_range() if depths[1] else None)), "chosen", depths
+    return spec, display, depths
+
+
+def measured(spec: str, display: str, depths, repeats: int) -> dict[str, dict]:
+    """Each of :data:`RUNS` on a case: ``adaptive`` once, then ``full`` and ``full, 30 fixed`` ``repeats`` times,
+    alternating (the runs are deterministic; a machine others load slows some of them, so each one's ``s`` and
+    ``cpu`` are the medians, and ``full``'s ``ratios`` each pair's wall-time ratio)."""
+    runs = {RUNS[0][0]: in_process(spec, display, depths, RUNS[0][1])}
+    timed: dict[str, list[dict]] = {label: [] for label, _ in RUNS[1:]}
+    for _ in range(repeats):
+        for label, options in RUNS[1:]:
+            timed[label].append(in_process(spec, display, depths, options))
+    for label, results in timed.items():
+        runs[label] = {**results[0], "s": float(np.median([r["s"] for r in results])),
+                       "cpu": float(np.median([r["cpu"] for r in results]))}
+    full, fixed = timed.values()
+    runs["full"]["ratios"] = [f["s"] / x["s"] for f, x in zip(full, fixed, strict=True)]
+    return runs
+
+
 def main() -> None:
-    args = parse_cases(__doc__, tuple(CASES), 1, "unused (one seed, 0)")
-    print(f"\nstopping rules (every default of the loop, seed 0) on {machine()}")
+    args = parse_cases(__doc__, tuple(CASES), 1, "unused (one seed, 0)",
+                       [("--repeats", {"type": int, "default": 3,
+                                       "help": "alternating runs of full and of 30 fixed iterations, whose median "
+                                               "times are compared (default 3)"})])
+    print(f"\nstopping rules (every default of the loop, seed 0; full's times the medians of {args.repeats} "
+          f"alternating runs) on {machine()}")
+    compile_kernels()
     rows, claims = [], []
     with tempfile.TemporaryDirectory() as tmp:
         for name in args.cases:
-            spec, display, depths = CASES[name]
-            if spec == "FOLDER":
-                spec, depths = write_folder(Path(tmp) / "hci", SMALL), open_scene(SMALL).depth_range()
-            elif spec == "PLACEMENT":
-                from benchmarks.placement import FOLDER_SCENE, write_hci
-
-                source = open_scene(FOLDER_SCENE.format(depth=depths[0]))
-                folder = write_hci(source, Path(tmp) / name, source.depth_range() if depths[1] else None)
-            if spec == "PLACEMENT":
-                spec, display = str(folder), "chosen"
-            runs = {}
-            for label, options in RUNS:
-                runs[label] = r = in_process(spec, display, depths, options)
+            runs = measured(*case_source(name, Path(tmp)), max(1, args.repeats))
+            for label, r in runs.items():
                 rows.append([name if label == "adaptive" else "", label, r["psnr_db"], 100 * r["fraction"],
                              r["iterations"], r["stop"], r["s"], r["cpu"]])
-                print(table(HEADER, rows[-1:]), flush=True)
+            print(table(HEADER, rows[-len(runs):]), flush=True)
             adaptive, full, fixed = runs["adaptive"], runs["full"], runs["full, 30 fixed"]
             claims.append([name, 100 * adaptive["fraction"], adaptive["psnr_db"] - full["psnr_db"],
                            full["psnr_db"] - fixed["psnr_db"], f"{full['s'] / fixed['s']:.2f}",
-                           f"{full['cpu'] / fixed['cpu']:.2f}"])
+                           f"{min(full['ratios']):.2f}-{max(full['ratios']):.2f}", f"{full['cpu'] / fixed['cpu']:.2f}"])
     print()
     print(table(HEADER, rows))
     print()
     print(table(["case", "adaptive % rendered", "adaptive - full dB", "full stop - 30 fixed dB",
-                 "full stop time / 30 fixed", "CPU s / 30 fixed"], claims))
+                 "full stop time / 30 fixed", "pairs", "CPU s / 30 fixed"], claims))
 
 
 if __name__ == "__main__":
