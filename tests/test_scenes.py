@@ -28,6 +28,13 @@ def test_render_gives_the_same_radiance_for_rays_in_order_or_not():
     assert ordered.rays_rendered == shuffled.rays_rendered == index.size
 
 
+def test_render_takes_rays_of_any_shape_as_reference_does():
+    scene = open_scene("builtin:planes?views_y=3&views_x=3&height=8&width=10")
+    for index in (np.int64(3), np.array([[1, 2, 3]]), np.array([[4], [5]])):  # one ray, a row, a column
+        assert np.array_equal(scene.render(index), scene.reference(np.ravel(index)))
+    assert scene.rays_rendered == 5 and scene.render_calls == 3  # ray 3 once
+
+
 def test_procedural_scene_is_exact_and_has_parallax():
     scene = open_scene("builtin:planes?views_y=1&views_x=5&height=48&width=64&depth=2")
     lat = scene.lattice

@@ -57,7 +57,7 @@ class Scene(ABC):
     def render(self, index: np.ndarray) -> np.ndarray:
         """Radiance of rays, shape ``(n, channels)`` float32, rendering only rays not rendered before."""
         start = time.perf_counter()
-        index = self.lattice.check(index)
+        index = self.lattice.check(index).ravel()  # one ray or a block of them: n rays, as np.unique took them
         self.render_calls += 1
         ordered = bool(np.all(index[1:] > index[:-1]))  # already unique, in order (a chunk, a sampler's batch)
         unique, inverse = (index, None) if ordered else np.unique(index, return_inverse=True)
