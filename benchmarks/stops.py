@@ -119,12 +119,13 @@ def case_source(name: str, tmp: Path) -> tuple[str, str, object]:
 
 def measured(spec: str, display: str, depths, repeats: int) -> dict[str, dict]:
     """Each of :data:`RUNS` on a case: ``adaptive`` once, then ``full`` and ``full, 30 fixed`` ``repeats`` times,
-    alternating (the runs are deterministic; a machine others load slows some of them, so each one's ``s`` and
-    ``cpu`` are the medians, and ``full``'s ``ratios`` each pair's wall-time ratio)."""
+    alternating, which of the two goes first swapped every round (the runs are deterministic; a machine others
+    load slows some of them, so each one's ``s`` and ``cpu`` are the medians, and ``full``'s ``ratios`` each
+    pair's wall-time ratio)."""
     runs = {RUNS[0][0]: in_process(spec, display, depths, RUNS[0][1])}
     timed: dict[str, list[dict]] = {label: [] for label, _ in RUNS[1:]}
-    for _ in range(repeats):
-        for label, options in RUNS[1:]:
+    for repeat in range(repeats):
+        for label, options in RUNS[1:][:: 1 if repeat % 2 == 0 else -1]:  # the order swapped every other round
             timed[label].append(in_process(spec, display, depths, options))
     for label, results in timed.items():
         runs[label] = {**results[0], "s": float(np.median([r["s"] for r in results])),
@@ -139,13 +140,15 @@ def main() -> None:
                        [("--repeats", {"type": int, "default": 3,
                                        "help": "alternating runs of full and of 30 fixed iterations, whose median "
                                                "times are compared (default 3)"})])
+    if args.repeats < 1:
+        raise SystemExit(f"--repeats must be at least 1, got {args.repeats}")
     print(f"\nstopping rules (every default of the loop, seed 0; full's times the medians of {args.repeats} "
           f"alternating runs) on {machine()}")
     compile_kernels()
     rows, claims = [], []
     with tempfile.TemporaryDirectory() as tmp:
         for name in args.cases:
-            runs = measured(*case_source(name, Path(tmp)), max(1, args.repeats))
+            runs = measured(*case_source(name, Path(tmp)), args.repeats)
             for label, r in runs.items():
                 rows.append([name if label == "adaptive" else "", label, r["psnr_db"], 100 * r["fraction"],
                              r["iterations"], r["stop"], r["s"], r["cpu"]])

@@ -77,8 +77,8 @@ def test_full_renders_every_ray_once():
     assert abs(result.psnr_db - result.psnr_estimate_db) < 1.0
     # measured on the sample set, which holds every ray: the PSNR against the scene's own radiance
     display, reference = result.display, lambda index: result.scene.reference(index) * result.scale
-    assert result.psnr_db == pytest.approx(chunked_psnr(result.scene.lattice.chunks(), display.forward, reference,
-                                                        display.psnr_peak, display.squared_error), abs=1e-9)
+    assert result.psnr_db == chunked_psnr(result.scene.lattice.chunks(), display.forward, reference,
+                                          display.psnr_peak, display.squared_error)
 
 
 def test_seeded_runs_are_identical():

@@ -96,12 +96,15 @@ class LayerStack:
     def touched(self, index: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
         """The layer pixels the rays ``index`` cross, one ``(touched, of_ray)`` per layer: the distinct flat
         pixels in increasing order and each ray's position among them (``np.unique(crossed,
-        return_inverse=True)`` of :meth:`crossings`, by marking the layer's pixels: ``O(rays + pixels)``, no sort)."""
+        return_inverse=True)`` of :meth:`crossings`, by marking the layer's pixels: ``O(rays + pixels)``, no sort;
+        5 bytes a layer pixel for the marks and their running count, int32 below ``MAX_LAYER_PIXELS``, against the
+        layers' own 4 a pixel and subframe channel)."""
         found = []
         for crossed in self.crossings(index):
             marked = np.zeros(self.pixels, dtype=bool)
             marked[crossed] = True
-            found.append((np.flatnonzero(marked), (np.cumsum(marked, dtype=np.intp) - 1)[crossed]))
+            position = np.cumsum(marked, dtype=np.int32)
+            found.append((np.flatnonzero(marked), position[crossed].astype(np.intp) - 1))
         return found
 
     def _layer_line(self, pixel: np.ndarray, margin: int, depth: float, nu: np.ndarray, size: int) -> np.ndarray:
