@@ -54,6 +54,22 @@ def test_reach_counts_the_rays_through_each_layer_pixel(lattice, depths, scale):
 
 
 @pytest.mark.parametrize(("lattice", "depths", "scale"), STACKS)
+def test_fused_crossings_are_the_numpy_formula(lattice, depths, scale, monkeypatch):
+    """The numba kernel against the numpy path, on every ray (in order, shuffled, repeated, in a block) and on
+    depths and scales whose crossings fall on half pixels (0.5, 0.25: rounding half to even) and off the layer."""
+    stacks = [LayerStack(lattice, depths, scale), LayerStack(lattice, (0.5, -0.25), 0.5)]
+    rng = np.random.default_rng(1)
+    indices = [np.arange(lattice.size), rng.permutation(lattice.size), rng.integers(0, lattice.size, (7, 9)),
+               np.zeros(0, dtype=np.int64)]
+    fused = [[stack.crossings(index) for index in indices] for stack in stacks]
+    monkeypatch.setattr("hwdisplay.displays.kernels.numba", None)
+    for stack, crossed in zip(stacks, fused, strict=True):
+        for index, kernel in zip(indices, crossed, strict=True):
+            for a, b in zip(kernel, stack.crossings(index), strict=True):
+                assert a.shape == b.shape == index.shape and a.dtype == b.dtype and np.array_equal(a, b)
+
+
+@pytest.mark.parametrize(("lattice", "depths", "scale"), STACKS)
 @pytest.mark.parametrize("share", [0.0, 0.003, 0.2, 1.0])
 def test_touched_pixels_are_numpys_unique_of_the_crossings(lattice, depths, scale, share):
     stack = LayerStack(lattice, depths, scale)

@@ -42,6 +42,7 @@ def calls(kernels) -> list[list[Callable[[], object]]]:
         lambda: kernels.dual_layer_data(e(f64, 3), e(f64, 3), e(i64, 1), e(i64, 1), e(f64, 2), e(f64, 3), e(f64, 2),
                                         e(f64, 1), e(f64, 1)),
         lambda: kernels.layer_sum(e(f64, 3), e(i64, 2), e(f64, 2)),
+        lambda: kernels.layer_crossings(e(i64, 1), 1, 1, 1, 1, e(f64, 1), 0, 0, 1, 1, 1.0, e(i64, 2)),
         lambda: kernels.dual_layer_pair_data(e(f32, 2), e(f32, 2), _one(), e(i32, 1), e(f64, 2), e(f64, 1), 1,
                                              e(f64, 1)),
         lambda: kernels.sart(e(f64, 2), e(i64, 2), e(f64, 2), e(f64, 1), _one(), _one(), e(i64, 1), _one(),

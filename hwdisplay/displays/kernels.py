@@ -19,6 +19,7 @@ SART's clipped step).
 - :func:`sart`: the ordered-subset SART sweeps of Eq. 7 (multilayer), all iterations in one call, over
   bundles of rays that cross the same pixels.
 - :func:`layer_sum`: ``Σ_n a_n(x + d_n ν)``, Eq. 7's forward projection for a batch of rays.
+- :func:`layer_crossings`: the layer pixel ``x + d_n ν`` each ray crosses (Eq. 6, 8), from its flat index.
 - :func:`sharing_step`: one panel's multiplicative update of pixel sharing's edge image (Eq. 13).
 
 Each kernel is compiled once per dtype (``cache=True``: later processes load it from ``__pycache__``).
@@ -294,6 +295,23 @@ def layer_sum(attenuation, pixels, out):
             for n in range(count):
                 total += attenuation[n, pixels[n, r], c]
             out[r, c] = total
+
+
+@jit
+def layer_crossings(index, views_y, views_x, height, width, depths, margin_y, margin_x, rows, cols, scale, out):
+    """``out[n, r]``: the flat pixel of layer ``n`` (``rows x cols``) that ray ``index[r]`` crosses, Eq. 6, 8's
+    ``x + d_n ν`` in layer pixels: the ray's lattice coordinates and :class:`~hwdisplay.displays.layers.LayerStack`'s
+    rounding (half to even) and clipping in one pass, in its numpy path's float64 arithmetic."""
+    centre_y, centre_x = (views_y - 1) / 2.0, (views_x - 1) / 2.0
+    for r in prange(index.size):
+        rest, x = divmod(index[r], width)
+        rest, y = divmod(rest, height)
+        rest, view_x = divmod(rest, views_x)
+        nu_y, nu_x = rest % views_y - centre_y, view_x - centre_x
+        for n in range(depths.size):
+            row = np.rint((y + margin_y + depths[n] * nu_y + 0.5) * scale - 0.5)
+            col = np.rint((x + margin_x + depths[n] * nu_x + 0.5) * scale - 0.5)
+            out[n, r] = np.int64(min(max(row, 0.0), rows - 1.0)) * cols + np.int64(min(max(col, 0.0), cols - 1.0))
 
 
 @jit

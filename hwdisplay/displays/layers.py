@@ -16,6 +16,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from hwdisplay.displays import kernels as fused
 from hwdisplay.errors import InputError
 from hwdisplay.rays import RayLattice
 
@@ -84,8 +85,16 @@ class LayerStack:
         return self.shape[0] * self.shape[1]
 
     def crossings(self, index: np.ndarray) -> list[np.ndarray]:
-        """Flat layer pixel crossed by each ray, one array per layer (Eq. 6, 8: ``x + d_n ν``)."""
+        """Flat layer pixel crossed by each ray, one array per layer (Eq. 6, 8: ``x + d_n ν``): in one pass over
+        the rays (:func:`~hwdisplay.displays.kernels.layer_crossings`) where numba is installed, else in numpy."""
         lat = self.lattice
+        if fused.numba is not None:
+            index = np.ascontiguousarray(lat.check(index))  # as np.unravel_index, refusing rays off the lattice
+            out = np.empty((len(self.depths), index.size), dtype=np.int64)
+            fused.layer_crossings(index.ravel(), lat.views_y, lat.views_x, lat.height, lat.width,
+                                  np.asarray(self.depths, dtype=np.float64), *self.margin, *self.shape,
+                                  self.layer_scale, out)
+            return list(out.reshape(len(self.depths), *index.shape))
         _, vy, vx, y, x = lat.coords(index)
         nu_y, nu_x = lat.view_offsets(vy, vx)
         hl, wl = self.shape
