@@ -231,14 +231,13 @@ def test_wled_keeps_the_frame_while_the_host_runs_and_reverts_when_it_stops():
         driver = open_driver(emulator.url, "drgb", 8)  # WLED timeout 1 s: keep-alive re-sends every 0.25 s
         driver.submit(levels)
         time.sleep(2.5)  # 2.5 timeouts with no new frame
-        running = list(emulator.events)
-        assert running and all(e[0] == "packet" and e[1] == 1 and e[2] == rgb for e in running)
-        assert len(running) >= 3 and driver.stats.keepalives >= 2  # the frame held by its re-sends, not reverted
-        driver.close()
+        assert driver.stats.keepalives >= 2
+        driver.close()  # a keep-alive may still land between the sleep and the close: counted with the frames
         deadline = time.monotonic() + 5.0
         while not any(e[0] == "revert" for e in emulator.events) and time.monotonic() < deadline:
             time.sleep(0.05)
-        after = emulator.events[len(running):]
+        running, after = emulator.events[:-2], emulator.events[-2:]
+        assert len(running) >= 3 and all(e == ("packet", 1, rgb) for e in running)  # held by its re-sends, not reverted
         assert after == [("packet", 1, bytes(24)), ("revert", emulator.own)]  # blanked, then WLED's own state
     finally:
         emulator.close()
