@@ -55,12 +55,14 @@ def test_reach_counts_the_rays_through_each_layer_pixel(lattice, depths, scale):
 
 @pytest.mark.parametrize(("lattice", "depths", "scale"), STACKS)
 def test_fused_crossings_are_the_numpy_formula(lattice, depths, scale, monkeypatch):
-    """The numba kernel against the numpy path, on every ray (in order, shuffled, repeated, in a block) and on
-    depths and scales whose crossings fall on half pixels (0.5, 0.25: rounding half to even) and off the layer."""
+    """The numba kernel against the numpy path, on every ray (in order, shuffled, repeated, in a block, strided, one
+    0-d index) and on depths and scales whose crossings fall on half pixels (0.5, 0.25: rounding half to even) and
+    off the layer."""
     stacks = [LayerStack(lattice, depths, scale), LayerStack(lattice, (0.5, -0.25), 0.5)]
     rng = np.random.default_rng(1)
     indices = [np.arange(lattice.size), rng.permutation(lattice.size), rng.integers(0, lattice.size, (7, 9)),
-               np.zeros(0, dtype=np.int64)]
+               np.zeros(0, dtype=np.int64), np.int64(lattice.size - 1), np.array(3, dtype=np.int32),
+               np.asfortranarray(rng.integers(0, lattice.size, (4, 5)))[:, ::2]]
     fused = [[stack.crossings(index) for index in indices] for stack in stacks]
     monkeypatch.setattr("hwdisplay.displays.kernels.numba", None)
     for stack, crossed in zip(stacks, fused, strict=True):

@@ -89,7 +89,7 @@ class LayerStack:
         the rays (:func:`~hwdisplay.displays.kernels.layer_crossings`) where numba is installed, else in numpy."""
         lat = self.lattice
         if fused.numba is not None:
-            index = np.ascontiguousarray(lat.check(index))  # as np.unravel_index, refusing rays off the lattice
+            index = lat.check(index)  # as np.unravel_index, refusing rays off the lattice; a 0-d index stays 0-d
             out = np.empty((len(self.depths), index.size), dtype=np.int64)
             fused.layer_crossings(index.ravel(), lat.views_y, lat.views_x, lat.height, lat.width,
                                   np.asarray(self.depths, dtype=np.float64), *self.margin, *self.shape,
